@@ -1,0 +1,5 @@
+import sys
+
+from controller.process import main
+
+sys.exit(main())

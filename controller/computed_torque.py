@@ -1,0 +1,30 @@
+"""The baseline controller: computed torque on the rigid-body model.
+
+tau = M(q) (ddq_ref + kd (dq_ref - dq) + kp (q_ref - q)) + C(q, dq) dq + g(q)
+
+With an exact model the joint error obeys e'' + kd e' + kp e = 0; the
+disturbances of the scenarios are what it does not know about.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from harness.dynamics import PinRobot, mass_matrix, nonlinear_effects
+from harness.scenario import ComputedTorque
+
+
+class ComputedTorqueController:
+    def __init__(self, spec: ComputedTorque, pr: PinRobot) -> None:
+        self.kp = spec.kp
+        self.kd = spec.kd
+        self.pr = pr
+        self._acc = np.zeros(pr.robot.nq)
+
+    def step(self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray) -> np.ndarray:
+        acc = self._acc
+        np.subtract(q_ref, q, out=acc)
+        acc *= self.kp
+        acc += self.kd * (dq_ref - dq)
+        acc += ddq_ref
+        return mass_matrix(self.pr, q) @ acc + nonlinear_effects(self.pr, q, dq)

@@ -1,0 +1,220 @@
+"""Salvaging a run log that did not finish (recorder killed, disk full, power cut).
+
+Such a file has the header, the records written so far and, usually, half a
+chunk at the end; no summary and no footer, so indexed readers refuse it.
+``recover`` reads it front to back with mcap's ``StreamReader`` and writes
+every complete record it can use (schemas, channels, messages, metadata,
+attachments) into a fresh file with mcap's ``Writer``, which adds the indexes,
+summary and footer. A chunk whose bytes are all there but do not decompress
+or fail their CRC is skipped and counted; the first incomplete record ends the
+scan, and what follows it is reported as lost.
+
+Original message fields (log/publish time, sequence, bytes) are kept as they are.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+from mcap.exceptions import EndOfFile
+from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import CompressionType, Writer
+
+
+_EOF = "end of file"
+
+
+class _Exact:
+    """A file reader whose short reads raise, so a cut record is never parsed as a whole one.
+
+    (mcap's ReadDataStream only raises when a read returns nothing, and would
+    hand a record parser the partial bytes at the end of a truncated file.)
+    """
+
+    def __init__(self, f) -> None:
+        self.f = f
+        self.pos = 0
+
+    def read(self, n: int) -> bytes:
+        data = self.f.read(n)
+        if len(data) < n:
+            raise EndOfFile()
+        self.pos += n
+        return data
+
+
+@dataclass
+class RecoverSummary:
+    src: Path
+    dst: Path
+    complete: bool  # the source already had a footer (nothing was lost)
+    messages: int = 0
+    per_topic: dict[str, int] = field(default_factory=dict)
+    schemas: int = 0
+    channels: int = 0
+    metadata: int = 0
+    attachments: int = 0
+    chunks: int = 0
+    chunks_corrupt: int = 0
+    orphan_messages: int = 0  # messages whose channel record was lost
+    bytes_read: int = 0  # of the source, up to the end of the last complete record
+    bytes_lost: int = 0  # after it: the cut record and anything behind it
+    stopped_because: str = ""
+    first_log_time_ns: int = 0
+    last_log_time_ns: int = 0
+
+    def __str__(self) -> str:
+        lines = [
+            f"recovered {self.src} -> {self.dst}",
+            f"  source: {'complete (had a footer)' if self.complete else 'incomplete: ' + self.stopped_because}",
+            f"  kept: {self.messages} messages on {self.channels} channels ({self.schemas} schemas), "
+            f"{self.metadata} metadata, {self.attachments} attachments, {self.chunks} chunks",
+        ]
+        for topic, n in sorted(self.per_topic.items()):
+            lines.append(f"    {topic}: {n}")
+        if self.last_log_time_ns > self.first_log_time_ns:
+            lines.append(f"  messages span {(self.last_log_time_ns - self.first_log_time_ns) / 1e9:.3f} s of log time")
+        lost = []
+        if self.bytes_lost:
+            lost.append(f"{self.bytes_lost} bytes at the end (a cut record)")
+        if self.chunks_corrupt:
+            lost.append(f"{self.chunks_corrupt} corrupt chunk(s)")
+        if self.orphan_messages:
+            lost.append(f"{self.orphan_messages} messages without a channel record")
+        if not lost:
+            lost.append("nothing in the file" + ("" if self.complete else
+                        " (what the writer had not yet flushed, at most its chunk interval, never reached it)"))
+        lines.append(f"  lost: {', '.join(lost)}")
+        return "\n".join(lines)
+
+
+def _records(exact: _Exact, summary: RecoverSummary) -> Iterator[object]:
+    """Top-level records up to the first one that is incomplete or unparsable."""
+    reader = StreamReader(exact, emit_chunks=True, record_size_limit=None)
+    it = reader.records
+    record = None
+    while True:
+        try:
+            record = next(it)
+        except StopIteration:
+            return
+        except EndOfFile:
+            if not isinstance(record, Footer):  # after the footer only the closing magic was missing
+                summary.stopped_because = _EOF
+            return
+        except Exception as exc:  # an unparsable record: nothing after it can be trusted to be framed right
+            summary.stopped_because = f"unreadable record at byte {summary.bytes_read}: {type(exc).__name__}: {exc}"
+            return
+        summary.bytes_read = exact.pos
+        yield record
+
+
+def recover(src: str | Path, dst: str | Path) -> RecoverSummary:
+    """Rewrite ``src`` (a possibly truncated MCAP) into a valid MCAP at ``dst``.
+
+    Raises ``ValueError`` when ``src`` is not an MCAP file at all, ``OSError``
+    when it cannot be read or ``dst`` cannot be written.
+    """
+    src, dst = Path(src), Path(dst)
+    if src.resolve() == dst.resolve():
+        raise ValueError(f"recover: source and destination are the same file ({src})")
+    total = os.path.getsize(src)
+    summary = RecoverSummary(src=src, dst=dst, complete=False)
+    with open(src, "rb") as fin:
+        exact = _Exact(fin)
+        head = fin.read(8)
+        fin.seek(0)
+        if head != b"\x89MCAP0\r\n":
+            raise ValueError(f"{src}: not an MCAP file (it does not start with the MCAP magic)")
+        records = _records(exact, summary)
+        first = next(records, None)
+        if not isinstance(first, Header):
+            raise ValueError(f"{src}: no MCAP header record ({summary.stopped_because or 'unexpected record'})")
+        tmp = dst.with_name(dst.name + ".partial")
+        try:
+            with open(tmp, "wb") as fout:
+                writer = Writer(fout, compression=CompressionType.ZSTD)
+                library = f"{first.library}; recovered by hil recover" if first.library else "hil recover"
+                writer.start(profile=first.profile, library=library)
+                _copy(records, writer, summary)
+                writer.finish()
+            os.replace(tmp, dst)  # dst only ever holds a complete file
+        finally:
+            tmp.unlink(missing_ok=True)
+    summary.bytes_lost = 0 if summary.complete else total - summary.bytes_read
+    if summary.stopped_because == _EOF:
+        summary.stopped_because = (f"the file ends inside a record ({summary.bytes_lost} bytes of it)" if summary.bytes_lost
+                                   else "the file ends after a complete record, without a footer")
+    return summary
+
+
+def _copy(records: Iterator[object], writer: Writer, s: RecoverSummary) -> None:
+    schema_ids: dict[int, int] = {}  # source id -> destination id
+    channel_ids: dict[int, int] = {}
+    topics: dict[int, str] = {}
+    in_summary = False  # after DataEnd, schema/channel records are repeats
+
+    def schema(r: Schema) -> None:
+        if r.id not in schema_ids:
+            schema_ids[r.id] = writer.register_schema(r.name, r.encoding, r.data)
+            s.schemas += 1
+
+    def channel(r: Channel) -> None:
+        if r.id in channel_ids:
+            return
+        if r.schema_id != 0 and r.schema_id not in schema_ids:
+            return  # its schema is lost; its messages become orphans
+        channel_ids[r.id] = writer.register_channel(r.topic, r.message_encoding, schema_ids.get(r.schema_id, 0),
+                                                    dict(r.metadata))
+        topics[r.id] = r.topic
+        s.channels += 1
+
+    def message(r: Message) -> None:
+        cid = channel_ids.get(r.channel_id)
+        if cid is None:
+            s.orphan_messages += 1
+            return
+        writer.add_message(cid, log_time=r.log_time, data=r.data, publish_time=r.publish_time, sequence=r.sequence)
+        s.messages += 1
+        topic = topics[r.channel_id]
+        s.per_topic[topic] = s.per_topic.get(topic, 0) + 1
+        s.first_log_time_ns = r.log_time if s.messages == 1 else min(s.first_log_time_ns, r.log_time)
+        s.last_log_time_ns = max(s.last_log_time_ns, r.log_time)
+
+    for r in records:
+        if isinstance(r, Chunk):
+            try:
+                inner = breakup_chunk(r, validate_crc=True)
+            except Exception:  # bad compression or CRC: the chunk's framing was intact, so go on after it
+                s.chunks_corrupt += 1
+                continue
+            s.chunks += 1
+            for x in inner:
+                if isinstance(x, Schema):
+                    schema(x)
+                elif isinstance(x, Channel):
+                    channel(x)
+                elif isinstance(x, Message):
+                    message(x)
+        elif isinstance(r, Schema):
+            schema(r)
+        elif isinstance(r, Channel):
+            channel(r)
+        elif isinstance(r, Message):
+            message(r)
+        elif isinstance(r, Metadata) and not in_summary:
+            writer.add_metadata(r.name, dict(r.metadata))
+            s.metadata += 1
+        elif isinstance(r, Attachment) and not in_summary:
+            writer.add_attachment(create_time=r.create_time, log_time=r.log_time, name=r.name,
+                                  media_type=r.media_type, data=r.data)
+            s.attachments += 1
+        elif isinstance(r, DataEnd):
+            in_summary = True
+        elif isinstance(r, Footer):
+            s.complete = True
+            s.stopped_because = ""

@@ -1,0 +1,205 @@
+"""Scenario files: the schema, and loading with errors that name file, field and reason.
+
+A scenario is everything a run needs: which robot and plant, which clock, how
+long, the controller and its options, the path, the disturbances, the injected
+timing jitter and the checks the run must pass. Plant and controller processes
+both load the same file, so there is one source of truth per run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal, Union
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from harness.paths import PathSpec
+from harness.robots import robot_names
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# ---------------------------------------------------------------- controllers
+
+
+class ComputedTorque(_Strict):
+    """Computed torque with pinocchio: tau = M(q)(ddq_ref + Kd e_dot + Kp e) + C dq + g."""
+
+    kind: Literal["computed_torque"] = "computed_torque"
+    kp: float = Field(400.0, gt=0, description="position gain, 1/s^2")
+    kd: float = Field(40.0, gt=0, description="velocity gain, 1/s")
+
+
+ControllerSpec = Annotated[Union[ComputedTorque], Field(discriminator="kind")]
+
+
+# ---------------------------------------------------------------- disturbances
+
+
+class _Disturbance(_Strict):
+    onset_s: float = Field(0.0, ge=0, description="time the disturbance starts acting")
+    end_s: float | None = Field(None, gt=0, description="time it stops (default: never)")
+
+    @model_validator(mode="after")
+    def _window(self):
+        if self.end_s is not None and self.end_s <= self.onset_s:
+            raise ValueError(f"end_s ({self.end_s}) must be after onset_s ({self.onset_s})")
+        return self
+
+
+class ActuatorFault(_Disturbance):
+    """d1: the actuators deliver (1 + gain) u; the paper uses gain = -0.6."""
+
+    kind: Literal["actuator_fault"] = "actuator_fault"
+    gain: float = Field(-0.6, ge=-1.0, le=1.0)
+
+
+class JointTorque(_Disturbance):
+    """d2: a constant torque on every joint (one value, or one per joint); the paper uses 10 Nm."""
+
+    kind: Literal["joint_torque"] = "joint_torque"
+    torque: float | list[float] = 10.0
+
+
+class EndEffectorForce(_Disturbance):
+    """d3: a constant force at the end effector in the world frame; the paper uses [20, 20, 20] N."""
+
+    kind: Literal["ee_force"] = "ee_force"
+    force: tuple[float, float, float] = (20.0, 20.0, 20.0)
+
+
+DisturbanceSpec = Annotated[Union[ActuatorFault, JointTorque, EndEffectorForce], Field(discriminator="kind")]
+
+
+# ---------------------------------------------------------------- jitter
+
+
+class Latency(_Strict):
+    """A latency of ``constant_ms`` plus a random part: uniform on [0, random_ms] or exponential with that mean."""
+
+    constant_ms: float = Field(0.0, ge=0)
+    random_ms: float = Field(0.0, ge=0)
+    distribution: Literal["uniform", "exponential"] = "uniform"
+
+
+class Jitter(_Strict):
+    state_latency: Latency = Latency()
+    command_latency: Latency = Latency()
+    state_drop_probability: float = Field(0.0, ge=0, lt=1)
+    command_drop_probability: float = Field(0.0, ge=0, lt=1)
+
+
+# ---------------------------------------------------------------- checks
+
+
+class Checks(_Strict):
+    """Limits the run must meet; any that is set and missed fails the run."""
+
+    ee_rmse_max_m: float | None = Field(None, gt=0)
+    ee_max_err_max_m: float | None = Field(None, gt=0)
+    joint_rmse_max_rad: float | None = Field(None, gt=0)
+    latency_p99_max_ms: float | None = Field(None, gt=0)
+    drops_max: int | None = Field(None, ge=0)
+    allow_error_events: bool = Field(False, description="an error event (watchdog, abort) fails the run unless true")
+
+
+# ---------------------------------------------------------------- the scenario
+
+
+class Scenario(_Strict):
+    name: str = Field(..., pattern=r"^[A-Za-z0-9_.-]+$", description="used in the run folder's name")
+    description: str = ""
+    robot: str = "serial_3r"
+    plant: Literal["sim", "fr3"] = "sim"
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    duration_s: float = Field(10.0, gt=0, le=3600)
+    control_rate_hz: float = Field(100.0, gt=0, le=1000)
+    physics_rate_hz: float = Field(1000.0, gt=0, le=10000)
+    seed: int = Field(0, ge=0)
+    controller: ControllerSpec = ComputedTorque()
+    path: PathSpec
+    disturbances: list[DisturbanceSpec] = []
+    jitter: Jitter = Jitter()
+    watchdog_ms: float = Field(20.0, gt=0, description="realtime: no fresh command for this long stops the arm")
+    lockstep_timeout_s: float = Field(10.0, gt=0, description="lockstep: wall time to wait for a command before declaring the controller dead")
+    checks: Checks = Checks()
+
+    @field_validator("robot")
+    @classmethod
+    def _known_robot(cls, v: str) -> str:
+        names = robot_names()
+        if v not in names:
+            raise ValueError(f"unknown robot {v!r}; known robots: {', '.join(names)}")
+        return v
+
+    @model_validator(mode="after")
+    def _rates(self):
+        ratio = self.physics_rate_hz / self.control_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                f"physics_rate_hz ({self.physics_rate_hz}) must be a whole multiple of control_rate_hz ({self.control_rate_hz})"
+            )
+        for i, d in enumerate(self.disturbances):
+            if isinstance(d, JointTorque) and isinstance(d.torque, list):
+                from harness.robots import load_robot
+
+                n = load_robot(self.robot).nq
+                if len(d.torque) != n:
+                    raise ValueError(f"disturbances.{i}.torque has {len(d.torque)} values; robot {self.robot} has {n} joints")
+        return self
+
+    @property
+    def control_period_ns(self) -> int:
+        return round(1e9 / self.control_rate_hz)
+
+    @property
+    def substeps(self) -> int:
+        return round(self.physics_rate_hz / self.control_rate_hz)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration_s * self.control_rate_hz))
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used, with the file, the field and the reason."""
+
+
+def _field_path(loc: tuple) -> str:
+    # pydantic puts the union tag in the location (path.hypotrochoid.c); users wrote path.c
+    parts = [str(p) for p in loc if not (isinstance(p, str) and p in _TAGS)]
+    return ".".join(parts) or "(top level)"
+
+
+_TAGS = {"computed_torque", "actuator_fault", "joint_torque", "ee_force",
+         "hypotrochoid", "petal", "tricuspid", "helix", "hold", "joint_sine"}
+
+
+def parse_scenario(text: str, source: str = "<string>", overrides: dict | None = None) -> Scenario:
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{source}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: expected a mapping of fields at the top level, got {type(data).__name__}")
+    if overrides:
+        data = {**data, **{k: v for k, v in overrides.items() if v is not None}}
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        lines = [f"{source}: {len(exc.errors())} problem(s):"]
+        for err in exc.errors():
+            lines.append(f"  field {_field_path(err['loc'])}: {err['msg']}")
+        raise ScenarioError("\n".join(lines)) from None
+
+
+def load_scenario(path: str | Path, overrides: dict | None = None) -> Scenario:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    return parse_scenario(text, str(path), overrides)

@@ -1,0 +1,115 @@
+"""The arm in MuJoCo: zero-order hold of the torque in force, limits, disturbances.
+
+Plain functions of the time and the command; no clock and no transport here, so
+lockstep and realtime share every line of the physics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from harness.robots import Robot, mujoco_model
+from harness.scenario import ActuatorFault, DisturbanceSpec, EndEffectorForce, JointTorque
+
+
+@dataclass
+class StepReport:
+    clamped: bool  # the torque in force exceeded the limits on some joint
+    onsets: list[str]  # disturbances that started during this step
+
+
+class ArmPhysics:
+    """MuJoCo model and data of one robot, stepped at a fixed physics rate."""
+
+    def __init__(self, robot: Robot, physics_rate_hz: float, disturbances: list[DisturbanceSpec]) -> None:
+        self.robot = robot
+        self.model = mujoco_model(robot)
+        self.model.opt.timestep = 1.0 / physics_rate_hz
+        self.data = mujoco.MjData(self.model)
+        self.nq = robot.nq
+        self.dt = self.model.opt.timestep
+        self.disturbances = list(disturbances)
+        self._started = [False] * len(self.disturbances)
+        # the vector each disturbance needs, made once
+        self._vectors = [
+            np.broadcast_to(np.asarray(d.torque, float), (robot.nq,)).copy() if isinstance(d, JointTorque)
+            else np.asarray(d.force, float) if isinstance(d, EndEffectorForce) else None
+            for d in self.disturbances
+        ]
+        self._tmp = np.zeros(robot.nq)
+        self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, robot.ee_frame)
+        if self._site < 0:
+            raise ValueError(f"robot {robot.name}: no site {robot.ee_frame!r} in its MuJoCo model")
+        # preallocated: the 1 kHz loop allocates nothing
+        self._tau = np.zeros(self.nq)
+        self._jac = np.zeros((3, self.model.nv))
+        self._ext = np.zeros(self.nq)
+        self.applied = np.zeros(self.nq)  # actuator torque actually produced (after clamp and fault)
+        self.hold_damping: np.ndarray | None = None
+
+    # -- state accessors in the domain's words
+    @property
+    def time(self) -> float:
+        return self.data.time
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos[: self.nq]
+
+    @property
+    def dq(self) -> np.ndarray:
+        return self.data.qvel[: self.nq]
+
+    def reset(self, q: np.ndarray, dq: np.ndarray) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[: self.nq] = q
+        self.data.qvel[: self.nq] = dq
+        mujoco.mj_forward(self.model, self.data)
+
+    def gravity(self) -> np.ndarray:
+        """Gravity torque at the current pose (MuJoCo's bias force at zero velocity)."""
+        d = mujoco.MjData(self.model)
+        d.qpos[:] = self.data.qpos
+        mujoco.mj_forward(self.model, d)
+        return d.qfrc_bias[: self.nq].copy()
+
+    def clamp(self, command: np.ndarray, out: np.ndarray) -> bool:
+        np.clip(command, -self.robot.tau_max, self.robot.tau_max, out=out)
+        return bool(np.any(out != command))
+
+    def step(self, command: np.ndarray) -> StepReport:
+        """Advance one physics step holding ``command`` (full joint torque, gravity included)."""
+        t = self.data.time
+        onsets: list[str] = []
+        if self.hold_damping is not None:
+            # damped hold after a watchdog trip: gravity compensation plus joint damping
+            self._tau[:] = self.data.qfrc_bias[: self.nq] - self.hold_damping * self.dq
+            clamped = self.clamp(self._tau, self._tau)
+        else:
+            clamped = self.clamp(command, self._tau)
+        self.applied[:] = self._tau
+        self._ext[:] = 0.0
+        for i, d in enumerate(self.disturbances):
+            active = t >= d.onset_s - 1e-12 and (d.end_s is None or t < d.end_s)
+            if active and not self._started[i]:
+                self._started[i] = True
+                onsets.append(d.kind)
+            if not active:
+                continue
+            if isinstance(d, ActuatorFault):
+                np.multiply(self._tau, d.gain, out=self._tmp)
+                self.applied += self._tmp
+            elif isinstance(d, JointTorque):
+                self._ext += self._vectors[i]
+            elif isinstance(d, EndEffectorForce):
+                # J^T F: the force acts at the end-effector point, in the world frame
+                mujoco.mj_jacSite(self.model, self.data, self._jac, None, self._site)
+                np.dot(self._vectors[i], self._jac[:, : self.nq], out=self._tmp)
+                self._ext += self._tmp
+        self.data.ctrl[: self.nq] = self.applied
+        self.data.qfrc_applied[: self.nq] = self._ext
+        mujoco.mj_step(self.model, self.data)
+        return StepReport(clamped, onsets)

@@ -1,0 +1,246 @@
+"""The plant process: the MuJoCo arm on the wire, in lockstep or realtime.
+
+Both clocks share one model of the network: a state sampled at ``t`` reaches
+the controller at ``t + state latency``; a command takes effect at its arrival
+plus ``command latency``; states and commands are dropped with the scenario's
+probabilities. In lockstep those times are plant time and the plant waits for
+each answer; in realtime they are wall time and the plant never waits.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from harness import wire
+from harness.node import Node, add_node_arguments
+from harness.reference_file import load_reference
+from harness.robots import load_robot
+from harness.scenario import Scenario, ScenarioError, load_scenario
+from plant_sim.jitter import JitterModel
+from plant_sim.physics import ArmPhysics
+
+HOLD_DAMPING = 5.0  # Nm s/rad on every joint while holding after a watchdog trip
+HOLD_S = 0.2  # how long the damped hold is simulated before the run ends
+CLAMP_EVENT_GAP_NS = 100_000_000  # at most one clamp event per 0.1 s: a run at the limit must not flood the log
+
+
+@dataclass
+class Pending:
+    apply_at_ns: int
+    command_seq: int
+    state_seq: int
+    effort: np.ndarray
+
+
+@dataclass
+class PlantCounters:
+    states_dropped: int = 0
+    commands_dropped: int = 0
+    commands_rejected: int = 0
+    clamped_steps: int = 0
+    commands_applied: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+class Plant:
+    """Physics plus the bookkeeping both clocks share: pending commands, events, status."""
+
+    def __init__(self, node: Node, scenario: Scenario) -> None:
+        self.node = node
+        self.scenario = scenario
+        self.robot = load_robot(scenario.robot)
+        self.physics = ArmPhysics(self.robot, scenario.physics_rate_hz, scenario.disturbances)
+        self.jitter = JitterModel(scenario.jitter, scenario.seed)
+        self.command = np.zeros(self.robot.nq)
+        self.pending: list[Pending] = []
+        self.counters = PlantCounters()
+        self._last_clamp_event = -(10**18)
+        self._clamping = False
+        self.names = self.robot.joint_names
+        self._applied_seq = -1
+
+    def state_message(self, stamp_ns: int) -> wire.JointState:
+        p = self.physics
+        return wire.JointState(stamp_ns, self.names, p.q.copy(), p.dq.copy(), p.applied.copy())
+
+    def accept(self, sample, arrival_ns: int) -> int | None:
+        """Validate a command sample and schedule it; returns the state seq it answers (None if rejected/dropped)."""
+        try:
+            cmd = wire.TorqueCommand.decode(sample.payload.to_bytes())
+        except wire.WireError as exc:
+            self.counters.commands_rejected += 1
+            self.node.event("command_rejected", arrival_ns, "warn", f"undecodable: {exc}")
+            return None
+        seq = wire.seq_from_attachment(sample.attachment.to_bytes() if sample.attachment is not None else None)
+        if seq is None or cmd.effort.shape != (self.robot.nq,) or not np.all(np.isfinite(cmd.effort)):
+            self.counters.commands_rejected += 1
+            self.node.event("command_rejected", arrival_ns, "warn",
+                            f"state_seq {cmd.state_seq}: {cmd.effort.shape[0]} values, finite={bool(np.all(np.isfinite(cmd.effort)))}, seq={seq}")
+            return cmd.state_seq
+        if self.jitter.drop_command():
+            self.counters.commands_dropped += 1
+            return cmd.state_seq
+        self.pending.append(Pending(arrival_ns + self.jitter.command_latency.sample_ns(), seq, cmd.state_seq, cmd.effort))
+        return cmd.state_seq
+
+    def activate_due(self, now_ns: int) -> None:
+        """Put in force the newest command whose time has come; older ones are superseded."""
+        if not self.pending:
+            return
+        due = [p for p in self.pending if p.apply_at_ns <= now_ns]
+        if not due:
+            return
+        self.pending = [p for p in self.pending if p.apply_at_ns > now_ns]
+        newest = max(due, key=lambda p: p.command_seq)
+        if newest.command_seq < self._applied_seq:
+            return  # arrived late, overtaken by a newer command already in force
+        self._applied_seq = newest.command_seq
+        self.command[:] = newest.effort
+        self.counters.commands_applied += 1
+        self.node.status(wire.RUNNING, now_ns, applied_command_seq=newest.command_seq,
+                         applied_state_seq=newest.state_seq, applied_at_ns=now_ns)
+
+    def physics_step(self, now_ns: int) -> None:
+        report = self.physics.step(self.command)
+        for kind in report.onsets:
+            self.node.event("disturbance_onset", now_ns, "info", kind)
+        if report.clamped:
+            self.counters.clamped_steps += 1
+            if not self._clamping and now_ns - self._last_clamp_event >= CLAMP_EVENT_GAP_NS:
+                over = np.flatnonzero(np.abs(self.command) > self.robot.tau_max)
+                self.node.event("torque_clamped", now_ns, "warn",
+                                f"joints {over.tolist()} commanded {np.round(self.command[over], 2).tolist()} Nm, "
+                                f"limits {self.robot.tau_max[over].tolist()} Nm")
+                self._last_clamp_event = now_ns
+        self._clamping = report.clamped
+
+    def summary(self) -> str:
+        c = self.counters
+        return json.dumps({"states_dropped": c.states_dropped, "commands_dropped": c.commands_dropped,
+                           "commands_rejected": c.commands_rejected, "commands_applied": c.commands_applied,
+                           "clamped_steps": c.clamped_steps, **c.extra})
+
+
+def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
+    sc = plant.scenario
+    period, sub = sc.control_period_ns, sc.substeps
+    dt_ns = period // sub
+    for k in range(sc.n_steps):
+        t_k = k * period
+        if plant.node.stopped.is_set():
+            return wire.ABORTED
+        if plant.jitter.drop_state():
+            plant.counters.states_dropped += 1
+        else:
+            arrival = t_k + plant.jitter.state_latency.sample_ns()
+            plant.node.publish(wire.STATE, plant.state_message(t_k), seq=k)
+            deadline = time.monotonic() + sc.lockstep_timeout_s
+            while True:
+                try:
+                    sample = commands.get(timeout=max(0.0, deadline - time.monotonic()))
+                except queue.Empty:
+                    plant.node.event("controller_timeout", t_k, "error",
+                                     f"no command for state {k} within {sc.lockstep_timeout_s} s of wall time")
+                    return wire.ABORTED
+                # the controller computes in zero plant time: its answer arrives with the state's latency
+                if plant.accept(sample, arrival) == k:
+                    break
+        for j in range(sub):
+            now = t_k + j * dt_ns
+            plant.activate_due(now)
+            plant.physics_step(now)
+    return wire.FINISHED
+
+
+def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
+    sc = plant.scenario
+    sub = sc.substeps
+    dt_ns = sc.control_period_ns // sub
+    watchdog_ns = int(sc.watchdog_ms * 1e6)
+    t0 = time.time_ns()
+    outbox: list[tuple[int, int, wire.JointState]] = []  # (due, seq, message): states in flight
+    last_fresh: int | None = None
+    hold_until: int | None = None
+    outcome = wire.FINISHED
+    total = sc.n_steps * sub
+    i = 0
+    while i < total:
+        now = time.time_ns()
+        if plant.node.stopped.is_set() and hold_until is None:
+            return wire.ABORTED
+        while True:
+            try:
+                sample = commands.get_nowait()
+            except queue.Empty:
+                break
+            if hold_until is None:
+                plant.accept(sample, now)
+                last_fresh = now
+        t_sim = t0 + i * dt_ns
+        if i % sub == 0:
+            k = i // sub
+            if plant.jitter.drop_state():
+                plant.counters.states_dropped += 1
+            else:
+                outbox.append((t_sim + plant.jitter.state_latency.sample_ns(), k, plant.state_message(t_sim)))
+        if outbox:
+            for item in [o for o in outbox if o[0] <= now]:
+                plant.node.publish(wire.STATE, item[2], seq=item[1])
+                outbox.remove(item)
+        plant.activate_due(now)
+        if hold_until is None:
+            silent_since = last_fresh if last_fresh is not None else t0
+            limit = watchdog_ns if last_fresh is not None else int(sc.lockstep_timeout_s * 1e9)
+            if now - silent_since > limit:
+                plant.node.event("watchdog", now, "error",
+                                 f"no fresh command for {(now - silent_since) / 1e6:.1f} ms (limit {limit / 1e6:.0f} ms): damped hold, run ends")
+                plant.physics.hold_damping = np.full(plant.robot.nq, HOLD_DAMPING)
+                plant.counters.extra["watchdog_silence_ms"] = (now - silent_since) / 1e6
+                hold_until = now + int(HOLD_S * 1e9)
+                outcome = wire.ABORTED
+        elif now >= hold_until:
+            break
+        plant.physics_step(now)
+        i += 1
+        lag = t0 + i * dt_ns - time.time_ns()
+        if lag > 0:
+            time.sleep(lag / 1e9)
+    return outcome
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m plant_sim", description="MuJoCo plant emulator speaking the HIL wire.")
+    add_node_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    ref = load_reference(args.reference, scenario)
+    node = Node("plant", args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
+    try:
+        plant = Plant(node, scenario)
+        plant.physics.reset(ref.q[0], ref.dq[0])
+        # before the first command the arm holds itself, as a real arm's brakes-off idle would
+        plant.command[:] = plant.physics.gravity()
+        commands = node.subscribe(wire.COMMAND)
+        if not node.announce_and_wait(args.start_timeout):
+            print("plant: no start from the runner in time", file=sys.stderr)
+            node.status(wire.ABORTED, detail="no start")
+            return 3
+        run = run_lockstep if scenario.clock == "lockstep" else run_realtime
+        outcome = run(plant, commands)
+        stamp = int(plant.physics.time * 1e9) if scenario.clock == "lockstep" else time.time_ns()
+        node.status(outcome, stamp, detail=plant.summary())
+        time.sleep(0.05)  # let the last samples leave before the session closes
+        return 0 if outcome == wire.FINISHED else 1
+    finally:
+        node.close()

@@ -1,0 +1,139 @@
+"""Metrics and checks on crafted logs whose right answers are known, and the run plot."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+from harness import wire
+from harness.dynamics import ee_position, pin_robot
+from harness.metrics import compute_metrics, evaluate_checks
+from harness.robots import load_robot
+from harness.runlog import read_log
+from harness.scenario import Checks
+
+NS = "hil/arm"
+PERIOD = 10_000_000
+N = 100
+OFFSET = np.array([0.006, 0.0, 0.008])  # |OFFSET| = 1 cm
+JOINT_OFFSET = 0.02  # rad, on joint 1 only
+MISSING_STATE = 50  # never published: a state drop
+UNANSWERED = 10  # published, never answered
+DROPPED_CMD = 20  # sent, never applied
+
+
+def write_log(path: Path, items: list[tuple[str, int, wire.Message]]) -> None:
+    """A log laid out the way the recorder lays it out (topics, schemas, sequence, times)."""
+    w = Writer(str(path))
+    w.start(profile="ros2")
+    channels: dict[str, int] = {}
+    schemas: dict[str, int] = {}
+    for i, (ch, seq, msg) in enumerate(items):
+        if ch not in channels:
+            name = msg.SCHEMA
+            if name not in schemas:
+                schemas[name] = w.register_schema(name, "ros2msg", wire.SCHEMAS[name].encode())
+            channels[ch] = w.register_channel(f"/{NS}/{ch}", "cdr", schemas[name])
+        w.add_message(channels[ch], log_time=1_000 + i, data=msg.encode(), publish_time=msg.stamp_ns, sequence=seq)
+    w.add_metadata("run", {"scenario": "crafted", "robot": "serial_3r"})
+    w.finish()
+
+
+def crafted(robot, pr) -> tuple[list, list[float]]:
+    items: list = [(wire.STATUS, 0, wire.Status(0, "plant", wire.READY))]
+    latencies = []
+    cmd_seq = 0
+    status_seq = 1
+    t_grid = np.arange(N) * PERIOD
+    for k in range(N):
+        t = int(t_grid[k])
+        q = robot.q_home + 0.3 * np.sin(2 * np.pi * k / N + np.arange(robot.nq))
+        if k == MISSING_STATE:
+            continue
+        effort = np.full(robot.nq, 1.0 + k / 10)
+        items.append((wire.STATE, k, wire.JointState(t, robot.joint_names, q, np.zeros(robot.nq), effort)))
+        if k == UNANSWERED:
+            continue
+        q_ref = q.copy()
+        q_ref[0] += JOINT_OFFSET
+        ee_ref = ee_position(pr, q) + OFFSET  # the actual EE misses the desired one by exactly 1 cm
+        items.append((wire.REFERENCE, cmd_seq, wire.Reference(t, k, q_ref, np.zeros(robot.nq), np.zeros(robot.nq), ee_ref)))
+        items.append((wire.COMMAND, cmd_seq, wire.TorqueCommand(t, k, effort)))
+        last = k == N - 1
+        if cmd_seq != DROPPED_CMD and not last:  # the last command is still in flight when the run ends
+            lat = (1 + cmd_seq % 5) * 1_000_000
+            latencies.append(lat / 1e6)
+            items.append((wire.STATUS, status_seq, wire.Status(t + lat, "plant", wire.RUNNING, cmd_seq, k, t + lat)))
+            status_seq += 1
+        cmd_seq += 1
+    items.append((wire.EVENT, 0, wire.Event(5 * PERIOD, "plant", "torque_clamped", "warn", "joint 1")))
+    items.append((wire.EVENT, 1, wire.Event(30 * PERIOD, "plant", "disturbance_onset", "info", "joint_torque")))
+    items.append((wire.EVENT, 2, wire.Event(60 * PERIOD, "plant", "torque_clamped", "warn", "joint 2")))
+    items.append((wire.EVENT, 3, wire.Event(90 * PERIOD, "plant", "watchdog", "error", "no fresh command")))
+    items.append((wire.STATUS, status_seq, wire.Status(N * PERIOD, "plant", wire.ABORTED)))
+    return items, latencies
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot("serial_3r")
+
+
+@pytest.fixture(scope="module")
+def log_and_latencies(robot, tmp_path_factory):
+    pr = pin_robot(robot)
+    items, lat = crafted(robot, pr)
+    path = tmp_path_factory.mktemp("metrics") / "crafted.mcap"
+    write_log(path, items)
+    return read_log(path), lat
+
+
+def test_metrics_of_a_crafted_log(robot, log_and_latencies) -> None:
+    log, lat = log_and_latencies
+    m = compute_metrics(log, robot)
+    assert m["states"] == N - 1
+    assert m["unanswered_states"] == 1 and m["paired_states"] == N - 2
+    assert m["ee_rmse_m"] == pytest.approx(0.01, abs=1e-9)
+    assert m["ee_max_err_m"] == pytest.approx(0.01, abs=1e-9)
+    assert m["joint_rmse_rad"] == pytest.approx(JOINT_OFFSET / math.sqrt(robot.nq), rel=1e-9)
+    assert m["latency_p50_ms"] == pytest.approx(np.percentile(lat, 50))
+    assert m["latency_p99_ms"] == pytest.approx(np.percentile(lat, 99))
+    assert m["latency_max_ms"] == pytest.approx(5.0)
+    assert m["commands"] == N - 2 and m["commands_applied"] == N - 4
+    assert m["state_drops"] == 1
+    assert m["command_drops"] == 1 and m["commands_in_flight_at_end"] == 1
+    assert m["drops"] == 2
+    assert m["events_warn"] == 2 and m["events_error"] == 1
+    assert m["max_abs_torque_nm"] == pytest.approx(1.0 + (N - 1) / 10)
+    assert m["duration_s"] == pytest.approx((N - 1) * PERIOD / 1e9)
+    assert all(isinstance(v, (int, float)) for v in m.values())
+
+
+def test_checks(robot, log_and_latencies) -> None:
+    log, _ = log_and_latencies
+    m = compute_metrics(log, robot)
+    events = [e for _, _, e in log.events]
+    results = {r.name: r for r in evaluate_checks(m, Checks(ee_rmse_max_m=0.02, latency_p99_max_ms=4.0, drops_max=1), events)}
+    assert set(results) == {"ee_rmse_m", "latency_p99_ms", "drops", "error_events"}
+    assert results["ee_rmse_m"].passed and results["ee_rmse_m"].limit == 0.02
+    assert not results["latency_p99_ms"].passed and "> limit 4 ms" in results["latency_p99_ms"].message
+    assert not results["drops"].passed and results["drops"].value == 2
+    assert not results["error_events"].passed and "watchdog" in results["error_events"].message
+    # the log's own event rows work too, and allowing error events removes that check
+    allowed = evaluate_checks(m, Checks(allow_error_events=True, ee_max_err_max_m=0.005), log.events)
+    assert [(r.name, r.passed) for r in allowed] == [("ee_max_err_m", False)]
+    assert [r.passed for r in evaluate_checks(m, Checks(), [])] == [True]  # no error events given: passes
+    nodata = evaluate_checks({**m, "latency_p99_ms": math.nan}, Checks(latency_p99_max_ms=10.0, allow_error_events=True), [])
+    assert not nodata[0].passed and "no data" in nodata[0].message
+
+
+def test_plot(robot, log_and_latencies, tmp_path: Path) -> None:
+    from harness.report import plot_run
+
+    log, _ = log_and_latencies
+    out = plot_run(log, robot, tmp_path / "run.png")
+    assert out.stat().st_size > 20_000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
