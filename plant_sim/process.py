@@ -177,12 +177,12 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
             return wire.ABORTED
         while True:
             try:
-                sample = commands.get_nowait()
+                arrived, sample = commands.get_nowait()
             except queue.Empty:
                 break
             if hold_until is None:
-                plant.accept(sample, now)
-                last_fresh = now
+                plant.accept(sample, arrived)
+                last_fresh = arrived
         t_sim = t0 + i * dt_ns
         if i % sub == 0:
             k = i // sub
@@ -228,10 +228,20 @@ def main(argv: list[str] | None = None) -> int:
     node = Node("plant", args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
     try:
         plant = Plant(node, scenario)
-        plant.physics.reset(ref.q[0], ref.dq[0])
+        if scenario.initial is not None:
+            # a given start state (e.g. passive data from random states) overrides the reference's first sample
+            q0 = scenario.initial.q
+            plant.physics.reset(q0, scenario.initial.dq if scenario.initial.dq is not None else [0.0] * len(q0))
+        else:
+            plant.physics.reset(ref.q[0], ref.dq[0])
         # before the first command the arm holds itself, as a real arm's brakes-off idle would
         plant.command[:] = plant.physics.gravity()
-        commands = node.subscribe(wire.COMMAND)
+        commands: queue.SimpleQueue = queue.SimpleQueue()
+        if scenario.clock == "lockstep":
+            node.subscribe(wire.COMMAND, commands.put)
+        else:
+            # stamped on arrival, not at the next 1 kHz tick, so the injected latency starts from the real arrival
+            node.subscribe(wire.COMMAND, lambda s: commands.put((time.time_ns(), s)))
         if not node.announce_and_wait(args.start_timeout):
             print("plant: no start from the runner in time", file=sys.stderr)
             node.status(wire.ABORTED, detail="no start")
