@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     robot = load_robot(scenario.robot)
     ref = load_reference(args.reference, scenario)
-    ctrl = make_controller(scenario.controller, robot)
+    ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed)
     last = len(ref.t) - 1
     node = Node("controller", args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
     try:

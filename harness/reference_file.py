@@ -23,7 +23,9 @@ def reference_times(scenario: Scenario) -> np.ndarray:
 
 
 def compute_reference(scenario: Scenario) -> JointReference:
-    return joint_reference(load_robot(scenario.robot), scenario.path, reference_times(scenario))
+    # an initial pose is where the path starts from (a hold path holds it; a figure's IK starts there)
+    q_start = None if scenario.initial is None else scenario.initial.q
+    return joint_reference(load_robot(scenario.robot), scenario.path, reference_times(scenario), q_start)
 
 
 def save_reference(ref: JointReference, path: Path) -> None:

@@ -33,7 +33,38 @@ class ComputedTorque(_Strict):
     kd: float = Field(40.0, gt=0, description="velocity gain, 1/s")
 
 
-ControllerSpec = Annotated[Union[ComputedTorque], Field(discriminator="kind")]
+class Excitation(_Strict):
+    """Data collection: seeded smooth random torques around a PD pull towards random joint targets.
+
+    tau = C(q, dq) dq + g(q) + M(q) (kp (q* - q) - kd dq + a(t)), a(t) a smooth random acceleration, q* a fresh
+    random target every ``hold_min_s``..``hold_max_s`` inside the joint limits; the PD is scaled by
+    M(q) so the same gains suit every robot; torques stay within ``torque_fraction`` of the limits.
+    """
+
+    kind: Literal["excitation"] = "excitation"
+    kp: float = Field(30.0, gt=0, description="pull towards the target, 1/s^2")
+    kd: float = Field(9.0, gt=0, description="damping, 1/s")
+    noise: float = Field(15.0, ge=0, description="std of the random acceleration, rad/s^2")
+    noise_corr_s: float = Field(0.15, gt=0, description="correlation time of the random acceleration, s")
+    hold_min_s: float = Field(0.5, gt=0, description="shortest time a target is held, s")
+    hold_max_s: float = Field(2.0, gt=0, description="longest time a target is held, s")
+    target_margin: float = Field(0.15, ge=0, lt=0.5, description="fraction of each joint range kept free at both ends")
+    torque_fraction: float = Field(0.9, gt=0, le=1.0, description="torques stay within this fraction of the limits")
+
+    @model_validator(mode="after")
+    def _holds(self):
+        if self.hold_max_s < self.hold_min_s:
+            raise ValueError(f"hold_max_s ({self.hold_max_s}) must be >= hold_min_s ({self.hold_min_s})")
+        return self
+
+
+class ZeroTorque(_Strict):
+    """Passive data: the arm moves under gravity alone (zero joint torque)."""
+
+    kind: Literal["zero_torque"] = "zero_torque"
+
+
+ControllerSpec = Annotated[Union[ComputedTorque, Excitation, ZeroTorque], Field(discriminator="kind")]
 
 
 # ---------------------------------------------------------------- disturbances
@@ -106,6 +137,17 @@ class Checks(_Strict):
     allow_error_events: bool = Field(False, description="an error event (watchdog, abort) fails the run unless true")
 
 
+# ---------------------------------------------------------------- initial state
+
+
+class InitialState(_Strict):
+    """Where the plant starts instead of the reference's first sample (hold paths hold this pose)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    q: list[float] = Field(..., description="joint positions, rad")
+    dq: list[float] | None = Field(None, description="joint velocities, rad/s (default: at rest)")
+
+
 # ---------------------------------------------------------------- the scenario
 
 
@@ -126,6 +168,7 @@ class Scenario(_Strict):
     watchdog_ms: float = Field(20.0, gt=0, description="realtime: no fresh command for this long stops the arm")
     lockstep_timeout_s: float = Field(10.0, gt=0, description="lockstep: wall time to wait for a command before declaring the controller dead")
     checks: Checks = Checks()
+    initial: InitialState | None = None
 
     @field_validator("robot")
     @classmethod
@@ -149,6 +192,8 @@ class Scenario(_Strict):
                 n = load_robot(self.robot).nq
                 if len(d.torque) != n:
                     raise ValueError(f"disturbances.{i}.torque has {len(d.torque)} values; robot {self.robot} has {n} joints")
+        if self.initial is not None:
+            _check_initial(self.initial, self.robot)
         return self
 
     @property
@@ -164,6 +209,21 @@ class Scenario(_Strict):
         return int(round(self.duration_s * self.control_rate_hz))
 
 
+def _check_initial(initial: InitialState, robot_name: str) -> None:
+    from harness.robots import load_robot
+
+    r = load_robot(robot_name)
+    for name, v in (("q", initial.q), ("dq", initial.dq)):
+        if v is not None and len(v) != r.nq:
+            raise ValueError(f"initial.{name} has {len(v)} values; robot {robot_name} has {r.nq} joints")
+    for j, (v, lo, hi) in enumerate(zip(initial.q, r.q_min, r.q_max)):
+        if not lo <= v <= hi:
+            raise ValueError(f"initial.q[{j}] = {v} rad is outside {r.joint_names[j]}'s limits [{lo}, {hi}]")
+    for j, (v, lim) in enumerate(zip(initial.dq or [], r.dq_max)):
+        if abs(v) > lim:
+            raise ValueError(f"initial.dq[{j}] = {v} rad/s is over {r.joint_names[j]}'s limit {lim}")
+
+
 class ScenarioError(ValueError):
     """A scenario file that cannot be used, with the file, the field and the reason."""
 
@@ -174,7 +234,7 @@ def _field_path(loc: tuple) -> str:
     return ".".join(parts) or "(top level)"
 
 
-_TAGS = {"computed_torque", "actuator_fault", "joint_torque", "ee_force",
+_TAGS = {"computed_torque", "excitation", "zero_torque", "actuator_fault", "joint_torque", "ee_force",
          "hypotrochoid", "petal", "tricuspid", "helix", "hold", "joint_sine"}
 
 
