@@ -7,7 +7,6 @@ bridge look the same from here.
 from __future__ import annotations
 
 import argparse
-import queue
 import sys
 import time
 
@@ -17,6 +16,19 @@ from harness.reference_file import load_reference
 from harness.robots import load_robot
 from harness.scenario import ScenarioError, load_scenario
 from controller.kinds import make_controller
+
+
+def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None) -> tuple[wire.TorqueCommand, wire.Reference]:
+    """The answer to state number ``seq``: the command, and the reference it tracked.
+
+    ``stamp_ns`` None stamps the command with the state's own stamp (lockstep:
+    the controller computes in zero plant time), else with the given wall time.
+    """
+    k = min(seq, len(ref.t) - 1)  # state k is sampled at the k-th control instant in both clocks
+    tau = ctrl.step(st.position, st.velocity, ref.q[k], ref.dq[k], ref.ddq[k])
+    stamp = st.stamp_ns if stamp_ns is None else stamp_ns
+    return (wire.TorqueCommand(stamp, seq, tau),
+            wire.Reference(st.stamp_ns, seq, ref.q[k], ref.dq[k], ref.ddq[k], ref.ee[k]))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,26 +43,32 @@ def main(argv: list[str] | None = None) -> int:
     robot = load_robot(scenario.robot)
     ref = load_reference(args.reference, scenario)
     ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed)
-    last = len(ref.t) - 1
     node = Node("controller", args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
+    lockstep = scenario.clock == "lockstep"
+
+    def on_state(sample) -> None:
+        # answered on Zenoh's thread: a hand-off to another thread costs more than the step itself
+        if not node.started.is_set():
+            return
+        seq = wire.seq_from_attachment(sample.attachment.to_bytes() if sample.attachment is not None else None)
+        try:
+            st = wire.JointState.decode(sample.payload.to_bytes())
+        except wire.WireError as exc:
+            node.event("state_rejected", time.time_ns(), "warn", str(exc))
+            return
+        if seq is None:
+            node.event("state_rejected", st.stamp_ns, "warn", "state without a sequence number")
+            return
+        command, reference = respond(ctrl, ref, seq, st, None if lockstep else time.time_ns())
+        node.publish(wire.COMMAND, command)
+        node.publish(wire.REFERENCE, reference)
+
     try:
-        states = node.subscribe(wire.STATE)
+        node.subscribe(wire.STATE, on_state)
         if not node.announce_and_wait(args.start_timeout):
             print("controller: no start from the runner in time", file=sys.stderr)
             return 3
-        while not node.stopped.is_set():
-            try:
-                sample = states.get(timeout=0.05)
-            except queue.Empty:
-                continue
-            seq = wire.seq_from_attachment(sample.attachment.to_bytes() if sample.attachment is not None else None)
-            st = wire.JointState.decode(sample.payload.to_bytes())
-            k = min(seq, last)  # state k is sampled at the k-th control instant in both clocks
-            tau = ctrl.step(st.position, st.velocity, ref.q[k], ref.dq[k], ref.ddq[k])
-            # lockstep stamps are plant time, so the answer carries the state's stamp; realtime uses the wall clock
-            stamp = st.stamp_ns if scenario.clock == "lockstep" else time.time_ns()
-            node.publish(wire.COMMAND, wire.TorqueCommand(stamp, seq, tau))
-            node.publish(wire.REFERENCE, wire.Reference(st.stamp_ns, seq, ref.q[k], ref.dq[k], ref.ddq[k], ref.ee[k]))
+        node.stopped.wait()
         return 0
     finally:
         node.close()
