@@ -21,7 +21,8 @@ class ComputedTorqueController:
         self.pr = pr
         self._acc = np.zeros(pr.robot.nq)
 
-    def step(self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray) -> np.ndarray:
+    def step(self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray,
+             k: int = 0) -> np.ndarray:
         acc = self._acc
         np.subtract(q_ref, q, out=acc)
         acc *= self.kp

@@ -50,7 +50,8 @@ class ExcitationController:
         self.goal = self.rng.uniform(self.t_lo, self.t_hi)
         self.steps_left = max(1, int(round(self.rng.uniform(self.spec.hold_min_s, self.spec.hold_max_s) / self.dt)))
 
-    def step(self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray) -> np.ndarray:
+    def step(self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray,
+             k: int = 0) -> np.ndarray:
         if self.target is None:
             self.target = np.array(q, float)  # start from where the arm is: no jump at t = 0
         if self.steps_left <= 0:
@@ -75,5 +76,6 @@ class ZeroTorqueController:
     def __init__(self, nq: int) -> None:
         self._zero = np.zeros(nq)
 
-    def step(self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray) -> np.ndarray:
+    def step(self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray,
+             k: int = 0) -> np.ndarray:
         return self._zero.copy()

@@ -18,17 +18,21 @@ from harness.scenario import ScenarioError, load_scenario
 from controller.kinds import make_controller
 
 
-def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None) -> tuple[wire.TorqueCommand, wire.Reference]:
-    """The answer to state number ``seq``: the command, and the reference it tracked.
+def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None
+            ) -> tuple[wire.TorqueCommand, wire.Reference, wire.Estimate | None]:
+    """The answer to state number ``seq``: the command, the reference it tracked, the controller's internals.
 
     ``stamp_ns`` None stamps the command with the state's own stamp (lockstep:
     the controller computes in zero plant time), else with the given wall time.
     """
     k = min(seq, len(ref.t) - 1)  # state k is sampled at the k-th control instant in both clocks
-    tau = ctrl.step(st.position, st.velocity, ref.q[k], ref.dq[k], ref.ddq[k])
+    tau = ctrl.step(st.position, st.velocity, ref.q[k], ref.dq[k], ref.ddq[k], k=k)
     stamp = st.stamp_ns if stamp_ns is None else stamp_ns
+    info = getattr(ctrl, "info", None)
+    estimate = None if info is None else wire.Estimate(stamp, seq, info.disturbance, info.predicted_state,
+                                                       info.solve_time_s, info.solver_status)
     return (wire.TorqueCommand(stamp, seq, tau),
-            wire.Reference(st.stamp_ns, seq, ref.q[k], ref.dq[k], ref.ddq[k], ref.ee[k]))
+            wire.Reference(st.stamp_ns, seq, ref.q[k], ref.dq[k], ref.ddq[k], ref.ee[k]), estimate)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,14 +46,13 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     robot = load_robot(scenario.robot)
     ref = load_reference(args.reference, scenario)
-    ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed)
+    ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)
     node = Node("controller", args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
     lockstep = scenario.clock == "lockstep"
 
     def on_state(sample) -> None:
-        # answered on Zenoh's thread: a hand-off to another thread costs more than the step itself
-        if not node.started.is_set():
-            return
+        # answered on Zenoh's thread: a hand-off to another thread costs more than the step itself.
+        # No check for the runner's start here: the plant's first state can overtake the start on its way to us.
         seq = wire.seq_from_attachment(sample.attachment.to_bytes() if sample.attachment is not None else None)
         try:
             st = wire.JointState.decode(sample.payload.to_bytes())
@@ -59,9 +62,15 @@ def main(argv: list[str] | None = None) -> int:
         if seq is None:
             node.event("state_rejected", st.stamp_ns, "warn", "state without a sequence number")
             return
-        command, reference = respond(ctrl, ref, seq, st, None if lockstep else time.time_ns())
+        command, reference, estimate = respond(ctrl, ref, seq, st, None if lockstep else time.time_ns())
         node.publish(wire.COMMAND, command)
         node.publish(wire.REFERENCE, reference)
+        if estimate is not None:
+            node.publish(wire.ESTIMATE, estimate)
+        events = getattr(ctrl, "events", None)
+        while events:
+            kind, severity, detail = events.pop(0)
+            node.event(kind, command.stamp_ns, severity, detail)
 
     try:
         node.subscribe(wire.STATE, on_state)

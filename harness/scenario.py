@@ -42,9 +42,9 @@ class Excitation(_Strict):
     """
 
     kind: Literal["excitation"] = "excitation"
-    kp: float = Field(30.0, gt=0, description="pull towards the target, 1/s^2")
-    kd: float = Field(9.0, gt=0, description="damping, 1/s")
-    noise: float = Field(15.0, ge=0, description="std of the random acceleration, rad/s^2")
+    kp: float = Field(15.0, gt=0, description="pull towards the target, 1/s^2")
+    kd: float = Field(6.0, gt=0, description="damping, 1/s")
+    noise: float = Field(8.0, ge=0, description="std of the random acceleration, rad/s^2")
     noise_corr_s: float = Field(0.15, gt=0, description="correlation time of the random acceleration, s")
     hold_min_s: float = Field(0.5, gt=0, description="shortest time a target is held, s")
     hold_max_s: float = Field(2.0, gt=0, description="longest time a target is held, s")
@@ -64,7 +64,36 @@ class ZeroTorque(_Strict):
     kind: Literal["zero_torque"] = "zero_torque"
 
 
-ControllerSpec = Annotated[Union[ComputedTorque, Excitation, ZeroTorque], Field(discriminator="kind")]
+class KoopmanMpc(_Strict):
+    """Linear MPC (PIQP) on a learned Koopman model, the linear GESO's estimate inside its prediction.
+
+    Cost: q_weight |q - q_ref|^2 + p_weight |second half of x - its reference|^2 + r_weight |u|^2
+    per step over the horizon; the second half of x is the momentum M(q) dq for a momentum model
+    and dq for NLK. Gains k1/k2: the paper uses 40/800 in simulation, 100/2000 on the FR3.
+    """
+
+    kind: Literal["koopman_mpc"] = "koopman_mpc"
+    model: str = Field(..., description="model file from hil train; a relative path is relative to the scenario file")
+    observer: bool = Field(True, description="use the GESO's disturbance estimate in the prediction")
+    k1: float = Field(40.0, gt=0)
+    k2: float = Field(800.0, gt=0)
+    horizon: int = Field(20, ge=1, le=200, description="prediction horizon S, steps")
+    blocks: list[int] | None = Field(None, description="move blocking: inputs held for these many steps; sum = horizon")
+    q_weight: float = Field(1e4, ge=0)
+    p_weight: float = Field(1.0, ge=0)
+    r_weight: float = Field(1e-4, ge=0)
+    joint_limits: bool = Field(True, description="constrain the predicted joint positions to the robot's limits")
+    eps: float = Field(1e-6, gt=0, description="solver tolerance (absolute and relative)")
+    max_iter: int = Field(50, ge=1)
+
+    @model_validator(mode="after")
+    def _blocks(self):
+        if self.blocks is not None and (sum(self.blocks) != self.horizon or min(self.blocks) < 1):
+            raise ValueError(f"blocks {self.blocks} must be positive and sum to horizon {self.horizon}")
+        return self
+
+
+ControllerSpec = Annotated[Union[ComputedTorque, Excitation, ZeroTorque, KoopmanMpc], Field(discriminator="kind")]
 
 
 # ---------------------------------------------------------------- disturbances
@@ -234,7 +263,7 @@ def _field_path(loc: tuple) -> str:
     return ".".join(parts) or "(top level)"
 
 
-_TAGS = {"computed_torque", "excitation", "zero_torque", "actuator_fault", "joint_torque", "ee_force",
+_TAGS = {"computed_torque", "koopman_mpc", "excitation", "zero_torque", "actuator_fault", "joint_torque", "ee_force",
          "hypotrochoid", "petal", "tricuspid", "helix", "hold", "joint_sine"}
 
 
@@ -262,4 +291,13 @@ def load_scenario(path: str | Path, overrides: dict | None = None) -> Scenario:
         text = path.read_text()
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
-    return parse_scenario(text, str(path), overrides)
+    sc = parse_scenario(text, str(path), overrides)
+    if isinstance(sc.controller, KoopmanMpc):
+        model = Path(sc.controller.model)
+        if not model.is_absolute():
+            model = (path.parent / model).resolve()
+        if not model.is_file():
+            raise ScenarioError(f"{path}: field controller.model: no model file at {model}")
+        # absolute from here on: the processes read a copy of the scenario in the run folder
+        sc = sc.model_copy(update={"controller": sc.controller.model_copy(update={"model": str(model)})})
+    return sc

@@ -1,0 +1,136 @@
+"""Linear MPC on a lifted linear model, condensed and solved with PIQP.
+
+    min  sum_{k=1..S} |C z_k - x_ref_k|^2_Q + sum_{k=0..S-1} |u_k|^2_R
+    s.t. z_{k+1} = A z_k + B u_k + e,   z_0 = lift(x_0),   e = pinv(C) d_hat dt
+         u_min <= u_k <= u_max,   q_min <= (C z_k)_q <= q_max
+
+The states are eliminated (X = Phi z0 + Psi e + Gamma U), so the QP has only the
+inputs as variables and its Hessian does not depend on the state: everything
+but the linear cost and the constraint bounds is built once per model, and a
+step only updates c, h_l and h_u. Move blocking (``blocks``) holds an input
+over several steps, which shrinks the QP where the horizon must stay long.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import piqp
+
+
+@dataclass
+class MpcResult:
+    plan: np.ndarray  # (S, m) inputs over the horizon
+    status: str  # "solved", or why the fallback was used
+    solve_time_s: float
+    ok: bool
+
+
+def _blocking(S: int, blocks: list[int] | None) -> np.ndarray:
+    """(S, nb) 0/1 matrix: step k uses block j's input."""
+    blocks = blocks or [1] * S
+    if sum(blocks) != S or min(blocks) < 1:
+        raise ValueError(f"blocks {blocks} must be positive and sum to the horizon {S}")
+    T = np.zeros((S, len(blocks)))
+    k = 0
+    for j, b in enumerate(blocks):
+        T[k:k + b, j] = 1.0
+        k += b
+    return T
+
+
+class LinearMpc:
+    def __init__(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, *, horizon: int, q_weight: np.ndarray,
+                 r_weight: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, q_min: np.ndarray | None = None,
+                 q_max: np.ndarray | None = None, blocks: list[int] | None = None, eps: float = 1e-6,
+                 max_iter: int = 50) -> None:
+        N, m = B.shape
+        n = C.shape[0]
+        S = horizon
+        self.S, self.m, self.n, self.N = S, m, n, N
+        # powers of A, once
+        Ak = [np.eye(N)]
+        for _ in range(S):
+            Ak.append(A @ Ak[-1])
+        CA = [C @ a for a in Ak]  # C A^k
+        self.Phi = np.vstack([CA[k] for k in range(1, S + 1)])  # (S n, N)
+        self.Psi = np.vstack([sum(CA[i] for i in range(k)) for k in range(1, S + 1)])  # (S n, N)
+        Gam = np.zeros((S * n, S * m))
+        CAB = [c @ B for c in CA]
+        for k in range(1, S + 1):
+            for j in range(k):
+                Gam[(k - 1) * n:k * n, j * m:(j + 1) * m] = CAB[k - 1 - j]
+        T = np.kron(_blocking(S, blocks), np.eye(m))  # (S m, nb m)
+        self.T = T
+        G = Gam @ T
+        Qbar = np.tile(np.asarray(q_weight, float), S)
+        Rbar = np.tile(np.asarray(r_weight, float), S)
+        self._GtQ = G.T * Qbar  # (nv, S n)
+        P = self._GtQ @ G + T.T @ (Rbar[:, None] * T)
+        P = 0.5 * (P + P.T)
+        nv = T.shape[1]
+        self.nv = nv
+        self._nb = len(blocks or [1] * S)
+        self.u_min = np.asarray(u_min, float)
+        self.u_max = np.asarray(u_max, float)
+        x_l = np.tile(self.u_min, self._nb)
+        x_u = np.tile(self.u_max, self._nb)
+        # joint-position bounds on the predicted q of every step
+        self._qrows = None
+        Gq = hl = hu = None
+        if q_min is not None and q_max is not None:
+            nq = len(q_min)
+            rows = np.concatenate([np.arange(nq) + k * n for k in range(S)])
+            self._qrows = rows
+            Gq = np.asfortranarray(G[rows])
+            self._q_lo = np.tile(np.asarray(q_min, float), S)
+            self._q_hi = np.tile(np.asarray(q_max, float), S)
+            hl, hu = self._q_lo.copy(), self._q_hi.copy()
+        self.solver = piqp.DenseSolver()
+        s = self.solver.settings
+        s.eps_abs = eps
+        s.eps_rel = eps
+        s.max_iter = max_iter
+        s.verbose = False
+        s.compute_timings = False
+        self.solver.setup(np.asfortranarray(P), np.zeros(nv), None, None, Gq, hl, hu, x_l, x_u)
+        self._free = np.zeros(S * n)
+        self._prev: np.ndarray | None = None
+
+    def free_response(self, z0: np.ndarray, e: np.ndarray) -> np.ndarray:
+        """Predicted outputs X_1..X_S with zero input: Phi z0 + Psi e, shape (S n,)."""
+        np.dot(self.Phi, z0, out=self._free)
+        self._free += self.Psi @ e
+        return self._free
+
+    def solve(self, z0: np.ndarray, e: np.ndarray, x_ref: np.ndarray) -> MpcResult:
+        """x_ref (S, n): the reference for steps 1..S."""
+        t0 = time.perf_counter()
+        free = self.free_response(z0, e)
+        c = self._GtQ @ (free - x_ref.reshape(-1))
+        if self._qrows is not None:
+            fq = free[self._qrows]
+            self.solver.update(c=c, h_l=self._q_lo - fq, h_u=self._q_hi - fq)
+        else:
+            self.solver.update(c=c)
+        status = self.solver.solve()
+        dt = time.perf_counter() - t0
+        x = self.solver.result.x
+        if status == piqp.PIQP_SOLVED and np.all(np.isfinite(x)):
+            plan = (self.T @ x).reshape(self.S, self.m)
+            np.clip(plan, self.u_min, self.u_max, out=plan)  # solver tolerance may leave eps outside
+            self._prev = plan
+            return MpcResult(plan, "solved", dt, True)
+        return MpcResult(self.fallback(), str(status).rsplit(".", 1)[-1], dt, False)
+
+    def fallback(self) -> np.ndarray:
+        """The previous plan shifted by one step (its last input repeated), clamped; zeros clamped if none."""
+        if self._prev is None:
+            plan = np.zeros((self.S, self.m))
+        else:
+            plan = np.vstack([self._prev[1:], self._prev[-1:]])
+        plan = np.clip(np.nan_to_num(plan), self.u_min, self.u_max)
+        self._prev = plan
+        return plan
