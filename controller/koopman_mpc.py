@@ -67,12 +67,20 @@ class KoopmanMpcController:
 
     def step(self, q, dq, q_ref=None, dq_ref=None, ddq_ref=None, k: int = 0) -> np.ndarray:
         x = self.state(q, dq)
-        z = self.model.lift(x)
         n = len(x)
+        if not np.all(np.isfinite(x)):
+            # a broken measurement must not poison the observer's memory: hold the plan, skip the update
+            u = self.mpc.fallback()[0]
+            self.events.append(("state_nonfinite", "warn", f"step {k}: non-finite state; previous plan shifted"))
+            self.info = StepInfo(self.geso.d_hat.copy() if self.geso is not None else np.zeros(0),
+                                 np.full(n, np.nan), 0.0, "non-finite data")
+            return u
+        z = self.model.lift(x)
         if self.geso is not None:
             d_hat = self.geso.correct(x)
             self._e[:n] = d_hat * self.dt  # pinv(C) = [I; 0] for C = [I, 0]
         res = self.mpc.solve(z, self._e, self._pad[k + 1:k + 1 + self.S])
+        self.mpc_last = res
         u = res.plan[0]
         if not res.ok:
             self.events.append(("solver_fallback", "warn",

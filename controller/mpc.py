@@ -24,8 +24,9 @@ import piqp
 class MpcResult:
     plan: np.ndarray  # (S, m) inputs over the horizon
     status: str  # "solved", or why the fallback was used
-    solve_time_s: float
+    solve_time_s: float  # the whole solve(): free response, cost and bound updates, the solver
     ok: bool
+    raw_solve_s: float = 0.0  # the solver's solve() call alone
 
 
 def _blocking(S: int, blocks: list[int] | None) -> np.ndarray:
@@ -85,11 +86,13 @@ class LinearMpc:
             rows = np.concatenate([np.arange(nq) + k * n for k in range(S)])
             self._qrows = rows
             Gq = np.asfortranarray(G[rows])
+            self.Gamma_q = Gq  # predicted q = free_q + Gamma_q @ decision variables
             self._q_lo = np.tile(np.asarray(q_min, float), S)
             self._q_hi = np.tile(np.asarray(q_max, float), S)
             hl, hu = self._q_lo.copy(), self._q_hi.copy()
         self.solver = piqp.DenseSolver()
         s = self.solver.settings
+        s.num_threads = 1  # the plant and the recorder need the other core
         s.eps_abs = eps
         s.eps_rel = eps
         s.max_iter = max_iter
@@ -110,20 +113,25 @@ class LinearMpc:
         t0 = time.perf_counter()
         free = self.free_response(z0, e)
         c = self._GtQ @ (free - x_ref.reshape(-1))
+        if not np.all(np.isfinite(c)):
+            # a NaN state or reference would poison the solver's factorisation: never hand it over
+            return MpcResult(self.fallback(), "non-finite data", time.perf_counter() - t0, False, 0.0)
         if self._qrows is not None:
             fq = free[self._qrows]
             self.solver.update(c=c, h_l=self._q_lo - fq, h_u=self._q_hi - fq)
         else:
             self.solver.update(c=c)
+        t1 = time.perf_counter()
         status = self.solver.solve()
-        dt = time.perf_counter() - t0
+        t2 = time.perf_counter()
+        dt = t2 - t0
         x = self.solver.result.x
         if status == piqp.PIQP_SOLVED and np.all(np.isfinite(x)):
             plan = (self.T @ x).reshape(self.S, self.m)
             np.clip(plan, self.u_min, self.u_max, out=plan)  # solver tolerance may leave eps outside
             self._prev = plan
-            return MpcResult(plan, "solved", dt, True)
-        return MpcResult(self.fallback(), str(status).rsplit(".", 1)[-1], dt, False)
+            return MpcResult(plan, "solved", dt, True, t2 - t1)
+        return MpcResult(self.fallback(), str(status).rsplit(".", 1)[-1], dt, False, t2 - t1)
 
     def fallback(self) -> np.ndarray:
         """The previous plan shifted by one step (its last input repeated), clamped; zeros clamped if none."""

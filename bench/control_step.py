@@ -1,0 +1,90 @@
+"""Controller step time: decode state, lift, observer, QP update, solve, encode command.
+
+Runs the koopman_mpc controller over a recorded-like sequence of states (the
+reference itself, with a small offset so the QP has work to do) and times each
+part; beside it the raw PIQP solve of the same QPs in the same run (ratio).
+
+    .venv/bin/python bench/control_step.py [--model-3r FILE] [--model-fr3 FILE] [--steps 1000]
+
+Without model files, physics-linearised models of the same shapes stand in
+(lifted size N = 2 nq + 1); with trained ones the lifted size is the model's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from controller.koopman.linearized import linearized_model  # noqa: E402
+from controller.koopman.model import load_model  # noqa: E402
+from controller.koopman_mpc import KoopmanMpcController  # noqa: E402
+from harness import wire  # noqa: E402
+from harness.dynamics import pin_robot  # noqa: E402
+from harness.paths import Hypotrochoid  # noqa: E402
+from harness.reference_file import joint_reference  # noqa: E402
+from harness.robots import load_robot  # noqa: E402
+from harness.scenario import KoopmanMpc  # noqa: E402
+
+CASES = {
+    # label: robot, rate, spec options
+    "3R S=20": ("serial_3r", 100.0, {}),
+    "FR3 S=20": ("fr3", 200.0, {"k1": 100, "k2": 2000}),
+    "FR3 S=20 blocks 1,1,2,4,4,8": ("fr3", 200.0, {"k1": 100, "k2": 2000, "blocks": [1, 1, 2, 4, 4, 8]}),
+    "FR3 S=20 blocks, eps 1e-4": ("fr3", 200.0, {"k1": 100, "k2": 2000, "blocks": [1, 1, 2, 4, 4, 8], "eps": 1e-4}),
+    "FR3 S=10 no q bounds": ("fr3", 200.0, {"k1": 100, "k2": 2000, "horizon": 10, "joint_limits": False}),
+}
+
+
+def run_case(robot_name: str, rate: float, opts: dict, model_file: str | None, steps: int) -> dict:
+    robot = load_robot(robot_name)
+    dt = 1.0 / rate
+    t = np.arange(steps + 1) * dt
+    centre = (0.55, 0.0, 0.25) if robot_name == "serial_3r" else None
+    ref = joint_reference(robot, Hypotrochoid(c=0.05, period_s=10.0, centre=centre), t)
+    model = load_model(model_file, robot_name, dt) if model_file else linearized_model(robot, ref.q[0], dt)
+    spec = KoopmanMpc(model="-", **opts)
+    ctrl = KoopmanMpcController(spec, pin_robot(robot), ref, dt, model=model)
+    names = robot.joint_names
+    step_s, raw_s, solve_s = [], [], []
+    rng = np.random.default_rng(0)
+    for k in range(steps):
+        q = ref.q[k] + 1e-3 * rng.standard_normal(robot.nq)
+        payload = wire.JointState(k, names, q, ref.dq[k], np.zeros(robot.nq)).encode()
+        t0 = time.perf_counter()
+        st = wire.JointState.decode(payload)
+        u = ctrl.step(st.position, st.velocity, None, None, None, k=k)
+        wire.TorqueCommand(st.stamp_ns, k, u).encode()
+        step_s.append(time.perf_counter() - t0)
+        raw_s.append(ctrl.mpc_last.raw_solve_s)
+        solve_s.append(ctrl.info.solve_time_s)
+    a = lambda v: np.asarray(v[50:]) * 1e3  # noqa: E731  (first steps warm caches)
+    return {"N": model.N, "vars": ctrl.mpc.nv, "step": a(step_s), "raw": a(raw_s), "solve": a(solve_s),
+            "fallbacks": sum(1 for e in ctrl.events if e[0] == "solver_fallback")}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--model-3r")
+    ap.add_argument("--model-fr3")
+    ap.add_argument("--steps", type=int, default=1000)
+    args = ap.parse_args()
+    print("| case | N | QP vars | step p50 (ms) | step p99 (ms) | raw PIQP p50 (ms) | raw p99 (ms) | step/raw p50 | fallbacks |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for label, (robot, rate, opts) in CASES.items():
+        model = args.model_3r if robot == "serial_3r" else args.model_fr3
+        r = run_case(robot, rate, opts, model, args.steps)
+        p = lambda v, q: np.percentile(v, q)  # noqa: E731
+        print(f"| {label} | {r['N']} | {r['vars']} | {p(r['step'], 50):.3f} | {p(r['step'], 99):.3f} | "
+              f"{p(r['raw'], 50):.3f} | {p(r['raw'], 99):.3f} | {p(r['step'], 50) / p(r['raw'], 50):.2f} | {r['fallbacks']} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

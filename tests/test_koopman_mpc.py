@@ -1,0 +1,130 @@
+"""Koopman-MPC-GESO: the observer, the QP's bounds, the fallback, and closed-loop runs over the real wire.
+
+Models here are built deterministically from the rigid-body model (controller.koopman.linearized),
+so the tests check the controller and not a training run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controller.koopman.linearized import linearized_model
+from controller.koopman.model import save_model
+from controller.koopman_mpc import KoopmanMpcController
+from harness import wire
+from harness.dynamics import pin_robot
+from harness.paths import Hypotrochoid
+from harness.reference_file import joint_reference
+from harness.robots import load_robot
+from harness.runlog import read_log
+from harness.runner import run_scenario
+from harness.scenario import KoopmanMpc
+
+ROBOT = load_robot("serial_3r")
+DT = 0.01
+T = np.arange(301) * DT
+REF = joint_reference(ROBOT, Hypotrochoid(c=0.05, period_s=10.0, centre=(0.55, 0.0, 0.25)), T)
+
+
+def controller(**opts) -> KoopmanMpcController:
+    model = linearized_model(ROBOT, REF.q[0], DT, opts.pop("kind", "momentum"))
+    return KoopmanMpcController(KoopmanMpc(model="-", **opts), pin_robot(ROBOT), REF, DT, model=model)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(-1, 1), min_size=3, max_size=3), st.lists(st.floats(-20, 20), min_size=3, max_size=3),
+       st.integers(0, 250), st.floats(-3, 3))
+def test_commands_stay_within_torque_limits_for_any_state_and_reference(qf, dq, k, ref_offset):
+    c = controller()
+    c._pad = c._pad + ref_offset  # references anywhere, reachable or not
+    q = ROBOT.q_min + (np.array(qf) + 1) / 2 * (ROBOT.q_max - ROBOT.q_min)
+    u = c.step(q, np.array(dq), None, None, None, k=k)
+    assert u.shape == (3,) and np.all(np.isfinite(u))
+    assert np.all(np.abs(u) <= ROBOT.tau_max + 1e-9)
+    if c.info.solver_status == "solved":
+        # the plan keeps the predicted joint positions inside the limits (to solver tolerance)
+        free_q = c.mpc.free_response(c.model.lift(c.state(q, np.array(dq))), c._e)[c.mpc._qrows]
+        qpred = free_q + c.mpc.Gamma_q @ c.mpc.solver.result.x
+        assert np.all(qpred >= np.tile(ROBOT.q_min, c.S) - 1e-4) and np.all(qpred <= np.tile(ROBOT.q_max, c.S) + 1e-4)
+
+
+def test_solver_failure_falls_back_to_the_shifted_plan_and_says_so():
+    c = controller()
+    u0 = c.step(REF.q[0], REF.dq[0], None, None, None, k=0)
+    plan = c.mpc_last.plan.copy()
+    c.mpc.solver.settings.max_iter = 1  # PIQP cannot converge in one iteration: a forced failure
+    u1 = c.step(REF.q[1] + 0.05, REF.dq[1], None, None, None, k=1)
+    assert c.info.solver_status != "solved"
+    assert np.allclose(u1, np.clip(plan[1], -ROBOT.tau_max, ROBOT.tau_max))
+    assert c.events and c.events[-1][0] == "solver_fallback"
+    # non-finite data never reaches the solver and never leaves as a command
+    u2 = c.step(np.array([np.nan, 0, 0]), REF.dq[2], None, None, None, k=2)
+    assert np.all(np.isfinite(u2)) and np.all(np.abs(u2) <= ROBOT.tau_max)
+    assert c.info.solver_status == "non-finite data"
+    assert np.all(np.isfinite(c.geso.x_hat)) and np.all(np.isfinite(c.geso.d_hat))  # memory not poisoned
+    assert np.all(np.isfinite(c.step(REF.q[3], REF.dq[3], None, None, None, k=3)))
+    assert np.all(np.isfinite(u0))
+
+
+def _scenario(tmp_path: Path, name: str, kind: str, observer: bool, disturbances, path=None, duration=3.0) -> Path:
+    q0 = REF.q[0]
+    model = tmp_path / f"{kind}.npz"
+    save_model(linearized_model(ROBOT, q0, DT, kind), model)
+    data = {
+        "name": name, "robot": "serial_3r", "duration_s": duration, "control_rate_hz": 100,
+        "controller": {"kind": "koopman_mpc", "model": model.name, "observer": observer},
+        "path": path or {"kind": "hypotrochoid", "c": 0.05, "period_s": 10, "centre": [0.55, 0.0, 0.25]},
+        "disturbances": disturbances,
+    }
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def test_observer_estimate_converges_to_a_constant_injected_torque(tmp_path):
+    # holding still at the pose the model is linearised at, the model is exact: d_hat's momentum rows
+    # are then the injected torque itself
+    sc = _scenario(tmp_path, "geso", "momentum", True, [{"kind": "joint_torque", "torque": [10, -5, 3], "onset_s": 0.5}],
+                   path={"kind": "hold"}, duration=2.5)
+    data = yaml.safe_load(sc.read_text())
+    data["initial"] = {"q": REF.q[0].tolist()}
+    sc.write_text(yaml.safe_dump(data))
+    r = run_scenario(sc, out=tmp_path / "runs")
+    log = read_log(r.log_path)
+    assert r.outcome == wire.FINISHED
+    t = (log.estimates.stamp_ns - log.estimates.stamp_ns[0]) / 1e9
+    d = log.estimates.disturbance[:, 3:]  # momentum rows: torque, Nm
+    before = d[(t > 0.2) & (t < 0.5)].mean(axis=0)
+    after = d[t > 1.5].mean(axis=0)
+    np.testing.assert_allclose(after - before, [10, -5, 3], atol=0.2)
+    assert np.abs(before).max() < 0.2
+
+
+def test_momentum_with_observer_beats_nlk_under_a_constant_torque(tmp_path):
+    d2 = [{"kind": "joint_torque", "torque": [10, 10, 10], "onset_s": 0.5}]
+    mom = run_scenario(_scenario(tmp_path, "mom", "momentum", True, d2), out=tmp_path / "runs")
+    nlk = run_scenario(_scenario(tmp_path, "nlk", "nlk", False, d2), out=tmp_path / "runs")
+    assert mom.outcome == nlk.outcome == wire.FINISHED
+    assert mom.metrics["ee_rmse_m"] < 0.005
+    assert mom.metrics["ee_rmse_m"] < nlk.metrics["ee_rmse_m"] / 3
+    # and the log carries the controller's internals for every step
+    log = read_log(mom.log_path)
+    assert len(log.estimates.seq) == len(log.states.seq)
+    assert set(log.estimates.solver_status) == {"solved"}
+
+
+def test_bad_model_file_is_refused_before_the_run(tmp_path):
+    from harness.scenario import ScenarioError, load_scenario
+
+    sc = _scenario(tmp_path, "bad", "momentum", True, [])
+    data = yaml.safe_load(sc.read_text())
+    data["controller"]["model"] = "missing.npz"
+    sc.write_text(yaml.safe_dump(data))
+    with pytest.raises(ScenarioError, match="controller.model"):
+        load_scenario(sc)
