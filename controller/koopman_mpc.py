@@ -48,7 +48,8 @@ class KoopmanMpcController:
             q_weight=np.r_[np.full(nq, spec.q_weight), np.full(nq, spec.p_weight)],
             r_weight=np.full(nq, spec.r_weight), u_min=-robot.tau_max, u_max=robot.tau_max,
             q_min=robot.q_min if spec.joint_limits else None, q_max=robot.q_max if spec.joint_limits else None,
-            blocks=spec.blocks, eps=spec.eps, max_iter=spec.max_iter)
+            blocks=spec.blocks, eps=spec.eps, max_iter=spec.max_iter, limit_stride=spec.limit_stride,
+            du_weight=np.full(nq, spec.du_weight))
         self.geso = Geso(n, spec.k1, spec.k2, dt) if spec.observer else None
         self.dt = dt
         # the reference in the model's state coordinates, once: x_ref = [q_ref, M(q_ref) dq_ref] or [q_ref, dq_ref]
@@ -58,6 +59,7 @@ class KoopmanMpcController:
         self._e = np.zeros(self.model.N)
         self._x = np.zeros(n)
         self.info: StepInfo | None = None
+        self._u_prev: np.ndarray | None = None
         self.events: list[tuple[str, str, str]] = []
 
     def state(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
@@ -79,9 +81,10 @@ class KoopmanMpcController:
         if self.geso is not None:
             d_hat = self.geso.correct(x)
             self._e[:n] = d_hat * self.dt  # pinv(C) = [I; 0] for C = [I, 0]
-        res = self.mpc.solve(z, self._e, self._pad[k + 1:k + 1 + self.S])
+        res = self.mpc.solve(z, self._e, self._pad[k + 1:k + 1 + self.S], self._u_prev)
         self.mpc_last = res
         u = res.plan[0]
+        self._u_prev = u
         if not res.ok:
             self.events.append(("solver_fallback", "warn",
                                 f"step {k}: PIQP {res.status}; applied the previous plan shifted by one step, clamped"))

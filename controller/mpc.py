@@ -2,7 +2,9 @@
 
     min  sum_{k=1..S} |C z_k - x_ref_k|^2_Q + sum_{k=0..S-1} |u_k|^2_R
     s.t. z_{k+1} = A z_k + B u_k + e,   z_0 = lift(x_0),   e = pinv(C) d_hat dt
-         u_min <= u_k <= u_max,   q_min <= (C z_k)_q <= q_max
+         u_min <= u_k <= u_max,   q_min - s <= (C z_k)_q <= q_max + s,  s >= 0 (every limit_stride-th k)
+
+plus an exact penalty on the slack s (soft joint limits) and, optionally, |u_k - u_{k-1}|^2.
 
 The states are eliminated (X = Phi z0 + Psi e + Gamma U), so the QP has only the
 inputs as variables and its Hessian does not depend on the state: everything
@@ -46,7 +48,7 @@ class LinearMpc:
     def __init__(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, *, horizon: int, q_weight: np.ndarray,
                  r_weight: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, q_min: np.ndarray | None = None,
                  q_max: np.ndarray | None = None, blocks: list[int] | None = None, eps: float = 1e-6,
-                 max_iter: int = 50) -> None:
+                 max_iter: int = 50, limit_stride: int = 1, du_weight: np.ndarray | None = None) -> None:
         N, m = B.shape
         n = C.shape[0]
         S = horizon
@@ -70,6 +72,15 @@ class LinearMpc:
         Rbar = np.tile(np.asarray(r_weight, float), S)
         self._GtQ = G.T * Qbar  # (nv, S n)
         P = self._GtQ @ G + T.T @ (Rbar[:, None] * T)
+        # input-rate penalty |u_k - u_{k-1}|^2_W, u_{-1} the input in force: damps the fast modes a learned
+        # model gets wrong (without it a step disturbance can set off chatter at the Nyquist rate)
+        self._du_lin = None
+        if du_weight is not None and np.any(np.asarray(du_weight) > 0):
+            D = np.eye(S * m) - np.eye(S * m, k=-m)
+            Wbar = np.tile(np.asarray(du_weight, float), S)
+            DT = D @ T
+            P = P + DT.T @ (Wbar[:, None] * DT)
+            self._du_lin = -(DT.T[:, :m] * Wbar[:m])  # times u_{-1}: the linear term of the first difference
         P = 0.5 * (P + P.T)
         nv = T.shape[1]
         self.nv = nv
@@ -78,27 +89,48 @@ class LinearMpc:
         self.u_max = np.asarray(u_max, float)
         x_l = np.tile(self.u_min, self._nb)
         x_u = np.tile(self.u_max, self._nb)
-        # joint-position bounds on the predicted q of every step
+        # Joint-position bounds on the predicted q every limit_stride steps (and at the horizon's end):
+        # limits are approached slowly, and each bounded step costs the solver nq more rows. They are soft:
+        # one slack per bounded row, with an exact (L1) penalty, so a model that predicts a violation no
+        # allowed torque can avoid makes the plan pay for it instead of making the QP infeasible.
         self._qrows = None
-        Gq = hl = hu = None
+        Gmat = hl = hu = None
+        ns = 0
+        Pfull, cs = P, np.zeros(0)
         if q_min is not None and q_max is not None:
             nq = len(q_min)
-            rows = np.concatenate([np.arange(nq) + k * n for k in range(S)])
+            steps = sorted(set(range(limit_stride - 1, S, limit_stride)) | {S - 1})
+            rows = np.concatenate([np.arange(nq) + k * n for k in steps])
             self._qrows = rows
-            Gq = np.asfortranarray(G[rows])
-            self.Gamma_q = Gq  # predicted q = free_q + Gamma_q @ decision variables
-            self._q_lo = np.tile(np.asarray(q_min, float), S)
-            self._q_hi = np.tile(np.asarray(q_max, float), S)
-            hl, hu = self._q_lo.copy(), self._q_hi.copy()
+            Gq = G[rows]
+            self.Gamma_q = Gq  # predicted q = free_q + Gamma_q @ input variables
+            ns = len(rows)
+            I = np.eye(ns)
+            # q + s >= q_lo  and  q - s <= q_hi, with s >= 0
+            Gmat = np.asfortranarray(np.block([[Gq, I], [Gq, -I]]))
+            self._q_lo = np.tile(np.asarray(q_min, float), len(steps))
+            self._q_hi = np.tile(np.asarray(q_max, float), len(steps))
+            self._inf = np.full(ns, np.inf)
+            hl = np.r_[self._q_lo, -self._inf]
+            hu = np.r_[self._inf, self._q_hi]
+            scale = max(float(np.max(q_weight)), 1.0)
+            Pfull = np.block([[P, np.zeros((nv, ns))], [np.zeros((ns, nv)), 1e2 * scale * np.eye(ns)]])
+            cs = np.full(ns, 1e3 * scale)
+            x_l = np.r_[x_l, np.zeros(ns)]
+            x_u = np.r_[x_u, np.full(ns, np.inf)]
+        self.ns = ns
+        self._c = np.zeros(nv + ns)
+        self._c[nv:] = cs
         self.solver = piqp.DenseSolver()
         s = self.solver.settings
         s.num_threads = 1  # the plant and the recorder need the other core
+        s.preconditioner_reuse_on_update = True  # P and G never change, only c and the bounds
         s.eps_abs = eps
         s.eps_rel = eps
         s.max_iter = max_iter
         s.verbose = False
         s.compute_timings = False
-        self.solver.setup(np.asfortranarray(P), np.zeros(nv), None, None, Gq, hl, hu, x_l, x_u)
+        self.solver.setup(np.asfortranarray(Pfull), self._c.copy(), None, None, Gmat, hl, hu, x_l, x_u)
         self._free = np.zeros(S * n)
         self._prev: np.ndarray | None = None
 
@@ -108,24 +140,27 @@ class LinearMpc:
         self._free += self.Psi @ e
         return self._free
 
-    def solve(self, z0: np.ndarray, e: np.ndarray, x_ref: np.ndarray) -> MpcResult:
-        """x_ref (S, n): the reference for steps 1..S."""
+    def solve(self, z0: np.ndarray, e: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray | None = None) -> MpcResult:
+        """x_ref (S, n): the reference for steps 1..S; u_prev: the input in force (for the rate penalty)."""
         t0 = time.perf_counter()
         free = self.free_response(z0, e)
         c = self._GtQ @ (free - x_ref.reshape(-1))
+        if self._du_lin is not None and u_prev is not None:
+            c += self._du_lin @ u_prev
         if not np.all(np.isfinite(c)):
             # a NaN state or reference would poison the solver's factorisation: never hand it over
             return MpcResult(self.fallback(), "non-finite data", time.perf_counter() - t0, False, 0.0)
+        self._c[: self.nv] = c
         if self._qrows is not None:
             fq = free[self._qrows]
-            self.solver.update(c=c, h_l=self._q_lo - fq, h_u=self._q_hi - fq)
+            self.solver.update(c=self._c, h_l=np.r_[self._q_lo - fq, -self._inf], h_u=np.r_[self._inf, self._q_hi - fq])
         else:
-            self.solver.update(c=c)
+            self.solver.update(c=self._c)
         t1 = time.perf_counter()
         status = self.solver.solve()
         t2 = time.perf_counter()
         dt = t2 - t0
-        x = self.solver.result.x
+        x = self.solver.result.x[: self.nv]
         if status == piqp.PIQP_SOLVED and np.all(np.isfinite(x)):
             plan = (self.T @ x).reshape(self.S, self.m)
             np.clip(plan, self.u_min, self.u_max, out=plan)  # solver tolerance may leave eps outside

@@ -11,6 +11,12 @@ EPILOG = """examples:
   hil run scenarios/default_d2.yaml --clock realtime --seed 3
   hil info runs/default-20261212-101500/run.mcap
   hil recover broken.mcap fixed.mcap
+  hil suite scenarios/nightly.yaml --jobs 2 --baseline scenarios/nightly.baseline.json
+  hil check runs/default-20261212-101500/run.mcap --rules rules.yaml
+  hil replay runs/default-20261212-101500/run.mcap --speed 2 --port 7450
+  hil audit runs/default-20261212-101500/run.mcap
+  hil collect --robot serial_3r --trajectories 100 --kind actuated --jobs 2 --out data/3r
+  hil train --data data/3r --model momentum --out models/3r_momentum.npz
 """
 
 
@@ -22,7 +28,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     try:
         result = run_scenario(args.scenario, plant=args.plant, clock=args.clock, seed=args.seed, out=args.out,
-                              zenoh_config=args.zenoh_config, say=lambda s: print(s, file=sys.stderr))
+                              zenoh_config=args.zenoh_config, say=lambda s: print(s, file=sys.stderr),
+                              robot_ip=args.robot_ip)
     except (ScenarioError, PathError, RunError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -70,6 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--seed", type=int, help="override the scenario's seed")
     r.add_argument("--out", type=Path, default=Path("runs"), help="folder for run folders (default: runs)")
     r.add_argument("--zenoh-config", help="zenoh config file for every process (default: $HIL_ZENOH_CONFIG, else loopback)")
+    r.add_argument("--robot-ip", help="plant fr3: the FR3's (or franka-sim's) address, passed to python -m fr3_bridge")
     r.set_defaults(fn=_cmd_run)
 
     i = sub.add_parser("info", help="summarise a run log", description="Channels, counts, duration, metadata, metrics.")
@@ -81,6 +89,13 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("log", type=Path)
     v.add_argument("out", type=Path, nargs="?", help="output file (default: LOG.recovered.mcap)")
     v.set_defaults(fn=_cmd_recover)
+
+    from harness.cli_koopman import add_koopman_commands  # hil collect, hil train
+
+    add_koopman_commands(sub)
+    from harness.cli_tools import add_commands  # suite, check, replay, audit
+
+    add_commands(sub)
     return p
 
 

@@ -28,6 +28,8 @@ from harness.reference_file import compute_reference, save_reference
 from harness.robots import load_robot
 from harness.runlog import read_log
 from harness.metrics import CheckResult, compute_metrics, evaluate_checks
+from harness.checks import as_check_results, check_log
+from harness.seal import seal_log, sha256
 from harness.scenario import Scenario, load_scenario
 from harness.session import free_port, open_session
 
@@ -112,10 +114,12 @@ def _spawn(module: str, args: list[str], log: Path, env: dict) -> subprocess.Pop
         f.close()
 
 
-def plant_module(scenario: Scenario) -> str:
+def plant_module(scenario: Scenario, robot_ip: str | None = None) -> str:
     if scenario.plant == "sim":
         return "plant_sim"
-    raise RunError("plant fr3: the FR3 bridge (fr3_bridge) is not part of this build yet; use --plant sim")
+    if not robot_ip:
+        raise RunError("plant fr3 needs the robot's address: --robot-ip IP (e.g. 127.0.0.1 for `make fr3-emulator`)")
+    return "fr3_bridge"
 
 
 def run_scenario(
@@ -128,10 +132,11 @@ def run_scenario(
     zenoh_config: str | None = None,
     say: Callable[[str], None] = lambda s: None,
     controller_env: dict | None = None,
+    robot_ip: str | None = None,
 ) -> RunResult:
     path = Path(path)
     scenario = load_scenario(path, {"plant": plant, "clock": clock, "seed": seed})
-    module = plant_module(scenario)
+    module = plant_module(scenario, robot_ip)
     robot = load_robot(scenario.robot)
     say(f"solving the reference ({scenario.path.kind}, {scenario.n_steps} steps) ...")
     ref = compute_reference(scenario)  # an unreachable path fails here, before any process starts
@@ -157,8 +162,12 @@ def run_scenario(
         "scenario": {"file": str(path), "text": text, "effective": json.dumps(effective)},
         "versions": provenance(),
     }
-    recorder = Recorder(log_path, session, ns, metadata=meta,
-                        attachments=[("scenario.yaml", text.encode(), "application/yaml")])
+    # what audit needs: the scenario as written and the joint reference the processes used, each with its
+    # sha256 in the "attachments" metadata (add further attachments to this list before the hashes)
+    attachments = [("scenario.yaml", text.encode(), "application/yaml"),
+                   ("reference.npz", ref_path.read_bytes(), "application/x-npz")]
+    meta["attachments"] = {name: sha256(data) for name, data, _mt in attachments}
+    recorder = Recorder(log_path, session, ns, metadata=meta, attachments=attachments)
     recorder.start()
     starter = session.declare_publisher(wire.key(ns, wire.STATUS))
     seq = 0
@@ -179,7 +188,8 @@ def run_scenario(
     outcome = "failed"
     try:
         say(f"starting plant ({module}) and controller ({scenario.controller.kind}) on {ns} ...")
-        procs["plant"] = _spawn(module, [*common, "--listen-port", str(plant_port)], logs["plant"], env)
+        bridge_args = ["--robot-ip", robot_ip] if module == "fr3_bridge" else []  # fr3: the bridge drives the arm
+        procs["plant"] = _spawn(module, [*common, "--listen-port", str(plant_port), *bridge_args], logs["plant"], env)
         procs["controller"] = _spawn("controller", [*common, "--connect-port", str(plant_port)], logs["controller"],
                                      {**env, **(controller_env or {})})
 
@@ -187,7 +197,11 @@ def run_scenario(
             return [n for n, p in procs.items() if p.poll() is not None]
 
         nodes = ("plant", "controller")
-        if not watch.wait(lambda: watch.meshed(nodes) or bool(exited()), READY_TIMEOUT_S):
+        ready_by = time.monotonic() + READY_TIMEOUT_S
+        # a process that exits says nothing on the wire, so the exit is polled, not waited for
+        while not watch.wait(lambda: watch.meshed(nodes) or bool(exited()), 0.1) and time.monotonic() < ready_by:
+            pass
+        if not (watch.meshed(nodes) or exited()):
             raise RunError(f"plant/controller not ready within {READY_TIMEOUT_S:.0f} s "
                            f"(who heard whom: { {n: sorted(h) for n, h in watch.heard.items()} })")
         if exited():
@@ -208,7 +222,8 @@ def run_scenario(
                 for n in gone:
                     if procs[n].returncode != 0:
                         problems.append(f"{n} exited with code {procs[n].returncode} mid-run:\n{_tail(logs[n])}")
-            if died_at is not None and time.monotonic() - died_at > grace:
+            # a plant that exited sent its final status first: give that time to arrive, even under load
+            if died_at is not None and time.monotonic() - died_at > (EXIT_TIMEOUT_S if "plant" in gone else grace):
                 break
         if watch.plant_end is None:
             if time.monotonic() >= deadline:
@@ -235,6 +250,11 @@ def run_scenario(
     log = read_log(log_path)
     metrics = compute_metrics(log, robot)
     checks = evaluate_checks(metrics, scenario.checks, [e for _, _, e in log.events])
+    checks += as_check_results(check_log(log, scenario=scenario, robot=robot))  # harness.checks: the log properties
+    try:
+        seal_log(log_path, metrics)  # metrics and message digests into the MCAP itself (harness.seal)
+    except Exception as exc:  # the log stays as recorded; audit will say it is unsealed
+        problems.append(f"sealing the log failed: {exc}")
     # NaN (a metric with no data) becomes null: metrics.json stays strict JSON for other tools
     clean = {k: (None if isinstance(v, float) and v != v else v) for k, v in metrics.items()}
     (run_dir / "metrics.json").write_text(json.dumps(clean, indent=2, sort_keys=True))

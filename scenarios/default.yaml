@@ -1,6 +1,7 @@
-# The default run: the paper's 3R arm tracing a hypotrochoid, no disturbance, lockstep.
+# The default run: the paper's 3R arm tracing a hypotrochoid in lockstep with the paper's controller
+# (momentum Koopman model + linear GESO + PIQP MPC), using the committed model models/3r_momentum.npz.
 name: default
-description: 3R arm, hypotrochoid, no disturbance (d0), 100 Hz, lockstep, computed-torque baseline
+description: 3R arm, hypotrochoid, no disturbance (d0), 100 Hz, lockstep, momentum Koopman MPC with GESO
 robot: serial_3r
 plant: sim
 clock: lockstep
@@ -8,9 +9,16 @@ duration_s: 10
 control_rate_hz: 100
 seed: 0
 controller:
-  kind: computed_torque
-  kp: 400
-  kd: 40
+  kind: koopman_mpc
+  model: ../models/3r_momentum.npz
+  observer: true
+  k1: 40
+  k2: 800
+  horizon: 20
+  q_weight: 1.0e+4
+  p_weight: 1.0
+  r_weight: 0.01
+  du_weight: 0.1     # input-rate penalty: without it a step disturbance can start Nyquist-rate chatter
 path:
   kind: hypotrochoid
   c: 0.05            # spans about 0.3 m: well inside the 0.99 m reach
@@ -18,5 +26,5 @@ path:
   centre: [0.55, 0.0, 0.25]
   plane: xy
 checks:
-  ee_rmse_max_m: 0.005
+  ee_rmse_max_m: 0.005   # the paper's proposed controller: 2.8 (d0) .. 4.5 (d2) mm
   ee_max_err_max_m: 0.02

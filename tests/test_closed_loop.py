@@ -22,7 +22,7 @@ from harness.runner import run_scenario
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def write_scenario(tmp_path: Path, name: str = "t", base: str = "scenarios/default.yaml", **fields) -> Path:
+def write_scenario(tmp_path: Path, name: str = "t", base: str = "scenarios/computed_torque.yaml", **fields) -> Path:
     data = yaml.safe_load((ROOT / base).read_text())
     data.update(name=name, **fields)
     p = tmp_path / f"{name}.yaml"
@@ -110,8 +110,11 @@ def test_realtime_latency_and_drops_match_what_was_injected(tmp_path):
 def test_killed_controller_trips_the_watchdog_and_leaves_no_process(tmp_path):
     sc = write_scenario(tmp_path, duration_s=6.0, clock="realtime", watchdog_ms=20)
     result = {}
-    t = threading.Thread(target=lambda: result.update(r=run_scenario(sc, out=tmp_path)))
+    running = threading.Event()
+    t = threading.Thread(target=lambda: result.update(r=run_scenario(
+        sc, out=tmp_path, say=lambda s: running.set() if s.startswith("running") else None)))
     t.start()
+    assert running.wait(60), "the run never started"
     victim = None
     deadline = time.monotonic() + 30
     while victim is None and time.monotonic() < deadline:
@@ -124,7 +127,7 @@ def test_killed_controller_trips_the_watchdog_and_leaves_no_process(tmp_path):
                 victim = pid
         time.sleep(0.05)
     assert victim is not None
-    time.sleep(2.0)  # mid-run
+    time.sleep(1.5)  # mid-run: the runner said start 1.5 s ago
     os.kill(victim, signal.SIGKILL)
     t.join(60)
     assert not t.is_alive()

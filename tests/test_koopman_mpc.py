@@ -48,10 +48,17 @@ def test_commands_stay_within_torque_limits_for_any_state_and_reference(qf, dq, 
     assert u.shape == (3,) and np.all(np.isfinite(u))
     assert np.all(np.abs(u) <= ROBOT.tau_max + 1e-9)
     if c.info.solver_status == "solved":
-        # the plan keeps the predicted joint positions inside the limits (to solver tolerance)
+        # the plan keeps the predicted joint positions inside the limits, up to the soft-limit slack it pays for
+        x = c.mpc.solver.result.x
+        v, slack = x[: c.mpc.nv], x[c.mpc.nv:]
         free_q = c.mpc.free_response(c.model.lift(c.state(q, np.array(dq))), c._e)[c.mpc._qrows]
-        qpred = free_q + c.mpc.Gamma_q @ c.mpc.solver.result.x
-        assert np.all(qpred >= np.tile(ROBOT.q_min, c.S) - 1e-4) and np.all(qpred <= np.tile(ROBOT.q_max, c.S) + 1e-4)
+        qpred = free_q + c.mpc.Gamma_q @ v
+        nb = len(qpred) // 3
+        assert np.all(slack >= -1e-6)
+        assert np.all(qpred >= np.tile(ROBOT.q_min, nb) - slack - 1e-4)
+        assert np.all(qpred <= np.tile(ROBOT.q_max, nb) + slack + 1e-4)
+        if ref_offset == 0 and np.all(np.abs(np.array(qf)) < 0.5) and np.all(np.abs(np.array(dq)) < 1):
+            assert slack.max() < 1e-4  # well inside the limits the bounds are not bent
 
 
 def test_solver_failure_falls_back_to_the_shifted_plan_and_says_so():

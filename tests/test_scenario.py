@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parent.parent
 # scenario files, not suite lists (those have a top-level list of scenarios)
 SCENARIOS = [p for p in sorted((ROOT / "scenarios").rglob("*.yaml"))
              if isinstance(yaml.safe_load(p.read_text()), dict) and "path" in yaml.safe_load(p.read_text())]
-BASE = yaml.safe_load((ROOT / "scenarios/default.yaml").read_text())
+BASE = yaml.safe_load((ROOT / "scenarios/computed_torque.yaml").read_text())
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)

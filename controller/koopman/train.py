@@ -1,0 +1,268 @@
+"""Training Koopman models with torch (training only; run time is controller.koopman.model, numpy).
+
+All three models share the encoder family (MLP n -> hidden -> hidden -> P,
+tanh), the lifted size, the optimiser (Adam), the loss and the epoch budget;
+they differ only in the state (momentum [q, M dq] vs explicit [q, dq]) and the
+input term (known B, learned B, learned bilinear B). Everything is float64:
+the numpy/torch agreement test asks for 1e-9, and the nets are small enough
+that the cost does not matter on a CPU.
+
+Loss over windows of ``horizon`` steps rolled out in the lifted space
+(z_hat_{k+1} = A z_hat_k + B u_k from z_hat_0 = lift(x_0)):
+  a1 * mean |x_{k+1} - C z_hat_{k+1}|^2 + a2 * mean |lift(x_{k+1}) - z_hat_{k+1}|^2
+  + g1 |W|_1 + g2 |W|_2^2 over the encoder weights,
+in normalised coordinates (x / x_scale, u / u_scale). Squared errors (the
+paper writes norms): same minimiser family, smoother gradients.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from torch import nn
+
+from controller.koopman.dataset import Dataset, Trajectory, load_folder, split_by_trajectory
+from controller.koopman.model import MODELS, KoopmanModel, save_model, to_state
+
+DTYPE = torch.float64
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 200
+    lifted: int = 32  # P
+    hidden: int = 64
+    horizon: int = 10
+    batch: int = 64  # 256 gave too few updates per epoch (see bench/prediction.py's docstring)
+    lr: float = 1e-3
+    a1: float = 1.0
+    a2: float = 1.0
+    g1: float = 1e-7
+    g2: float = 1e-6
+    patience: int = 20
+    seed: int = 0
+    threads: int = 1
+
+
+@dataclass
+class TrainResult:
+    model: KoopmanModel
+    history: list[dict] = field(default_factory=list)
+    best_val: float = float("inf")
+    best_epoch: int = 0
+    seconds: float = 0.0
+    params: int = 0
+    net: "KoopmanNet | None" = None  # the trained torch module (best epoch), for tests and inspection
+
+
+class KoopmanNet(nn.Module):
+    """The model in normalised coordinates: z = [x/sx, phi(x/sx)], u/su."""
+
+    def __init__(self, kind: str, n: int, cfg: TrainConfig, x_scale: np.ndarray, u_scale: np.ndarray, dt: float) -> None:
+        super().__init__()
+        self.kind, self.n, self.m, self.P = kind, n, n // 2, cfg.lifted
+        N = n + cfg.lifted
+        self.N = N
+        self.register_buffer("x_scale", torch.tensor(x_scale, dtype=DTYPE))
+        self.register_buffer("u_scale", torch.tensor(u_scale, dtype=DTYPE))
+        self.encoder = nn.Sequential(
+            nn.Linear(n, cfg.hidden, dtype=DTYPE), nn.Tanh(),
+            nn.Linear(cfg.hidden, cfg.hidden, dtype=DTYPE), nn.Tanh(),
+            nn.Linear(cfg.hidden, cfg.lifted, dtype=DTYPE),
+        )
+        self.A = nn.Parameter(torch.eye(N, dtype=DTYPE))  # near identity: a small dt moves little
+        if kind == "momentum":
+            # known, not learned: p+ = p + dt u in physical units -> rows of p get dt * su / sp here
+            b = torch.zeros(N, self.m, dtype=DTYPE)
+            b[self.m:n] = torch.diag(torch.tensor(dt * u_scale / x_scale[self.m:], dtype=DTYPE))
+            self.register_buffer("B", b)
+        elif kind == "nlk":
+            self.B = nn.Parameter(1e-3 * torch.randn(N, self.m, dtype=DTYPE))
+        else:
+            self.B = nn.Parameter(1e-3 * torch.randn(N, N * self.m, dtype=DTYPE))
+
+    def lift(self, xn: torch.Tensor) -> torch.Tensor:
+        return torch.cat([xn, self.encoder(xn)], dim=-1)
+
+    def step(self, z: torch.Tensor, un: torch.Tensor) -> torch.Tensor:
+        if self.kind == "nbk":
+            zu = (z.unsqueeze(-1) * un.unsqueeze(-2)).reshape(*z.shape[:-1], -1)
+            return z @ self.A.T + zu @ self.B.T
+        return z @ self.A.T + un @ self.B.T
+
+    def encoder_weights(self) -> list[torch.Tensor]:
+        return [m.weight for m in self.encoder if isinstance(m, nn.Linear)]
+
+    def param_count(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    def export(self, meta: dict, dt: float) -> KoopmanModel:
+        """Physical-unit model: A = S A_n S^-1, B = S B_n (...) with S = diag(x_scale, 1)."""
+        with torch.no_grad():
+            sx = self.x_scale.numpy()
+            su = self.u_scale.numpy()
+            s = np.concatenate([sx, np.ones(self.P)])
+            A = (s[:, None] * self.A.numpy()) / s[None, :]
+            if self.kind == "momentum":
+                B = np.zeros((self.N, self.m))
+                B[self.m:self.n] = np.eye(self.m) * dt  # exactly the paper's known B, not a round trip
+            elif self.kind == "nlk":
+                B = s[:, None] * self.B.numpy() / su[None, :]
+            else:
+                # B_n kron(z_n, u_n) = B_n kron(S^-1 z, u/su) = B_n (S^-1 kron diag(1/su)) kron(z, u)
+                B = s[:, None] * self.B.numpy() * np.kron(1.0 / s, 1.0 / su)[None, :]
+            C = np.zeros((self.n, self.N))
+            C[:, :self.n] = np.eye(self.n)
+            layers = [m for m in self.encoder if isinstance(m, nn.Linear)]
+            return KoopmanModel(A, B, C, sx.copy(), [l.weight.numpy().copy() for l in layers],
+                                [l.bias.numpy().copy() for l in layers], meta)
+
+
+# ---------------------------------------------------------------- data
+
+
+def trajectory_states(kind: str, trajs: list[Trajectory], robot: str) -> list[np.ndarray]:
+    pr = None
+    if MODELS[kind] == "momentum":
+        from harness.dynamics import pin_robot
+        from harness.robots import load_robot
+
+        pr = pin_robot(load_robot(robot))
+    return [to_state(MODELS[kind], t.q, t.dq, pr) for t in trajs]
+
+
+def _windows(xs: list[np.ndarray], us: list[np.ndarray], h: int, rng: np.random.Generator | None):
+    """Non-overlapping windows (random phase per trajectory when rng is given): (W, h+1, n), (W, h, m)."""
+    xw, uw = [], []
+    for x, u in zip(xs, us):
+        last = len(u) - h  # last start index
+        if last < 0:
+            continue
+        off = int(rng.integers(0, min(h, last + 1))) if rng is not None else 0
+        starts = np.arange(off, last + 1, h)
+        idx = starts[:, None] + np.arange(h + 1)[None, :]
+        xw.append(x[idx])
+        uw.append(u[idx[:, :-1]])
+    if not xw:
+        raise ValueError(f"no trajectory is longer than the training horizon of {h} steps")
+    return np.concatenate(xw), np.concatenate(uw)
+
+
+def _loss(net: KoopmanNet, xw: torch.Tensor, uw: torch.Tensor, cfg: TrainConfig, passive: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """(prediction, lifting) losses over a batch of windows."""
+    z_true = net.lift(xw)  # (W, h+1, N)
+    z = z_true[:, 0]
+    pred = xw.new_zeros(())
+    lift = xw.new_zeros(())
+    for k in range(uw.shape[1]):
+        z = z @ net.A.T if passive else net.step(z, uw[:, k])
+        pred = pred + ((z[:, :net.n] - xw[:, k + 1]) ** 2).mean()
+        lift = lift + ((z - z_true[:, k + 1]) ** 2).mean()
+    h = uw.shape[1]
+    return pred / h, lift / h
+
+
+def train_model(
+    kind: str,
+    train: Dataset,
+    val: Dataset,
+    cfg: TrainConfig = TrainConfig(),
+    *,
+    passive: bool = False,
+    say: Callable[[str], None] = lambda s: None,
+    extra_meta: dict | None = None,
+) -> TrainResult:
+    if kind not in MODELS:
+        raise ValueError(f"unknown model {kind!r}; choose from {', '.join(MODELS)}")
+    if passive and kind != "momentum":
+        raise ValueError(f"--passive is for the momentum model only: {kind} learns B, which zero-torque data cannot identify")
+    if train.robot != val.robot or abs(train.dt - val.dt) > 1e-12:
+        raise ValueError("training and validation data come from different robots or rates")
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+
+    xs = trajectory_states(kind, train.trajectories, train.robot)
+    us = [t.u for t in train.trajectories]
+    xall, uall = np.concatenate(xs), np.concatenate(us)
+    x_scale = np.maximum(xall.std(axis=0), 1e-6)
+    u_std = uall.std(axis=0)
+    u_scale = np.where(u_std > 1e-9, u_std, 1.0)  # passive data: u = 0, any scale will do
+    n = xall.shape[1]
+    net = KoopmanNet(kind, n, cfg, x_scale, u_scale, train.dt)
+
+    def norm(xl, ul):
+        return [x / x_scale for x in xl], [u / u_scale for u in ul]
+
+    xs_n, us_n = norm(xs, us)
+    vx, vu = norm(trajectory_states(kind, val.trajectories, val.robot), [t.u for t in val.trajectories])
+    vxw, vuw = (torch.tensor(a, dtype=DTYPE) for a in _windows(vx, vu, cfg.horizon, None))
+
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    best = (float("inf"), 0, None)
+    history: list[dict] = []
+    with torch.no_grad():  # epoch 0: the untrained model, the yardstick for "validation loss falls"
+        vp, vl = _loss(net, vxw, vuw, cfg, passive)
+    history.append({"epoch": 0, "train": float("nan"), "val": float(cfg.a1 * vp + cfg.a2 * vl), "val_pred": float(vp)})
+    t0 = time.monotonic()
+    for epoch in range(1, cfg.epochs + 1):
+        xw, uw = _windows(xs_n, us_n, cfg.horizon, rng)
+        order = rng.permutation(len(xw))
+        net.train()
+        tot = 0.0
+        for i in range(0, len(order), cfg.batch):
+            b = order[i:i + cfg.batch]
+            bx, bu = torch.tensor(xw[b], dtype=DTYPE), torch.tensor(uw[b], dtype=DTYPE)
+            pred, lift = _loss(net, bx, bu, cfg, passive)
+            ws = net.encoder_weights()
+            reg = cfg.g1 * sum(w.abs().sum() for w in ws) + cfg.g2 * sum((w ** 2).sum() for w in ws)
+            loss = cfg.a1 * pred + cfg.a2 * lift + reg
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            tot += float((cfg.a1 * pred + cfg.a2 * lift).detach()) * len(b)
+        net.eval()
+        with torch.no_grad():
+            vp, vl = _loss(net, vxw, vuw, cfg, passive)
+            v = float(cfg.a1 * vp + cfg.a2 * vl)
+        history.append({"epoch": epoch, "train": tot / len(order), "val": v, "val_pred": float(vp)})
+        if v < best[0]:
+            best = (v, epoch, {k: t.detach().clone() for k, t in net.state_dict().items()})
+        el = time.monotonic() - t0
+        left = el / epoch * (cfg.epochs - epoch)
+        say(f"{kind} epoch {epoch}/{cfg.epochs}  train {tot / len(order):.3e}  val {v:.3e} "
+            f"(best {best[0]:.3e} @ {best[1]})  {el / epoch:.2f} s/epoch  ~{left / 60:.1f} min left")
+        if not np.isfinite(v) or epoch - best[1] >= cfg.patience:
+            say(f"{kind}: stopping at epoch {epoch} (no validation gain for {epoch - best[1]} epochs)")
+            break
+    seconds = time.monotonic() - t0
+    net.load_state_dict(best[2])
+    meta = {
+        "model": kind, "state": MODELS[kind], "robot": train.robot, "nq": n // 2, "dt": train.dt,
+        "lifted": cfg.lifted, "activation": "tanh", "passive": passive, "data_hash": train.data_hash,
+        "params": net.param_count(), "train_seconds": seconds, "best_epoch": best[1], "best_val": best[0],
+        "epochs_run": len(history) - 1,
+        "config": asdict(cfg), "train_trajectories": [t.name for t in train.trajectories],
+        "val_trajectories": [t.name for t in val.trajectories], **(extra_meta or {}),
+    }
+    return TrainResult(net.export(meta, train.dt), history, best[0], best[1], seconds, net.param_count(), net)
+
+
+def train_from_folder(data: str | Path, kind: str, out: str | Path, cfg: TrainConfig = TrainConfig(), *,
+                      passive: bool = False, val_fraction: float = 0.15, test_fraction: float = 0.15,
+                      say: Callable[[str], None] = lambda s: None) -> TrainResult:
+    ds = load_folder(data)
+    split = split_by_trajectory(len(ds.trajectories), val_fraction, test_fraction, cfg.seed)
+    say(f"{data}: {len(ds.trajectories)} trajectories of {ds.robot} at {1 / ds.dt:g} Hz "
+        f"(train {len(split.train)}, val {len(split.val)}, test {len(split.test)} held out)")
+    res = train_model(kind, ds.subset(split.train), ds.subset(split.val), cfg, passive=passive, say=say,
+                      extra_meta={"data_folder_hash": ds.data_hash,
+                                  "test_trajectories": [ds.trajectories[i].name for i in split.test]})
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    save_model(res.model, out)
+    return res

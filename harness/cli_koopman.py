@@ -1,0 +1,85 @@
+"""``hil collect`` and ``hil train``: the Koopman data and training commands.
+
+Kept out of harness/cli.py so that file only registers them. Training imports
+torch (the ``train`` extra), lazily: the rest of ``hil`` works without it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _say(s: str) -> None:
+    print(s, file=sys.stderr, flush=True)
+
+
+def _cmd_collect(args: argparse.Namespace) -> int:
+    from harness.collect import CollectError, collect
+
+    try:
+        man = collect(args.robot, args.trajectories, args.kind, args.out, jobs=args.jobs, seed=args.seed,
+                      steps=args.steps, rate_hz=args.rate, say=_say)
+    except (CollectError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{len(man.trajectories)} trajectories of {man.robot} ({man.kind}) in {args.out}")
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    try:
+        from controller.koopman.train import TrainConfig, train_from_folder
+    except ImportError as exc:
+        print(f"error: training needs torch ({exc}); install it with: pip install -e '.[train]'", file=sys.stderr)
+        return 2
+    from controller.koopman.dataset import DatasetError
+    from controller.koopman.model import ModelFileError
+
+    cfg = TrainConfig(epochs=args.epochs, lifted=args.lifted, hidden=args.hidden, horizon=args.horizon,
+                      lr=args.lr, seed=args.seed, patience=args.patience, threads=args.threads)
+    try:
+        res = train_from_folder(args.data, args.model, args.out, cfg, passive=args.passive,
+                                val_fraction=args.val_fraction, test_fraction=args.test_fraction, say=_say)
+    except (DatasetError, ModelFileError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{args.model}: best validation loss {res.best_val:.4g} at epoch {res.best_epoch}, "
+          f"{res.params} parameters, {res.seconds:.1f} s -> {args.out}")
+    return 0
+
+
+def add_koopman_commands(sub) -> None:
+    c = sub.add_parser("collect", help="record training trajectories (excitation or passive runs)",
+                       description="Run K excitation scenarios (actuated: random smooth torques around a PD pull; "
+                       "passive: zero torque from random states) through plant and controller processes and keep "
+                       "their MCAP logs under OUT.")
+    c.add_argument("--robot", required=True)
+    c.add_argument("--trajectories", type=int, required=True, metavar="K")
+    c.add_argument("--kind", choices=["actuated", "passive"], default="actuated")
+    c.add_argument("--jobs", type=int, default=1, metavar="J", help="runs in parallel (default 1)")
+    c.add_argument("--out", type=Path, required=True, metavar="DIR")
+    c.add_argument("--seed", type=int, default=0, help="data seed: trajectory i depends on (seed, i) only")
+    c.add_argument("--steps", type=int, default=1000, metavar="N", help="control steps per trajectory (default 1000)")
+    c.add_argument("--rate", type=float, default=100.0, help="control rate, Hz (default 100)")
+    c.set_defaults(fn=_cmd_collect)
+
+    t = sub.add_parser("train", help="train a Koopman model (momentum, NLK or NBK) on collected data",
+                       description="Split DATA by trajectory (train/validation/test), train with early stopping on "
+                       "validation and write a numpy model file (.npz) the controller loads without torch.")
+    t.add_argument("--data", type=Path, required=True, metavar="DIR")
+    t.add_argument("--model", choices=["momentum", "nlk", "nbk"], required=True)
+    t.add_argument("--passive", action="store_true", help="momentum only: learn A from passive data, z+ = A z")
+    t.add_argument("--out", type=Path, required=True, metavar="MODEL")
+    t.add_argument("--epochs", type=int, default=200)
+    t.add_argument("--lifted", type=int, default=32, help="encoder outputs P (lifted size N = n + P)")
+    t.add_argument("--hidden", type=int, default=64)
+    t.add_argument("--horizon", type=int, default=10, help="rollout steps in the loss")
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--patience", type=int, default=20, help="epochs without validation gain before stopping")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    t.add_argument("--val-fraction", type=float, default=0.15)
+    t.add_argument("--test-fraction", type=float, default=0.15)
+    t.set_defaults(fn=_cmd_train)

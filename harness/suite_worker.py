@@ -1,0 +1,57 @@
+"""One suite job in its own process: ``python -m harness.suite_worker --scenario F --out DIR --result R.json``.
+
+A separate process per scenario, so a crash (exception, segfault, hang) costs
+that scenario only; the suite reads ``R.json`` and the captured stderr.
+Exit 0: the run was made (passed or not, see the JSON); 2: it could not be
+made (bad scenario, unreachable path, processes not ready); 3: a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import traceback
+from pathlib import Path
+
+
+def _clean(v):
+    return None if isinstance(v, float) and math.isnan(v) else v
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m harness.suite_worker")
+    p.add_argument("--scenario", required=True, type=Path)
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--result", required=True, type=Path)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--clock")
+    p.add_argument("--plant")
+    a = p.parse_args(argv)
+    from harness.paths import PathError
+    from harness.runner import RunError, run_scenario
+    from harness.scenario import ScenarioError
+
+    try:
+        r = run_scenario(a.scenario, plant=a.plant, clock=a.clock, seed=a.seed, out=a.out,
+                         say=lambda s: print(s, file=sys.stderr, flush=True))
+    except (ScenarioError, PathError, RunError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except Exception:
+        traceback.print_exc()
+        return 3
+    doc = {
+        "outcome": r.outcome, "passed": r.passed, "run_dir": str(r.run_dir), "log_path": str(r.log_path),
+        "plot_path": str(r.plot_path) if r.plot_path else None,
+        "metrics": {k: _clean(v) for k, v in r.metrics.items()},
+        "checks": [{"name": c.name, "passed": c.passed, "message": c.message} for c in r.checks],
+        "problems": r.problems,
+    }
+    a.result.write_text(json.dumps(doc, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

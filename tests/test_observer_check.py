@@ -1,0 +1,81 @@
+"""The observer-settling rule on logs that carry estimates (written here with the wire codec and mcap)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+from harness import wire
+from harness.checks import Rules, check_log
+from harness.runlog import read_log
+from harness.scenario import parse_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+NS = "hil/obs"
+
+
+def _write(path: Path, tau_s: float, onset_s: float = 0.5, n: int = 300, rate: float = 100.0, kind: str = "joint_torque",
+           shape=None) -> None:
+    sc = parse_scenario((ROOT / "scenarios/computed_torque.yaml").read_text(), overrides={"duration_s": n / rate})
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        w.add_metadata("scenario", {"effective": json.dumps(sc.model_dump(mode="json"))})
+        ids = {}
+        for ch in (wire.STATE, wire.COMMAND, wire.REFERENCE, wire.ESTIMATE, wire.EVENT, wire.STATUS):
+            t = wire.CHANNEL_TYPES[ch]
+            sid = w.register_schema(t.SCHEMA, "ros2msg", wire.SCHEMAS[t.SCHEMA].encode())
+            ids[ch] = w.register_channel(f"/{NS}/{ch}", "cdr", sid)
+        q = np.array([0.0, -1.2, 1.8])
+        z = np.zeros(3)
+        for k in range(n):
+            t_ns = int(k * 1e9 / rate)
+            tt = k / rate
+            d = 0.0 if tt < onset_s else (8.0 * (1.0 - np.exp(-(tt - onset_s) / tau_s)) if shape is None else shape(tt - onset_s))
+            msgs = [(wire.STATE, wire.JointState(t_ns, ("j1", "j2", "j3"), q, z, z)),
+                    (wire.COMMAND, wire.TorqueCommand(t_ns, k, z)),
+                    (wire.REFERENCE, wire.Reference(t_ns, k, q, z, z, np.zeros(3))),
+                    (wire.ESTIMATE, wire.Estimate(t_ns, k, np.array([d, 0.0, 0.0]), np.zeros(6))),
+                    (wire.STATUS, wire.Status(t_ns, "plant", wire.RUNNING, k, k, t_ns))]
+            if k == int(onset_s * rate):
+                msgs.append((wire.EVENT, wire.Event(t_ns, "plant", "disturbance_onset", "info", kind)))
+            for ch, m in msgs:
+                w.add_message(ids[ch], log_time=t_ns + 1, publish_time=t_ns, data=m.encode(), sequence=k)
+        end = wire.Status(n * int(1e9 / rate), "plant", wire.FINISHED, detail=json.dumps({"states_dropped": 0}))
+        w.add_message(ids[wire.STATUS], log_time=n * int(1e9 / rate) + 1, publish_time=0, data=end.encode(), sequence=n)
+        w.finish()
+
+
+def test_observer_settling_passes_for_a_fast_estimate_and_names_the_onset_for_a_slow_one(tmp_path):
+    fast, slow = tmp_path / "fast.mcap", tmp_path / "slow.mcap"
+    _write(fast, tau_s=0.1)  # within 10 % after 0.23 s
+    _write(slow, tau_s=0.6)  # within 10 % after 1.38 s
+    r_fast = {c.name: c for c in check_log(read_log(fast), Rules(settle_time_s=1.0))}
+    assert r_fast["observer_settling"].status == "pass", r_fast["observer_settling"].line()
+    assert "settles in 0.2" in r_fast["observer_settling"].detail
+    r_slow = {c.name: c for c in check_log(read_log(slow), Rules(settle_time_s=1.0))}
+    s = r_slow["observer_settling"]
+    assert s.status == "fail" and "settles after 1.2" in s.detail, s.line()  # band around the final 7.85
+    assert s.at_s == pytest.approx(0.5 + 1.0) and "onset 1" in s.where
+    assert {c.name: c for c in check_log(read_log(slow), Rules(settle_time_s=1.5))}["observer_settling"].status == "pass"
+    assert r_slow["sequence"].status == "pass" and r_slow["latency"].status == "pass"
+
+
+def test_a_varying_disturbance_is_judged_against_its_moving_average(tmp_path):
+    # an end-effector force maps through J(q)^T: its lumped torque drifts along the path
+    smooth = lambda s: 4.0 + 2.0 * np.sin(2 * np.pi * 0.3 * s)  # noqa: E731
+    ringing = lambda s: smooth(s) + 3.0 * np.exp(-s / 0.8) * np.sin(2 * np.pi * 6 * s)  # noqa: E731
+    ok, bad = tmp_path / "smooth.mcap", tmp_path / "ringing.mcap"
+    _write(ok, 0, kind="ee_force", shape=smooth)
+    _write(bad, 0, kind="ee_force", shape=ringing)
+    r_ok = {c.name: c for c in check_log(read_log(ok))}["observer_settling"]
+    r_bad = {c.name: c for c in check_log(read_log(bad))}["observer_settling"]
+    assert r_ok.status == "pass", r_ok.line()
+    assert r_bad.status == "fail" and "moving average" in r_bad.detail and "(ee_force)" in r_bad.where, r_bad.line()
+    # as a constant disturbance the drift itself would count as not settled
+    _write(tmp_path / "drift.mcap", 0, kind="joint_torque", shape=smooth)
+    assert {c.name: c for c in check_log(read_log(tmp_path / "drift.mcap"))}["observer_settling"].status == "fail"
