@@ -3,8 +3,11 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# franka-sim (the FR3 protocol emulator) pins numpy 1.26.4 and mujoco<3.3: it gets its own venv
+EMU_VENV  := .venv-franka-sim
+EMU_STAMP := $(EMU_VENV)/.installed
 
-.PHONY: setup demo test bench clean test-deep nightly
+.PHONY: setup demo test bench clean fr3-emulator-env fr3-emulator bench-bridge test-deep nightly
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -14,10 +17,24 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
+$(EMU_STAMP): fr3_bridge/emulator.py
+	$(PYTHON) -m venv $(EMU_VENV)
+	$(EMU_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(EMU_VENV)/bin/python -m pip install --quiet franka-sim==1.1.7
+	$(EMU_VENV)/bin/python fr3_bridge/emulator.py build-mjcf --out $(EMU_VENV)/fr3_emulator.xml
+	touch $(EMU_STAMP)
+
+fr3-emulator-env: $(EMU_STAMP)
+
+# franka-sim in the foreground on 127.0.0.1 (Ctrl-C stops it); then:
+#   hil run scenarios/fr3_hypotrochoid.yaml --plant fr3 --robot-ip 127.0.0.1
+fr3-emulator: $(EMU_STAMP)
+	$(EMU_VENV)/bin/python fr3_bridge/emulator.py serve --host 127.0.0.1
+
 demo: setup
 	$(VENV)/bin/hil run scenarios/default.yaml
 
-test: setup
+test: setup fr3-emulator-env
 	$(PY) -m pytest -q
 
 # the property tests with many more generated scenarios (a few minutes per 25 runs)
@@ -31,5 +48,9 @@ nightly: setup
 bench: setup
 	$(PY) bench/loop.py
 
+# FR3 bridge loop period, success rate and round trip over 30 s against franka-sim
+bench-bridge: setup fr3-emulator-env
+	$(PY) bench/bridge.py
+
 clean:
-	rm -rf $(VENV) runs .pytest_cache .hypothesis
+	rm -rf $(VENV) $(EMU_VENV) runs .pytest_cache .hypothesis

@@ -1,0 +1,102 @@
+"""FR3 bridge timing against franka-sim: loop period, command success rate, wire round trip.
+
+    .venv/bin/python bench/bridge.py [--seconds 30] [--out bench/bridge.json]
+
+In one emulator session, one after the other:
+1. a bare pylibfranka torque loop that only holds (zero torque: the FCI compensates gravity),
+   the floor of what a Python 1 kHz loop gets on this machine;
+2. the bridge running the FR3 hypotrochoid with the computed-torque controller through the
+   runner (``--plant fr3``), its loop period and success rate from its final status, the round
+   trip (state sampled -> controller -> command in force at the bridge) from the log's latency.
+Needs the emulator's venv (``make fr3-emulator-env``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from fr3_bridge.emulator_process import Emulator  # noqa: E402
+from harness import wire  # noqa: E402
+from harness.runlog import read_log  # noqa: E402
+from harness.runner import run_scenario  # noqa: E402
+
+
+def bare_loop(ip: str, seconds: float) -> dict:
+    import pylibfranka as pf
+
+    robot = pf.Robot(ip, pf.RealtimeConfig.kIgnore)
+    ctl = robot.start_torque_control()
+    periods, success = [], []
+    last = None
+    t_end = time.perf_counter() + seconds
+    while True:
+        st, _ = ctl.readOnce()
+        now = time.perf_counter()
+        if last is not None:
+            periods.append(now - last)
+            success.append(st.control_command_success_rate)
+        last = now
+        cmd = pf.Torques([0.0] * 7)
+        done = now >= t_end
+        cmd.motion_finished = done
+        ctl.writeOnce(cmd)
+        if done:
+            break
+    del robot
+    p = np.asarray(periods) * 1e3
+    return {"cycles": len(p), "period_p50_ms": float(np.percentile(p, 50)), "period_p99_ms": float(np.percentile(p, 99)),
+            "period_max_ms": float(p.max()), "success_rate_mean": float(np.mean(success)),
+            "success_rate_min": float(np.min(success))}
+
+
+def bridge_run(ip: str, seconds: float, out: Path) -> dict:
+    data = yaml.safe_load((ROOT / "scenarios" / "fr3_hypotrochoid.yaml").read_text())
+    data.update(name="bench_bridge", duration_s=seconds, watchdog_ms=1000)  # timing, not a watchdog test
+    sc = out / "bench_bridge.yaml"
+    sc.write_text(yaml.safe_dump(data))
+    r = run_scenario(sc, plant="fr3", robot_ip=ip, out=out)
+    log = read_log(r.log_path)
+    end = [s for _t, _q, s in log.statuses if s.node == "plant" and s.state in (wire.FINISHED, wire.ABORTED)]
+    summary = json.loads(end[-1].detail) if end else {}
+    keys = ("period_p50_ms", "period_p99_ms", "period_max_ms", "compute_p99_ms", "success_rate_mean", "success_rate_min",
+            "rate_limited_cycles", "run_cycles", "stop_reason")
+    return {"outcome": r.outcome, **{k: summary.get(k) for k in keys},
+            "round_trip_p50_ms": r.metrics.get("latency_p50_ms"), "round_trip_p99_ms": r.metrics.get("latency_p99_ms"),
+            "ee_rmse_m": r.metrics.get("ee_rmse_m"), "log": str(r.log_path)}
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=30.0)
+    p.add_argument("--out", type=Path, help="write the figures here as JSON")
+    args = p.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        # lost cycles are counted (success rate) but do not abort: a stall must show in the figures, not end them
+        emu = Emulator(Path(tmp) / "franka-sim.log", comm_constraints=False)
+        try:
+            bare = bare_loop(emu.ip, args.seconds)
+            bridge = bridge_run(emu.ip, args.seconds, Path(tmp))
+        finally:
+            emu.stop()
+    res = {"seconds": args.seconds, "bare_loop": bare, "bridge": bridge,
+           "period_p50_ratio": (bridge["period_p50_ms"] or float("nan")) / bare["period_p50_ms"],
+           "period_p99_ratio": (bridge["period_p99_ms"] or float("nan")) / bare["period_p99_ms"]}
+    print(json.dumps(res, indent=2))
+    if args.out:
+        args.out.write_text(json.dumps(res, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

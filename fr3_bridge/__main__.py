@@ -1,0 +1,5 @@
+import sys
+
+from fr3_bridge.process import main
+
+sys.exit(main())

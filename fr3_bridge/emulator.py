@@ -1,0 +1,137 @@
+"""franka-sim (the protocol-level FR3 emulator) on loopback, offline.
+
+Run with the emulator's own interpreter, not the project's: franka-sim pins
+numpy 1.26.4 and mujoco<3.3, which clash with ours, so it lives in
+``.venv-franka-sim`` (``make fr3-emulator-env``). For that reason this file
+imports nothing of the project and is run as a script:
+
+    .venv-franka-sim/bin/python fr3_bridge/emulator.py build-mjcf --out .venv-franka-sim/fr3_emulator.xml
+    .venv-franka-sim/bin/python fr3_bridge/emulator.py serve [--host 127.0.0.1] [--mjcf PATH]
+
+Why a launcher of our own: franka-sim's stock CLI binds 0.0.0.0 and, offline,
+tries to download an FR3 MJCF. Here the server binds the host we name
+(loopback by default) and loads a local MJCF built from the URDF franka-sim
+ships. ``--host`` may be any 127.x.y.z address: the FCI port (1337) is fixed
+by libfranka, so tests run each emulator on its own loopback address.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+# The emulator's internal idle hold (a joint servo) diverges on the bare URDF
+# inertias of the wrist; rotor inertia and viscous damping like the real drive's
+# keep it stable (measured: no armature -> the idle hold blows up).
+ARMATURE = 0.3  # kg m^2, every joint
+DAMPING = 5.0  # Nm s/rad, every joint
+DEFAULT_MJCF = Path(__file__).resolve().parents[1] / ".venv-franka-sim" / "fr3_emulator.xml"
+
+
+def shipped_urdf() -> Path:
+    import franka_sim
+
+    return Path(franka_sim.__file__).resolve().parent / "models" / "fr3.urdf"
+
+
+def build_mjcf(urdf: Path, out: Path, armature: float = ARMATURE, damping: float = DAMPING) -> Path:
+    """The shipped FR3 URDF without meshes (not shipped), as MJCF with armature and damping."""
+    import mujoco
+
+    tree = ET.parse(urdf)
+    root = tree.getroot()
+    for link in root.iter("link"):
+        for tag in ("visual", "collision"):
+            for el in link.findall(tag):
+                link.remove(el)
+    with tempfile.TemporaryDirectory() as tmp:
+        stripped = Path(tmp) / "fr3_stripped.urdf"
+        tree.write(stripped)
+        spec = mujoco.MjSpec.from_file(str(stripped))
+    for joint in spec.joints:
+        joint.armature = armature
+        joint.damping = damping
+    spec.compile()  # fail here, with MuJoCo's message, rather than inside the server
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(spec.to_xml())
+    return out
+
+
+def _exit_with_parent() -> None:
+    """A test or bench that dies without stopping us must not leave an arm running: follow the parent."""
+    import threading
+    import time
+
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def serve(host: str, mjcf: Path, comm_constraints: bool) -> int:
+    if not mjcf.is_file():
+        print(f"emulator: no FR3 MJCF at {mjcf}; run `make fr3-emulator-env` (or build-mjcf) first", file=sys.stderr)
+        return 2
+    os.environ["FR3_MJCF"] = str(mjcf)  # read when the physics backend is built, inside the constructor
+    try:
+        # a real arm's controller has a machine of its own; on a shared one the Python physics loop is
+        # starved first, so it gets the priority the bridge takes too (threads started later inherit it)
+        os.nice(-10)
+    except OSError:
+        pass
+    # its physics loop and its UDP receive thread share one GIL; with the default 5 ms switch interval a
+    # command that arrived in time can wait several cycles to be read and count as lost
+    sys.setswitchinterval(2e-4)
+    import logging
+
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from franka_sim.franka_sim_server import FrankaSimServer
+
+    # SIGTERM (a test stopping us by PID) takes the same orderly path as Ctrl-C
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    server = FrankaSimServer(host=host, enable_gripper=False, enforce_comm_constraints=comm_constraints)
+    print(f"emulator: franka-sim listening on {host}:1337 (comm constraints {'on' if comm_constraints else 'off'})",
+          flush=True)
+    try:
+        server.start()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.stop()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="emulator.py", description="franka-sim FR3 emulator on loopback, offline")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    b = sub.add_parser("build-mjcf", help="write the offline FR3 MJCF from franka-sim's shipped URDF")
+    b.add_argument("--out", type=Path, default=DEFAULT_MJCF)
+    b.add_argument("--armature", type=float, default=ARMATURE)
+    b.add_argument("--damping", type=float, default=DAMPING)
+    s = sub.add_parser("serve", help="run franka-sim in the foreground")
+    s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; never 0.0.0.0 here)")
+    s.add_argument("--mjcf", type=Path, default=Path(os.environ.get("FR3_MJCF") or DEFAULT_MJCF))
+    s.add_argument("--no-comm-constraints", action="store_true",
+                   help="do not trip communication_constraints_violation when commands stop")
+    s.add_argument("--exit-with-parent", action="store_true", help="stop when the process that started us is gone")
+    args = p.parse_args(argv)
+    if args.cmd == "build-mjcf":
+        out = build_mjcf(shipped_urdf(), args.out, args.armature, args.damping)
+        print(f"wrote {out}")
+        return 0
+    if args.exit_with_parent:
+        _exit_with_parent()
+    return serve(args.host, args.mjcf, not args.no_comm_constraints)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,381 @@
+"""The bridge process: an FR3 under pylibfranka torque control, on the same wire as plant_sim.
+
+One thread runs the robot's 1 kHz loop (``readOnce`` blocks until the robot's
+next state, so the robot paces it); Zenoh callbacks only queue samples. Phases
+of one torque-control motion:
+
+  move   quintic from wherever the arm is to the reference's first pose
+  hold   PD hold there while the bridge says ready and waits for the runner's start
+  run    newest valid command in force (zero-order hold), states at the control rate
+  stop   damped stop (end of run, watchdog, runner's stop, hard joint limit), then
+         ``motion_finished`` so libfranka ends the motion cleanly
+
+Mirrors plant_sim's realtime clock: state k is sampled at run cycle k*sub
+(robot cycles, so seq = control step index), stamps are wall-clock ns, each
+newly applied command gets a Status(running, applied_command_seq,
+applied_state_seq, applied_at_ns), and the last Status carries the same
+summary keys. Wire torques include gravity; the FCI adds gravity itself, so
+the bridge subtracts its pinocchio gravity model (the same MJCF the controller
+uses) before the safety guard and ``writeOnce``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import gc
+import json
+import queue
+import sys
+import threading
+import time
+
+import numpy as np
+import zenoh
+
+from fr3_bridge import motion
+from fr3_bridge.connect import RobotUnreachable, connect
+from fr3_bridge.priority import raise_priority
+from fr3_bridge.safety import TorqueGuard, validate
+from harness import wire
+from harness.dynamics import gravity, pin_robot
+from harness.node import Node, add_node_arguments
+from harness.reference_file import load_reference
+from harness.robots import load_robot
+from harness.scenario import ScenarioError, load_scenario
+
+EVENT_GAP_NS = 100_000_000  # at most one event of a kind per 0.1 s: a run at a limit must not flood the log
+STOP_MIN_S = 0.05
+STOP_MAX_S = 1.5
+ROBOT = "fr3"
+
+
+class Bridge:
+    def __init__(self, node: Node, scenario, ref, args: argparse.Namespace) -> None:
+        self.node, self.sc, self.ref, self.args = node, scenario, ref, args
+        self.robot = load_robot(ROBOT)
+        self.pin = pin_robot(self.robot)
+        self.names = self.robot.joint_names
+        self.guard = TorqueGuard(self.robot.tau_max, self.robot.tau_rate_max or 1000.0,
+                                 self.robot.q_min, self.robot.q_max)
+        self.commands: queue.SimpleQueue = node.subscribe(wire.COMMAND)
+        # the 1 kHz stream must never block the robot loop: drop, do not wait, when Zenoh's queue is full
+        self._raw_pub = node.session.declare_publisher(wire.key(node.ns, wire.STATE_RAW),
+                                                       congestion_control=zenoh.CongestionControl.DROP, express=True)
+        self._raw_seq = 0
+        for ch in (wire.STATE, wire.EVENT, wire.STATUS):
+            node.publisher(ch)  # declared now: a first declaration inside the 1 kHz loop costs milliseconds
+        self.target = np.zeros(self.robot.nq)  # full torque (gravity included) of the command in force
+        self.have_command = False
+        self.applied_seq = -1
+        self.last_fresh_ns: int | None = None
+        self._last_event: dict[str, int] = {}
+        self.c = {"states_dropped": 0, "commands_dropped": 0, "commands_rejected": 0, "commands_applied": 0,
+                  "clamped_steps": 0}
+        self.x: dict = {"rate_limited_cycles": 0, "guard_cycles": 0, "cycles": 0}
+        self._periods: list[float] = []
+        self._compute: list[float] = []
+        self._success: list[float] = []
+        # the last second of (phase, wait in readOnce, our compute, writeOnce), ms: told with a libfranka error
+        self.recent: collections.deque = collections.deque(maxlen=1000)
+        self._tau_d_prev: np.ndarray | None = None
+        self._t_prev = 0.0
+        self.max_tau_d_ratio = 0.0  # max |tau_J_d| / limit as the robot reports it
+        self.max_tau_d_rate = 0.0  # max |d tau_J_d| / 1 ms as the robot reports it, Nm/s
+
+    # ---------------------------------------------------------------- wire
+
+    def event(self, kind: str, severity: str, detail: str, now: int | None = None, throttle: bool = False) -> None:
+        now = time.time_ns() if now is None else now
+        if throttle and now - self._last_event.get(kind, -(10**18)) < EVENT_GAP_NS:
+            return
+        self._last_event[kind] = now
+        self.node.event(kind, now, severity, detail)
+        print(f"bridge: {severity} {kind}: {detail}", file=sys.stderr, flush=True)
+
+    def publish_raw(self, st, now: int) -> None:
+        msg = wire.JointState(now, self.names, np.asarray(st.q), np.asarray(st.dq), np.asarray(st.tau_J_d),
+                              frame_id=f"robot_time_ns={int(round(st.time.to_sec() * 1e9))}")
+        self._raw_pub.put(msg.encode(), attachment=wire.seq_attachment(self._raw_seq))
+        self._raw_seq += 1
+
+    def accept(self, sample, now: int) -> None:
+        try:
+            cmd = wire.TorqueCommand.decode(sample.payload.to_bytes())
+        except wire.WireError as exc:
+            self.c["commands_rejected"] += 1
+            self.event("command_rejected", "warn", f"undecodable: {exc}", now, throttle=True)
+            return
+        seq = wire.seq_from_attachment(sample.attachment.to_bytes() if sample.attachment is not None else None)
+        why = "no sequence number" if seq is None else validate(cmd.effort, self.robot.nq)
+        if why is not None:
+            self.c["commands_rejected"] += 1
+            self.event("command_rejected", "warn", f"state_seq {cmd.state_seq}: {why}", now, throttle=True)
+            return
+        if seq < self.applied_seq:
+            return  # overtaken by a newer command already in force
+        self.applied_seq = seq
+        self.target[:] = cmd.effort
+        self.have_command = True
+        self.last_fresh_ns = now
+        self.c["commands_applied"] += 1
+        self.node.status(wire.RUNNING, now, applied_command_seq=seq, applied_state_seq=cmd.state_seq,
+                         applied_at_ns=now)
+
+    def drain(self, now: int, take: bool) -> None:
+        while True:
+            try:
+                sample = self.commands.get_nowait()
+            except queue.Empty:
+                return
+            if take:
+                self.accept(sample, now)
+
+    # ---------------------------------------------------------------- the loop
+
+    def audit(self, st) -> None:
+        """What the robot says it was sent: the proof that the guard held (tests read it from the summary)."""
+        tau_d, t = np.asarray(st.tau_J_d), st.time.to_sec()
+        self.max_tau_d_ratio = max(self.max_tau_d_ratio, float(np.max(np.abs(tau_d) / self.robot.tau_max)))
+        if self._tau_d_prev is not None and t > self._t_prev:
+            # per robot cycle: a state we never saw must not count as one cycle's step
+            self.max_tau_d_rate = max(self.max_tau_d_rate, float(np.max(np.abs(tau_d - self._tau_d_prev))) / (t - self._t_prev))
+        self._tau_d_prev, self._t_prev = tau_d, t
+
+    def run(self, ctl, q_start: np.ndarray) -> str:
+        import pylibfranka as pf
+
+        sc = self.sc
+        sub = sc.substeps
+        total = sc.n_steps * sub
+        watchdog_ns = int(sc.watchdog_ms * 1e6)
+        first_grace_ns = int(sc.lockstep_timeout_s * 1e9)
+        phase = "move"
+        mover: motion.StartMove | None = None
+        t_phase = 0.0  # robot time (s) at the phase's start
+        announcer: threading.Thread | None = None
+        run_i = 0
+        t_run0 = 0
+        stop_reason, outcome = "", wire.FINISHED
+        last_pc: float | None = None
+        g = np.zeros(self.robot.nq)
+        while True:
+            t_wait = time.perf_counter()
+            st, _dur = ctl.readOnce()
+            pc = time.perf_counter()
+            now = time.time_ns()
+            if last_pc is not None and phase == "run":
+                self._periods.append(pc - last_pc)
+                self._success.append(st.control_command_success_rate)
+            last_pc = pc
+            self.x["cycles"] += 1
+            t_robot = st.time.to_sec()
+            q, dq = np.asarray(st.q), np.asarray(st.dq)
+            self.audit(st)
+            self.publish_raw(st, now)
+            g[:] = gravity(self.pin, q)
+            fci: np.ndarray
+            if phase == "move":
+                if mover is None:
+                    mover = motion.StartMove(q, q_start)
+                    t_phase = t_robot
+                    self.event("start_move", "info", f"moving to the reference's first pose over {mover.duration_s:.1f} s "
+                               f"(largest joint move {np.max(np.abs(q_start - q)):.3f} rad)", now)
+                fci = mover.torque(t_robot - t_phase, q, dq)
+                if mover.settled(t_robot - t_phase, q, dq):
+                    phase = "hold"
+                    self.event("start_pose_reached", "info",
+                               f"max joint error {np.max(np.abs(q - q_start)):.4f} rad; ready", now)
+                    announcer = threading.Thread(target=self.node.announce_and_wait, args=(self.args.start_timeout,),
+                                                 daemon=True)
+                    announcer.start()
+                elif t_robot - t_phase > mover.duration_s + 5.0:
+                    self.event("start_move_failed", "error", f"arm did not settle at the start pose: error "
+                               f"{np.round(q - q_start, 4).tolist()} rad", now)
+                    phase, stop_reason, outcome, t_phase = "stop", "start move failed", wire.ABORTED, t_robot
+                    fci = motion.stop_torque(dq)
+                self.drain(now, take=False)
+            elif phase == "hold":
+                fci = motion.hold_torque(q_start, q, dq)
+                self.drain(now, take=False)
+                if self.node.started.is_set():
+                    phase, run_i, t_run0 = "run", 0, now
+                elif self.node.stopped.is_set() or (announcer is not None and not announcer.is_alive()):
+                    phase, stop_reason, outcome, t_phase = "stop", "no start from the runner", wire.ABORTED, t_robot
+            if phase == "run":
+                self.drain(now, take=True)
+                if run_i % sub == 0:
+                    k = run_i // sub
+                    tau_now = self.guard.last + g  # the torque in force, gravity included
+                    self.node.publish(wire.STATE, wire.JointState(now, self.names, q.copy(), dq.copy(), tau_now,
+                                                                  frame_id=f"robot_time_ns={int(round(t_robot * 1e9))}"),
+                                      seq=k)
+                silent_since = self.last_fresh_ns if self.last_fresh_ns is not None else t_run0
+                limit = watchdog_ns if self.last_fresh_ns is not None else first_grace_ns
+                if now - silent_since > limit:
+                    silence_ms = (now - silent_since) / 1e6
+                    self.x["watchdog_silence_ms"] = silence_ms
+                    self.event("watchdog", "error", f"no fresh command for {silence_ms:.1f} ms (limit {limit / 1e6:.0f} ms): "
+                               "damped stop, motion ends", now)
+                    phase, stop_reason, outcome, t_phase = "stop", "watchdog", wire.ABORTED, t_robot
+                elif self.node.stopped.is_set():
+                    phase, stop_reason, outcome, t_phase = "stop", "runner stop", wire.ABORTED, t_robot
+                elif run_i >= total:
+                    phase, stop_reason, t_phase = "stop", "end of run", t_robot
+                else:
+                    fci = (self.target - g) if self.have_command else motion.hold_torque(q_start, q, dq)
+                    run_i += 1
+            finish = False
+            if phase == "stop":
+                self.drain(now, take=False)
+                fci = motion.stop_torque(dq)
+                elapsed = t_robot - t_phase
+                finish = (elapsed >= STOP_MIN_S and float(np.max(np.abs(dq))) < motion.STOPPED_RADS) or elapsed >= STOP_MAX_S
+            out, rep = self.guard(fci, q, dq, np.asarray(st.tau_J_d))
+            if phase == "run":
+                self._compute.append(time.perf_counter() - pc)
+                if rep.clamped:
+                    self.c["clamped_steps"] += 1
+                    over = np.flatnonzero(np.abs(fci) > self.robot.tau_max)
+                    self.event("torque_clamped", "warn", f"joints {over.tolist()} commanded "
+                               f"{np.round(fci[over] + g[over], 2).tolist()} Nm (gravity incl.), limits "
+                               f"{self.robot.tau_max[over].tolist()} Nm", now, throttle=True)
+            if rep.rate_limited:
+                self.x["rate_limited_cycles"] += 1
+                if phase == "run":
+                    self.event("torque_rate_limited", "warn", f"step above {self.guard.step_max * 1e3:.0f} Nm/s held back",
+                               now, throttle=True)
+            if rep.guarded:
+                self.x["guard_cycles"] += 1
+                self.event("joint_limit_guard", "warn", f"joints {rep.guarded} inside the {0.1:g} rad margin: "
+                           "torque towards the limit withheld", now, throttle=True)
+            if rep.at_hard_limit and phase in ("run", "move", "hold"):
+                self.event("joint_limit", "error", f"joints {rep.at_hard_limit} within 0.02 rad of a limit: damped stop", now)
+                phase, stop_reason, outcome, t_phase = "stop", "joint limit", wire.ABORTED, t_robot
+            cmd = pf.Torques(out.tolist())
+            if finish:
+                cmd.motion_finished = True
+            t_write = time.perf_counter()
+            ctl.writeOnce(cmd)
+            self.recent.append((phase, pc - t_wait, t_write - pc, time.perf_counter() - t_write))
+            if finish:
+                self.x["stop_reason"] = stop_reason
+                self.x["run_cycles"] = run_i
+                self.event("motion_finished", "info" if outcome == wire.FINISHED else "warn",
+                           f"{stop_reason}: arm stopped (max joint speed {np.max(np.abs(dq)):.3f} rad/s), "
+                           "torque control ended cleanly", now)
+                return outcome
+
+    def recent_timing(self) -> str:
+        """Where the last second went: a reflex after a stall says whose stall it was."""
+        if not self.recent:
+            return "no cycles"
+        w, c, wr = (np.array([r[i] for r in self.recent]) * 1e3 for i in (1, 2, 3))
+        worst = int(np.argmax(w + c + wr))
+        return (f"last {len(w)} cycles: max wait for the robot's state {w.max():.1f} ms, max bridge compute "
+                f"{c.max():.1f} ms, max writeOnce {wr.max():.1f} ms; worst cycle in phase {self.recent[worst][0]}")
+
+    def summary(self) -> str:
+        def pct(xs: list[float], p: float, scale: float = 1e3) -> float | None:
+            return round(float(np.percentile(xs, p)) * scale, 4) if xs else None
+
+        extra = {**self.x,
+                 "period_p50_ms": pct(self._periods, 50), "period_p99_ms": pct(self._periods, 99),
+                 "period_max_ms": pct(self._periods, 100), "compute_p99_ms": pct(self._compute, 99),
+                 "success_rate_min": round(min(self._success), 4) if self._success else None,
+                 "success_rate_mean": round(float(np.mean(self._success)), 4) if self._success else None,
+                 "robot_tau_J_d_max_ratio": round(self.max_tau_d_ratio, 6),
+                 "robot_tau_J_d_max_rate_nm_s": round(self.max_tau_d_rate, 3)}
+        return json.dumps({**self.c, **extra})
+
+
+def _errors(robot) -> str:
+    try:
+        s = robot.read_once()
+        return f"current errors [{s.current_errors}], last motion errors [{s.last_motion_errors}]"
+    except Exception as exc:  # the connection itself may be gone
+        return f"robot state unreadable: {exc}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m fr3_bridge", description="FR3 bridge (pylibfranka) speaking the HIL wire.")
+    add_node_arguments(p)
+    p.add_argument("--robot-ip", required=True, help="the FR3's (or franka-sim's) address")
+    p.add_argument("--realtime", action="store_true", help="require a real-time kernel (libfranka kEnforce)")
+    p.add_argument("--recover", action="store_true", help="run libfranka's automatic error recovery after an error")
+    p.add_argument("--max-start-move", type=float, default=1.5,
+                   help="refuse to move to the start pose when a joint is further than this, rad")
+    p.add_argument("--connect-timeout", type=float, default=3.0, help="seconds to wait for the robot to answer")
+    args = p.parse_args(argv)
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    if scenario.robot != ROBOT or scenario.clock != "realtime":
+        print(f"fr3_bridge: scenario {scenario.name} needs robot: fr3 and clock: realtime "
+              f"(has {scenario.robot}, {scenario.clock}); a real arm has no lockstep", file=sys.stderr)
+        return 2
+    ref = load_reference(args.reference, scenario)
+    node = Node("plant", args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
+    robot = None
+    try:
+        bridge = Bridge(node, scenario, ref, args)
+        try:
+            robot = connect(args.robot_ip, args.realtime, args.connect_timeout)
+        except RobotUnreachable as exc:
+            print(f"fr3_bridge: {exc}", file=sys.stderr)
+            node.event("robot_unreachable", time.time_ns(), "error", str(exc))
+            node.status(wire.ABORTED, detail=str(exc))
+            return 2
+        if scenario.disturbances or scenario.jitter != type(scenario.jitter)():
+            bridge.event("scenario_ignored", "warn", "disturbances and injected jitter are plant_sim features: "
+                         "a real arm gets neither from the bridge")
+        state = robot.read_once()
+        q0 = np.asarray(state.q)
+        far = np.abs(ref.q[0] - q0)
+        if float(far.max()) > args.max_start_move:
+            msg = (f"robot {args.robot_ip}: arm at {np.round(q0, 3).tolist()} is {far.max():.2f} rad from the "
+                   f"start pose on joint {int(far.argmax())} (limit --max-start-move {args.max_start_move}): "
+                   "move it closer first")
+            print(f"fr3_bridge: {msg}", file=sys.stderr)
+            node.status(wire.ABORTED, detail=msg)
+            return 2
+        import pylibfranka as pf
+
+        if not args.realtime:
+            print(f"fr3_bridge: {raise_priority()}", file=sys.stderr, flush=True)
+        # readOnce releases the GIL while it waits; getting it back can take a whole switch interval
+        # (5 ms by default) when a Zenoh callback thread holds it: bound that wait well under a cycle
+        sys.setswitchinterval(2e-4)
+        outcome = wire.ABORTED
+        try:
+            ctl = robot.start_torque_control()
+            # no collector pauses inside the loop (a gen-2 pass takes milliseconds); the loop's garbage is
+            # acyclic numpy temporaries that reference counting frees anyway
+            gc.collect()
+            gc.disable()
+            try:
+                outcome = bridge.run(ctl, np.asarray(ref.q[0], float))
+            finally:
+                gc.enable()
+        except (pf.ControlException, pf.CommandException, pf.NetworkException, RuntimeError) as exc:
+            bridge.event("libfranka_error", "error", f"{type(exc).__name__}: {exc}; {_errors(robot)}; "
+                         f"{bridge.recent_timing()}")
+            outcome = wire.ABORTED
+            if args.recover:
+                try:
+                    robot.automatic_error_recovery()
+                    bridge.event("error_recovery", "info", f"automatic error recovery done; {_errors(robot)}")
+                except Exception as rexc:  # recovery can fail (e.g. the stop button is pressed)
+                    bridge.event("error_recovery", "error", f"automatic error recovery failed: {rexc}")
+        node.status(outcome, time.time_ns(), detail=bridge.summary())
+        time.sleep(0.05)  # let the last samples leave before the session closes
+        return 0 if outcome == wire.FINISHED else 1
+    finally:
+        if robot is not None:
+            try:
+                robot.stop()
+            except Exception:  # nothing running, or the connection is gone: stopping is moot
+                pass
+        node.close()

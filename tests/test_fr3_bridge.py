@@ -1,0 +1,426 @@
+"""The FR3 bridge against franka-sim, an FR3 protocol emulator that is not ours.
+
+Every test starts its own emulator on a fresh loopback address and stops it by
+PID. Timing on this machine is noisy (2 shared cores, a Python emulator at
+~1 kHz): where a test is not about the watchdog it uses a generous one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+import zenoh
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as hs
+from mcap.reader import make_reader
+
+from fr3_bridge.safety import TorqueGuard, validate
+from harness import wire
+from harness.cli import main as hil_main
+from harness.robots import load_robot
+from harness.runlog import read_log
+from harness.runner import RunError, run_scenario
+from harness.session import free_port, open_session
+from fr3_bridge.emulator_process import Emulator
+
+ROOT = Path(__file__).resolve().parent.parent
+FR3 = load_robot("fr3")
+TAU_MAX = np.asarray(FR3.tau_max)
+
+
+@pytest.fixture
+def emulator(tmp_path):
+    """An emulator that trips its reflex after 20 lost commands, as an FR3 does."""
+    emu = Emulator(tmp_path / "franka-sim.log")
+    yield emu
+    emu.stop()
+
+
+@pytest.fixture
+def lenient_emulator(tmp_path):
+    """One that counts lost commands but does not abort on them: for the tests that are not about the
+    reflex, so that a loaded machine (the emulator is Python and was seen stalling >1 s) cannot fail them."""
+    emu = Emulator(tmp_path / "franka-sim.log", comm_constraints=False)
+    yield emu
+    emu.stop()
+
+
+def fr3_scenario(tmp_path: Path, name: str = "fr3t", **fields) -> Path:
+    data = yaml.safe_load((ROOT / "scenarios" / "fr3_hypotrochoid.yaml").read_text())
+    data.update(name=name, **fields)
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def channels(log_path: Path) -> dict[str, tuple[str, bytes]]:
+    """channel suffix -> (schema name, schema text)"""
+    with open(log_path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    schemas = summary.schemas
+    return {c.topic.rsplit("/", 1)[-1]: (schemas[c.schema_id].name, schemas[c.schema_id].data)
+            for c in summary.channels.values()}
+
+
+def plant_summary(log_path: Path) -> dict:
+    log = read_log(log_path)
+    ends = [s for _t, _q, s in log.statuses if s.node == "plant" and s.state in (wire.FINISHED, wire.ABORTED)]
+    assert ends, "no final plant status in the log"
+    return json.loads(ends[-1].detail)
+
+
+# ------------------------------------------------------------------ sim and fr3, same scenario
+
+
+def test_sim_and_fr3_give_logs_of_the_same_shape_and_both_track(tmp_path, lenient_emulator):
+    emulator = lenient_emulator
+    # 4 s of the hypotrochoid; a generous watchdog: this test is about tracking, not timing
+    sc = fr3_scenario(tmp_path, duration_s=4.0, watchdog_ms=400)
+    sim = run_scenario(sc, plant="sim", out=tmp_path / "sim")
+    real = run_scenario(sc, plant="fr3", robot_ip=emulator.ip, out=tmp_path / "fr3")
+    for r in (sim, real):
+        # the scenario's bound, and no error event; the log checks on the controller's own command stream
+        # (e.g. its torque rate over wall-clock state stamps) depend on this machine's scheduling and are
+        # the bridge's to enforce on the way to the robot (see the bad-command test), so they are not asserted
+        bound = {c.name: c for c in r.checks if c.name in ("ee_rmse_m", "ee_max_err_m") or "error event" in c.message}
+        assert r.outcome == wire.FINISHED and not r.problems, f"{r.scenario.plant}: {r.outcome} {r.problems}"
+        assert {"ee_rmse_m", "ee_max_err_m"} <= set(bound)
+        assert all(c.passed for c in bound.values()), [c.message for c in bound.values()]
+        assert not [e for e in r.events if e.severity == "error"]
+        assert r.metrics["paired_states"] >= 0.95 * r.scenario.n_steps
+    cs, cf = channels(sim.log_path), channels(real.log_path)
+    # the same channels with the same schemas; the bridge adds its 1 kHz stream and its events
+    # (start move, stop); a clean sim run has no event channel because it had nothing to say
+    core = {wire.STATE, wire.COMMAND, wire.REFERENCE, wire.STATUS}
+    assert core <= set(cs) and core <= set(cf)
+    assert set(cf) - set(cs) <= {wire.STATE_RAW, wire.EVENT} and wire.STATE_RAW in cf
+    for log_channels in (cs, cf):
+        for ch, (name, text) in log_channels.items():
+            want = wire.CHANNEL_TYPES[ch].SCHEMA
+            assert (name, text.decode()) == (want, wire.SCHEMAS[want]), ch
+    summary = plant_summary(real.log_path)
+    assert set(plant_summary(sim.log_path)) - {"watchdog_silence_ms"} <= set(summary)
+    assert summary["stop_reason"] == "end of run"
+    raw = read_log(real.log_path).states_raw
+    assert len(raw) >= 0.8 * 1000 * real.scenario.duration_s  # the emulator paces at ~930 Hz
+    assert hil_main(["info", str(sim.log_path)]) == 0
+    assert hil_main(["info", str(real.log_path)]) == 0
+
+
+# ------------------------------------------------------------------ controller killed
+
+
+def _children() -> list[int]:
+    me, pids = os.getpid(), []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == me and fields[0] != "Z":
+                pids.append(int(d.name))
+    return pids
+
+
+def _child_running(module: bytes) -> int | None:
+    for pid in _children():
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if module in cmd and b"-m" in cmd:
+            return pid
+    return None
+
+
+WATCHDOG_MS = 60
+
+
+class EmulatorStalled(Exception):
+    """franka-sim (Python) went silent on its own for longer than its reflex allows and tripped itself."""
+
+
+def _stalled_itself(text: str) -> bool:
+    # the bridge's libfranka_error event says how long it waited for the robot's state in the last second
+    m = re.search(r"max wait for the robot's state ([0-9.]+) ms, max bridge compute ([0-9.]+) ms", text)
+    return bool(m) and float(m.group(1)) > 20.0 and float(m.group(2)) < 20.0
+
+
+def _run_and_kill_the_controller(tmp_path: Path, emulator):
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    # 60 ms, not the default 20: on this shared 2-core machine a live 200 Hz controller was seen silent for
+    # 20.5 ms. The bridge writes to the robot every 1 ms whatever the watchdog, so the robot's reflex
+    # (20 lost 1 ms cycles) never comes into it: what is tested is that the bridge stops the arm itself.
+    sc = fr3_scenario(tmp_path, duration_s=8.0, watchdog_ms=WATCHDOG_MS)
+    out = tmp_path / "runs"
+    result: dict = {}
+    t = threading.Thread(target=lambda: result.update(r=run_scenario(sc, plant="fr3", robot_ip=emulator.ip, out=out)))
+    t.start()
+    victim, logs, deadline = None, [], time.monotonic() + 60
+    while time.monotonic() < deadline:
+        logs = list(out.glob("*/plant.log"))
+        victim = _child_running(b"controller")
+        if (victim and logs and "start_pose_reached" in logs[0].read_text()) or not t.is_alive():
+            break
+        time.sleep(0.05)
+    time.sleep(1.5 if t.is_alive() else 0.0)  # mid-run
+    text = logs[0].read_text() if logs else ""
+    killed = False
+    if t.is_alive() and "libfranka_error" not in text and victim is not None:
+        try:
+            os.kill(victim, signal.SIGKILL)
+            killed = True
+        except ProcessLookupError:  # it ended on its own: the run ended, see why below
+            pass
+    if not killed:
+        t.join(60)
+        text = logs[0].read_text() if logs else ""
+        if _stalled_itself(text):
+            raise EmulatorStalled(text[-600:])
+        raise AssertionError("the run ended before the controller was killed: " + text[-1500:])
+    t.join(60)
+    assert not t.is_alive()
+    return result["r"]
+
+
+def test_killed_controller_the_bridge_stops_the_arm_before_the_robot_reflex(tmp_path):
+    import pylibfranka as pf
+
+    # the emulator trips its reflex like an FR3; on a loaded machine it can stall itself past it before the
+    # controller is even killed (the bridge's event then shows a long wait for the robot's state and a
+    # short compute of its own): that attempt says nothing about the bridge and is made once more
+    for attempt in range(3):
+        emulator = Emulator(tmp_path / f"franka-sim-{attempt}.log")
+        try:
+            r = _run_and_kill_the_controller(tmp_path / f"a{attempt}", emulator)
+            _check_killed_controller_run(r, emulator, pf)
+            return
+        except EmulatorStalled as exc:
+            stalled = str(exc)
+        finally:
+            emulator.stop()  # whatever happened: never leave an emulator behind
+    raise AssertionError(f"the emulator stalled itself on every attempt; last: {stalled}")
+
+
+def _check_killed_controller_run(r, emulator, pf) -> None:
+    assert r.outcome == wire.ABORTED and not r.passed
+    log = read_log(r.log_path)
+    kinds = [e.kind for _t, _s, e in log.events if e.source == "plant"]
+    assert "watchdog" in kinds and "motion_finished" in kinds
+    assert "libfranka_error" not in kinds  # the emulator never saw a missed command
+    trip = next(e for _t, _s, e in log.events if e.kind == "watchdog")
+    last_applied = max(st.applied_at_ns for _t, _s, st in log.statuses if st.node == "plant" and st.applied_at_ns)
+    # the bridge reacted within its watchdog plus a few 1 kHz cycles of scheduling noise
+    assert trip.stamp_ns - last_applied <= (WATCHDOG_MS + 15) * 1e6
+    summary = plant_summary(r.log_path)
+    assert summary["stop_reason"] == "watchdog"
+    # the robot ended the motion cleanly: no reflex (communication_constraints_violation) on record
+    robot = pf.Robot(emulator.ip, pf.RealtimeConfig.kIgnore)
+    state = robot.read_once()
+    assert not bool(state.last_motion_errors), str(state.last_motion_errors)
+    assert not bool(state.current_errors), str(state.current_errors)
+    assert float(np.max(np.abs(state.dq))) < 0.05
+    del robot
+    assert set(_children()) <= {emulator.proc.pid}  # plant and controller are gone; the emulator is ours
+
+
+# ------------------------------------------------------------------ bad commands never reach writeOnce
+
+
+finite = hs.floats(-200.0, 200.0, allow_nan=False)
+bad_vector = hs.one_of(
+    hs.lists(finite, min_size=7, max_size=7),  # within and beyond the limits, big steps between them
+    hs.lists(hs.sampled_from([float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 0.0]), min_size=7, max_size=7),
+    hs.lists(finite, min_size=0, max_size=12).filter(lambda v: len(v) != 7),  # wrong length
+)
+
+
+class _Runner:
+    """Just enough of the runner and a controller to feed the bridge arbitrary commands."""
+
+    def __init__(self, ns: str, port: int) -> None:
+        self.ns = ns
+        self.session = open_session(port, hub=True)
+        self.status_pub = self.session.declare_publisher(wire.key(ns, wire.STATUS))
+        self.cmd_pub = self.session.declare_publisher(wire.key(ns, wire.COMMAND))
+        self.ready = threading.Event()
+        self.ended: list[wire.Status] = []
+        self.newest_state = -1
+        self.raw: list[tuple[int, np.ndarray]] = []  # (robot time ns, tau_J_d as the robot reported it)
+        self._subs = [
+            self.session.declare_subscriber(wire.key(ns, wire.STATUS), self._on_status),
+            self.session.declare_subscriber(wire.key(ns, wire.STATE), self._on_state),
+            self.session.declare_subscriber(wire.key(ns, wire.STATE_RAW), self._on_raw),
+            self.session.declare_subscriber(wire.key(ns, wire.EVENT),
+                                            lambda s: self.events.append(wire.Event.decode(s.payload.to_bytes()))),
+        ]
+        self.events: list[wire.Event] = []
+        self._seq = 0
+
+    def _on_status(self, s: zenoh.Sample) -> None:
+        st = wire.Status.decode(s.payload.to_bytes())
+        if st.node == "plant" and st.state == wire.READY:
+            self.ready.set()
+        if st.node == "plant" and st.state in (wire.FINISHED, wire.ABORTED):
+            self.ended.append(st)
+
+    def _on_state(self, s: zenoh.Sample) -> None:
+        self.newest_state = wire.seq_from_attachment(s.attachment.to_bytes())
+
+    def _on_raw(self, s: zenoh.Sample) -> None:
+        m = wire.JointState.decode(s.payload.to_bytes())
+        self.raw.append((int(m.frame_id.split("=")[1]), m.effort))
+
+    def tell(self, state: str) -> None:
+        self.status_pub.put(wire.Status(time.time_ns(), "runner", state).encode(), attachment=wire.seq_attachment(0))
+
+    def command(self, effort: list[float]) -> None:
+        msg = wire.TorqueCommand(time.time_ns(), max(self.newest_state, 0), np.asarray(effort, dtype=float))
+        self.cmd_pub.put(msg.encode(), attachment=wire.seq_attachment(self._seq))
+        self._seq += 1
+
+    def close(self) -> None:
+        self.session.close()
+
+
+# each example is a ~10 s bridge run: no shrinking (a failing sequence is reported as drawn)
+@settings(max_examples=3, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True,
+          phases=[Phase.explicit, Phase.generate])
+@given(hs.lists(bad_vector, min_size=40, max_size=120))
+def test_bad_commands_never_reach_write_once_outside_the_limits(tmp_path_factory, commands):
+    tmp = tmp_path_factory.mktemp("bad")
+    emu = Emulator(tmp / "franka-sim.log", comm_constraints=False)  # about torques, not timing
+    try:
+        sc = fr3_scenario(tmp, duration_s=1.5, watchdog_ms=2000)
+        port = free_port()
+        ns = f"hil/bad_{os.getpid()}_{port}"
+        runner = _Runner(ns, port)
+        log = open(tmp / "bridge.log", "wb")
+        bridge = subprocess.Popen([sys.executable, "-m", "fr3_bridge", "--scenario", str(sc), "--ns", ns,
+                                   "--port", str(port), "--robot-ip", emu.ip], stdout=log, stderr=subprocess.STDOUT)
+        try:
+            assert runner.ready.wait(60), (tmp / "bridge.log").read_text()[-2000:]
+            runner.tell(wire.START)
+            for effort in commands * (1 + 300 // len(commands)):  # ~1.5 s at 200 Hz, then the run ends
+                if runner.ended:
+                    break
+                runner.command(effort)
+                time.sleep(0.005)
+            assert bridge.wait(30) in (0, 1), (tmp / "bridge.log").read_text()[-2000:]
+        finally:
+            if bridge.poll() is None:
+                bridge.kill()
+            runner.close()
+            log.close()
+        assert runner.ended, "the bridge never reported its end"
+        summary = json.loads(runner.ended[-1].detail)
+        assert "libfranka_error" not in (tmp / "bridge.log").read_text()
+        # what the emulator reports it was sent, cycle by cycle
+        t = np.array([r[0] for r in runner.raw], dtype=np.int64)
+        tau = np.array([r[1] for r in runner.raw])
+        assert len(t) > 1000
+        assert np.all(np.abs(tau) <= TAU_MAX + 1e-9)
+        order = np.argsort(t, kind="stable")
+        t, tau = t[order], tau[order]
+        dt = np.diff(t) / 1e9
+        keep = dt > 0
+        rate = np.abs(np.diff(tau, axis=0))[keep] / dt[keep, None]
+        assert rate.max() <= 1000.0, f"{rate.max():.1f} Nm/s"
+        assert summary["robot_tau_J_d_max_ratio"] <= 1.0
+        assert summary["robot_tau_J_d_max_rate_nm_s"] <= 1000.0
+        n_bad = sum(1 for c in commands if validate(np.asarray(c, float), 7) is not None)
+        assert (summary["commands_rejected"] > 0) == (n_bad > 0)
+    finally:
+        emu.stop()
+
+
+@given(hs.lists(hs.tuples(hs.lists(finite, min_size=7, max_size=7), hs.lists(finite, min_size=7, max_size=7)),
+                min_size=1, max_size=50),
+       hs.lists(hs.floats(-3.0, 3.0), min_size=7, max_size=7))
+def test_the_guard_keeps_every_output_inside_torque_and_rate_limits(steps, q):
+    guard = TorqueGuard(FR3.tau_max, 1000.0, FR3.q_min, FR3.q_max)
+    q = np.clip(np.asarray(q), FR3.q_min, FR3.q_max)
+    robot_last = np.zeros(7)
+    for target, dq in steps:
+        before = guard.last.copy()
+        out, _rep = guard(np.asarray(target), q, np.asarray(dq), robot_last)
+        assert np.all(np.abs(out) <= TAU_MAX)
+        assert np.all(np.abs(out - before) <= 1.0 + 1e-9)  # 1000 Nm/s over one 1 ms cycle
+        assert np.all(np.abs(out - robot_last) <= 1.0 + 1e-9)
+        robot_last = out
+
+
+@given(bad_vector)
+def test_validation_rejects_exactly_the_unusable_commands(v):
+    a = np.asarray(v, dtype=float)
+    usable = a.shape == (7,) and bool(np.all(np.isfinite(a)))
+    assert (validate(a, 7) is None) == usable
+
+
+# ------------------------------------------------------------------ a robot reflex, and --recover
+
+
+def test_a_robot_reflex_becomes_an_event_and_recover_clears_it(tmp_path, emulator):
+    """Freeze the bridge for 0.3 s: the emulator misses 20+ commands and trips its reflex, as an FR3 would."""
+    import pylibfranka as pf
+
+    sc = fr3_scenario(tmp_path, duration_s=5.0)
+    port = free_port()
+    ns = f"hil/reflex_{os.getpid()}_{port}"
+    runner = _Runner(ns, port)
+    log = open(tmp_path / "bridge.log", "wb")
+    bridge = subprocess.Popen([sys.executable, "-m", "fr3_bridge", "--scenario", str(sc), "--ns", ns, "--port", str(port),
+                               "--robot-ip", emulator.ip, "--recover"], stdout=log, stderr=subprocess.STDOUT)
+    try:
+        assert runner.ready.wait(60), (tmp_path / "bridge.log").read_text()[-2000:]
+        runner.tell(wire.START)  # no commands: the bridge holds the start pose until its first-command grace
+        time.sleep(0.5)
+        assert bridge.poll() is None, (tmp_path / "bridge.log").read_text()[-2000:]
+        os.kill(bridge.pid, signal.SIGSTOP)
+        time.sleep(0.3)
+        os.kill(bridge.pid, signal.SIGCONT)
+        rc = bridge.wait(30)
+    finally:
+        if bridge.poll() is None:
+            bridge.kill()
+        time.sleep(0.1)
+        runner.close()
+        log.close()
+    assert rc == 1
+    kinds = {e.kind: e for e in runner.events}
+    assert "communication_constraints_violation" in kinds["libfranka_error"].detail
+    assert kinds["error_recovery"].severity == "info"
+    assert runner.ended and runner.ended[-1].state == wire.ABORTED
+    state = pf.Robot(emulator.ip, pf.RealtimeConfig.kIgnore).read_once()
+    assert not bool(state.current_errors), str(state.current_errors)  # recovered: ready for the next run
+
+
+# ------------------------------------------------------------------ unreachable robot
+
+
+@pytest.mark.parametrize("ip", ["127.0.0.254", "192.0.2.1"])  # nothing listening; a documentation-only network
+def test_unreachable_robot_is_a_clear_error_naming_the_ip_within_seconds(tmp_path, ip):
+    sc = fr3_scenario(tmp_path, duration_s=2.0)
+    t0 = time.monotonic()
+    with pytest.raises(RunError) as exc:
+        run_scenario(sc, plant="fr3", robot_ip=ip, out=tmp_path)
+    elapsed = time.monotonic() - t0
+    assert ip in str(exc.value) and "FCI port" in str(exc.value)
+    assert elapsed < 15.0  # the 3 s connect timeout, process start-up and the reference solve on a loaded machine
+
+
+def test_plant_fr3_without_an_address_says_so(tmp_path):
+    with pytest.raises(RunError, match="--robot-ip"):
+        run_scenario(fr3_scenario(tmp_path), plant="fr3", out=tmp_path)
