@@ -6,15 +6,13 @@ bridge look the same from here.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 
 from harness import wire
-from harness.node import Node, add_node_arguments
+from harness.node import Node, parse_node_command
 from harness.reference_file import load_reference
 from harness.robots import load_robot
-from harness.scenario import ScenarioError, load_scenario
 from controller.kinds import make_controller
 
 
@@ -36,14 +34,7 @@ def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m controller", description="Controller process speaking the HIL wire.")
-    add_node_arguments(p)
-    args = p.parse_args(argv)
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
-        print(exc, file=sys.stderr)
-        return 2
+    args, scenario = parse_node_command("python -m controller", "Controller process speaking the HIL wire.", argv)
     robot = load_robot(scenario.robot)
     ref = load_reference(args.reference, scenario)
     ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)

@@ -39,10 +39,9 @@ from fr3_bridge.priority import raise_priority
 from fr3_bridge.safety import TorqueGuard, validate
 from harness import wire
 from harness.dynamics import gravity, pin_robot
-from harness.node import Node, add_node_arguments
+from harness.node import Node, parse_node_command
 from harness.reference_file import load_reference
 from harness.robots import load_robot
-from harness.scenario import ScenarioError, load_scenario
 
 EVENT_GAP_NS = 100_000_000  # at most one event of a kind per 0.1 s: a run at a limit must not flood the log
 STOP_MIN_S = 0.05
@@ -298,20 +297,16 @@ def _errors(robot) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m fr3_bridge", description="FR3 bridge (pylibfranka) speaking the HIL wire.")
-    add_node_arguments(p)
-    p.add_argument("--robot-ip", required=True, help="the FR3's (or franka-sim's) address")
-    p.add_argument("--realtime", action="store_true", help="require a real-time kernel (libfranka kEnforce)")
-    p.add_argument("--recover", action="store_true", help="run libfranka's automatic error recovery after an error")
-    p.add_argument("--max-start-move", type=float, default=1.5,
-                   help="refuse to move to the start pose when a joint is further than this, rad")
-    p.add_argument("--connect-timeout", type=float, default=3.0, help="seconds to wait for the robot to answer")
-    args = p.parse_args(argv)
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
-        print(exc, file=sys.stderr)
-        return 2
+    def bridge_arguments(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--robot-ip", required=True, help="the FR3's (or franka-sim's) address")
+        p.add_argument("--realtime", action="store_true", help="require a real-time kernel (libfranka kEnforce)")
+        p.add_argument("--recover", action="store_true", help="run libfranka's automatic error recovery after an error")
+        p.add_argument("--max-start-move", type=float, default=1.5,
+                       help="refuse to move to the start pose when a joint is further than this, rad")
+        p.add_argument("--connect-timeout", type=float, default=3.0, help="seconds to wait for the robot to answer")
+
+    args, scenario = parse_node_command("python -m fr3_bridge", "FR3 bridge (pylibfranka) speaking the HIL wire.", argv,
+                                        bridge_arguments)
     if scenario.robot != ROBOT or scenario.clock != "realtime":
         print(f"fr3_bridge: scenario {scenario.name} needs robot: fr3 and clock: realtime "
               f"(has {scenario.robot}, {scenario.clock}); a real arm has no lockstep", file=sys.stderr)

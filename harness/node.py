@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import queue
+import sys
 import threading
 import time
 from pathlib import Path
@@ -18,6 +19,23 @@ import zenoh
 
 from harness import wire
 from harness.session import open_session
+
+
+def parse_node_command(prog: str, description: str, argv: list[str] | None = None,
+                       extra: Callable[[argparse.ArgumentParser], None] | None = None):
+    """A node's command line and its scenario; a bad scenario ends the process with code 2 and the message."""
+    from harness.scenario import ScenarioError, load_scenario
+
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    add_node_arguments(p)
+    if extra is not None:
+        extra(p)
+    args = p.parse_args(argv)
+    try:
+        return args, load_scenario(args.scenario)
+    except ScenarioError as exc:
+        print(exc, file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 def add_node_arguments(p: argparse.ArgumentParser) -> None:

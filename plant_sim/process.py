@@ -9,7 +9,6 @@ each answer; in realtime they are wall time and the plant never waits.
 
 from __future__ import annotations
 
-import argparse
 import json
 import queue
 import sys
@@ -19,10 +18,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from harness import wire
-from harness.node import Node, add_node_arguments
+from harness.node import Node, parse_node_command
 from harness.reference_file import load_reference
 from harness.robots import load_robot
-from harness.scenario import Scenario, ScenarioError, load_scenario
+from harness.scenario import Scenario
 from plant_sim.jitter import JitterModel
 from plant_sim.physics import ArmPhysics
 
@@ -216,14 +215,7 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m plant_sim", description="MuJoCo plant emulator speaking the HIL wire.")
-    add_node_arguments(p)
-    args = p.parse_args(argv)
-    try:
-        scenario = load_scenario(args.scenario)
-    except ScenarioError as exc:
-        print(exc, file=sys.stderr)
-        return 2
+    args, scenario = parse_node_command("python -m plant_sim", "MuJoCo plant emulator speaking the HIL wire.", argv)
     ref = load_reference(args.reference, scenario)
     node = Node("plant", args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
     try:
