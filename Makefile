@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 EMU_VENV  := .venv-franka-sim
 EMU_STAMP := $(EMU_VENV)/.installed
 
-.PHONY: setup demo test bench clean fr3-emulator-env fr3-emulator bench-bridge test-deep nightly
+.PHONY: setup demo test bench models clean fr3-emulator-env fr3-emulator bench-bridge test-deep nightly
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -47,6 +47,19 @@ nightly: setup
 
 bench: setup
 	$(PY) bench/loop.py
+
+# Rebuild the committed Koopman models from scratch: excitation runs through the real loop, then training.
+# About 10 min (3R) + 15 min (FR3) on 2 cores. FR3: the simulated arm has no rotor inertia, so its wrist's
+# input gain is set from the robot model after training (--gain-prior; see the README).
+models: setup
+	$(VENV)/bin/hil collect --robot serial_3r --trajectories 100 --kind actuated --jobs 2 --out data/3r --seed 1
+	$(VENV)/bin/hil train --data data/3r --model momentum --out models/3r_momentum.npz --epochs 100 --batch 256 --seed 0
+	$(VENV)/bin/hil train --data data/3r --model nlk --out models/3r_nlk.npz --epochs 100 --batch 256 --seed 0
+	$(VENV)/bin/hil collect --robot fr3 --trajectories 100 --kind actuated --jobs 2 --out data/fr3 --seed 1 --rate 200 --steps 1000
+	$(VENV)/bin/hil train --data data/fr3 --model momentum --out models/fr3_momentum.npz --epochs 150 --seed 0 \
+		--gain-prior mean-inertia --loss-weight delta --lr-min 1e-5 --lstsq init
+	$(VENV)/bin/hil train --data data/fr3 --model nlk --out models/fr3_nlk.npz --epochs 150 --seed 0 \
+		--gain-prior mean-inertia --loss-weight delta --lr-min 1e-5 --lstsq init
 
 # FR3 bridge loop period, success rate and round trip over 30 s against franka-sim
 bench-bridge: setup fr3-emulator-env

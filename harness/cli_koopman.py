@@ -38,7 +38,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from controller.koopman.model import ModelFileError
 
     cfg = TrainConfig(epochs=args.epochs, lifted=args.lifted, hidden=args.hidden, horizon=args.horizon,
-                      lr=args.lr, seed=args.seed, patience=args.patience, threads=args.threads)
+                      lr=args.lr, seed=args.seed, patience=args.patience, threads=args.threads,
+                      loss_weight=args.loss_weight, lr_min=args.lr_min, lstsq=args.lstsq, gain_prior=args.gain_prior,
+                      **({"batch": args.batch} if args.batch is not None else {}))
     try:
         res = train_from_folder(args.data, args.model, args.out, cfg, passive=args.passive,
                                 val_fraction=args.val_fraction, test_fraction=args.test_fraction, say=_say)
@@ -80,6 +82,18 @@ def add_koopman_commands(sub) -> None:
     t.add_argument("--patience", type=int, default=20, help="epochs without validation gain before stopping")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    t.add_argument("--batch", type=int, default=None, help="windows per Adam step (default: TrainConfig's, 64)")
+    t.add_argument("--loss-weight", choices=["state", "delta"], default="state",
+                   help="state errors divided by each coordinate's std (state, default) or, in addition, "
+                   "weighted by std/std-of-per-step-change squared (delta: fits q well at high rates)")
+    t.add_argument("--lr-min", type=float, default=None,
+                   help="cosine-decay the learning rate to this over --epochs (default: constant)")
+    t.add_argument("--lstsq", choices=["none", "init", "final", "both"], default="none",
+                   help="least-squares (EDMD) A given the encoder: before training, after it (kept if "
+                   "validation improves), or both")
+    t.add_argument("--gain-prior", choices=["none", "mean-inertia"], default="none",
+                   help="fix the input-to-motion gain (momentum: A's q<-p block; NLK: B's dq rows) to "
+                   "dt * mean M(q)^-1 over the training states instead of learning it (default none)")
     t.add_argument("--val-fraction", type=float, default=0.15)
     t.add_argument("--test-fraction", type=float, default=0.15)
     t.set_defaults(fn=_cmd_train)

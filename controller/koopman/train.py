@@ -47,6 +47,25 @@ class TrainConfig:
     patience: int = 20
     seed: int = 0
     threads: int = 1
+    # Per-coordinate weights of the state errors in the loss. "state": every coordinate divided by its
+    # std (the original loss). "delta": additionally weighted by (std x_i / std dx_i)^2, dx_i the per-step
+    # change, i.e. errors measured against how much a coordinate moves in one step (normalised to mean 1).
+    # At 200 Hz q moves ~0.5 % of its std per step: under "state" a q prediction that just holds q costs
+    # almost nothing, so the encoder never learns the M(q)^-1 p features the q rows need.
+    loss_weight: str = "state"
+    lr_min: float | None = None  # cosine decay of the learning rate from lr to lr_min over `epochs` (None: constant)
+    # least squares for A (and B for NLK/NBK) given the encoder, one-step in the lifted space (EDMD):
+    # "init" before the first epoch, "final" after training (kept only if validation improves), or both
+    lstsq: str = "none"
+    # "mean-inertia": after training, the input-to-motion gain block is set to dt * E[M(q)^-1] over the
+    # training states (momentum: A's q <- p block, q+ = q + dt M^-1 p; NLK: B's dq rows,
+    # dq+ = dq + dt M^-1 u; not for NBK); a following lstsq "final" refits the other entries around it.
+    # Why: on an arm whose mass matrix is badly conditioned (the simulated FR3 has no rotor inertia:
+    # cond M ~ 2e4, joint 7 ~ 1e-4 kg m^2) p7 and u7 are mostly coupling terms that cancel, and the
+    # prediction-optimal constant gain is attenuated ~100x; an MPC with that gain over-drives the wrist.
+    # Holding the block fixed *during* training does not help: the rest of A learns to cancel its effect
+    # within a few steps. "none": everything learned (the original models).
+    gain_prior: str = "none"
 
 
 @dataclass
@@ -70,6 +89,12 @@ class KoopmanNet(nn.Module):
         self.N = N
         self.register_buffer("x_scale", torch.tensor(x_scale, dtype=DTYPE))
         self.register_buffer("u_scale", torch.tensor(u_scale, dtype=DTYPE))
+        self.register_buffer("loss_w", torch.ones(N, dtype=DTYPE))
+        # entries held fixed (mask 1) in A and in B, with their values; applied by fix_()
+        self.register_buffer("A_mask", torch.zeros(N, N, dtype=DTYPE))
+        self.register_buffer("A_fixed", torch.zeros(N, N, dtype=DTYPE))
+        self.register_buffer("B_mask", torch.zeros(N, self.m, dtype=DTYPE))
+        self.register_buffer("B_fixed", torch.zeros(N, self.m, dtype=DTYPE))
         self.encoder = nn.Sequential(
             nn.Linear(n, cfg.hidden, dtype=DTYPE), nn.Tanh(),
             nn.Linear(cfg.hidden, cfg.hidden, dtype=DTYPE), nn.Tanh(),
@@ -85,6 +110,13 @@ class KoopmanNet(nn.Module):
             self.B = nn.Parameter(1e-3 * torch.randn(N, self.m, dtype=DTYPE))
         else:
             self.B = nn.Parameter(1e-3 * torch.randn(N, N * self.m, dtype=DTYPE))
+
+    def fix_(self) -> None:
+        """Put the fixed entries (gain prior) back after an optimiser step or a least-squares fit."""
+        with torch.no_grad():
+            self.A.copy_(self.A * (1 - self.A_mask) + self.A_fixed * self.A_mask)
+            if isinstance(self.B, nn.Parameter) and self.kind == "nlk":
+                self.B.copy_(self.B * (1 - self.B_mask) + self.B_fixed * self.B_mask)
 
     def lift(self, xn: torch.Tensor) -> torch.Tensor:
         return torch.cat([xn, self.encoder(xn)], dim=-1)
@@ -159,12 +191,71 @@ def _loss(net: KoopmanNet, xw: torch.Tensor, uw: torch.Tensor, cfg: TrainConfig,
     z = z_true[:, 0]
     pred = xw.new_zeros(())
     lift = xw.new_zeros(())
+    w = net.loss_w  # (N,): 1 for "state" weighting
     for k in range(uw.shape[1]):
         z = z @ net.A.T if passive else net.step(z, uw[:, k])
-        pred = pred + ((z[:, :net.n] - xw[:, k + 1]) ** 2).mean()
-        lift = lift + ((z - z_true[:, k + 1]) ** 2).mean()
+        pred = pred + (w[:net.n] * (z[:, :net.n] - xw[:, k + 1]) ** 2).mean()
+        lift = lift + (w * (z - z_true[:, k + 1]) ** 2).mean()
     h = uw.shape[1]
     return pred / h, lift / h
+
+
+def _lstsq_fit(net: KoopmanNet, xs_n: list[np.ndarray], us_n: list[np.ndarray], passive: bool) -> None:
+    """A (momentum: with its known B; NLK/NBK: A and B) by one-step least squares on the lifted training
+    data, in normalised coordinates (EDMD): z_{k+1} ~ A z_k + B u_k. Row by row, so no coordinate
+    weighting enters. Small ridge for conditioning."""
+    with torch.no_grad():
+        X = torch.tensor(np.concatenate([x[:-1] for x in xs_n]), dtype=DTYPE)
+        Y = torch.tensor(np.concatenate([x[1:] for x in xs_n]), dtype=DTYPE)
+        U = torch.tensor(np.concatenate(us_n), dtype=DTYPE)
+        Z, Zp = net.lift(X), net.lift(Y)
+        if net.kind == "momentum" or passive:
+            F, T = Z, (Zp if passive else Zp - U @ net.B.T)
+        elif net.kind == "nlk":
+            F, T = torch.cat([Z, U], dim=1), Zp
+        else:
+            F, T = torch.cat([Z, (Z.unsqueeze(-1) * U.unsqueeze(-2)).reshape(len(Z), -1)], dim=1), Zp
+        cols = F.shape[1]
+        fixed = torch.zeros(net.N, cols, dtype=DTYPE)
+        vals = torch.zeros(net.N, cols, dtype=DTYPE)
+        fixed[:, :net.N], vals[:, :net.N] = net.A_mask, net.A_fixed
+        if net.kind == "nlk" and not passive:
+            fixed[:, net.N:], vals[:, net.N:] = net.B_mask, net.B_fixed
+        W = torch.zeros(net.N, cols, dtype=DTYPE)
+        # rows with the same fixed columns are solved together
+        groups: dict[bytes, list[int]] = {}
+        for r in range(net.N):
+            groups.setdefault(fixed[r].numpy().astype(bool).tobytes(), []).append(r)
+        for key, rows in groups.items():
+            free = ~torch.tensor(np.frombuffer(key, dtype=bool).copy())
+            Tr = T[:, rows] - F @ (vals[rows] * fixed[rows]).T
+            Ff = F[:, free]
+            G = Ff.T @ Ff / len(Ff)
+            G = G + 1e-10 * torch.trace(G) / len(G) * torch.eye(len(G), dtype=DTYPE)
+            Wr = torch.linalg.solve(G, Ff.T @ Tr / len(Ff)).T
+            Wfull = (vals[rows] * fixed[rows]).clone()
+            Wfull[:, free] = Wr
+            W[rows] = Wfull
+        net.A.copy_(W[:, :net.N])
+        if isinstance(net.B, nn.Parameter):
+            net.B.copy_(W[:, net.N:])
+        net.fix_()
+
+
+def _apply_gain_prior(net: KoopmanNet, gain: np.ndarray, x_scale: np.ndarray, u_scale: np.ndarray) -> None:
+    """Fix the input-to-motion block to ``gain`` (physical units, dt * mean M^-1): momentum A's q <- p
+    block (A_n = S^-1 A S), NLK B's dq rows (B_n = S^-1 B diag(u_scale))."""
+    m = net.m
+    with torch.no_grad():
+        net.A_mask.zero_()
+        net.B_mask.zero_()
+        if net.kind == "momentum":
+            net.A_mask[:m, m:net.n] = 1.0
+            net.A_fixed[:m, m:net.n] = torch.tensor(gain * x_scale[None, m:] / x_scale[:m, None], dtype=DTYPE)
+        else:
+            net.B_mask[m:net.n] = 1.0
+            net.B_fixed[m:net.n] = torch.tensor(gain * u_scale[None, :] / x_scale[m:, None], dtype=DTYPE)
+    net.fix_()
 
 
 def train_model(
@@ -202,8 +293,35 @@ def train_model(
     xs_n, us_n = norm(xs, us)
     vx, vu = norm(trajectory_states(kind, val.trajectories, val.robot), [t.u for t in val.trajectories])
     vxw, vuw = (torch.tensor(a, dtype=DTYPE) for a in _windows(vx, vu, cfg.horizon, None))
+    if cfg.loss_weight == "delta":
+        dstd = np.maximum(np.concatenate([np.diff(x, axis=0) for x in xs_n]).std(axis=0), 1e-9)
+        wx = 1.0 / dstd ** 2
+        net.loss_w[:n] = torch.tensor(wx / wx.mean(), dtype=DTYPE)
+    elif cfg.loss_weight != "state":
+        raise ValueError(f"loss_weight {cfg.loss_weight!r}: expected 'state' or 'delta'")
+    prior = None
+    if cfg.gain_prior == "mean-inertia":
+        if kind == "nbk":
+            raise ValueError("gain_prior mean-inertia is for the momentum and NLK models")
+        from harness.dynamics import mass_matrix, pin_robot
+        from harness.robots import load_robot
+
+        pr = pin_robot(load_robot(train.robot))
+        qs = np.concatenate([t.q for t in train.trajectories])
+        pick = np.random.default_rng(cfg.seed).choice(len(qs), min(len(qs), 5000), replace=False)
+        minv = np.mean([np.linalg.inv(mass_matrix(pr, qs[i])) for i in pick], axis=0)
+        prior = (train.dt * minv, n // 2)
+    elif cfg.gain_prior != "none":
+        raise ValueError(f"gain_prior {cfg.gain_prior!r}: expected 'none' or 'mean-inertia'")
+    if cfg.lstsq not in ("none", "init", "final", "both"):
+        raise ValueError(f"lstsq {cfg.lstsq!r}: expected none, init, final or both")
+    if cfg.lstsq in ("init", "both"):
+        _lstsq_fit(net, xs_n, us_n, passive)
 
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    sched = None
+    if cfg.lr_min is not None:
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, cfg.epochs), eta_min=cfg.lr_min)
     best = (float("inf"), 0, None)
     history: list[dict] = []
     with torch.no_grad():  # epoch 0: the untrained model, the yardstick for "validation loss falls"
@@ -231,6 +349,8 @@ def train_model(
             vp, vl = _loss(net, vxw, vuw, cfg, passive)
             v = float(cfg.a1 * vp + cfg.a2 * vl)
         history.append({"epoch": epoch, "train": tot / len(order), "val": v, "val_pred": float(vp)})
+        if sched is not None:
+            sched.step()
         if v < best[0]:
             best = (v, epoch, {k: t.detach().clone() for k, t in net.state_dict().items()})
         el = time.monotonic() - t0
@@ -240,13 +360,34 @@ def train_model(
         if not np.isfinite(v) or epoch - best[1] >= cfg.patience:
             say(f"{kind}: stopping at epoch {epoch} (no validation gain for {epoch - best[1]} epochs)")
             break
-    seconds = time.monotonic() - t0
     net.load_state_dict(best[2])
+    if prior is not None:
+        _apply_gain_prior(net, prior[0], x_scale, u_scale)
+        with torch.no_grad():
+            vp, vl = _loss(net, vxw, vuw, cfg, passive)
+            v = float(cfg.a1 * vp + cfg.a2 * vl)
+        say(f"{kind}: gain prior applied after training: val {v:.3e} (was {best[0]:.3e})")
+        best = (v, best[1], {k: t.detach().clone() for k, t in net.state_dict().items()})
+    lstsq_final = None
+    if cfg.lstsq in ("final", "both"):
+        _lstsq_fit(net, xs_n, us_n, passive)
+        with torch.no_grad():
+            vp, vl = _loss(net, vxw, vuw, cfg, passive)
+            v = float(cfg.a1 * vp + cfg.a2 * vl)
+        kept = bool(np.isfinite(v) and v < best[0])
+        say(f"{kind}: least-squares A after training: val {v:.3e} vs {best[0]:.3e} -> "
+            f"{'kept' if kept else 'discarded'}")
+        lstsq_final = {"val": v, "kept": kept}
+        if kept:
+            best = (v, best[1], None)
+        else:
+            net.load_state_dict(best[2])
+    seconds = time.monotonic() - t0
     meta = {
         "model": kind, "state": MODELS[kind], "robot": train.robot, "nq": n // 2, "dt": train.dt,
         "lifted": cfg.lifted, "activation": "tanh", "passive": passive, "data_hash": train.data_hash,
         "params": net.param_count(), "train_seconds": seconds, "best_epoch": best[1], "best_val": best[0],
-        "epochs_run": len(history) - 1,
+        "epochs_run": len(history) - 1, "lstsq_final": lstsq_final,
         "config": asdict(cfg), "train_trajectories": [t.name for t in train.trajectories],
         "val_trajectories": [t.name for t in val.trajectories], **(extra_meta or {}),
     }

@@ -59,7 +59,9 @@ def main() -> None:
                     ctrl = {"kind": "koopman_mpc", "model": f"../../models/{tag}_{cname}.npz", "k1": k1, "k2": k2,
                             "horizon": 20, "q_weight": 1e4, "p_weight": 1.0, "r_weight": 0.01, "du_weight": 0.1, **copts}
                     if tag == "fr3":
-                        ctrl.update(blocks=[1, 1, 2, 4, 4, 8], eps=1e-4)
+                        # move blocking and a looser tolerance for the 2 ms budget (bench/control_step.py); a heavier
+                        # input-rate weight keeps torque rates under libfranka's 1000 Nm/s (hil check: torque_rate)
+                        ctrl.update(blocks=[1, 1, 2, 4, 4, 8], eps=1e-4, du_weight=10.0)
                     data = {
                         "name": name,
                         "description": f"paper table cell: {s['robot']} {pname} {d}, {cname} Koopman MPC",
