@@ -33,12 +33,16 @@ from harness.robots import load_robot  # noqa: E402
 from harness.scenario import KoopmanMpc  # noqa: E402
 
 CASES = {
-    # label: robot, rate, spec options
-    "3R S=20": ("serial_3r", 100.0, {}),
-    "FR3 S=20": ("fr3", 200.0, {"k1": 100, "k2": 2000}),
-    "FR3 S=20 blocks 1,1,2,4,4,8": ("fr3", 200.0, {"k1": 100, "k2": 2000, "blocks": [1, 1, 2, 4, 4, 8]}),
-    "FR3 S=20 blocks, eps 1e-4": ("fr3", 200.0, {"k1": 100, "k2": 2000, "blocks": [1, 1, 2, 4, 4, 8], "eps": 1e-4}),
-    "FR3 S=10 no q bounds": ("fr3", 200.0, {"k1": 100, "k2": 2000, "horizon": 10, "joint_limits": False}),
+    # label: robot, rate, spec options. The first and the last are what scenarios/default.yaml and
+    # scenarios/paper/fr3_*_momentum.yaml run; the others show what each choice costs.
+    "3R S=20 (default.yaml)": ("serial_3r", 100.0, {"r_weight": 0.01, "du_weight": 0.1}),
+    "FR3 S=20, no blocking, eps 1e-6": ("fr3", 200.0, {"k1": 100, "k2": 2000, "r_weight": 0.01, "du_weight": 10.0}),
+    "FR3 S=20 blocks 1,1,2,4,4,8, eps 1e-6": ("fr3", 200.0, {"k1": 100, "k2": 2000, "r_weight": 0.01, "du_weight": 10.0,
+                                                    "blocks": [1, 1, 2, 4, 4, 8]}),
+    "FR3 S=20 blocks, no joint bounds": ("fr3", 200.0, {"k1": 100, "k2": 2000, "r_weight": 0.01, "du_weight": 10.0,
+                                                         "blocks": [1, 1, 2, 4, 4, 8], "eps": 1e-4, "joint_limits": False}),
+    "FR3 S=20 blocks, eps 1e-4 (paper cells)": ("fr3", 200.0, {"k1": 100, "k2": 2000, "r_weight": 0.01, "du_weight": 10.0,
+                                                          "blocks": [1, 1, 2, 4, 4, 8], "eps": 1e-4}),
 }
 
 
