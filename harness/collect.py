@@ -118,7 +118,7 @@ def _run_one(scenario_path: str, runs_dir: str) -> tuple[str | None, str, list[s
             notes.append(f"attempt {attempt}: {exc}")
             continue
         if res.outcome == "finished" and not res.problems:
-            return str(res.log_path), res.outcome, []
+            return str(res.log_path), res.outcome, notes  # earlier failed attempts stay on record
         why = "; ".join([*res.problems, *(e.detail for e in res.events if e.severity == "error")])
         notes.append(f"attempt {attempt}: {res.outcome}: {why}")
     return None, "failed", notes
@@ -174,9 +174,11 @@ def collect(
         log, outcome, problems = result
         rel = str(Path(log).resolve().relative_to(out.resolve())) if log else None
         records[i] = TrajectoryRecord(i, str(path.relative_to(out)), digest, rel, outcome, problems)
-        if outcome != "finished" or problems:
+        if outcome != "finished":
             failed += 1
             say(f"collect: trajectory {i} {outcome}: {'; '.join(problems)[:300]}")
+        elif problems:  # made it on a later attempt: worth seeing, since runs should not fail at all
+            say(f"collect: trajectory {i} needed {len(problems) + 1} attempts: {'; '.join(problems)[:300]}")
         man.trajectories = [records[k] for k in sorted(records)]
         man.save(out)
         k = sum(1 for j, _, _ in todo if j in records)
