@@ -16,7 +16,7 @@ import numpy as np
 from controller.geso import Geso
 from controller.koopman.model import KoopmanModel, load_model
 from controller.mpc import LinearMpc
-from harness.dynamics import PinRobot, mass_matrix
+from harness.dynamics import PinRobot, momentum
 from harness.paths import JointReference
 from harness.scenario import KoopmanMpc
 
@@ -53,10 +53,12 @@ class KoopmanMpcController:
         self.geso = Geso(n, spec.k1, spec.k2, dt) if spec.observer else None
         self.dt = dt
         # the reference in the model's state coordinates, once: x_ref = [q_ref, M(q_ref) dq_ref] or [q_ref, dq_ref]
-        second = [mass_matrix(pr, q) @ v for q, v in zip(ref.q, ref.dq)] if self.momentum else ref.dq
+        second = [momentum(pr, q, v) for q, v in zip(ref.q, ref.dq)] if self.momentum else ref.dq
         self.x_ref = np.hstack([ref.q, np.asarray(second)])
         self._pad = np.vstack([self.x_ref, np.repeat(self.x_ref[-1:], S, axis=0)])
         self._e = np.zeros(self.model.N)
+        self._A_x = np.ascontiguousarray(self.model.C @ self.model.A)
+        self._B_x = np.ascontiguousarray(self.model.C @ self.model.B)
         self._x = np.zeros(n)
         self.info: StepInfo | None = None
         self._u_prev: np.ndarray | None = None
@@ -64,7 +66,7 @@ class KoopmanMpcController:
 
     def state(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         self._x[: len(q)] = q
-        self._x[len(q):] = mass_matrix(self.pr, q) @ dq if self.momentum else dq
+        self._x[len(q):] = momentum(self.pr, q, dq) if self.momentum else dq
         return self._x
 
     def step(self, q, dq, q_ref=None, dq_ref=None, ddq_ref=None, k: int = 0) -> np.ndarray:
@@ -88,7 +90,7 @@ class KoopmanMpcController:
         if not res.ok:
             self.events.append(("solver_fallback", "warn",
                                 f"step {k}: PIQP {res.status}; applied the previous plan shifted by one step, clamped"))
-        x_next = self.model.C @ (self.model.A @ z + self.model.B @ u)
+        x_next = self._A_x @ z + self._B_x @ u  # C (A z + B u), with C = [I, 0]
         if self.geso is not None:
             self.geso.predict(x, x_next)
             x_next = x_next + self._e[:n]

@@ -113,6 +113,7 @@ class LinearMpc:
             self._inf = np.full(ns, np.inf)
             hl = np.r_[self._q_lo, -self._inf]
             hu = np.r_[self._inf, self._q_hi]
+            self._hl, self._hu = hl.copy(), hu.copy()  # per-step bounds, filled in place
             scale = max(float(np.max(q_weight)), 1.0)
             Pfull = np.block([[P, np.zeros((nv, ns))], [np.zeros((ns, nv)), 1e2 * scale * np.eye(ns)]])
             cs = np.full(ns, 1e3 * scale)
@@ -153,7 +154,9 @@ class LinearMpc:
         self._c[: self.nv] = c
         if self._qrows is not None:
             fq = free[self._qrows]
-            self.solver.update(c=self._c, h_l=np.r_[self._q_lo - fq, -self._inf], h_u=np.r_[self._inf, self._q_hi - fq])
+            np.subtract(self._q_lo, fq, out=self._hl[: self.ns])
+            np.subtract(self._q_hi, fq, out=self._hu[self.ns:])
+            self.solver.update(c=self._c, h_l=self._hl, h_u=self._hu)
         else:
             self.solver.update(c=self._c)
         t1 = time.perf_counter()
