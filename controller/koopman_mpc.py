@@ -62,6 +62,7 @@ class KoopmanMpcController:
         self._x = np.zeros(n)
         self.info: StepInfo | None = None
         self._u_prev: np.ndarray | None = None
+        self._delay = spec.delay_ms / 1e3 / dt  # in model steps
         self.events: list[tuple[str, str, str]] = []
 
     def state(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
@@ -83,7 +84,12 @@ class KoopmanMpcController:
         if self.geso is not None:
             d_hat = self.geso.correct(x)
             self._e[:n] = d_hat * self.dt  # pinv(C) = [I; 0] for C = [I, 0]
-        res = self.mpc.solve(z, self._e, self._pad[k + 1:k + 1 + self.S], self._u_prev)
+        z_plan = z
+        if self._delay > 0 and self._u_prev is not None:
+            # the command takes effect delay_ms after the state was sampled; until then the old one acts:
+            # start the plan from the state then, a fraction of one model step along z+ = A z + B u + e
+            z_plan = z + self._delay * (self.model.A @ z + self.model.B @ self._u_prev + self._e - z)
+        res = self.mpc.solve(z_plan, self._e, self._pad[k + 1:k + 1 + self.S], self._u_prev)
         self.mpc_last = res
         u = res.plan[0]
         self._u_prev = u

@@ -84,6 +84,8 @@ class KoopmanMpc(_Strict):
     r_weight: float = Field(1e-4, ge=0)
     du_weight: float = Field(0.0, ge=0, description="weight on the torque's change per step, 1/Nm^2 (0: the paper's cost)")
     joint_limits: bool = Field(True, description="constrain the predicted joint positions to the robot's limits")
+    delay_ms: float = Field(0.0, ge=0, description="plan from the state predicted this far ahead with the input in "
+                            "force: the expected state->torque latency of a realtime loop (0 in lockstep)")
     limit_stride: int = Field(5, ge=1, description="bound the predicted joint positions every this many steps")
     eps: float = Field(1e-6, gt=0, description="solver tolerance (absolute and relative)")
     max_iter: int = Field(50, ge=1)

@@ -56,9 +56,11 @@ def lenient_emulator(tmp_path):
     emu.stop()
 
 
-def fr3_scenario(tmp_path: Path, name: str = "fr3t", **fields) -> Path:
-    data = yaml.safe_load((ROOT / "scenarios" / "fr3_hypotrochoid.yaml").read_text())
+def fr3_scenario(tmp_path: Path, name: str = "fr3t", base: str = "fr3_hypotrochoid.yaml", **fields) -> Path:
+    data = yaml.safe_load((ROOT / "scenarios" / base).read_text())
     data.update(name=name, **fields)
+    if "model" in data["controller"]:  # the copy lives elsewhere: anchor the model file where the original is
+        data["controller"]["model"] = str((ROOT / "scenarios" / data["controller"]["model"]).resolve())
     p = tmp_path / f"{name}.yaml"
     p.write_text(yaml.safe_dump(data))
     return p
@@ -83,10 +85,12 @@ def plant_summary(log_path: Path) -> dict:
 # ------------------------------------------------------------------ sim and fr3, same scenario
 
 
-def test_sim_and_fr3_give_logs_of_the_same_shape_and_both_track(tmp_path, lenient_emulator):
+@pytest.mark.parametrize("base", ["fr3_hypotrochoid.yaml", "fr3_hypotrochoid_koopman.yaml"])
+def test_sim_and_fr3_give_logs_of_the_same_shape_and_both_track(tmp_path, lenient_emulator, base):
     emulator = lenient_emulator
-    # 4 s of the hypotrochoid; a generous watchdog: this test is about tracking, not timing
-    sc = fr3_scenario(tmp_path, duration_s=4.0, watchdog_ms=400)
+    # 4 s of the hypotrochoid; a generous watchdog: this test is about tracking, not timing.
+    # Both controllers: the computed-torque baseline and the paper's Koopman MPC with GESO
+    sc = fr3_scenario(tmp_path, base=base, duration_s=4.0, watchdog_ms=400)
     sim = run_scenario(sc, plant="sim", out=tmp_path / "sim")
     real = run_scenario(sc, plant="fr3", robot_ip=emulator.ip, out=tmp_path / "fr3")
     for r in (sim, real):
