@@ -249,6 +249,14 @@ def _commands(report: AuditReport, log: RunLog, scenario, ref: dict | None) -> N
         report.add("commands", "skip", "no commands in the log")
         return
     robot = load_robot(scenario.robot)
+    model = log.attachments.get("model.npz")
+    if model is not None and hasattr(scenario.controller, "model"):
+        # recompute with the model the run used (its bytes are in the log, their hash checked above),
+        # not with whatever file now sits at the recorded path
+
+        with tempfile.NamedTemporaryFile(suffix=".npz", delete=False) as f:
+            f.write(model)
+        scenario = scenario.model_copy(update={"controller": scenario.controller.model_copy(update={"model": f.name})})
     try:
         jref = (JointReference(t=ref["t"], q=ref["q"], dq=ref["dq"], ddq=ref["ddq"], ee=ref["ee"]) if ref is not None
                 else compute_reference(scenario))  # no attachment: solve the path's IK again
@@ -256,6 +264,9 @@ def _commands(report: AuditReport, log: RunLog, scenario, ref: dict | None) -> N
     except Exception as exc:
         report.add("commands", "skip", f"cannot rebuild controller {scenario.controller.kind}: {type(exc).__name__}: {exc}")
         return
+    finally:
+        if model is not None and hasattr(scenario.controller, "model"):
+            Path(scenario.controller.model).unlink(missing_ok=True)  # read at construction; not needed after
     st_of = {s % _U32: i for i, s in enumerate(log.states.seq.tolist())}
     exact = scenario.clock == "lockstep"
     n, skipped, mismatched, worst, first = 0, 0, 0, 0.0, None

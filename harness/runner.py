@@ -166,6 +166,9 @@ def run_scenario(
     # sha256 in the "attachments" metadata (add further attachments to this list before the hashes)
     attachments = [("scenario.yaml", text.encode(), "application/yaml"),
                    ("reference.npz", ref_path.read_bytes(), "application/x-npz")]
+    model_file = getattr(scenario.controller, "model", None)
+    if model_file:  # the learned model the controller loads: audit recomputes the commands with these bytes
+        attachments.append(("model.npz", Path(model_file).read_bytes(), "application/x-npz"))
     meta["attachments"] = {name: sha256(data) for name, data, _mt in attachments}
     recorder = Recorder(log_path, session, ns, metadata=meta, attachments=attachments)
     recorder.start()

@@ -135,3 +135,24 @@ def test_bad_model_file_is_refused_before_the_run(tmp_path):
     sc.write_text(yaml.safe_dump(data))
     with pytest.raises(ScenarioError, match="controller.model"):
         load_scenario(sc)
+
+
+def test_audit_recomputes_with_the_attached_model_and_catches_a_swapped_one(tmp_path):
+    from harness.audit import audit_log
+    from harness.seal import copy_log
+
+    r = run_scenario(_scenario(tmp_path, "aud", "momentum", True, [], duration=1.0), out=tmp_path / "runs")
+    rep = audit_log(r.log_path)
+    assert rep.passed, rep
+    lines = str(rep)
+    assert "attachment model.npz" in lines and "match bit for bit" in lines
+    # another model's bytes in place of the run's: the hash says so, and the recompute disagrees
+    other = tmp_path / "other.npz"
+    save_model(linearized_model(ROBOT, REF.q[50], DT, "momentum"), other)
+    swapped = tmp_path / "swapped.mcap"
+    copy_log(r.log_path, swapped, replace_attachments={"model.npz": other.read_bytes()})
+    bad = audit_log(swapped)
+    assert not bad.passed
+    failed = [line for line in str(bad).splitlines() if line.strip().startswith("FAIL")]
+    assert any("attachment model.npz" in line for line in failed)
+    assert any("commands" in line and "differ" in line for line in failed)
