@@ -1,6 +1,7 @@
 """Open-loop prediction benchmark: momentum Koopman vs NLK vs NBK (issue 3).
 
   .venv/bin/python bench/prediction.py --quick      # 3R and 4R, small data, < 10 min on 2 cores
+  .venv/bin/python bench/prediction.py --quick --excitation torque_noise   # data whose torques do not track g(q), M(q)
   .venv/bin/python bench/prediction.py --medium     # (a) for 3R and 4R only, 100 trajectories each
   .venv/bin/python bench/prediction.py              # (a) 3R..7R x 100, (b) 4R x 25..250, (c) FR3
 
@@ -69,6 +70,7 @@ from harness.dynamics import mass_matrix, pin_robot  # noqa: E402
 from harness.robots import load_robot  # noqa: E402
 
 MODELS = ("momentum", "nlk", "nbk")
+EXCITATION_MODES = ("computed_torque", "torque_noise")
 START_EVERY = 25
 
 
@@ -174,9 +176,14 @@ def main() -> int:
     p.add_argument("--out", type=Path, default=ROOT / "bench" / "out")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--excitation", choices=EXCITATION_MODES, default="computed_torque",
+                   help="Excitation mode of the collected data (harness.scenario.Excitation.mode); a mode other "
+                        "than the default gets its own data folders and output files")
     args = p.parse_args()
     plan = QUICK if args.quick else MEDIUM if args.medium else FULL
     tag = "quick" if args.quick else "medium" if args.medium else "full"
+    if args.excitation != "computed_torque":
+        tag += "_" + args.excitation  # bench/data/quick_torque_noise_serial_3r, bench/out/prediction_quick_torque_noise.md
     args.out.mkdir(parents=True, exist_ok=True)
     t_start = time.monotonic()
 
@@ -193,7 +200,8 @@ def main() -> int:
     data = {}
     for robot, n in need.items():
         folder = args.data / f"{tag}_{robot}"
-        collect(robot, n, "actuated", folder, jobs=args.jobs, steps=plan.steps, seed=1, say=say)
+        collect(robot, n, "actuated", folder, jobs=args.jobs, steps=plan.steps, seed=1, say=say,
+                excitation=args.excitation)
         data[robot] = load_folder(folder)
 
     rows_a, rows_b = [], []

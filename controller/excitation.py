@@ -7,13 +7,23 @@ its joint stops within a second, and data at the stops (a contact the model
 cannot represent) spoils a Koopman fit. Everything random comes from one
 generator seeded by the scenario, and the controller advances one step per
 state it answers, so in lockstep the same seed gives the same torques.
+
+``mode: torque_noise`` keeps the targets and the noise process but drops the
+state-dependent model terms: the gravity offset is g at the (gliding) target,
+not at q; no Coriolis term; the PD and the noise are scaled by a constant
+diagonal inertia (``constant_inertia``) instead of M(q). So in the interior of
+the workspace the torque is a weak pull plus smooth random torque in Nm that
+does not track g(q), C or M(q). Without gravity cancellation the arm sags onto
+its stops, so near a stop (or heading there, or fast) ``_guard`` hands over to
+the computed_torque form with its barrier and speed damping; on the quick 4R
+data that is about a quarter of the steps.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from harness.dynamics import PinRobot, mass_matrix, nonlinear_effects
+from harness.dynamics import PinRobot, gravity, mass_matrix, nonlinear_effects
 from harness.scenario import Excitation
 
 # soft barrier near the joint stops: the last BARRIER_FRAC of each range pushes back
@@ -22,6 +32,16 @@ BARRIER_GAIN = 200.0  # 1/s^2 per rad of intrusion
 # extra damping above this fraction of the velocity limit
 SPEED_FRAC = 0.6
 SPEED_DAMPING = 20.0  # 1/s
+# torque_noise mode: where the model-based form takes over (see ExcitationController._guard)
+GUARD_FRAC = 0.10
+GUARD_LOOKAHEAD_S = 0.2
+GUARD_SPEED_FRAC = 0.4
+
+
+def constant_inertia(pr: PinRobot, lo: np.ndarray, hi: np.ndarray, samples: int = 256) -> np.ndarray:
+    """Per joint, the mean over ``samples`` fixed random poses in [lo, hi] of 1 / (M(q)^-1)_ii, kg m^2."""
+    qs = np.random.default_rng(0).uniform(lo, hi, (samples, len(lo)))
+    return np.mean([1.0 / np.diag(np.linalg.inv(mass_matrix(pr, q))) for q in qs], axis=0)
 
 
 class ExcitationController:
@@ -36,6 +56,8 @@ class ExcitationController:
         self.b_lo = self.lo + BARRIER_FRAC * span
         self.b_hi = self.hi - BARRIER_FRAC * span
         self.dq_max = np.asarray(r.dq_max, float)
+        self.g_lo = self.lo + GUARD_FRAC * span
+        self.g_hi = self.hi - GUARD_FRAC * span
         self.tau_lim = spec.torque_fraction * np.asarray(r.tau_max, float)
         self.n = r.nq
         self.noise = np.zeros(self.n)
@@ -45,10 +67,23 @@ class ExcitationController:
         self.target: np.ndarray | None = None
         self.goal: np.ndarray | None = None
         self.steps_left = 0
+        # torque_noise: a constant per-joint inertia, so the gains keep their units (1/s^2, 1/s, rad/s^2): the
+        # workspace mean of the effective inertia 1 / (M^-1)_ii (what joint i feels with the others free), over a
+        # fixed sample. Not M at mid-range: that is the stretched-out arm's, up to 40x what a folded 4R's distal
+        # joints feel, and kd times that ratio over a 10 ms step makes the damping chatter past the speed limit
+        self.m_bar = constant_inertia(pr, self.lo, self.hi)
 
     def _new_goal(self) -> None:
         self.goal = self.rng.uniform(self.t_lo, self.t_hi)
         self.steps_left = max(1, int(round(self.rng.uniform(self.spec.hold_min_s, self.spec.hold_max_s) / self.dt)))
+
+    def _guard(self, q: np.ndarray, dq: np.ndarray, safe: np.ndarray) -> bool:
+        """torque_noise: hand over to the model-based form? Early, since gravity is not cancelled: when a joint
+        is, or within GUARD_LOOKAHEAD_S at its speed will be, in the outer GUARD_FRAC of its range, or moves
+        faster than GUARD_SPEED_FRAC of its limit (or any barrier / speed term acts)."""
+        ahead = q + GUARD_LOOKAHEAD_S * dq
+        return bool(np.any(safe) or np.any((ahead < self.g_lo) | (ahead > self.g_hi) | (q < self.g_lo) | (q > self.g_hi))
+                    or np.any(np.abs(dq) > GUARD_SPEED_FRAC * self.dq_max))
 
     def step(self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray,
              k: int = 0) -> np.ndarray:
@@ -62,11 +97,18 @@ class ExcitationController:
         self.noise = self.decay * self.noise + self.kick * self.rng.standard_normal(self.n)
         s = self.spec
         acc = s.kp * (self.target - q) - s.kd * dq + self.noise
-        acc += BARRIER_GAIN * (np.maximum(self.b_lo - q, 0.0) - np.maximum(q - self.b_hi, 0.0))
+        safe = BARRIER_GAIN * (np.maximum(self.b_lo - q, 0.0) - np.maximum(q - self.b_hi, 0.0))
         fast = np.abs(dq) > SPEED_FRAC * self.dq_max
-        acc[fast] -= SPEED_DAMPING * dq[fast]
-        # C(q, dq) dq as well as g(q): without it a 7R arm's centrifugal terms outrun the damping
-        tau = nonlinear_effects(self.pr, q, dq) + mass_matrix(self.pr, q) @ acc
+        safe[fast] -= SPEED_DAMPING * dq[fast]
+        if s.mode == "torque_noise" and not self._guard(q, dq, safe):
+            tau = gravity(self.pr, self.target) + self.m_bar * acc
+        else:
+            # computed_torque, and torque_noise near a stop or above SPEED_FRAC of a velocity limit: with a
+            # constant diagonal inertia the coupling throws a light link past its stop or its speed limit, so
+            # there (and only there) the full model-based form takes over
+            acc += safe
+            # C(q, dq) dq as well as g(q): without it a 7R arm's centrifugal terms outrun the damping
+            tau = nonlinear_effects(self.pr, q, dq) + mass_matrix(self.pr, q) @ acc
         return np.clip(tau, -self.tau_lim, self.tau_lim)
 
 
@@ -75,6 +117,14 @@ class ZeroTorqueController:
 
     def __init__(self, nq: int) -> None:
         self._zero = np.zeros(nq)
+
+    def _guard(self, q: np.ndarray, dq: np.ndarray, safe: np.ndarray) -> bool:
+        """torque_noise: hand over to the model-based form? Early, since gravity is not cancelled: when a joint
+        is, or within GUARD_LOOKAHEAD_S at its speed will be, in the outer GUARD_FRAC of its range, or moves
+        faster than GUARD_SPEED_FRAC of its limit (or any barrier / speed term acts)."""
+        ahead = q + GUARD_LOOKAHEAD_S * dq
+        return bool(np.any(safe) or np.any((ahead < self.g_lo) | (ahead > self.g_hi) | (q < self.g_lo) | (q > self.g_hi))
+                    or np.any(np.abs(dq) > GUARD_SPEED_FRAC * self.dq_max))
 
     def step(self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray,
              k: int = 0) -> np.ndarray:

@@ -20,7 +20,7 @@ def _cmd_collect(args: argparse.Namespace) -> int:
 
     try:
         man = collect(args.robot, args.trajectories, args.kind, args.out, jobs=args.jobs, seed=args.seed,
-                      steps=args.steps, rate_hz=args.rate, say=_say)
+                      steps=args.steps, rate_hz=args.rate, excitation=args.excitation, say=_say)
     except (CollectError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -65,6 +65,9 @@ def add_koopman_commands(sub) -> None:
     c.add_argument("--seed", type=int, default=0, help="data seed: trajectory i depends on (seed, i) only")
     c.add_argument("--steps", type=int, default=1000, metavar="N", help="control steps per trajectory (default 1000)")
     c.add_argument("--rate", type=float, default=100.0, help="control rate, Hz (default 100)")
+    c.add_argument("--excitation", choices=["computed_torque", "torque_noise"], default="computed_torque",
+                   help="actuated data: torques around a computed-torque PD pull (default) or torque noise around "
+                        "a fixed-inertia pull that tracks g(q) and M(q) far less")
     c.set_defaults(fn=_cmd_collect)
 
     t = sub.add_parser("train", help="train a Koopman model (momentum, NLK or NBK) on collected data",

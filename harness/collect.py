@@ -73,7 +73,8 @@ class Manifest:
         return Manifest(**d, trajectories=trajs)
 
 
-def trajectory_scenario(robot: str, kind: Kind, index: int, seed: int, steps: int, rate_hz: float) -> dict:
+def trajectory_scenario(robot: str, kind: Kind, index: int, seed: int, steps: int, rate_hz: float,
+                        excitation: str = "computed_torque") -> dict:
     """The scenario of trajectory ``index``: a function of its arguments only."""
     r = load_robot(robot)
     rng = np.random.default_rng([seed, index])
@@ -85,7 +86,8 @@ def trajectory_scenario(robot: str, kind: Kind, index: int, seed: int, steps: in
         controller = {"kind": "zero_torque"}
     else:
         dq0 = np.zeros(r.nq)
-        controller = {"kind": "excitation"}
+        # the default mode is left out, so scenario files (and the manifest's hashes of them) stay as they were
+        controller = {"kind": "excitation"} if excitation == "computed_torque" else {"kind": "excitation", "mode": excitation}
     return {
         "name": f"traj_{index:04d}",
         "description": f"{kind} excitation data for {robot}, trajectory {index} of data seed {seed}",
@@ -134,6 +136,7 @@ def collect(
     seed: int = 0,
     steps: int = 1000,
     rate_hz: float = 100.0,
+    excitation: str = "computed_torque",
     say: Callable[[str], None] = print,
 ) -> Manifest:
     load_robot(robot)  # an unknown robot fails before any folder is made
@@ -155,7 +158,7 @@ def collect(
 
     todo: list[tuple[int, Path, str]] = []
     for i in range(trajectories):
-        text = yaml.safe_dump(trajectory_scenario(robot, kind, i, seed, steps, rate_hz), sort_keys=False)
+        text = yaml.safe_dump(trajectory_scenario(robot, kind, i, seed, steps, rate_hz, excitation), sort_keys=False)
         digest = hashlib.sha256(text.encode()).hexdigest()
         path = out / "scenarios" / f"traj_{i:04d}.yaml"
         if i in done and done[i].scenario_sha256 == digest:

@@ -39,9 +39,16 @@ class Excitation(_Strict):
     tau = C(q, dq) dq + g(q) + M(q) (kp (q* - q) - kd dq + a(t)), a(t) a smooth random acceleration, q* a fresh
     random target every ``hold_min_s``..``hold_max_s`` inside the joint limits; the PD is scaled by
     M(q) so the same gains suit every robot; torques stay within ``torque_fraction`` of the limits.
+    ``mode: torque_noise`` swaps the state-dependent terms for constants (see ``mode``); fields keep their units.
     """
 
     kind: Literal["excitation"] = "excitation"
+    mode: Literal["computed_torque", "torque_noise"] = Field(
+        "computed_torque", description="computed_torque: the formula above (the torque follows the state through "
+        "g(q), C(q, dq) dq and M(q)); torque_noise: tau = g(q*) + Mbar (kp (q* - q) - kd dq + a(t)), Mbar a "
+        "constant diagonal inertia (controller.excitation.constant_inertia), so in the interior the torque is a weak pull plus smooth random torque "
+        "that does not follow the state; near a joint stop, heading for one, or fast, the computed_torque form "
+        "(with its barrier and speed damping) takes over to keep the arm inside its limits")
     kp: float = Field(15.0, gt=0, description="pull towards the target, 1/s^2")
     kd: float = Field(6.0, gt=0, description="damping, 1/s")
     noise: float = Field(8.0, ge=0, description="std of the random acceleration, rad/s^2")

@@ -232,3 +232,36 @@ def test_scenario_excitation_and_initial_fields():
         parse_scenario(base + "initial: {q: [0, 5.0, 0]}\n")
     with pytest.raises(ScenarioError, match="field controller.gain"):
         parse_scenario(base + "controller: {kind: zero_torque, gain: 1}\n")
+
+
+def test_excitation_torque_noise_mode_stays_in_limits_and_differs():
+    from controller.excitation import ExcitationController
+    from harness.dynamics import forward_dynamics
+    from harness.scenario import Excitation
+
+    base = "name: x\nrobot: serial_3r\npath: {kind: hold}\n"
+    assert parse_scenario(base + "controller: {kind: excitation}\n").controller.mode == "computed_torque"
+    assert parse_scenario(base + "controller: {kind: excitation, mode: torque_noise}\n").controller.mode == "torque_noise"
+    with pytest.raises(ScenarioError, match="controller.*mode"):
+        parse_scenario(base + "controller: {kind: excitation, mode: random}\n")
+
+    for name in (ROBOT, "serial_4r"):
+        robot = load_robot(name)
+        pr = pin_robot(robot)
+        lo, hi = np.asarray(robot.q_min), np.asarray(robot.q_max)
+        taus = {}
+        for mode in ("computed_torque", "torque_noise"):
+            ctl = ExcitationController(Excitation(mode=mode), pr, 0.01, seed=5)
+            q, dq, out = np.linspace(0.3, -0.8, robot.nq), np.zeros(robot.nq), []
+            for _ in range(400):  # 4 s, the plant integrated at 1 ms
+                tau = ctl.step(q, dq, q, dq, dq)
+                out.append(tau)
+                for _ in range(10):
+                    dq = dq + 1e-3 * forward_dynamics(pr, q, dq, tau)
+                    q = q + 1e-3 * dq
+                assert np.all(q > lo) and np.all(q < hi) and np.all(np.abs(dq) < robot.dq_max), (name, mode, q, dq)
+            taus[mode] = np.array(out)
+            assert np.all(np.abs(taus[mode]) <= 0.9 * np.asarray(robot.tau_max) + 1e-9)
+            assert np.abs(taus[mode]).max() > 0.1
+        # same seed, same targets and noise draws: only the torque law differs
+        assert np.abs(taus["torque_noise"] - taus["computed_torque"]).max() > 0.5, name
