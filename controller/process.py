@@ -7,6 +7,7 @@ bridge look the same from here.
 from __future__ import annotations
 
 import sys
+import threading
 import time
 
 from harness import wire
@@ -40,8 +41,15 @@ def main(argv: list[str] | None = None) -> int:
     ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)
     node = Node("controller", args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
     lockstep = scenario.clock == "lockstep"
+    # held while a state is answered: the session must not close between the command and its reference
+    # (the plant may finish as soon as the last command arrives, and the stop follows at once)
+    answering = threading.Lock()
 
     def on_state(sample) -> None:
+        with answering:
+            answer(sample)
+
+    def answer(sample) -> None:
         # answered on Zenoh's thread: a hand-off to another thread costs more than the step itself.
         # No check for the runner's start here: the plant's first state can overtake the start on its way to us.
         seq = wire.seq_from_attachment(sample.attachment.to_bytes() if sample.attachment is not None else None)
@@ -71,4 +79,5 @@ def main(argv: list[str] | None = None) -> int:
         node.stopped.wait()
         return 0
     finally:
-        node.close()
+        with answering:  # the answer in progress leaves whole
+            node.close()
