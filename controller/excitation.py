@@ -118,14 +118,6 @@ class ZeroTorqueController:
     def __init__(self, nq: int) -> None:
         self._zero = np.zeros(nq)
 
-    def _guard(self, q: np.ndarray, dq: np.ndarray, safe: np.ndarray) -> bool:
-        """torque_noise: hand over to the model-based form? Early, since gravity is not cancelled: when a joint
-        is, or within GUARD_LOOKAHEAD_S at its speed will be, in the outer GUARD_FRAC of its range, or moves
-        faster than GUARD_SPEED_FRAC of its limit (or any barrier / speed term acts)."""
-        ahead = q + GUARD_LOOKAHEAD_S * dq
-        return bool(np.any(safe) or np.any((ahead < self.g_lo) | (ahead > self.g_hi) | (q < self.g_lo) | (q > self.g_hi))
-                    or np.any(np.abs(dq) > GUARD_SPEED_FRAC * self.dq_max))
-
     def step(self, q: np.ndarray, dq: np.ndarray, q_ref: np.ndarray, dq_ref: np.ndarray, ddq_ref: np.ndarray,
              k: int = 0) -> np.ndarray:
         return self._zero.copy()

@@ -220,22 +220,14 @@ def _rebuild(scenario, robot, ref):
     """The controller as the controller process builds it (controller/process.py)."""
     from controller.kinds import make_controller
 
-    try:
-        return make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)
-    except TypeError:  # an older make_controller(spec, robot)
-        return make_controller(scenario.controller, robot)
+    return make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)
 
 
 def _answer(ctrl, ref, seq: int, st) -> np.ndarray:
     """The command the controller process would publish for state ``seq`` (its own ``respond``)."""
-    try:
-        from controller.process import respond
-    except ImportError:
-        respond = None
-    if respond is not None:
-        return np.asarray(respond(ctrl, ref, seq, st, None)[0].effort, dtype=np.float64)
-    k = min(seq, len(ref.t) - 1)
-    return np.asarray(ctrl.step(st.position, st.velocity, ref.q[k], ref.dq[k], ref.ddq[k]), dtype=np.float64)
+    from controller.process import respond
+
+    return np.asarray(respond(ctrl, ref, seq, st, None)[0].effort, dtype=np.float64)
 
 
 def _commands(report: AuditReport, log: RunLog, scenario, ref: dict | None) -> None:
