@@ -1,60 +1,77 @@
 """Open-loop prediction benchmark: momentum Koopman vs NLK vs NBK (issue 3).
 
   .venv/bin/python bench/prediction.py --quick      # 3R and 4R, small data, < 10 min on 2 cores
-  .venv/bin/python bench/prediction.py --quick --excitation torque_noise   # data whose torques do not track g(q), M(q)
+  .venv/bin/python bench/prediction.py --quick --excitation computed_torque   # data from the computed-torque excitation (earlier default)
   .venv/bin/python bench/prediction.py --medium     # (a) for 3R and 4R only, 100 trajectories each
   .venv/bin/python bench/prediction.py              # (a) 3R..7R x 100, (b) 4R x 25..250, (c) FR3
 
 Data are real harness runs (hil collect) kept under --data (default bench/data);
 a second call reuses them. Per robot the trajectories are split once, by index:
 the last n_test are the test set, the n_val before them validation, the rest the
-training pool ((b) trains on its first K). Hyperparameters are fixed here, the
-same for the three models; early stopping looks at validation only; the test
-set is read once, for the table.
+training pool ((b) trains on its first K). Early stopping and the one
+hyperparameter chosen here look at validation only; the test set is read once,
+for the table. Trained models are kept under bench/out/prediction_<tag>_models,
+named by a hash of what they were trained on and the training code, so an
+interrupted run resumes and a changed metric re-scores without training.
 
 Training budget: ``epochs`` is a cap, not the budget; each model stops at its
 own validation optimum (patience 20) and the table says at which epoch, so a
 model whose best epoch is the cap was still learning. The first version (60
 epochs, batch 256: 5 Adam steps an epoch on 24 trajectories) stopped the
-momentum model while it was still improving (best epoch = last in every cell),
-so it compared a half-trained momentum model with converged baselines. Batch 64
-and a 400-epoch cap were chosen on the validation trajectories (3R), not on
-the test ones.
+momentum model while it was still improving, so it compared a half-trained
+momentum model with converged baselines. Batch 64 and the epoch cap were
+chosen on the validation trajectories (3R), not on the test ones.
 
-Common coordinates. The three models predict different state variables
-(momentum: [q, p = M(q) dq]; NLK, NBK: [q, dq]), so every prediction is turned
-into both (q, dq) and (q, p) (momentum: dq_hat = M(q_hat)^-1 p_hat; explicit:
-p_hat = M(q_hat) dq_hat, each at the model's own predicted q) and scored on the
-same test points: steps 1..H of the horizon from start points every 25 steps
-of every test trajectory. The headline score is
+Training horizon (the number of steps the loss rolls out): chosen per model,
+from ``train_horizons``, on the validation trajectories of the two (a) cells
+3R and 4R, then used in every cell. A 10-step loss is what the controller
+models use (the MPC looks 0.38 s ahead), but scored over 1 s it left every
+model worse than not predicting at all (the 'no motion' column), and a longer
+loss helps the three models by different amounts, so one fixed value would
+pick the winner.
 
-  err = sqrt((E_q + E_v) / 2),
-  E_q = mean over points and joints of ((q_hat_i - q_i) / sd(q_i))^2,
-  E_v = mean over points of |dq_hat - dq|^2_M(q) / mean_train(|dq|^2_M(q)),
+Common coordinates (controller/koopman/scoring.py says it in full). Every
+model is scored on the same test points, steps 1..H of the horizon from start
+points every 25 steps of every test trajectory, by
 
-with |v|^2_M(q) = v' M(q) v (twice the kinetic energy, M at the true q). Why
-that velocity metric: it is the arm's own (kinetic-energy) metric, so it does
-not depend on which velocity coordinate a model uses: to first order in the
-error |dq_hat - dq|_M = |p_hat - p|_M^-1, the same number in dq or in p.
-At 1 s the q errors are not small, so the p form is reported too ("kinetic via
-p": |p_hat - p|^2_M(q)^-1, same normaliser); the headline keeps the dq form,
-the velocity a controller measures.
-Per-coordinate standardisation is not coordinate-free: in (q, dq) a light
-distal link's velocity counts as much as the shoulder's, and every momentum
-error reaches it through M(q_hat)^-1 (up to 1/0.004 kg m^2 on the 3R); in
-(q, p) it is the other way round (p of a light link has a small sd). Both of
-those are reported alongside, as "std (q,dq)" and "std (q,p)" (the same
-formula with each coordinate of the velocity part divided by its training sd
-instead of the M metric), and "q only" (E_q alone: no velocity coordinate at
-all). The M(q) comes from pinocchio, which agrees with the MuJoCo plant to
-1e-12 (tests/test_robots.py). A diverged rollout scores 1e6, not NaN.
+  err = sqrt((E_q + E_v) / 2),   E_q: q error per joint over its training sd,
+
+and, in the headline ("kinetic"), E_v = the velocity error in the arm's
+kinetic-energy metric at the true q, in each model's own velocity coordinate:
+|p_hat - p|^2_M(q)^-1 for momentum, |dq_hat - dq|^2_M(q) for NLK and NBK, over
+mean_train |dq|^2_M(q). The two are the same quantity (|M^-1 dp|_M = |dp|_M^-1),
+so neither model is converted to the other's coordinate through its own,
+wrong, predicted q.
+
+How this was chosen, for the record: the first version converted the momentum
+prediction to velocity at the predicted q (dq_hat = M(q_hat)^-1 p_hat) and
+scored that. That counts the q error twice, and only for the momentum model
+(M(q_hat)^-1 reaches 1/0.004 kg m^2 on the 3R's light distal link); the mirror
+form (p_hat = M(q_hat) dq_hat for NLK) does the same against the explicit
+models. Both are still reported ("kinetic, dq at q_hat", "kinetic, p at
+q_hat"), with per-coordinate standardisations ("std own coords", the paper's
+wording read literally: each model standardised in its own state; and "std
+(q,dq)/(q,p) at q_hat") and "q only". M(q) comes from pinocchio, which agrees
+with the MuJoCo plant to 1e-12 (tests/test_robots.py). A diverged rollout
+scores 1e6 per coordinate, not NaN.
+
+Data: the default excitation is torque_noise (gravity at the target, a fixed-
+inertia PD pull, smooth noise). The computed-torque excitation makes u a
+function of the state (u = M(q) a + h(q, dq)); test trajectories come from the
+same controller, so a model with a learned B can fit that closed-loop
+correlation instead of the arm, which a model with the arm's own fixed B cannot
+(`--excitation computed_torque` keeps that data set for comparison).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
+import multiprocessing as mp
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,14 +81,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from controller.koopman.dataset import Dataset, load_folder  # noqa: E402
-from controller.koopman.model import KoopmanModel, to_q_dq, to_state  # noqa: E402
+from controller.koopman.model import KoopmanModel, to_state  # noqa: E402
+from controller.koopman.scoring import METRICS, Scales, combine, squared_errors  # noqa: E402
 from harness.collect import collect  # noqa: E402
 from harness.dynamics import mass_matrix, pin_robot  # noqa: E402
 from harness.robots import load_robot  # noqa: E402
 
 MODELS = ("momentum", "nlk", "nbk")
-EXCITATION_MODES = ("computed_torque", "torque_noise")
+EXCITATION_MODES = ("torque_noise", "computed_torque")  # the first is the default
 START_EVERY = 25
+PREFIXES = (0.1, 0.5, 1.0)  # the headline also over the first 10 % and 50 % of the horizon
 
 
 @dataclass
@@ -85,6 +104,7 @@ class Plan:
     steps: int
     epochs: int
     horizon_s: float
+    train_horizons: tuple[int, ...] = (10, 50, 100)  # loss horizons tried per model, picked on validation
 
 
 QUICK = Plan(["serial_3r", "serial_4r"], 24, [8, 16], False, 6, 6, 500, 400, 1.0)
@@ -93,72 +113,174 @@ FULL = Plan(["serial_3r", "serial_4r", "serial_5r", "serial_6r", "serial_7r"], 1
             15, 15, 1000, 500, 1.0)
 
 
-METRICS = ("kinetic", "kinetic via p", "std (q,dq)", "std (q,p)", "q only")
-
-
-def velocity_scales(train: Dataset, pr) -> dict:
-    """Training-pool normalisers: sd of q, dq, p per joint and the RMS kinetic norm of dq."""
+def velocity_scales(train: Dataset, pr) -> Scales:
     q = np.concatenate([t.q for t in train.trajectories])
     dq = np.concatenate([t.dq for t in train.trajectories])
-    M = np.stack([mass_matrix(pr, qi) for qi in q])
-    p = np.einsum("tij,tj->ti", M, dq)
-    return {"q": q.std(0), "dq": dq.std(0), "p": p.std(0), "ke": float(np.mean(np.einsum("ti,tij,tj->t", dq, M, dq)))}
+    return Scales.from_data(q, dq, np.stack([mass_matrix(pr, qi) for qi in q]))
 
 
-def evaluate(model: KoopmanModel, test: Dataset, sc: dict, h: int, pr) -> dict:
-    """Open-loop errors over steps 1..h in every coordinate system of the docstring: {metric: rmse}."""
-    eq, ev_ke, ev_kp, ev_dq, ev_p = [], [], [], [], []
+def evaluate(model: KoopmanModel | None, test: Dataset, sc: Scales, h: int, pr,
+             prefixes: tuple[float, ...] = (1.0,)) -> dict:
+    """Open-loop errors in every metric of controller.koopman.scoring: {metric: rmse} over steps 1..h,
+    plus {"at": {fraction: rmse of the headline metric over steps 1..fraction*h}}. ``model`` None scores
+    the no-motion reference: q held at q_0, zero velocity."""
+    terms: list[dict] = []
     for t in test.trajectories:
         starts = np.arange(0, len(t.u) - h + 1, START_EVERY)
         if starts.size == 0:
             continue
-        x0 = to_state(model.state, t.q[starts], t.dq[starts], pr)
-        u = np.stack([t.u[s:s + h] for s in starts], axis=1)  # (h, S, m)
-        xs = model.rollout(x0, u)[1:]  # (h, S, n)
-        flat = xs.reshape(-1, xs.shape[-1])
-        idx = (starts[None, :] + np.arange(1, h + 1)[:, None]).reshape(-1)
+        idx = (starts[None, :] + np.arange(1, h + 1)[:, None]).reshape(-1)  # step-major: step 1 of all starts first
+        n = t.q.shape[1]
+        if model is None:
+            state = "explicit"
+            q0 = np.broadcast_to(t.q[starts], (h, starts.size, n)).reshape(-1, n)
+            flat = np.concatenate([q0, np.zeros_like(q0)], axis=1)
+        else:
+            state = model.state
+            x0 = to_state(model.state, t.q[starts], t.dq[starts], pr)
+            u = np.stack([t.u[s:s + h] for s in starts], axis=1)  # (h, S, m)
+            flat = model.rollout(x0, u)[1:].reshape(h * starts.size, -1)
         with np.errstate(all="ignore"):
-            ok = np.all(np.isfinite(flat), axis=1) & np.all(np.abs(flat) < 1e6, axis=1)
-            safe = np.where(ok[:, None], flat, np.concatenate([t.q[idx], t.dq[idx]], axis=1))
-            q_hat, dq_hat = to_q_dq(model.state, safe, pr)
-            M_hat = np.stack([mass_matrix(pr, qi) for qi in q_hat])
-            M_true = np.stack([mass_matrix(pr, qi) for qi in t.q[idx]])
-            p_hat = safe[:, q_hat.shape[1]:] if model.state == "momentum" else np.einsum("tij,tj->ti", M_hat, dq_hat)
-            p_true = np.einsum("tij,tj->ti", M_true, t.dq[idx])
-            dv = dq_hat - t.dq[idx]
-            bad = ~ok[:, None]
-            eq.append(np.where(bad, 1e6, (q_hat - t.q[idx]) / sc["q"]))
-            ev_ke.append(np.where(ok, np.einsum("ti,tij,tj->t", dv, M_true, dv) / sc["ke"], 1e12))
-            dp = p_hat - p_true
-            ev_kp.append(np.where(ok, np.einsum("ti,ti->t", dp, np.linalg.solve(M_true, dp[..., None])[..., 0]) / sc["ke"], 1e12))
-            ev_dq.append(np.where(bad, 1e6, dv / sc["dq"]))
-            ev_p.append(np.where(bad, 1e6, (p_hat - p_true) / sc["p"]))
-    e_q = float(np.mean(np.concatenate(eq) ** 2))
-    e_ke = float(np.mean(np.concatenate(ev_ke)))
-    return {"kinetic": float(np.sqrt((e_q + e_ke) / 2)),
-            "kinetic via p": float(np.sqrt((e_q + np.mean(np.concatenate(ev_kp))) / 2)),
-            "std (q,dq)": float(np.sqrt((e_q + np.mean(np.concatenate(ev_dq) ** 2)) / 2)),
-            "std (q,p)": float(np.sqrt((e_q + np.mean(np.concatenate(ev_p) ** 2)) / 2)),
-            "q only": float(np.sqrt(e_q))}
+            q_hat = np.where(np.isfinite(flat[:, :n]) & (np.abs(flat[:, :n]) < 1e6), flat[:, :n], t.q[idx])
+        M_hat = np.stack([mass_matrix(pr, qi) for qi in q_hat])
+        M_true = np.stack([mass_matrix(pr, qi) for qi in t.q[idx]])
+        terms.append((starts.size, squared_errors(state, flat, t.q[idx], t.dq[idx], M_true, M_hat, sc)))
+    out = combine([tm for _, tm in terms])
+    out["at"] = {f: combine([{k: v[:max(1, int(round(f * h))) * S] for k, v in tm.items()} for S, tm in terms])["kinetic"]
+                 for f in prefixes}
+    return out
 
 
-def run_cell(label: str, train: Dataset, val: Dataset, test: Dataset, plan: Plan, cfg_kw: dict, say) -> dict:
+@dataclass
+class Cell:
+    label: str
+    train: Dataset
+    val: Dataset
+    test: Dataset
+
+
+def _unit_key(kind: str, horizon: int, cell: Cell, plan: Plan, threads: int) -> dict:
+    return {"model": kind, "horizon": horizon, "train": cell.train.data_hash, "val": cell.val.data_hash,
+            "epochs": plan.epochs, "threads": threads, "code": _training_code_hash()}
+
+
+def _unit_paths(cache: Path, key: dict) -> tuple[Path, Path]:
+    # named by what it was trained on, not by cell: (a)'s 4R and (b)'s K=100 are the same training
+    stem = cache / f"{key['model']}_h{key['horizon']}_{hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]}"
+    return stem.with_suffix(".npz"), stem.with_suffix(".json")
+
+
+def _cached(cache: Path, key: dict) -> tuple[KoopmanModel, dict] | None:
+    from controller.koopman.model import load_model
+
+    npz, meta_path = _unit_paths(cache, key)
+    if not (npz.exists() and meta_path.exists()):
+        return None
+    meta = json.loads(meta_path.read_text())
+    return (load_model(npz), meta) if meta.get("key") == key else None
+
+
+def _train_unit(kind: str, horizon: int, train: Dataset, val: Dataset, epochs: int, threads: int, key: dict,
+                cache: str) -> dict:
+    """One training (a worker process): the model file and its figures go to the cache; returns the figures."""
+    from controller.koopman.model import save_model
     from controller.koopman.train import TrainConfig, train_model
 
-    robot = load_robot(train.robot)
-    pr = pin_robot(robot)
-    sc = velocity_scales(train, pr)
-    h = int(round(plan.horizon_s / train.dt))
-    row = {"cell": label}
+    res = train_model(kind, train, val, TrainConfig(epochs=epochs, horizon=horizon, threads=threads))
+    meta = {"key": key, "params": res.params, "seconds": res.seconds, "epoch": res.best_epoch,
+            "epochs_run": len(res.history) - 1}
+    npz, meta_path = _unit_paths(Path(cache), key)
+    save_model(res.model, npz)
+    meta_path.write_text(json.dumps(meta, indent=1))  # last: a unit counts as done only with its figures
+    return meta
+
+
+def train_all(units: list[tuple[str, int, Cell]], plan: Plan, cache: Path, jobs: int, threads: int,
+              say) -> dict:
+    """Train every (model, training horizon, cell) not in the cache, ``jobs`` at a time, biggest first.
+    Returns {(kind, horizon, label): (model, meta)}."""
+    cache.mkdir(parents=True, exist_ok=True)
+    out, todo = {}, []
+    for kind, h, cell in units:
+        key = _unit_key(kind, h, cell, plan, threads)
+        hit = _cached(cache, key)
+        if hit is not None:
+            out[(kind, h, cell.label)] = hit
+        elif all(key != k for *_, k in todo):
+            todo.append((kind, h, cell, key))
+    todo.sort(key=lambda u: -sum(len(t.u) for t in u[2].train.trajectories))
+    say(f"training: {len(out)} of {len(out) + len(todo)} models already trained, {len(todo)} to train, "
+        f"{jobs} at a time")
+    t0 = time.monotonic()
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        futs = {pool.submit(_train_unit, kind, h, cell.train, cell.val, plan.epochs, threads, key, str(cache)):
+                (kind, h, cell, key) for kind, h, cell, key in todo}
+        for i, fut in enumerate(as_completed(futs), 1):
+            kind, h, cell, key = futs[fut]
+            meta = fut.result()  # a failed training is a failed benchmark: say so, do not fill the table
+            say(f"  trained {cell.label} {kind} (training horizon {h}): {meta['params']} params, "
+                f"{meta['seconds']:.0f} s, best epoch {meta['epoch']} of {meta['epochs_run']}  "
+                f"[{i}/{len(todo)}, {time.monotonic() - t0:.0f} s]")
+    for kind, h, cell, key in todo:
+        out[(kind, h, cell.label)] = _cached(cache, key)
+    # identical trainings under two labels (4R and 4R K=100)
+    for kind, h, cell in units:
+        if (kind, h, cell.label) not in out:
+            out[(kind, h, cell.label)] = _cached(cache, _unit_key(kind, h, cell, plan, threads))
+    return out
+
+
+def select_horizons(dev: list[Cell], plan: Plan, trained: dict, say) -> tuple[dict, list[str]]:
+    """Per model, the training horizon with the lowest geometric mean of the headline metric on the dev
+    cells' validation trajectories (never the test ones). Returns ({kind: horizon}, markdown lines)."""
+    lines = ["Training horizon (steps of the multi-step loss), chosen per model on validation trajectories of "
+             + ", ".join(c.label for c in dev) + " (headline metric over the full horizon; geometric mean):", "",
+             "| model | " + " | ".join(f"{h} steps" for h in plan.train_horizons) + " | chosen |",
+             "|---|" + "---|" * (len(plan.train_horizons) + 1)]
+    chosen = {}
     for kind in MODELS:
-        cfg = TrainConfig(epochs=plan.epochs, **cfg_kw)
-        res = train_model(kind, train, val, cfg)
-        errs = evaluate(res.model, test, sc, h, pr)
-        row[kind] = {"err": errs["kinetic"], "errs": errs, "params": res.params, "seconds": res.seconds,
-                     "epoch": res.best_epoch, "epochs_run": len(res.history) - 1}
-        say(f"  {label} {kind}: test error " + ", ".join(f"{k} {v:.4f}" for k, v in errs.items())
-            + f"; {res.params} params, {res.seconds:.1f} s (best epoch {res.best_epoch} of {len(res.history) - 1})")
+        scores = {}
+        per = {}
+        for h in plan.train_horizons:
+            vals = []
+            for c in dev:
+                pr = pin_robot(load_robot(c.train.robot))
+                sc = velocity_scales(c.train, pr)
+                vals.append(evaluate(trained[(kind, h, c.label)][0], c.val, sc, _steps(plan, c), pr)["kinetic"])
+            per[h] = vals
+            scores[h] = float(np.exp(np.mean(np.log(vals))))
+        chosen[kind] = min(scores, key=scores.get)
+        lines.append(f"| {kind} | " + " | ".join(f"{scores[h]:.3f} (" + " / ".join(f"{v:.3f}" for v in per[h]) + ")"
+                                                 for h in plan.train_horizons) + f" | {chosen[kind]} |")
+        say(f"selection: {kind} trains with a {chosen[kind]}-step loss horizon "
+            + ", ".join(f"{h}: {scores[h]:.3f}" for h in plan.train_horizons))
+    return chosen, lines
+
+
+def _steps(plan: Plan, cell: Cell) -> int:
+    return int(round(plan.horizon_s / cell.train.dt))
+
+
+def score_cell(cell: Cell, plan: Plan, chosen: dict, trained: dict) -> dict:
+    pr = pin_robot(load_robot(cell.train.robot))
+    sc = velocity_scales(cell.train, pr)
+    h = _steps(plan, cell)
+    row = {"cell": cell.label}
+    for kind in MODELS:
+        model, meta = trained[(kind, chosen[kind], cell.label)]
+        errs = evaluate(model, cell.test, sc, h, pr, PREFIXES)
+        row[kind] = {"err": errs["kinetic"], "errs": errs, **{k: meta[k] for k in ("params", "seconds", "epoch", "epochs_run")}}
+    hold = evaluate(None, cell.test, sc, h, pr, PREFIXES)
+    row["hold"] = {"err": hold["kinetic"], "errs": hold}
     return row
+
+
+def _training_code_hash() -> str:
+    """A kept model is reused only if the code that trained it is unchanged."""
+    h = hashlib.sha256()
+    for name in ("train.py", "model.py"):
+        h.update((ROOT / "controller" / "koopman" / name).read_bytes())
+    return h.hexdigest()[:16]
 
 
 def split(ds: Dataset, n_val: int, n_test: int):
@@ -174,23 +296,23 @@ def main() -> int:
     p.add_argument("--medium", action="store_true", help="(a) for 3R and 4R only, at 100 trajectories of 1000 steps")
     p.add_argument("--data", type=Path, default=ROOT / "bench" / "data")
     p.add_argument("--out", type=Path, default=ROOT / "bench" / "out")
-    p.add_argument("--jobs", type=int, default=2)
-    p.add_argument("--threads", type=int, default=1)
-    p.add_argument("--excitation", choices=EXCITATION_MODES, default="computed_torque",
+    p.add_argument("--jobs", type=int, default=2, help="runs collected and models trained in parallel (default 2)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per training (default 1)")
+    p.add_argument("--excitation", choices=EXCITATION_MODES, default=EXCITATION_MODES[0],
                    help="Excitation mode of the collected data (harness.scenario.Excitation.mode); a mode other "
                         "than the default gets its own data folders and output files")
     args = p.parse_args()
     plan = QUICK if args.quick else MEDIUM if args.medium else FULL
     tag = "quick" if args.quick else "medium" if args.medium else "full"
-    if args.excitation != "computed_torque":
-        tag += "_" + args.excitation  # bench/data/quick_torque_noise_serial_3r, bench/out/prediction_quick_torque_noise.md
+    if args.excitation != EXCITATION_MODES[0]:
+        tag += "_" + args.excitation  # bench/data/quick_computed_torque_serial_3r, bench/out/prediction_quick_computed_torque.md
     args.out.mkdir(parents=True, exist_ok=True)
+    cache = args.out / f"prediction_{tag}_models"  # trained models: a second call resumes, a new metric re-scores
     t_start = time.monotonic()
 
     def say(s: str) -> None:
         print(f"[{time.monotonic() - t_start:6.0f} s] {s}", file=sys.stderr, flush=True)
 
-    cfg_kw = {"threads": args.threads}
     extra = plan.n_val + plan.n_test
     need = {r: plan.n_train_a + extra for r in plan.robots_a}
     if plan.sizes_b:
@@ -204,30 +326,48 @@ def main() -> int:
                 excitation=args.excitation)
         data[robot] = load_folder(folder)
 
-    rows_a, rows_b = [], []
-    for robot in plan.robots_a + (["fr3"] if plan.fr3 else []):
+    def cell(label: str, robot: str, k: int) -> Cell:
         pool, val, test = split(data[robot], plan.n_val, plan.n_test)
-        say(f"(a) {robot}: {plan.n_train_a} training trajectories")
-        rows_a.append(run_cell(robot, data[robot].subset(pool[:plan.n_train_a]), val, test, plan, cfg_kw, say))
-    for k in plan.sizes_b:
-        pool, val, test = split(data["serial_4r"], plan.n_val, plan.n_test)
-        say(f"(b) serial_4r: {k} training trajectories")
-        rows_b.append(run_cell(f"4R K={k}", data["serial_4r"].subset(pool[:k]), val, test, plan, cfg_kw, say))
+        return Cell(label, data[robot].subset(pool[:k]), val, test)
+
+    cells_a = [cell(r, r, plan.n_train_a) for r in plan.robots_a + (["fr3"] if plan.fr3 else [])]
+    cells_b = [cell(f"4R K={k}", "serial_4r", k) for k in plan.sizes_b]
+    dev = cells_a[:2]  # 3R and 4R at the (a) size
+
+    trained = train_all([(k, h, c) for k in MODELS for h in plan.train_horizons for c in dev], plan, cache,
+                        args.jobs, args.threads, say)
+    chosen, sel_lines = select_horizons(dev, plan, trained, say)
+    trained.update(train_all([(k, chosen[k], c) for k in MODELS for c in cells_a + cells_b], plan, cache,
+                             args.jobs, args.threads, say))
+    rows_a = [score_cell(c, plan, chosen, trained) for c in cells_a]
+    rows_b = [score_cell(c, plan, chosen, trained) for c in cells_b]
+    for r in rows_a + rows_b:
+        say(f"  {r['cell']}: " + ", ".join(f"{k} {r[k]['err']:.4f}" for k in (*MODELS, "hold")))
 
     lines = [f"## Prediction benchmark ({tag}): open-loop RMSE over a {plan.horizon_s:g} s horizon, test trajectories",
-             "", "Headline: kinetic metric (q standardised, velocity in the M(q) norm; see the docstring).",
-             "", "| cell | momentum | NLK | NBK | params (mom / NLK / NBK) | train s (mom / NLK / NBK) "
-             "| best epoch (mom / NLK / NBK) | winner |", "|---|---|---|---|---|---|---|---|"]
-    wins = 0
+             "", "Headline: kinetic metric (q standardised; velocity error in the kinetic-energy norm at the true q, "
+             "each model in its own velocity coordinate; see controller/koopman/scoring.py).",
+             "'no motion' is the reference predictor q(t) = q_0, dq(t) = 0: a model that does not beat it "
+             "predicts nothing useful at that horizon.", "", *sel_lines,
+             "", "| cell | momentum | NLK | NBK | no motion | params (mom / NLK / NBK) | train s (mom / NLK / NBK) "
+             "| best epoch (mom / NLK / NBK) | winner |", "|---|---|---|---|---|---|---|---|---|"]
+    wins = beat_hold = 0
     rows = rows_a + rows_b
     for r in rows:
         errs = {k: r[k]["err"] for k in MODELS}
         winner = min(errs, key=errs.get)
         wins += winner == "momentum"
+        beat_hold += errs["momentum"] < r["hold"]["err"]
         lines.append(f"| {r['cell']} | {errs['momentum']:.4f} | {errs['nlk']:.4f} | {errs['nbk']:.4f} | "
-                     f"{' / '.join(str(r[k]['params']) for k in MODELS)} | "
+                     f"{r['hold']['err']:.4f} | {' / '.join(str(r[k]['params']) for k in MODELS)} | "
                      f"{' / '.join('%.0f' % r[k]['seconds'] for k in MODELS)} | "
                      f"{' / '.join('%d of %d' % (r[k]['epoch'], r[k]['epochs_run']) for k in MODELS)} | {winner} |")
+    lines += ["", f"momentum beats 'no motion' in {beat_hold} of {len(rows)} cells.", "",
+              "Headline metric over shorter spans of the horizon (momentum / NLK / NBK / no motion):", "",
+              "| cell | " + " | ".join(f"steps 1..{f:g} H" for f in PREFIXES) + " |", "|---|" + "---|" * len(PREFIXES)]
+    for r in rows:
+        lines.append(f"| {r['cell']} | " + " | ".join(
+            " / ".join(f"{r[k]['errs']['at'][f]:.3f}" for k in (*MODELS, "hold")) for f in PREFIXES) + " |")
     lines += ["", "The same predictions in the other coordinate systems (momentum / NLK / NBK; winner):", "",
               "| cell | " + " | ".join(METRICS[1:]) + " |", "|---|" + "---|" * (len(METRICS) - 1)]
     other_wins = {m: 0 for m in METRICS[1:]}
@@ -258,7 +398,11 @@ def _plot(rows_a: list[dict], rows_b: list[dict], path: Path) -> None:
     x = np.arange(len(rows_a))
     for i, k in enumerate(MODELS):
         axes[0].bar(x + (i - 1) * 0.27, [r[k]["err"] for r in rows_a], 0.27, label=k)
+    axes[0].scatter(x, [r["hold"]["err"] for r in rows_a], marker="_", s=900, color="k", zorder=3, label="no motion")
     axes[0].set_xticks(x, [r["cell"] for r in rows_a])
+    vals = [r[k]["err"] for r in rows_a for k in (*MODELS, "hold")]
+    if max(vals) > 20 * min(vals):  # a diverging model is orders above the rest
+        axes[0].set_yscale("log")
     axes[0].set_ylabel("test RMSE (kinetic metric)")
     axes[0].set_title("(a) by robot")
     axes[0].legend()
@@ -266,6 +410,10 @@ def _plot(rows_a: list[dict], rows_b: list[dict], path: Path) -> None:
         ks = [int(r["cell"].split("=")[1]) for r in rows_b]
         for k in MODELS:
             axes[1].plot(ks, [r[k]["err"] for r in rows_b], "o-", label=k)
+        axes[1].plot(ks, [r["hold"]["err"] for r in rows_b], "k--", label="no motion")
+        vals = [r[k]["err"] for r in rows_b for k in (*MODELS, "hold")]
+        if max(vals) > 20 * min(vals):
+            axes[1].set_yscale("log")
         axes[1].set_xlabel("training trajectories (4R)")
         axes[1].set_title("(b) by data size")
         axes[1].legend()

@@ -66,8 +66,10 @@ def add_koopman_commands(sub) -> None:
     c.add_argument("--steps", type=int, default=1000, metavar="N", help="control steps per trajectory (default 1000)")
     c.add_argument("--rate", type=float, default=100.0, help="control rate, Hz (default 100)")
     c.add_argument("--excitation", choices=["computed_torque", "torque_noise"], default="computed_torque",
-                   help="actuated data: torques around a computed-torque PD pull (default) or torque noise around "
-                        "a fixed-inertia pull that tracks g(q) and M(q) far less")
+                   help="actuated data: torques around a computed-torque PD pull (default; the committed controller "
+                        "models use it) or torque noise around a fixed-inertia pull, which tracks g(q) and M(q) far "
+                        "less (the prediction benchmark's data: with computed torque u is a function of the state, "
+                        "which a learned B can exploit and the momentum model's known B cannot)")
     c.set_defaults(fn=_cmd_collect)
 
     t = sub.add_parser("train", help="train a Koopman model (momentum, NLK or NBK) on collected data",

@@ -53,6 +53,8 @@ class Manifest:
     control_rate_hz: float
     steps: int
     seed: int
+    # manifests written before excitation modes existed hold computed-torque data
+    excitation: str = "computed_torque"
     trajectories: list[TrajectoryRecord] = field(default_factory=list)
 
     def save(self, folder: Path) -> None:
@@ -147,13 +149,13 @@ def collect(
     (out / "runs").mkdir(exist_ok=True)
     if (out / MANIFEST).exists():
         man = Manifest.load(out)
-        want = (robot, kind, float(rate_hz), steps, seed)
-        have = (man.robot, man.kind, float(man.control_rate_hz), man.steps, man.seed)
+        want = (robot, kind, float(rate_hz), steps, seed, excitation)
+        have = (man.robot, man.kind, float(man.control_rate_hz), man.steps, man.seed, man.excitation)
         if want != have:
-            raise CollectError(f"{out} holds data for (robot, kind, rate, steps, seed) = {have}, not {want}; "
-                               "use another --out folder")
+            raise CollectError(f"{out} holds data for (robot, kind, rate, steps, seed, excitation) = {have}, "
+                               f"not {want}; use another --out folder")
     else:
-        man = Manifest(robot, kind, float(rate_hz), steps, seed)
+        man = Manifest(robot, kind, float(rate_hz), steps, seed, excitation)
     done = {t.index: t for t in man.trajectories if t.outcome == "finished" and t.log and (out / t.log).exists()}
 
     todo: list[tuple[int, Path, str]] = []

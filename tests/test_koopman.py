@@ -72,6 +72,9 @@ def test_collect_again_reuses_what_is_there(data):
     assert "6 already there, 0 to run" in lines[0]
     with pytest.raises(Exception, match="holds data for"):
         collect(ROBOT, 6, "passive", data, steps=STEPS, seed=3, say=lambda s: None)
+    # another excitation in the same folder would mix two data sets under one manifest
+    with pytest.raises(Exception, match="holds data for .*'computed_torque'.*'torque_noise'"):
+        collect(ROBOT, 6, "actuated", data, steps=STEPS, seed=3, excitation="torque_noise", say=lambda s: None)
 
 
 def test_dataset_shapes_hash_and_split(data):
@@ -124,10 +127,10 @@ def test_known_b_is_not_learned(trained):
     expected[n:2 * n] = np.eye(n) * 0.01
     assert np.array_equal(m.B, expected)  # exactly [0; I dt; 0]
     assert np.array_equal(m.C, np.eye(2 * n, m.N))
-    # parameter counts: the momentum model has N*m fewer than NLK, NBK has N*N*m more than momentum
+    # parameter counts: the momentum model has N*m fewer than NLK, NBK has (N+1)*N*m more than momentum
     N = m.N
     assert trained["nlk"].params - res.params == N * n
-    assert trained["nbk"].params - res.params == N * N * n
+    assert trained["nbk"].params - res.params == (N + 1) * N * n  # B over kron([z; 1], u)
 
 
 @pytest.mark.parametrize("kind", ["momentum", "nlk", "nbk"])
@@ -207,6 +210,13 @@ def test_bad_model_files_are_refused(trained, tmp_path):
     bad = tmp_path / "bad.npz"
     np.savez(bad, **{**arrays, "A": arrays["A"][:-1]})
     with pytest.raises(ModelFileError, match="inconsistent model: A is"):
+        load_model(bad)
+    m = trained["nbk"].model
+    save_model(m, path)
+    with np.load(path) as f:
+        nbk = {k: f[k] for k in f.files}
+    np.savez(bad, **{**nbk, "B": nbk["B"][:, :m.N * m.m]})  # the bilinear term without the constant observable
+    with pytest.raises(ModelFileError, match="before the constant observable was added"):
         load_model(bad)
     np.savez(bad, **{k: v for k, v in arrays.items() if k != "enc_W1"})
     with pytest.raises(ModelFileError, match="missing arrays"):

@@ -2,8 +2,11 @@
 
 A model file (``.npz``) holds, in physical units:
 
-- ``A`` (N, N), ``B`` (N, m) for linear models or (N, N*m) for the bilinear NBK,
-  ``C`` (n, N) = [I_n, 0]: ``z+ = A z + B u`` (linear) or ``z+ = A z + B kron(z, u)``,
+- ``A`` (N, N), ``B`` (N, m) for linear models or (N, (N+1)*m) for the bilinear NBK,
+  ``C`` (n, N) = [I_n, 0]: ``z+ = A z + B u`` (linear) or ``z+ = A z + B kron([z; 1], u)``
+  (the constant observable gives the bilinear model a plain linear input term too, as
+  Bruder et al.'s lifted bases hold the constant function; without it NBK could not
+  represent even NLK's B u, which made it a weaker baseline than it is),
   ``x = C z``. For the momentum model ``B = [0; I*dt; 0]`` exactly, as in the paper.
 - the encoder: ``lift(x) = [x, phi(x / x_scale)]``, phi an MLP (``enc_W{i}``,
   ``enc_b{i}``, tanh between layers, linear last layer); ``x_scale`` is the
@@ -95,7 +98,8 @@ class KoopmanModel:
         z = np.asarray(z, dtype=np.float64)
         u = np.asarray(u, dtype=np.float64)
         if self.bilinear:
-            zu = (z[..., :, None] * u[..., None, :]).reshape(*z.shape[:-1], -1)  # kron(z, u) row by row
+            z1 = np.concatenate([z, np.ones(z.shape[:-1] + (1,))], axis=-1)
+            zu = (z1[..., :, None] * u[..., None, :]).reshape(*z.shape[:-1], -1)  # kron([z; 1], u) row by row
             return z @ self.A.T + zu @ self.B.T
         return z @ self.A.T + u @ self.B.T
 
@@ -172,9 +176,10 @@ def _check_shapes(m: KoopmanModel, path: Path) -> None:
         problems.append(f"A is {m.A.shape}, expected square N x N with N >= {n}")
     if m.C.shape != (n, N):
         problems.append(f"C is {m.C.shape}, expected ({n}, {N})")
-    want_b = (N, N * (n // 2)) if m.bilinear else (N, n // 2)
+    want_b = (N, (N + 1) * (n // 2)) if m.bilinear else (N, n // 2)
     if m.B.shape != want_b:
-        problems.append(f"B is {m.B.shape}, expected {want_b}")
+        old = " (an NBK file from before the constant observable was added: retrain it)" if m.bilinear and m.B.shape == (N, N * (n // 2)) else ""
+        problems.append(f"B is {m.B.shape}, expected {want_b}{old}")
     if m.x_scale.shape != (n,) or np.any(m.x_scale <= 0):
         problems.append(f"x_scale must be {n} positive values, got shape {m.x_scale.shape}")
     prev = n

@@ -3,7 +3,7 @@
 All three models share the encoder family (MLP n -> hidden -> hidden -> P,
 tanh), the lifted size, the optimiser (Adam), the loss and the epoch budget;
 they differ only in the state (momentum [q, M dq] vs explicit [q, dq]) and the
-input term (known B, learned B, learned bilinear B). Everything is float64:
+input term (known B, learned B, learned bilinear B over kron([z; 1], u)). Everything is float64:
 the numpy/torch agreement test asks for 1e-9, and the nets are small enough
 that the cost does not matter on a CPU.
 
@@ -109,7 +109,7 @@ class KoopmanNet(nn.Module):
         elif kind == "nlk":
             self.B = nn.Parameter(1e-3 * torch.randn(N, self.m, dtype=DTYPE))
         else:
-            self.B = nn.Parameter(1e-3 * torch.randn(N, N * self.m, dtype=DTYPE))
+            self.B = nn.Parameter(1e-3 * torch.randn(N, (N + 1) * self.m, dtype=DTYPE))  # over kron([z; 1], u)
 
     def fix_(self) -> None:
         """Put the fixed entries (gain prior) back after an optimiser step or a least-squares fit."""
@@ -121,10 +121,15 @@ class KoopmanNet(nn.Module):
     def lift(self, xn: torch.Tensor) -> torch.Tensor:
         return torch.cat([xn, self.encoder(xn)], dim=-1)
 
+    @staticmethod
+    def bilinear_features(z: torch.Tensor, un: torch.Tensor) -> torch.Tensor:
+        """kron([z; 1], u) row by row: what NBK's B multiplies."""
+        z1 = torch.cat([z, z.new_ones(z.shape[:-1] + (1,))], dim=-1)
+        return (z1.unsqueeze(-1) * un.unsqueeze(-2)).reshape(*z.shape[:-1], -1)
+
     def step(self, z: torch.Tensor, un: torch.Tensor) -> torch.Tensor:
         if self.kind == "nbk":
-            zu = (z.unsqueeze(-1) * un.unsqueeze(-2)).reshape(*z.shape[:-1], -1)
-            return z @ self.A.T + zu @ self.B.T
+            return z @ self.A.T + self.bilinear_features(z, un) @ self.B.T
         return z @ self.A.T + un @ self.B.T
 
     def encoder_weights(self) -> list[torch.Tensor]:
@@ -146,8 +151,8 @@ class KoopmanNet(nn.Module):
             elif self.kind == "nlk":
                 B = s[:, None] * self.B.numpy() / su[None, :]
             else:
-                # B_n kron(z_n, u_n) = B_n kron(S^-1 z, u/su) = B_n (S^-1 kron diag(1/su)) kron(z, u)
-                B = s[:, None] * self.B.numpy() * np.kron(1.0 / s, 1.0 / su)[None, :]
+                # B_n kron([z_n; 1], u_n) = B_n kron([S^-1 z; 1], u/su) = B_n (diag(1/s, 1) kron diag(1/su)) kron([z; 1], u)
+                B = s[:, None] * self.B.numpy() * np.kron(np.append(1.0 / s, 1.0), 1.0 / su)[None, :]
             C = np.zeros((self.n, self.N))
             C[:, :self.n] = np.eye(self.n)
             layers = [m for m in self.encoder if isinstance(m, nn.Linear)]
@@ -214,7 +219,7 @@ def _lstsq_fit(net: KoopmanNet, xs_n: list[np.ndarray], us_n: list[np.ndarray], 
         elif net.kind == "nlk":
             F, T = torch.cat([Z, U], dim=1), Zp
         else:
-            F, T = torch.cat([Z, (Z.unsqueeze(-1) * U.unsqueeze(-2)).reshape(len(Z), -1)], dim=1), Zp
+            F, T = torch.cat([Z, net.bilinear_features(Z, U)], dim=1), Zp
         cols = F.shape[1]
         fixed = torch.zeros(net.N, cols, dtype=DTYPE)
         vals = torch.zeros(net.N, cols, dtype=DTYPE)
