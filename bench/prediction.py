@@ -22,13 +22,16 @@ momentum model while it was still improving, so it compared a half-trained
 momentum model with converged baselines. Batch 64 and the epoch cap were
 chosen on the validation trajectories (3R), not on the test ones.
 
-Training horizon (the number of steps the loss rolls out): chosen per model,
-from ``train_horizons``, on the validation trajectories of the two (a) cells
-3R and 4R, then used in every cell. A 10-step loss is what the controller
-models use (the MPC looks 0.38 s ahead), but scored over 1 s it left every
-model worse than not predicting at all (the 'no motion' column), and a longer
-loss helps the three models by different amounts, so one fixed value would
-pick the winner.
+Training horizon (the number of steps the loss rolls out) and learning rate:
+chosen per model on the validation trajectories of the two (a) cells 3R and 4R,
+then used in every cell: first the horizon from ``train_horizons`` at the first
+of ``train_lrs``, then the learning rate at that horizon. A 10-step loss is what
+the controller models use (the MPC looks 0.38 s ahead), but scored over 1 s it
+left every model worse than not predicting at all (the 'no motion' column); a
+longer loss helps the three models by different amounts, so one fixed value
+would pick the winner. The learning rate joined the search because NBK's
+training diverged within a few epochs at 1e-3 on the 4R (best epoch 1 of 21),
+which would have compared against an untrained NBK.
 
 Common coordinates (controller/koopman/scoring.py says it in full). Every
 model is scored on the same test points, steps 1..H of the horizon from start
@@ -105,6 +108,7 @@ class Plan:
     epochs: int
     horizon_s: float
     train_horizons: tuple[int, ...] = (10, 50, 100)  # loss horizons tried per model, picked on validation
+    train_lrs: tuple[float, ...] = (1e-3, 3e-4)  # then learning rates; the first is TrainConfig's default
 
 
 QUICK = Plan(["serial_3r", "serial_4r"], 24, [8, 16], False, 6, 6, 500, 400, 1.0)
@@ -159,9 +163,16 @@ class Cell:
     test: Dataset
 
 
-def _unit_key(kind: str, horizon: int, cell: Cell, plan: Plan, threads: int) -> dict:
-    return {"model": kind, "horizon": horizon, "train": cell.train.data_hash, "val": cell.val.data_hash,
-            "epochs": plan.epochs, "threads": threads, "code": _training_code_hash()}
+Setting = tuple[int, float]  # (training horizon in steps, learning rate)
+
+
+def _unit_key(kind: str, setting: Setting, cell: Cell, plan: Plan, threads: int) -> dict:
+    horizon, lr = setting
+    key = {"model": kind, "horizon": horizon, "train": cell.train.data_hash, "val": cell.val.data_hash,
+           "epochs": plan.epochs, "threads": threads, "code": _training_code_hash()}
+    if lr != plan.train_lrs[0]:  # models trained before the learning rate was a choice keep their names
+        key["lr"] = lr
+    return key
 
 
 def _unit_paths(cache: Path, key: dict) -> tuple[Path, Path]:
@@ -180,13 +191,14 @@ def _cached(cache: Path, key: dict) -> tuple[KoopmanModel, dict] | None:
     return (load_model(npz), meta) if meta.get("key") == key else None
 
 
-def _train_unit(kind: str, horizon: int, train: Dataset, val: Dataset, epochs: int, threads: int, key: dict,
+def _train_unit(kind: str, setting: Setting, train: Dataset, val: Dataset, epochs: int, threads: int, key: dict,
                 cache: str) -> dict:
     """One training (a worker process): the model file and its figures go to the cache; returns the figures."""
     from controller.koopman.model import save_model
     from controller.koopman.train import TrainConfig, train_model
 
-    res = train_model(kind, train, val, TrainConfig(epochs=epochs, horizon=horizon, threads=threads))
+    horizon, lr = setting
+    res = train_model(kind, train, val, TrainConfig(epochs=epochs, horizon=horizon, lr=lr, threads=threads))
     meta = {"key": key, "params": res.params, "seconds": res.seconds, "epoch": res.best_epoch,
             "epochs_run": len(res.history) - 1}
     npz, meta_path = _unit_paths(Path(cache), key)
@@ -195,10 +207,10 @@ def _train_unit(kind: str, horizon: int, train: Dataset, val: Dataset, epochs: i
     return meta
 
 
-def train_all(units: list[tuple[str, int, Cell]], plan: Plan, cache: Path, jobs: int, threads: int,
+def train_all(units: list[tuple[str, Setting, Cell]], plan: Plan, cache: Path, jobs: int, threads: int,
               say) -> dict:
-    """Train every (model, training horizon, cell) not in the cache, ``jobs`` at a time, biggest first.
-    Returns {(kind, horizon, label): (model, meta)}."""
+    """Train every (model, setting, cell) not in the cache, ``jobs`` at a time, biggest first.
+    Returns {(kind, setting, label): (model, meta)}."""
     cache.mkdir(parents=True, exist_ok=True)
     out, todo = {}, []
     for kind, h, cell in units:
@@ -218,7 +230,7 @@ def train_all(units: list[tuple[str, int, Cell]], plan: Plan, cache: Path, jobs:
         for i, fut in enumerate(as_completed(futs), 1):
             kind, h, cell, key = futs[fut]
             meta = fut.result()  # a failed training is a failed benchmark: say so, do not fill the table
-            say(f"  trained {cell.label} {kind} (training horizon {h}): {meta['params']} params, "
+            say(f"  trained {cell.label} {kind} (horizon {h[0]}, lr {h[1]:g}): {meta['params']} params, "
                 f"{meta['seconds']:.0f} s, best epoch {meta['epoch']} of {meta['epochs_run']}  "
                 f"[{i}/{len(todo)}, {time.monotonic() - t0:.0f} s]")
     for kind, h, cell, key in todo:
@@ -230,31 +242,63 @@ def train_all(units: list[tuple[str, int, Cell]], plan: Plan, cache: Path, jobs:
     return out
 
 
-def select_horizons(dev: list[Cell], plan: Plan, trained: dict, say) -> tuple[dict, list[str]]:
-    """Per model, the training horizon with the lowest geometric mean of the headline metric on the dev
-    cells' validation trajectories (never the test ones). Returns ({kind: horizon}, markdown lines)."""
-    lines = ["Training horizon (steps of the multi-step loss), chosen per model on validation trajectories of "
-             + ", ".join(c.label for c in dev) + " (headline metric over the full horizon; geometric mean):", "",
-             "| model | " + " | ".join(f"{h} steps" for h in plan.train_horizons) + " | chosen |",
-             "|---|" + "---|" * (len(plan.train_horizons) + 1)]
+def select(dev: list[Cell], plan: Plan, trained: dict, candidates: dict[str, list[Setting]], what: str,
+           say) -> tuple[dict, list[str]]:
+    """Per model, the candidate setting with the lowest geometric mean of the headline metric on the dev
+    cells' validation trajectories (never the test ones). Returns ({kind: setting}, markdown lines)."""
+    lines = [f"{what}, chosen per model on validation trajectories of " + ", ".join(c.label for c in dev)
+             + " (headline metric over the full horizon, geometric mean over the cells, then per cell):", "",
+             "| model | candidates (horizon steps, learning rate): score (per cell) | chosen |", "|---|---|---|"]
     chosen = {}
     for kind in MODELS:
-        scores = {}
-        per = {}
-        for h in plan.train_horizons:
+        scores, per = {}, {}
+        for st in candidates[kind]:
             vals = []
             for c in dev:
                 pr = pin_robot(load_robot(c.train.robot))
                 sc = velocity_scales(c.train, pr)
-                vals.append(evaluate(trained[(kind, h, c.label)][0], c.val, sc, _steps(plan, c), pr)["kinetic"])
-            per[h] = vals
-            scores[h] = float(np.exp(np.mean(np.log(vals))))
+                vals.append(evaluate(trained[(kind, st, c.label)][0], c.val, sc, _steps(plan, c), pr)["kinetic"])
+            per[st] = vals
+            scores[st] = float(np.exp(np.mean(np.log(vals))))
         chosen[kind] = min(scores, key=scores.get)
-        lines.append(f"| {kind} | " + " | ".join(f"{scores[h]:.3f} (" + " / ".join(f"{v:.3f}" for v in per[h]) + ")"
-                                                 for h in plan.train_horizons) + f" | {chosen[kind]} |")
-        say(f"selection: {kind} trains with a {chosen[kind]}-step loss horizon "
-            + ", ".join(f"{h}: {scores[h]:.3f}" for h in plan.train_horizons))
+        lines.append(f"| {kind} | " + "; ".join(f"{st[0]}, {st[1]:g}: {scores[st]:.3f} ("
+                                                + " / ".join(f"{v:.3f}" for v in per[st]) + ")"
+                                                for st in candidates[kind]) + f" | {chosen[kind][0]}, {chosen[kind][1]:g} |")
+        say(f"selection ({what}): {kind} -> {chosen[kind]}; " + ", ".join(f"{st}: {v:.3f}" for st, v in scores.items()))
     return chosen, lines
+
+
+def linear_fit_residuals(ds: Dataset, pr, kind: str, n_traj: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """How far each state coordinate's one-step change is from linear in (x, u, 1): the RMS residual of the
+    least-squares fit of x_{k+1} - x_k on [x_k, u_k, 1] over the RMS change, for the q rows and the
+    velocity rows, in state kind ``kind``. No lifting: this is what the encoder has to make up for."""
+    X, D, U = [], [], []
+    for t in ds.trajectories[:n_traj]:
+        x = to_state(kind, t.q, t.dq, pr)
+        X.append(x[:-1])
+        D.append(np.diff(x, axis=0))
+        U.append(t.u)
+    X, D, U = (np.concatenate(a) for a in (X, D, U))
+    F = np.concatenate([X, U, np.ones((len(X), 1))], axis=1)
+    W, *_ = np.linalg.lstsq(F, D, rcond=None)
+    rel = np.sqrt(((D - F @ W) ** 2).mean(0)) / np.sqrt((D ** 2).mean(0))
+    n = X.shape[1] // 2
+    return rel[:n], rel[n:]
+
+
+def why_lines(dev: list[Cell]) -> list[str]:
+    lines = ["", "Why the state matters (training data of the dev cells, no lifting): residual of the best "
+             "linear one-step fit of x_k+1 - x_k on [x_k, u_k, 1], over the RMS step, per joint. The "
+             "momentum state makes the input channel exactly linear but its q rows (dq = M(q)^-1 p) "
+             "nonlinear; in (q, dq) the q rows are linear to a few per cent. The encoder has to make up "
+             "whatever is nonlinear here.", "",
+             "| cell | state | q rows | velocity rows |", "|---|---|---|---|"]
+    for c in dev:
+        pr = pin_robot(load_robot(c.train.robot))
+        for kind, name in (("explicit", "(q, dq)"), ("momentum", "(q, p)")):
+            rq, rv = linear_fit_residuals(c.train, pr, kind)
+            lines.append(f"| {c.label} | {name} | {' '.join(f'{v:.3f}' for v in rq)} | {' '.join(f'{v:.3f}' for v in rv)} |")
+    return lines
 
 
 def _steps(plan: Plan, cell: Cell) -> int:
@@ -334,9 +378,18 @@ def main() -> int:
     cells_b = [cell(f"4R K={k}", "serial_4r", k) for k in plan.sizes_b]
     dev = cells_a[:2]  # 3R and 4R at the (a) size
 
-    trained = train_all([(k, h, c) for k in MODELS for h in plan.train_horizons for c in dev], plan, cache,
-                        args.jobs, args.threads, say)
-    chosen, sel_lines = select_horizons(dev, plan, trained, say)
+    # two rounds of coordinate search on the dev cells: the loss horizon at the first learning rate,
+    # then the learning rate at that horizon
+    lr0 = plan.train_lrs[0]
+    cand = {k: [(h, lr0) for h in plan.train_horizons] for k in MODELS}
+    trained = train_all([(k, st, c) for k in MODELS for st in cand[k] for c in dev], plan, cache, args.jobs,
+                        args.threads, say)
+    by_h, sel_lines = select(dev, plan, trained, cand, "Training horizon (steps of the multi-step loss)", say)
+    cand = {k: [(by_h[k][0], lr) for lr in plan.train_lrs] for k in MODELS}
+    trained.update(train_all([(k, st, c) for k in MODELS for st in cand[k] for c in dev], plan, cache,
+                             args.jobs, args.threads, say))
+    chosen, lr_lines = select(dev, plan, trained, cand, "Then the learning rate", say)
+    sel_lines += ["", *lr_lines]
     trained.update(train_all([(k, chosen[k], c) for k in MODELS for c in cells_a + cells_b], plan, cache,
                              args.jobs, args.threads, say))
     rows_a = [score_cell(c, plan, chosen, trained) for c in cells_a]
@@ -368,6 +421,7 @@ def main() -> int:
     for r in rows:
         lines.append(f"| {r['cell']} | " + " | ".join(
             " / ".join(f"{r[k]['errs']['at'][f]:.3f}" for k in (*MODELS, "hold")) for f in PREFIXES) + " |")
+    lines += why_lines(dev)
     lines += ["", "The same predictions in the other coordinate systems (momentum / NLK / NBK; winner):", "",
               "| cell | " + " | ".join(METRICS[1:]) + " |", "|---|" + "---|" * (len(METRICS) - 1)]
     other_wins = {m: 0 for m in METRICS[1:]}
