@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 EMU_VENV  := .venv-franka-sim
 EMU_STAMP := $(EMU_VENV)/.installed
 
-.PHONY: setup demo test bench models clean fr3-emulator-env fr3-emulator bench-bridge test-deep nightly
+.PHONY: setup demo test bench bench-prediction models clean fr3-emulator-env fr3-emulator bench-bridge test-deep nightly
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -47,6 +47,11 @@ nightly: setup
 
 bench: setup
 	$(PY) bench/loop.py
+
+# Open-loop prediction, momentum vs NLK vs NBK: the quick version (under 10 min); the full one is
+# `$(PY) bench/prediction.py` (about 80 min on 2 cores with data collection).
+bench-prediction: setup
+	$(PY) bench/prediction.py --quick
 
 # Rebuild the committed Koopman models from scratch: excitation runs through the real loop, then training.
 # About 10 min (3R) + 15 min (FR3) on 2 cores. FR3: the simulated arm has no rotor inertia, so its wrist's
