@@ -250,14 +250,15 @@ def select(dev: list[Cell], plan: Plan, trained: dict, candidates: dict[str, lis
              + " (headline metric over the full horizon, geometric mean over the cells, then per cell):", "",
              "| model | candidates (horizon steps, learning rate): score (per cell) | chosen |", "|---|---|---|"]
     chosen = {}
+    arms = {c.label: pin_robot(load_robot(c.train.robot)) for c in dev}
+    scales = {c.label: velocity_scales(c.train, arms[c.label]) for c in dev}
     for kind in MODELS:
         scores, per = {}, {}
         for st in candidates[kind]:
             vals = []
             for c in dev:
-                pr = pin_robot(load_robot(c.train.robot))
-                sc = velocity_scales(c.train, pr)
-                vals.append(evaluate(trained[(kind, st, c.label)][0], c.val, sc, _steps(plan, c), pr)["kinetic"])
+                vals.append(evaluate(trained[(kind, st, c.label)][0], c.val, scales[c.label], _steps(plan, c),
+                                     arms[c.label])["kinetic"])
             per[st] = vals
             scores[st] = float(np.exp(np.mean(np.log(vals))))
         chosen[kind] = min(scores, key=scores.get)

@@ -4,9 +4,8 @@ A model file (``.npz``) holds, in physical units:
 
 - ``A`` (N, N), ``B`` (N, m) for linear models or (N, (N+1)*m) for the bilinear NBK,
   ``C`` (n, N) = [I_n, 0]: ``z+ = A z + B u`` (linear) or ``z+ = A z + B kron([z; 1], u)``
-  (the constant observable gives the bilinear model a plain linear input term too, as
-  Bruder et al.'s lifted bases hold the constant function; without it NBK could not
-  represent even NLK's B u, which made it a weaker baseline than it is),
+  (the constant observable gives the bilinear model a plain linear input term too; without
+  it NBK could not represent even NLK's B u, which made it a weaker baseline than it is),
   ``x = C z``. For the momentum model ``B = [0; I*dt; 0]`` exactly, as in the paper.
 - the encoder: ``lift(x) = [x, phi(x / x_scale)]``, phi an MLP (``enc_W{i}``,
   ``enc_b{i}``, tanh between layers, linear last layer); ``x_scale`` is the
