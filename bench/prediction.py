@@ -27,7 +27,7 @@ chosen per model on the validation trajectories of the two (a) cells 3R and 4R,
 then used in every cell: first the horizon from ``train_horizons`` at the first
 of ``train_lrs``, then the learning rate at that horizon. A 10-step loss is what
 the controller models use (the MPC looks 0.38 s ahead), but scored over 1 s it
-left every model worse than not predicting at all (the 'no motion' column); a
+left the models no better than not predicting at all (the 'no motion' column); a
 longer loss helps the three models by different amounts, so one fixed value
 would pick the winner. The learning rate joined the search because NBK's
 training diverged within a few epochs at 1e-3 on the 4R (best epoch 1 of 21),
