@@ -233,9 +233,7 @@ def train_all(units: list[tuple[str, Setting, Cell]], plan: Plan, cache: Path, j
             say(f"  trained {cell.label} {kind} (horizon {h[0]}, lr {h[1]:g}): {meta['params']} params, "
                 f"{meta['seconds']:.0f} s, best epoch {meta['epoch']} of {meta['epochs_run']}  "
                 f"[{i}/{len(todo)}, {time.monotonic() - t0:.0f} s]")
-    for kind, h, cell, key in todo:
-        out[(kind, h, cell.label)] = _cached(cache, key)
-    # identical trainings under two labels (4R and 4R K=100)
+    # what was just trained, under every label that asked for it (4R and 4R K=100 are one training)
     for kind, h, cell in units:
         if (kind, h, cell.label) not in out:
             out[(kind, h, cell.label)] = _cached(cache, _unit_key(kind, h, cell, plan, threads))

@@ -188,6 +188,11 @@ def test_model_file_round_trip(trained, tmp_path):
     assert back.meta["data_hash"] == m.meta["data_hash"] and back.robot == ROBOT and back.dt == 0.01
 
 
+def _arrays(path: Path) -> dict:
+    with np.load(path) as f:
+        return {k: f[k] for k in f.files}
+
+
 def test_bad_model_files_are_refused(trained, tmp_path):
     path = tmp_path / "m.npz"
     save_model(trained["momentum"].model, path)
@@ -205,16 +210,14 @@ def test_bad_model_files_are_refused(trained, tmp_path):
         load_model(junk)
     with pytest.raises(ModelFileError, match="no such model file"):
         load_model(tmp_path / "missing.npz")
-    with np.load(path) as f:
-        arrays = {k: f[k] for k in f.files}
+    arrays = _arrays(path)
     bad = tmp_path / "bad.npz"
     np.savez(bad, **{**arrays, "A": arrays["A"][:-1]})
     with pytest.raises(ModelFileError, match="inconsistent model: A is"):
         load_model(bad)
     m = trained["nbk"].model
     save_model(m, path)
-    with np.load(path) as f:
-        nbk = {k: f[k] for k in f.files}
+    nbk = _arrays(path)
     np.savez(bad, **{**nbk, "B": nbk["B"][:, :m.N * m.m]})  # the bilinear term without the constant observable
     with pytest.raises(ModelFileError, match="before the constant observable was added"):
         load_model(bad)
