@@ -27,9 +27,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fr3_bridge.emulator_process import Emulator  # noqa: E402
-from harness import wire  # noqa: E402
-from harness.runlog import read_log  # noqa: E402
-from harness.runner import run_scenario  # noqa: E402
+from harness.contract import wire  # noqa: E402
+from harness.contract import vocabulary as vocab  # noqa: E402
+from harness.log.reader import read_log  # noqa: E402
+from harness.run.runner import run_scenario  # noqa: E402
 
 
 def bare_loop(ip: str, seconds: float) -> dict:
@@ -67,7 +68,7 @@ def bridge_run(ip: str, seconds: float, out: Path) -> dict:
     sc.write_text(yaml.safe_dump(data))
     r = run_scenario(sc, plant="fr3", robot_ip=ip, out=out)
     log = read_log(r.log_path)
-    end = [s for _t, _q, s in log.statuses if s.node == "plant" and s.state in (wire.FINISHED, wire.ABORTED)]
+    end = [s for _t, _q, s in log.statuses if s.node == "plant" and s.state in (vocab.FINISHED, vocab.ABORTED)]
     summary = json.loads(end[-1].detail) if end else {}
     keys = ("period_p50_ms", "period_p99_ms", "period_max_ms", "compute_p99_ms", "success_rate_mean", "success_rate_min",
             "rate_limited_cycles", "run_cycles", "stop_reason")

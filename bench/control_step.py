@@ -25,12 +25,12 @@ sys.path.insert(0, str(ROOT))
 from controller.koopman.linearized import linearized_model  # noqa: E402
 from controller.koopman.model import load_model  # noqa: E402
 from controller.koopman_mpc import KoopmanMpcController  # noqa: E402
-from harness import wire  # noqa: E402
-from harness.dynamics import pin_robot  # noqa: E402
-from harness.paths import Hypotrochoid  # noqa: E402
-from harness.reference_file import joint_reference  # noqa: E402
-from harness.robots import load_robot  # noqa: E402
-from harness.scenario import KoopmanMpc  # noqa: E402
+from harness.contract import wire  # noqa: E402
+from harness.model.dynamics import pin_robot  # noqa: E402
+from harness.contract.paths import Hypotrochoid  # noqa: E402
+from harness.model.ik import joint_reference  # noqa: E402
+from harness.model.robots import load_robot  # noqa: E402
+from controller.koopman_mpc import KoopmanMpcConfig  # noqa: E402
 
 CASES = {
     # label: robot, rate, spec options. The first and the last are what scenarios/default.yaml and
@@ -53,7 +53,7 @@ def run_case(robot_name: str, rate: float, opts: dict, model_file: str | None, s
     centre = (0.55, 0.0, 0.25) if robot_name == "serial_3r" else None
     ref = joint_reference(robot, Hypotrochoid(c=0.05, period_s=10.0, centre=centre), t)
     model = load_model(model_file, robot_name, dt) if model_file else linearized_model(robot, ref.q[0], dt)
-    spec = KoopmanMpc(model="-", **opts)
+    spec = KoopmanMpcConfig(model="-", **opts)
     ctrl = KoopmanMpcController(spec, pin_robot(robot), ref, dt, model=model)
     names = robot.joint_names
     step_s, raw_s, solve_s = [], [], []

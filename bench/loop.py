@@ -24,10 +24,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from harness.robots import load_robot, mujoco_model  # noqa: E402
-from harness.runlog import read_log  # noqa: E402
-from harness.runner import run_scenario  # noqa: E402
-from harness.session import free_port, open_session  # noqa: E402
+from harness.model.robots import load_robot, mujoco_model  # noqa: E402
+from harness.log.reader import read_log  # noqa: E402
+from harness.run.runner import run_scenario  # noqa: E402
+from harness.transport.session import free_port, open_session  # noqa: E402
 
 
 def raw_mujoco_speed(robot_name: str, seconds: float = 2.0) -> float:
@@ -60,7 +60,7 @@ def realtime_latency(scenario: Path, out: Path) -> tuple[float, float]:
 ECHO = """
 import sys, time
 sys.path.insert(0, {root!r})
-from harness.session import open_session
+from harness.transport.session import open_session
 s = open_session({port})
 pub = s.declare_publisher("bench/pong", express=True)
 sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))

@@ -3,7 +3,7 @@
     .venv/bin/python bench/paper_table.py [--jobs 2] [--only 3r] [--out bench/out/paper]
 
 Prints a markdown table of end-effector RMSE beside the paper's "proposed" and
-NLK numbers (PAPER.md) and copies each cell's plot to OUT/<cell>.png.
+NLK numbers (docs/paper.md, section 3) and copies each cell's plot to OUT/<cell>.png.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-# PAPER.md, end-effector RMSE (m): (proposed, NLK)
+# the paper (docs/paper.md, section 3), end-effector RMSE (m): (proposed, NLK)
 PAPER = {
     ("3r", "hypotrochoid", "d0"): (0.0028, 0.0138), ("3r", "hypotrochoid", "d1"): (0.0029, 0.3507),
     ("3r", "hypotrochoid", "d2"): (0.0045, 1.3218), ("3r", "hypotrochoid", "d3"): (0.0034, 0.4573),
@@ -33,7 +33,7 @@ PAPER = {
 
 
 def _run(path: str, out: str) -> tuple[str, float, str]:
-    from harness.runner import run_scenario
+    from harness.run.runner import run_scenario
 
     r = run_scenario(path, out=out)
     return Path(path).stem, r.metrics.get("ee_rmse_m", float("nan")), str(r.plot_path or "")

@@ -1,4 +1,4 @@
-"""Open-loop prediction benchmark: momentum Koopman vs NLK vs NBK (issue 3).
+"""Open-loop prediction benchmark: momentum Koopman vs NLK vs NBK.
 
   .venv/bin/python bench/prediction.py --quick      # 3R and 4R, small data, < 10 min on 2 cores
   .venv/bin/python bench/prediction.py --quick --excitation computed_torque   # data from the computed-torque excitation (earlier default)
@@ -86,9 +86,9 @@ sys.path.insert(0, str(ROOT))
 from controller.koopman.dataset import Dataset, load_folder  # noqa: E402
 from controller.koopman.model import KoopmanModel, to_state  # noqa: E402
 from controller.koopman.scoring import METRICS, Scales, combine, squared_errors  # noqa: E402
-from harness.collect import collect  # noqa: E402
-from harness.dynamics import mass_matrix, pin_robot  # noqa: E402
-from harness.robots import load_robot  # noqa: E402
+from harness.run.collect import collect  # noqa: E402
+from harness.model.dynamics import mass_matrix, pin_robot  # noqa: E402
+from harness.model.robots import load_robot  # noqa: E402
 
 MODELS = ("momentum", "nlk", "nbk")
 EXCITATION_MODES = ("torque_noise", "computed_torque")  # the first is the default
@@ -342,7 +342,7 @@ def main() -> int:
     p.add_argument("--jobs", type=int, default=2, help="runs collected and models trained in parallel (default 2)")
     p.add_argument("--threads", type=int, default=1, help="torch threads per training (default 1)")
     p.add_argument("--excitation", choices=EXCITATION_MODES, default=EXCITATION_MODES[0],
-                   help="Excitation mode of the collected data (harness.scenario.Excitation.mode); a mode other "
+                   help="Excitation mode of the collected data (controller.excitation.ExcitationConfig.mode); a mode other "
                         "than the default gets its own data folders and output files")
     args = p.parse_args()
     plan = QUICK if args.quick else MEDIUM if args.medium else FULL

@@ -8,14 +8,30 @@ disturbances of the scenarios are what it does not know about.
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
+from pydantic import Field
 
-from harness.dynamics import PinRobot, mass_matrix, nonlinear_effects
-from harness.scenario import ComputedTorque
+from harness.contract.controllers import ControllerConfig, register_controller
+from harness.model.dynamics import PinRobot, mass_matrix, nonlinear_effects, pin_robot
 
 
+class ComputedTorqueConfig(ControllerConfig):
+    """Computed torque with pinocchio: tau = M(q)(ddq_ref + Kd e_dot + Kp e) + C dq + g."""
+
+    kind: Literal["computed_torque"] = "computed_torque"
+    kp: float = Field(400.0, gt=0, description="position gain, 1/s^2")
+    kd: float = Field(40.0, gt=0, description="velocity gain, 1/s")
+
+
+@register_controller(ComputedTorqueConfig)
 class ComputedTorqueController:
-    def __init__(self, spec: ComputedTorque, pr: PinRobot) -> None:
+    @classmethod
+    def from_config(cls, config: ComputedTorqueConfig, robot, *, dt: float, seed: int, ref=None) -> "ComputedTorqueController":
+        return cls(config, pin_robot(robot))
+
+    def __init__(self, spec: ComputedTorqueConfig, pr: PinRobot) -> None:
         self.kp = spec.kp
         self.kd = spec.kd
         self.pr = pr

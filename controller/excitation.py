@@ -21,10 +21,51 @@ data that is about a quarter of the steps.
 
 from __future__ import annotations
 
-import numpy as np
+from typing import Literal
 
-from harness.dynamics import PinRobot, gravity, mass_matrix, nonlinear_effects
-from harness.scenario import Excitation
+import numpy as np
+from pydantic import Field, model_validator
+
+from harness.contract.controllers import ControllerConfig, register_controller
+from harness.model.dynamics import PinRobot, gravity, mass_matrix, nonlinear_effects, pin_robot
+
+
+class ExcitationConfig(ControllerConfig):
+    """Data collection: seeded smooth random torques around a PD pull towards random joint targets.
+
+    tau = C(q, dq) dq + g(q) + M(q) (kp (q* - q) - kd dq + a(t)), a(t) a smooth random acceleration, q* a fresh
+    random target every ``hold_min_s``..``hold_max_s`` inside the joint limits; the PD is scaled by
+    M(q) so the same gains suit every robot; torques stay within ``torque_fraction`` of the limits.
+    ``mode: torque_noise`` swaps the state-dependent terms for constants (see ``mode``); fields keep their units.
+    """
+
+    kind: Literal["excitation"] = "excitation"
+    mode: Literal["computed_torque", "torque_noise"] = Field(
+        "computed_torque", description="computed_torque: the formula above (the torque follows the state through "
+        "g(q), C(q, dq) dq and M(q)); torque_noise: tau = g(q*) + Mbar (kp (q* - q) - kd dq + a(t)), Mbar a "
+        "constant diagonal inertia (controller.excitation.constant_inertia), so in the interior the torque is a weak pull plus smooth random torque "
+        "that does not follow the state; near a joint stop, heading for one, or fast, the computed_torque form "
+        "(with its barrier and speed damping) takes over to keep the arm inside its limits")
+    kp: float = Field(15.0, gt=0, description="pull towards the target, 1/s^2")
+    kd: float = Field(6.0, gt=0, description="damping, 1/s")
+    noise: float = Field(8.0, ge=0, description="std of the random acceleration, rad/s^2")
+    noise_corr_s: float = Field(0.15, gt=0, description="correlation time of the random acceleration, s")
+    hold_min_s: float = Field(0.5, gt=0, description="shortest time a target is held, s")
+    hold_max_s: float = Field(2.0, gt=0, description="longest time a target is held, s")
+    target_margin: float = Field(0.15, ge=0, lt=0.5, description="fraction of each joint range kept free at both ends")
+    torque_fraction: float = Field(0.9, gt=0, le=1.0, description="torques stay within this fraction of the limits")
+
+    @model_validator(mode="after")
+    def _holds(self):
+        if self.hold_max_s < self.hold_min_s:
+            raise ValueError(f"hold_max_s ({self.hold_max_s}) must be >= hold_min_s ({self.hold_min_s})")
+        return self
+
+
+class ZeroTorqueConfig(ControllerConfig):
+    """Passive data: the arm moves under gravity alone (zero joint torque)."""
+
+    kind: Literal["zero_torque"] = "zero_torque"
 
 # soft barrier near the joint stops: the last BARRIER_FRAC of each range pushes back
 BARRIER_FRAC = 0.05
@@ -44,8 +85,13 @@ def constant_inertia(pr: PinRobot, lo: np.ndarray, hi: np.ndarray, samples: int 
     return np.mean([1.0 / np.diag(np.linalg.inv(mass_matrix(pr, q))) for q in qs], axis=0)
 
 
+@register_controller(ExcitationConfig)
 class ExcitationController:
-    def __init__(self, spec: Excitation, pr: PinRobot, dt: float, seed: int) -> None:
+    @classmethod
+    def from_config(cls, config: ExcitationConfig, robot, *, dt: float, seed: int, ref=None) -> "ExcitationController":
+        return cls(config, pin_robot(robot), dt, seed)
+
+    def __init__(self, spec: ExcitationConfig, pr: PinRobot, dt: float, seed: int) -> None:
         r = pr.robot
         self.spec, self.pr, self.dt = spec, pr, dt
         self.rng = np.random.default_rng(seed)
@@ -112,8 +158,13 @@ class ExcitationController:
         return np.clip(tau, -self.tau_lim, self.tau_lim)
 
 
+@register_controller(ZeroTorqueConfig)
 class ZeroTorqueController:
     """Passive motion: the command is zero on every joint, every step."""
+
+    @classmethod
+    def from_config(cls, config: ZeroTorqueConfig, robot, *, dt: float, seed: int, ref=None) -> "ZeroTorqueController":
+        return cls(robot.nq)
 
     def __init__(self, nq: int) -> None:
         self._zero = np.zeros(nq)

@@ -10,15 +10,52 @@ controller only ever uses numpy, pinocchio (for M(q)) and PIQP: no torch.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar, Literal
 
 import numpy as np
+from pydantic import Field, model_validator
 
 from controller.geso import Geso
 from controller.koopman.model import KoopmanModel, load_model
 from controller.mpc import LinearMpc
-from harness.dynamics import PinRobot, momentum
-from harness.paths import JointReference
-from harness.scenario import KoopmanMpc
+from harness.contract import vocabulary as vocab
+from harness.contract.controllers import ControllerConfig, register_controller
+from harness.contract.reference import JointReference
+from harness.model.dynamics import PinRobot, momentum, pin_robot
+
+
+class KoopmanMpcConfig(ControllerConfig):
+    """Linear MPC (PIQP) on a learned Koopman model, the linear GESO's estimate inside its prediction.
+
+    Cost: q_weight |q - q_ref|^2 + p_weight |second half of x - its reference|^2 + r_weight |u|^2
+    per step over the horizon; the second half of x is the momentum M(q) dq for a momentum model
+    and dq for NLK. Gains k1/k2: the paper uses 40/800 in simulation, 100/2000 on the FR3.
+    """
+
+    kind: Literal["koopman_mpc"] = "koopman_mpc"
+    file_fields: ClassVar[tuple[str, ...]] = ("model",)
+    model: str = Field(..., description="model file from hil train; a relative path is relative to the scenario file")
+    observer: bool = Field(True, description="use the GESO's disturbance estimate in the prediction")
+    k1: float = Field(40.0, gt=0)
+    k2: float = Field(800.0, gt=0)
+    horizon: int = Field(20, ge=1, le=200, description="prediction horizon S, steps")
+    blocks: list[int] | None = Field(None, description="move blocking: inputs held for these many steps; sum = horizon")
+    q_weight: float = Field(1e4, ge=0)
+    p_weight: float = Field(1.0, ge=0)
+    r_weight: float = Field(1e-4, ge=0)
+    du_weight: float = Field(0.0, ge=0, description="weight on the torque's change per step, 1/Nm^2 (0: the paper's cost)")
+    joint_limits: bool = Field(True, description="constrain the predicted joint positions to the robot's limits")
+    delay_ms: float = Field(0.0, ge=0, description="plan from the state predicted this far ahead with the input in "
+                            "force: the expected state->torque latency of a realtime loop (0 in lockstep)")
+    limit_stride: int = Field(5, ge=1, description="bound the predicted joint positions every this many steps")
+    eps: float = Field(1e-6, gt=0, description="solver tolerance (absolute and relative)")
+    max_iter: int = Field(50, ge=1)
+
+    @model_validator(mode="after")
+    def _blocks(self):
+        if self.blocks is not None and (sum(self.blocks) != self.horizon or min(self.blocks) < 1):
+            raise ValueError(f"blocks {self.blocks} must be positive and sum to horizon {self.horizon}")
+        return self
 
 
 @dataclass
@@ -29,8 +66,16 @@ class StepInfo:
     solver_status: str
 
 
+@register_controller(KoopmanMpcConfig)
 class KoopmanMpcController:
-    def __init__(self, spec: KoopmanMpc, pr: PinRobot, ref: JointReference, dt: float,
+    @classmethod
+    def from_config(cls, config: KoopmanMpcConfig, robot, *, dt: float, seed: int,
+                    ref: JointReference | None = None) -> "KoopmanMpcController":
+        if ref is None:
+            raise ValueError("koopman_mpc looks ahead along the reference: it needs ref")
+        return cls(config, pin_robot(robot), ref, dt)
+
+    def __init__(self, spec: KoopmanMpcConfig, pr: PinRobot, ref: JointReference, dt: float,
                  model: KoopmanModel | None = None) -> None:
         robot = pr.robot
         self.model = model or load_model(spec.model, robot=robot.name, dt=dt)
@@ -76,7 +121,7 @@ class KoopmanMpcController:
         if not np.all(np.isfinite(x)):
             # a broken measurement must not poison the observer's memory: hold the plan, skip the update
             u = self.mpc.fallback()[0]
-            self.events.append(("state_nonfinite", "warn", f"step {k}: non-finite state; previous plan shifted"))
+            self.events.append((vocab.STATE_NONFINITE, vocab.WARN, f"step {k}: non-finite state; previous plan shifted"))
             self.info = StepInfo(self.geso.d_hat.copy() if self.geso is not None else np.zeros(0),
                                  np.full(n, np.nan), 0.0, "non-finite data")
             return u
@@ -94,7 +139,7 @@ class KoopmanMpcController:
         u = res.plan[0]
         self._u_prev = u
         if not res.ok:
-            self.events.append(("solver_fallback", "warn",
+            self.events.append((vocab.SOLVER_FALLBACK, vocab.WARN,
                                 f"step {k}: PIQP {res.status}; applied the previous plan shifted by one step, clamped"))
         x_next = self._A_x @ z + self._B_x @ u  # C (A z + B u), with C = [I, 0]
         if self.geso is not None:

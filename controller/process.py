@@ -10,11 +10,12 @@ import sys
 import threading
 import time
 
-from harness import wire
-from harness.node import Node, parse_node_command
-from harness.reference_file import load_reference
-from harness.robots import load_robot
-from controller.kinds import make_controller
+from harness.contract import vocabulary as vocab
+from harness.contract import wire
+from harness.transport.node import Node, parse_node_command
+from harness.model.reference import load_reference
+from harness.model.robots import load_robot
+from controller.factory import make_controller
 
 
 def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None
@@ -35,11 +36,12 @@ def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None
 
 
 def main(argv: list[str] | None = None) -> int:
-    args, scenario = parse_node_command("python -m controller", "Controller process speaking the HIL wire.", argv)
+    args, scenario = parse_node_command("python -m controller", "Controller process speaking the HIL wire.", argv,
+                                        robots=load_robot)
     robot = load_robot(scenario.robot)
     ref = load_reference(args.reference, scenario)
     ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)
-    node = Node("controller", args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
+    node = Node(vocab.CONTROLLER, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
     lockstep = scenario.clock == "lockstep"
     # held while a state is answered: the session must not close between the command and its reference
     # (the plant may finish as soon as the last command arrives, and the stop follows at once)
@@ -56,10 +58,10 @@ def main(argv: list[str] | None = None) -> int:
         try:
             st = wire.JointState.decode(sample.payload.to_bytes())
         except wire.WireError as exc:
-            node.event("state_rejected", time.time_ns(), "warn", str(exc))
+            node.event(vocab.STATE_REJECTED, time.time_ns(), vocab.WARN, str(exc))
             return
         if seq is None:
-            node.event("state_rejected", st.stamp_ns, "warn", "state without a sequence number")
+            node.event(vocab.STATE_REJECTED, st.stamp_ns, vocab.WARN, "state without a sequence number")
             return
         command, reference, estimate = respond(ctrl, ref, seq, st, None if lockstep else time.time_ns())
         node.publish(wire.COMMAND, command)
@@ -81,3 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         with answering:  # the answer in progress leaves whole
             node.close()
+
+
+def recompute_commands(scenario, robot, ref):
+    """The controller as this process builds it, as an answer function for ``hil audit``: (seq, state) -> torque."""
+    ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)
+    return lambda seq, st: respond(ctrl, ref, seq, st, None)[0].effort

@@ -11,10 +11,12 @@ from __future__ import annotations
 import socket
 import time
 
+from harness.contract.errors import RunError
+
 FCI_PORT = 1337  # fixed by libfranka's protocol
 
 
-class RobotUnreachable(RuntimeError):
+class RobotUnreachable(RunError):
     pass
 
 

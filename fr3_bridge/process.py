@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import collections
 import gc
-import json
 import queue
 import sys
 import threading
@@ -36,14 +35,15 @@ import zenoh
 from fr3_bridge import motion
 from fr3_bridge.connect import RobotUnreachable, connect
 from fr3_bridge.priority import raise_priority
-from fr3_bridge.safety import TorqueGuard, validate
-from harness import wire
-from harness.dynamics import gravity, pin_robot
-from harness.node import Node, parse_node_command
-from harness.reference_file import load_reference
-from harness.robots import load_robot
+from fr3_bridge.safety import TorqueGuard
+from harness.contract import wire
+from harness.contract import vocabulary as vocab
+from harness.model.dynamics import gravity, pin_robot
+from harness.model.reference import load_reference
+from harness.model.robots import load_robot
+from harness.transport.endpoint import PlantEndpoint
+from harness.transport.node import Node, parse_node_command
 
-EVENT_GAP_NS = 100_000_000  # at most one event of a kind per 0.1 s: a run at a limit must not flood the log
 STOP_MIN_S = 0.05
 STOP_MAX_S = 1.5
 ROBOT = "fr3"
@@ -66,12 +66,12 @@ class Bridge:
             node.publisher(ch)  # declared now: a first declaration inside the 1 kHz loop costs milliseconds
         self.target = np.zeros(self.robot.nq)  # full torque (gravity included) of the command in force
         self.have_command = False
-        self.applied_seq = -1
         self.last_fresh_ns: int | None = None
-        self._last_event: dict[str, int] = {}
-        self.c = {"states_dropped": 0, "commands_dropped": 0, "commands_rejected": 0, "commands_applied": 0,
-                  "clamped_steps": 0}
-        self.x: dict = {"rate_limited_cycles": 0, "guard_cycles": 0, "cycles": 0}
+        # the plant side of the wire; its counters' extra holds the bridge's own (cycles, guard, stop reason)
+        self.endpoint = PlantEndpoint(node, self.robot.nq, echo=True)
+        self.counters = self.endpoint.counters
+        self.x = self.counters.extra
+        self.x.update(rate_limited_cycles=0, guard_cycles=0, cycles=0)
         self._periods: list[float] = []
         self._compute: list[float] = []
         self._success: list[float] = []
@@ -85,12 +85,7 @@ class Bridge:
     # ---------------------------------------------------------------- wire
 
     def event(self, kind: str, severity: str, detail: str, now: int | None = None, throttle: bool = False) -> None:
-        now = time.time_ns() if now is None else now
-        if throttle and now - self._last_event.get(kind, -(10**18)) < EVENT_GAP_NS:
-            return
-        self._last_event[kind] = now
-        self.node.event(kind, now, severity, detail)
-        print(f"bridge: {severity} {kind}: {detail}", file=sys.stderr, flush=True)
+        self.endpoint.event(kind, severity, detail, now, throttle)
 
     def publish_raw(self, st, now: int) -> None:
         msg = wire.JointState(now, self.names, np.asarray(st.q), np.asarray(st.dq), np.asarray(st.tau_J_d),
@@ -99,27 +94,11 @@ class Bridge:
         self._raw_seq += 1
 
     def accept(self, sample, now: int) -> None:
-        try:
-            cmd = wire.TorqueCommand.decode(sample.payload.to_bytes())
-        except wire.WireError as exc:
-            self.c["commands_rejected"] += 1
-            self.event("command_rejected", "warn", f"undecodable: {exc}", now, throttle=True)
-            return
-        seq = wire.seq_from_attachment(sample.attachment.to_bytes() if sample.attachment is not None else None)
-        why = "no sequence number" if seq is None else validate(cmd.effort, self.robot.nq)
-        if why is not None:
-            self.c["commands_rejected"] += 1
-            self.event("command_rejected", "warn", f"state_seq {cmd.state_seq}: {why}", now, throttle=True)
-            return
-        if seq < self.applied_seq:
-            return  # overtaken by a newer command already in force
-        self.applied_seq = seq
-        self.target[:] = cmd.effort
-        self.have_command = True
-        self.last_fresh_ns = now
-        self.c["commands_applied"] += 1
-        self.node.status(wire.RUNNING, now, applied_command_seq=seq, applied_state_seq=cmd.state_seq,
-                         applied_at_ns=now)
+        cmd, _state_seq = self.endpoint.receive(sample, now)
+        if cmd is not None and self.endpoint.apply(cmd, now):
+            self.target[:] = cmd.effort
+            self.have_command = True
+            self.last_fresh_ns = now
 
     def drain(self, now: int, take: bool) -> None:
         while True:
@@ -155,7 +134,7 @@ class Bridge:
         announcer: threading.Thread | None = None
         run_i = 0
         t_run0 = 0
-        stop_reason, outcome = "", wire.FINISHED
+        stop_reason, outcome = "", vocab.FINISHED
         last_pc: float | None = None
         g = np.zeros(self.robot.nq)
         while True:
@@ -178,20 +157,20 @@ class Bridge:
                 if mover is None:
                     mover = motion.StartMove(q, q_start)
                     t_phase = t_robot
-                    self.event("start_move", "info", f"moving to the reference's first pose over {mover.duration_s:.1f} s "
+                    self.event(vocab.START_MOVE, vocab.INFO, f"moving to the reference's first pose over {mover.duration_s:.1f} s "
                                f"(largest joint move {np.max(np.abs(q_start - q)):.3f} rad)", now)
                 fci = mover.torque(t_robot - t_phase, q, dq)
                 if mover.settled(t_robot - t_phase, q, dq):
                     phase = "hold"
-                    self.event("start_pose_reached", "info",
+                    self.event(vocab.START_POSE_REACHED, vocab.INFO,
                                f"max joint error {np.max(np.abs(q - q_start)):.4f} rad; ready", now)
                     announcer = threading.Thread(target=self.node.announce_and_wait, args=(self.args.start_timeout,),
                                                  daemon=True)
                     announcer.start()
                 elif t_robot - t_phase > mover.duration_s + 5.0:
-                    self.event("start_move_failed", "error", f"arm did not settle at the start pose: error "
+                    self.event(vocab.START_MOVE_FAILED, vocab.ERROR, f"arm did not settle at the start pose: error "
                                f"{np.round(q - q_start, 4).tolist()} rad", now)
-                    phase, stop_reason, outcome, t_phase = "stop", "start move failed", wire.ABORTED, t_robot
+                    phase, stop_reason, outcome, t_phase = "stop", "start move failed", vocab.ABORTED, t_robot
                     fci = motion.stop_torque(dq)
                 self.drain(now, take=False)
             elif phase == "hold":
@@ -200,7 +179,7 @@ class Bridge:
                 if self.node.started.is_set():
                     phase, run_i, t_run0 = "run", 0, now
                 elif self.node.stopped.is_set() or (announcer is not None and not announcer.is_alive()):
-                    phase, stop_reason, outcome, t_phase = "stop", "no start from the runner", wire.ABORTED, t_robot
+                    phase, stop_reason, outcome, t_phase = "stop", "no start from the runner", vocab.ABORTED, t_robot
             if phase == "run":
                 self.drain(now, take=True)
                 if run_i % sub == 0:
@@ -214,11 +193,11 @@ class Bridge:
                 if now - silent_since > limit:
                     silence_ms = (now - silent_since) / 1e6
                     self.x["watchdog_silence_ms"] = silence_ms
-                    self.event("watchdog", "error", f"no fresh command for {silence_ms:.1f} ms (limit {limit / 1e6:.0f} ms): "
+                    self.event(vocab.WATCHDOG, vocab.ERROR, f"no fresh command for {silence_ms:.1f} ms (limit {limit / 1e6:.0f} ms): "
                                "damped stop, motion ends", now)
-                    phase, stop_reason, outcome, t_phase = "stop", "watchdog", wire.ABORTED, t_robot
+                    phase, stop_reason, outcome, t_phase = "stop", "watchdog", vocab.ABORTED, t_robot
                 elif self.node.stopped.is_set():
-                    phase, stop_reason, outcome, t_phase = "stop", "runner stop", wire.ABORTED, t_robot
+                    phase, stop_reason, outcome, t_phase = "stop", "runner stop", vocab.ABORTED, t_robot
                 elif run_i >= total:
                     phase, stop_reason, t_phase = "stop", "end of run", t_robot
                 else:
@@ -234,23 +213,23 @@ class Bridge:
             if phase == "run":
                 self._compute.append(time.perf_counter() - pc)
                 if rep.clamped:
-                    self.c["clamped_steps"] += 1
+                    self.counters.clamped_steps += 1
                     over = np.flatnonzero(np.abs(fci) > self.robot.tau_max)
-                    self.event("torque_clamped", "warn", f"joints {over.tolist()} commanded "
+                    self.event(vocab.TORQUE_CLAMPED, vocab.WARN, f"joints {over.tolist()} commanded "
                                f"{np.round(fci[over] + g[over], 2).tolist()} Nm (gravity incl.), limits "
                                f"{self.robot.tau_max[over].tolist()} Nm", now, throttle=True)
             if rep.rate_limited:
                 self.x["rate_limited_cycles"] += 1
                 if phase == "run":
-                    self.event("torque_rate_limited", "warn", f"step above {self.guard.step_max * 1e3:.0f} Nm/s held back",
+                    self.event(vocab.TORQUE_RATE_LIMITED, vocab.WARN, f"step above {self.guard.step_max * 1e3:.0f} Nm/s held back",
                                now, throttle=True)
             if rep.guarded:
                 self.x["guard_cycles"] += 1
-                self.event("joint_limit_guard", "warn", f"joints {rep.guarded} inside the {0.1:g} rad margin: "
+                self.event(vocab.JOINT_LIMIT_GUARD, vocab.WARN, f"joints {rep.guarded} inside the {0.1:g} rad margin: "
                            "torque towards the limit withheld", now, throttle=True)
             if rep.at_hard_limit and phase in ("run", "move", "hold"):
-                self.event("joint_limit", "error", f"joints {rep.at_hard_limit} within 0.02 rad of a limit: damped stop", now)
-                phase, stop_reason, outcome, t_phase = "stop", "joint limit", wire.ABORTED, t_robot
+                self.event(vocab.JOINT_LIMIT, vocab.ERROR, f"joints {rep.at_hard_limit} within 0.02 rad of a limit: damped stop", now)
+                phase, stop_reason, outcome, t_phase = "stop", "joint limit", vocab.ABORTED, t_robot
             cmd = pf.Torques(out.tolist())
             if finish:
                 cmd.motion_finished = True
@@ -260,7 +239,7 @@ class Bridge:
             if finish:
                 self.x["stop_reason"] = stop_reason
                 self.x["run_cycles"] = run_i
-                self.event("motion_finished", "info" if outcome == wire.FINISHED else "warn",
+                self.event(vocab.MOTION_FINISHED, vocab.INFO if outcome == vocab.FINISHED else vocab.WARN,
                            f"{stop_reason}: arm stopped (max joint speed {np.max(np.abs(dq)):.3f} rad/s), "
                            "torque control ended cleanly", now)
                 return outcome
@@ -274,18 +253,18 @@ class Bridge:
         return (f"last {len(w)} cycles: max wait for the robot's state {w.max():.1f} ms, max bridge compute "
                 f"{c.max():.1f} ms, max writeOnce {wr.max():.1f} ms; worst cycle in phase {self.recent[worst][0]}")
 
-    def summary(self) -> str:
+    def finish(self, outcome: str) -> None:
+        """The final status: plant_sim's counters plus the bridge's loop timing and what the robot reported."""
         def pct(xs: list[float], p: float, scale: float = 1e3) -> float | None:
             return round(float(np.percentile(xs, p)) * scale, 4) if xs else None
 
-        extra = {**self.x,
-                 "period_p50_ms": pct(self._periods, 50), "period_p99_ms": pct(self._periods, 99),
+        self.x.update({"period_p50_ms": pct(self._periods, 50), "period_p99_ms": pct(self._periods, 99),
                  "period_max_ms": pct(self._periods, 100), "compute_p99_ms": pct(self._compute, 99),
                  "success_rate_min": round(min(self._success), 4) if self._success else None,
                  "success_rate_mean": round(float(np.mean(self._success)), 4) if self._success else None,
                  "robot_tau_J_d_max_ratio": round(self.max_tau_d_ratio, 6),
-                 "robot_tau_J_d_max_rate_nm_s": round(self.max_tau_d_rate, 3)}
-        return json.dumps({**self.c, **extra})
+                 "robot_tau_J_d_max_rate_nm_s": round(self.max_tau_d_rate, 3)})
+        self.endpoint.finish(outcome, time.time_ns())
 
 
 def _errors(robot) -> str:
@@ -306,13 +285,13 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--connect-timeout", type=float, default=3.0, help="seconds to wait for the robot to answer")
 
     args, scenario = parse_node_command("python -m fr3_bridge", "FR3 bridge (pylibfranka) speaking the HIL wire.", argv,
-                                        bridge_arguments)
+                                        bridge_arguments, robots=load_robot, resolve_controller=False)
     if scenario.robot != ROBOT or scenario.clock != "realtime":
         print(f"fr3_bridge: scenario {scenario.name} needs robot: fr3 and clock: realtime "
               f"(has {scenario.robot}, {scenario.clock}); a real arm has no lockstep", file=sys.stderr)
         return 2
     ref = load_reference(args.reference, scenario)
-    node = Node("plant", args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
+    node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
     robot = None
     try:
         bridge = Bridge(node, scenario, ref, args)
@@ -320,11 +299,11 @@ def main(argv: list[str] | None = None) -> int:
             robot = connect(args.robot_ip, args.realtime, args.connect_timeout)
         except RobotUnreachable as exc:
             print(f"fr3_bridge: {exc}", file=sys.stderr)
-            node.event("robot_unreachable", time.time_ns(), "error", str(exc))
-            node.status(wire.ABORTED, detail=str(exc))
+            node.event(vocab.ROBOT_UNREACHABLE, time.time_ns(), vocab.ERROR, str(exc))
+            node.status(vocab.ABORTED, detail=str(exc))
             return 2
         if scenario.disturbances or scenario.jitter != type(scenario.jitter)():
-            bridge.event("scenario_ignored", "warn", "disturbances and injected jitter are plant_sim features: "
+            bridge.event(vocab.SCENARIO_IGNORED, vocab.WARN, "disturbances and injected jitter are plant_sim features: "
                          "a real arm gets neither from the bridge")
         state = robot.read_once()
         q0 = np.asarray(state.q)
@@ -334,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
                    f"start pose on joint {int(far.argmax())} (limit --max-start-move {args.max_start_move}): "
                    "move it closer first")
             print(f"fr3_bridge: {msg}", file=sys.stderr)
-            node.status(wire.ABORTED, detail=msg)
+            node.status(vocab.ABORTED, detail=msg)
             return 2
         import pylibfranka as pf
 
@@ -343,7 +322,7 @@ def main(argv: list[str] | None = None) -> int:
         # readOnce releases the GIL while it waits; getting it back can take a whole switch interval
         # (5 ms by default) when a Zenoh callback thread holds it: bound that wait well under a cycle
         sys.setswitchinterval(2e-4)
-        outcome = wire.ABORTED
+        outcome = vocab.ABORTED
         try:
             ctl = robot.start_torque_control()
             # no collector pauses inside the loop (a gen-2 pass takes milliseconds); the loop's garbage is
@@ -355,18 +334,18 @@ def main(argv: list[str] | None = None) -> int:
             finally:
                 gc.enable()
         except (pf.ControlException, pf.CommandException, pf.NetworkException, RuntimeError) as exc:
-            bridge.event("libfranka_error", "error", f"{type(exc).__name__}: {exc}; {_errors(robot)}; "
+            bridge.event(vocab.LIBFRANKA_ERROR, vocab.ERROR, f"{type(exc).__name__}: {exc}; {_errors(robot)}; "
                          f"{bridge.recent_timing()}")
-            outcome = wire.ABORTED
+            outcome = vocab.ABORTED
             if args.recover:
                 try:
                     robot.automatic_error_recovery()
-                    bridge.event("error_recovery", "info", f"automatic error recovery done; {_errors(robot)}")
+                    bridge.event(vocab.ERROR_RECOVERY, vocab.INFO, f"automatic error recovery done; {_errors(robot)}")
                 except Exception as rexc:  # recovery can fail (e.g. the stop button is pressed)
-                    bridge.event("error_recovery", "error", f"automatic error recovery failed: {rexc}")
-        node.status(outcome, time.time_ns(), detail=bridge.summary())
+                    bridge.event(vocab.ERROR_RECOVERY, vocab.ERROR, f"automatic error recovery failed: {rexc}")
+        bridge.finish(outcome)
         time.sleep(0.05)  # let the last samples leave before the session closes
-        return 0 if outcome == wire.FINISHED else 1
+        return 0 if outcome == vocab.FINISHED else 1
     finally:
         if robot is not None:
             try:

@@ -8,8 +8,8 @@ last because libfranka aborts the motion on a step above 1000 Nm/s; since the
 last torques and the clamped target all lie inside the limits box, a step from
 one towards the other stays inside it, so the output satisfies both limits.
 
-Validation of wire commands (length, finiteness) happens before any of this:
-a rejected command never becomes the target.
+Validation of wire commands (length, finiteness) happens before any of this
+(harness.transport.endpoint): a rejected command never becomes the target.
 """
 
 from __future__ import annotations
@@ -23,15 +23,6 @@ GUARD_STIFFNESS = 60.0  # Nm/rad of the wall, per rad of penetration into the ma
 GUARD_DAMPING = 8.0  # Nm s/rad against motion towards the limit inside the margin
 HARD_MARGIN_RAD = 0.02  # closer than this to a limit: the bridge stops the arm
 RATE_SAFETY = 0.9  # use 90% of the rate limit: libfranka's own check sees filtered, quantised values
-
-
-def validate(effort: np.ndarray, nq: int) -> str | None:
-    """Why a commanded torque vector is unusable, or None when it is usable."""
-    if effort.shape != (nq,):
-        return f"{effort.shape[0] if effort.ndim == 1 else effort.shape} values, robot has {nq} joints"
-    if not np.all(np.isfinite(effort)):
-        return f"non-finite values at joints {np.flatnonzero(~np.isfinite(effort)).tolist()}"
-    return None
 
 
 @dataclass

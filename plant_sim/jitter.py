@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.scenario import Jitter, Latency
+from harness.contract.scenario import Jitter, Latency
 
 
 class LatencySampler:

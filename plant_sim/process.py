@@ -9,19 +9,20 @@ each answer; in realtime they are wall time and the plant never waits.
 
 from __future__ import annotations
 
-import json
 import queue
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from harness import wire
-from harness.node import Node, parse_node_command
-from harness.reference_file import load_reference
-from harness.robots import load_robot
-from harness.scenario import Scenario
+from harness.contract import wire
+from harness.contract import vocabulary as vocab
+from harness.transport.endpoint import Command, PlantEndpoint
+from harness.transport.node import Node, parse_node_command
+from harness.model.reference import load_reference
+from harness.model.robots import load_robot
+from harness.contract.scenario import Scenario
 from plant_sim.jitter import JitterModel
 from plant_sim.physics import ArmPhysics
 
@@ -33,19 +34,7 @@ CLAMP_EVENT_GAP_NS = 100_000_000  # at most one clamp event per 0.1 s: a run at 
 @dataclass
 class Pending:
     apply_at_ns: int
-    command_seq: int
-    state_seq: int
-    effort: np.ndarray
-
-
-@dataclass
-class PlantCounters:
-    states_dropped: int = 0
-    commands_dropped: int = 0
-    commands_rejected: int = 0
-    clamped_steps: int = 0
-    commands_applied: int = 0
-    extra: dict = field(default_factory=dict)
+    command: Command
 
 
 class Plant:
@@ -57,37 +46,28 @@ class Plant:
         self.robot = load_robot(scenario.robot)
         self.physics = ArmPhysics(self.robot, scenario.physics_rate_hz, scenario.disturbances)
         self.jitter = JitterModel(scenario.jitter, scenario.seed)
+        self.endpoint = PlantEndpoint(node, self.robot.nq)
+        self.counters = self.endpoint.counters
         self.command = np.zeros(self.robot.nq)
         self.pending: list[Pending] = []
-        self.counters = PlantCounters()
         self._last_clamp_event = -(10**18)
         self._clamping = False
         self.names = self.robot.joint_names
-        self._applied_seq = -1
 
     def state_message(self, stamp_ns: int) -> wire.JointState:
         p = self.physics
         return wire.JointState(stamp_ns, self.names, p.q.copy(), p.dq.copy(), p.applied.copy())
 
     def accept(self, sample, arrival_ns: int) -> int | None:
-        """Validate a command sample and schedule it; returns the state seq it answers (None if rejected/dropped)."""
-        try:
-            cmd = wire.TorqueCommand.decode(sample.payload.to_bytes())
-        except wire.WireError as exc:
-            self.counters.commands_rejected += 1
-            self.node.event("command_rejected", arrival_ns, "warn", f"undecodable: {exc}")
-            return None
-        seq = wire.seq_from_attachment(sample.attachment.to_bytes() if sample.attachment is not None else None)
-        if seq is None or cmd.effort.shape != (self.robot.nq,) or not np.all(np.isfinite(cmd.effort)):
-            self.counters.commands_rejected += 1
-            self.node.event("command_rejected", arrival_ns, "warn",
-                            f"state_seq {cmd.state_seq}: {cmd.effort.shape[0]} values, finite={bool(np.all(np.isfinite(cmd.effort)))}, seq={seq}")
-            return cmd.state_seq
+        """Vet a command sample and schedule it; returns the state seq it answers (None if that is unknown)."""
+        cmd, state_seq = self.endpoint.receive(sample, arrival_ns)
+        if cmd is None:
+            return state_seq
         if self.jitter.drop_command():
             self.counters.commands_dropped += 1
-            return cmd.state_seq
-        self.pending.append(Pending(arrival_ns + self.jitter.command_latency.sample_ns(), seq, cmd.state_seq, cmd.effort))
-        return cmd.state_seq
+            return state_seq
+        self.pending.append(Pending(arrival_ns + self.jitter.command_latency.sample_ns(), cmd))
+        return state_seq
 
     def activate_due(self, now_ns: int) -> None:
         """Put in force the newest command whose time has come; older ones are superseded."""
@@ -97,34 +77,23 @@ class Plant:
         if not due:
             return
         self.pending = [p for p in self.pending if p.apply_at_ns > now_ns]
-        newest = max(due, key=lambda p: p.command_seq)
-        if newest.command_seq < self._applied_seq:
-            return  # arrived late, overtaken by a newer command already in force
-        self._applied_seq = newest.command_seq
-        self.command[:] = newest.effort
-        self.counters.commands_applied += 1
-        self.node.status(wire.RUNNING, now_ns, applied_command_seq=newest.command_seq,
-                         applied_state_seq=newest.state_seq, applied_at_ns=now_ns)
+        newest = max(due, key=lambda p: p.command.seq).command
+        if self.endpoint.apply(newest, now_ns):
+            self.command[:] = newest.effort
 
     def physics_step(self, now_ns: int) -> None:
         report = self.physics.step(self.command)
         for kind in report.onsets:
-            self.node.event("disturbance_onset", now_ns, "info", kind)
+            self.node.event(vocab.DISTURBANCE_ONSET, now_ns, vocab.INFO, kind)
         if report.clamped:
             self.counters.clamped_steps += 1
             if not self._clamping and now_ns - self._last_clamp_event >= CLAMP_EVENT_GAP_NS:
                 over = np.flatnonzero(np.abs(self.command) > self.robot.tau_max)
-                self.node.event("torque_clamped", now_ns, "warn",
+                self.node.event(vocab.TORQUE_CLAMPED, now_ns, vocab.WARN,
                                 f"joints {over.tolist()} commanded {np.round(self.command[over], 2).tolist()} Nm, "
                                 f"limits {self.robot.tau_max[over].tolist()} Nm")
                 self._last_clamp_event = now_ns
         self._clamping = report.clamped
-
-    def summary(self) -> str:
-        c = self.counters
-        return json.dumps({"states_dropped": c.states_dropped, "commands_dropped": c.commands_dropped,
-                           "commands_rejected": c.commands_rejected, "commands_applied": c.commands_applied,
-                           "clamped_steps": c.clamped_steps, **c.extra})
 
 
 def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
@@ -134,7 +103,7 @@ def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
     for k in range(sc.n_steps):
         t_k = k * period
         if plant.node.stopped.is_set():
-            return wire.ABORTED
+            return vocab.ABORTED
         if plant.jitter.drop_state():
             plant.counters.states_dropped += 1
         else:
@@ -145,9 +114,9 @@ def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
                 try:
                     sample = commands.get(timeout=max(0.0, deadline - time.monotonic()))
                 except queue.Empty:
-                    plant.node.event("controller_timeout", t_k, "error",
+                    plant.node.event(vocab.CONTROLLER_TIMEOUT, t_k, vocab.ERROR,
                                      f"no command for state {k} within {sc.lockstep_timeout_s} s of wall time")
-                    return wire.ABORTED
+                    return vocab.ABORTED
                 # the controller computes in zero plant time: its answer arrives with the state's latency
                 if plant.accept(sample, arrival) == k:
                     break
@@ -155,7 +124,7 @@ def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
             now = t_k + j * dt_ns
             plant.activate_due(now)
             plant.physics_step(now)
-    return wire.FINISHED
+    return vocab.FINISHED
 
 
 def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
@@ -167,13 +136,13 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
     outbox: list[tuple[int, int, wire.JointState]] = []  # (due, seq, message): states in flight
     last_fresh: int | None = None
     hold_until: int | None = None
-    outcome = wire.FINISHED
+    outcome = vocab.FINISHED
     total = sc.n_steps * sub
     i = 0
     while i < total:
         now = time.time_ns()
         if plant.node.stopped.is_set() and hold_until is None:
-            return wire.ABORTED
+            return vocab.ABORTED
         while True:
             try:
                 arrived, sample = commands.get_nowait()
@@ -198,12 +167,12 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
             silent_since = last_fresh if last_fresh is not None else t0
             limit = watchdog_ns if last_fresh is not None else int(sc.lockstep_timeout_s * 1e9)
             if now - silent_since > limit:
-                plant.node.event("watchdog", now, "error",
+                plant.node.event(vocab.WATCHDOG, now, vocab.ERROR,
                                  f"no fresh command for {(now - silent_since) / 1e6:.1f} ms (limit {limit / 1e6:.0f} ms): damped hold, run ends")
                 plant.physics.hold_damping = np.full(plant.robot.nq, HOLD_DAMPING)
                 plant.counters.extra["watchdog_silence_ms"] = (now - silent_since) / 1e6
                 hold_until = now + int(HOLD_S * 1e9)
-                outcome = wire.ABORTED
+                outcome = vocab.ABORTED
         elif now >= hold_until:
             break
         plant.physics_step(now)
@@ -215,9 +184,10 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args, scenario = parse_node_command("python -m plant_sim", "MuJoCo plant emulator speaking the HIL wire.", argv)
+    args, scenario = parse_node_command("python -m plant_sim", "MuJoCo plant emulator speaking the HIL wire.", argv,
+                                        robots=load_robot, resolve_controller=False)
     ref = load_reference(args.reference, scenario)
-    node = Node("plant", args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
+    node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
     try:
         plant = Plant(node, scenario)
         if scenario.initial is not None:
@@ -236,13 +206,13 @@ def main(argv: list[str] | None = None) -> int:
             node.subscribe(wire.COMMAND, lambda s: commands.put((time.time_ns(), s)))
         if not node.announce_and_wait(args.start_timeout):
             print("plant: no start from the runner in time", file=sys.stderr)
-            node.status(wire.ABORTED, detail="no start")
+            node.status(vocab.ABORTED, detail="no start")
             return 3
         run = run_lockstep if scenario.clock == "lockstep" else run_realtime
         outcome = run(plant, commands)
         stamp = int(plant.physics.time * 1e9) if scenario.clock == "lockstep" else time.time_ns()
-        node.status(outcome, stamp, detail=plant.summary())
+        plant.endpoint.finish(outcome, stamp)
         time.sleep(0.05)  # let the last samples leave before the session closes
-        return 0 if outcome == wire.FINISHED else 1
+        return 0 if outcome == vocab.FINISHED else 1
     finally:
         node.close()

@@ -19,8 +19,9 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from harness import wire  # noqa: E402
-from harness.session import open_session  # noqa: E402
+from harness.contract import wire  # noqa: E402
+from harness.contract import vocabulary as vocab  # noqa: E402
+from harness.transport.session import open_session  # noqa: E402
 
 NQ = 3
 NAMES = ("j1", "j2", "j3")
@@ -40,7 +41,7 @@ def messages_for_step(k: int) -> list[tuple[str, int, bytes]]:
     ]
     if k % 10 == 0:
         out.append((wire.EVENT, k // 10, wire.Event(t, "plant", "tick", "info", f"step {k}").encode()))
-        out.append((wire.STATUS, k // 10, wire.Status(t + 2000, "plant", wire.RUNNING, k // 10, k, t + 2000).encode()))
+        out.append((wire.STATUS, k // 10, wire.Status(t + 2000, "plant", vocab.RUNNING, k // 10, k, t + 2000).encode()))
     if k % 50 == 0:
         out.append((UNKNOWN, k // 50, b"not a wire message"))
     return out
@@ -76,7 +77,7 @@ def _publish(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from harness.recorder import Recorder
+    from harness.log.recorder import Recorder
 
     session = open_session(args.port, hub=True)
     rec = Recorder(args.out, session, args.ns, metadata={"run": {"scenario": "killed"}},

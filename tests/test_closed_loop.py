@@ -14,10 +14,11 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from harness import wire
-from harness.paths import PathError
-from harness.runlog import read_log
-from harness.runner import run_scenario
+from harness.contract import wire
+from harness.contract import vocabulary as vocab
+from harness.contract.errors import PathError
+from harness.log.reader import read_log
+from harness.run.runner import run_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -58,7 +59,7 @@ def children() -> list[int]:
 def test_lockstep_run_records_every_message_once_tracks_and_repeats_byte_for_byte(tmp_path):
     sc = write_scenario(tmp_path, duration_s=2.0)
     a = run_scenario(sc, out=tmp_path / "a")
-    assert a.outcome == wire.FINISHED and a.passed, a.problems
+    assert a.outcome == vocab.FINISHED and a.passed, a.problems
     log = read_log(a.log_path)
     n = 200
     assert list(log.states.seq) == list(range(n))  # each state once, in order, no gap
@@ -90,9 +91,9 @@ def test_realtime_latency_and_drops_match_what_was_injected(tmp_path):
                                 "command_latency": {"constant_ms": 2},
                                 "state_drop_probability": 0.05})
     r = run_scenario(sc, out=tmp_path)
-    assert r.outcome == wire.FINISHED, r.problems
+    assert r.outcome == vocab.FINISHED, r.problems
     log = read_log(r.log_path)
-    from harness.metrics import applied_commands
+    from harness.evaluate.metrics import applied_commands
 
     lat = applied_commands(log).latency_ns / 1e6
     assert len(lat) > 200
@@ -102,7 +103,7 @@ def test_realtime_latency_and_drops_match_what_was_injected(tmp_path):
     assert 7.0 <= np.median(lat) <= 7.0 + 3.5
     spread = np.percentile(lat, 90) - np.percentile(lat, 10)
     assert 0.8 * 3.2 - 0.5 <= spread <= 3.2 + 2.0  # U(0,4): p90 - p10 = 3.2 ms
-    end = [st for _t, _s, st in log.statuses if st.node == "plant" and st.state == wire.FINISHED][0]
+    end = [st for _t, _s, st in log.statuses if st.node == "plant" and st.state == vocab.FINISHED][0]
     injected = json.loads(end.detail)["states_dropped"]
     assert injected > 0 and r.metrics["state_drops"] == injected
 
@@ -148,7 +149,7 @@ def test_killed_controller_trips_the_watchdog_and_leaves_no_process(tmp_path):
         if r is not None:
             break
     assert r is not None, "the controller died on its own before the kill, three times"
-    assert not r.passed and r.outcome == wire.ABORTED
+    assert not r.passed and r.outcome == vocab.ABORTED
     assert any("controller" in p for p in r.problems)
     log = read_log(r.log_path)  # readable
     trips = [e for _t, _s, e in log.events if e.kind == "watchdog"]

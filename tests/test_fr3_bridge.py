@@ -25,13 +25,16 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as hs
 from mcap.reader import make_reader
 
-from fr3_bridge.safety import TorqueGuard, validate
-from harness import wire
-from harness.cli import main as hil_main
-from harness.robots import load_robot
-from harness.runlog import read_log
-from harness.runner import RunError, run_scenario
-from harness.session import free_port, open_session
+from fr3_bridge.safety import TorqueGuard
+from harness.transport.endpoint import command_problem
+from harness.contract import wire
+from harness.contract import vocabulary as vocab
+from harness.cli.main import main as hil_main
+from harness.model.robots import load_robot
+from harness.log.reader import read_log
+from harness.run.runner import run_scenario
+from harness.contract.errors import RunError
+from harness.transport.session import free_port, open_session
 from fr3_bridge.emulator_process import Emulator
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -77,7 +80,7 @@ def channels(log_path: Path) -> dict[str, tuple[str, bytes]]:
 
 def plant_summary(log_path: Path) -> dict:
     log = read_log(log_path)
-    ends = [s for _t, _q, s in log.statuses if s.node == "plant" and s.state in (wire.FINISHED, wire.ABORTED)]
+    ends = [s for _t, _q, s in log.statuses if s.node == "plant" and s.state in (vocab.FINISHED, vocab.ABORTED)]
     assert ends, "no final plant status in the log"
     return json.loads(ends[-1].detail)
 
@@ -97,10 +100,10 @@ def test_sim_and_fr3_give_logs_of_the_same_shape_and_both_track(tmp_path, lenien
         # the scenario's bound, and no error event; the log checks on the controller's own command stream
         # (e.g. its torque rate over wall-clock state stamps) depend on this machine's scheduling and are
         # the bridge's to enforce on the way to the robot (see the bad-command test), so they are not asserted
-        bound = {c.name: c for c in r.checks if c.name in ("ee_rmse_m", "ee_max_err_m") or "error event" in c.message}
-        assert r.outcome == wire.FINISHED and not r.problems, f"{r.scenario.plant}: {r.outcome} {r.problems}"
-        assert {"ee_rmse_m", "ee_max_err_m"} <= set(bound)
-        assert all(c.passed for c in bound.values()), [c.message for c in bound.values()]
+        bound = {c.name: c for c in r.checks if c.name in ("ee_rmse", "ee_max_err", "error_events")}
+        assert r.outcome == vocab.FINISHED and not r.problems, f"{r.scenario.plant}: {r.outcome} {r.problems}"
+        assert set(bound) == {"ee_rmse", "ee_max_err", "error_events"}
+        assert all(c.verdict == "pass" and c.value <= c.limit for c in bound.values()), [c.line() for c in bound.values()]
         assert not [e for e in r.events if e.severity == "error"]
         assert r.metrics["paired_states"] >= 0.95 * r.scenario.n_steps
     cs, cf = channels(sim.log_path), channels(real.log_path)
@@ -219,7 +222,7 @@ def test_killed_controller_the_bridge_stops_the_arm_before_the_robot_reflex(tmp_
 
 
 def _check_killed_controller_run(r, emulator, pf) -> None:
-    assert r.outcome == wire.ABORTED and not r.passed
+    assert r.outcome == vocab.ABORTED and not r.passed
     log = read_log(r.log_path)
     kinds = [e.kind for _t, _s, e in log.events if e.source == "plant"]
     assert "watchdog" in kinds and "motion_finished" in kinds
@@ -275,9 +278,9 @@ class _Runner:
 
     def _on_status(self, s: zenoh.Sample) -> None:
         st = wire.Status.decode(s.payload.to_bytes())
-        if st.node == "plant" and st.state == wire.READY:
+        if st.node == "plant" and st.state == vocab.READY:
             self.ready.set()
-        if st.node == "plant" and st.state in (wire.FINISHED, wire.ABORTED):
+        if st.node == "plant" and st.state in (vocab.FINISHED, vocab.ABORTED):
             self.ended.append(st)
 
     def _on_state(self, s: zenoh.Sample) -> None:
@@ -316,7 +319,7 @@ def test_bad_commands_never_reach_write_once_outside_the_limits(tmp_path_factory
                                    "--port", str(port), "--robot-ip", emu.ip], stdout=log, stderr=subprocess.STDOUT)
         try:
             assert runner.ready.wait(60), (tmp / "bridge.log").read_text()[-2000:]
-            runner.tell(wire.START)
+            runner.tell(vocab.START)
             for effort in commands * (1 + 300 // len(commands)):  # ~1.5 s at 200 Hz, then the run ends
                 if runner.ended:
                     break
@@ -344,7 +347,7 @@ def test_bad_commands_never_reach_write_once_outside_the_limits(tmp_path_factory
         assert rate.max() <= 1000.0, f"{rate.max():.1f} Nm/s"
         assert summary["robot_tau_J_d_max_ratio"] <= 1.0
         assert summary["robot_tau_J_d_max_rate_nm_s"] <= 1000.0
-        n_bad = sum(1 for c in commands if validate(np.asarray(c, float), 7) is not None)
+        n_bad = sum(1 for c in commands if command_problem(np.asarray(c, float), 7) is not None)
         assert (summary["commands_rejected"] > 0) == (n_bad > 0)
     finally:
         emu.stop()
@@ -370,7 +373,7 @@ def test_the_guard_keeps_every_output_inside_torque_and_rate_limits(steps, q):
 def test_validation_rejects_exactly_the_unusable_commands(v):
     a = np.asarray(v, dtype=float)
     usable = a.shape == (7,) and bool(np.all(np.isfinite(a)))
-    assert (validate(a, 7) is None) == usable
+    assert (command_problem(a, 7) is None) == usable
 
 
 # ------------------------------------------------------------------ a robot reflex, and --recover
@@ -389,7 +392,7 @@ def test_a_robot_reflex_becomes_an_event_and_recover_clears_it(tmp_path, emulato
                                "--robot-ip", emulator.ip, "--recover"], stdout=log, stderr=subprocess.STDOUT)
     try:
         assert runner.ready.wait(60), (tmp_path / "bridge.log").read_text()[-2000:]
-        runner.tell(wire.START)  # no commands: the bridge holds the start pose until its first-command grace
+        runner.tell(vocab.START)  # no commands: the bridge holds the start pose until its first-command grace
         time.sleep(0.5)
         assert bridge.poll() is None, (tmp_path / "bridge.log").read_text()[-2000:]
         os.kill(bridge.pid, signal.SIGSTOP)
@@ -406,7 +409,7 @@ def test_a_robot_reflex_becomes_an_event_and_recover_clears_it(tmp_path, emulato
     kinds = {e.kind: e for e in runner.events}
     assert "communication_constraints_violation" in kinds["libfranka_error"].detail
     assert kinds["error_recovery"].severity == "info"
-    assert runner.ended and runner.ended[-1].state == wire.ABORTED
+    assert runner.ended and runner.ended[-1].state == vocab.ABORTED
     state = pf.Robot(emulator.ip, pf.RealtimeConfig.kIgnore).read_once()
     assert not bool(state.current_errors), str(state.current_errors)  # recovered: ready for the next run
 

@@ -12,11 +12,12 @@ import pytest
 
 from controller.koopman.dataset import DatasetError, load_folder, split_by_trajectory
 from controller.koopman.model import ModelFileError, load_model, save_model, to_q_dq, to_state
-from harness.collect import collect
-from harness.dynamics import pin_robot
-from harness.robots import load_robot
-from harness.runlog import read_log
-from harness.scenario import ScenarioError, parse_scenario
+from harness.run.collect import collect
+from harness.model.dynamics import pin_robot
+from harness.model.robots import load_robot
+from harness.log.reader import read_log
+from harness.contract.scenario import parse_scenario
+from harness.contract.errors import ScenarioError
 
 ROBOT = "serial_3r"
 STEPS = 300
@@ -165,7 +166,7 @@ def test_passive_training_and_its_refusals(passive_data, data):
 
 
 def test_hil_train_writes_a_model_file(data, tmp_path):
-    from harness.cli import main
+    from harness.cli.main import main
 
     out = tmp_path / "m.npz"
     assert main(["train", "--data", str(data), "--model", "nlk", "--out", str(out), "--epochs", "2",
@@ -240,17 +241,17 @@ def test_scenario_excitation_and_initial_fields():
     s = parse_scenario(base + "controller: {kind: excitation, noise: 3}\ninitial: {q: [0, 0.5, 1]}\n")
     assert s.controller.kind == "excitation" and s.initial.q == [0, 0.5, 1]
     with pytest.raises(ScenarioError, match="initial.q has 2 values; robot serial_3r has 3 joints"):
-        parse_scenario(base + "initial: {q: [0, 0.5]}\n")
+        parse_scenario(base + "initial: {q: [0, 0.5]}\n", robots=load_robot)
     with pytest.raises(ScenarioError, match=r"initial.q\[1\] = 5.0 rad is outside"):
-        parse_scenario(base + "initial: {q: [0, 5.0, 0]}\n")
+        parse_scenario(base + "initial: {q: [0, 5.0, 0]}\n", robots=load_robot)
     with pytest.raises(ScenarioError, match="field controller.gain"):
         parse_scenario(base + "controller: {kind: zero_torque, gain: 1}\n")
 
 
 def test_excitation_torque_noise_mode_stays_in_limits_and_differs():
     from controller.excitation import ExcitationController
-    from harness.dynamics import forward_dynamics
-    from harness.scenario import Excitation
+    from harness.model.dynamics import forward_dynamics
+    from controller.excitation import ExcitationConfig
 
     base = "name: x\nrobot: serial_3r\npath: {kind: hold}\n"
     assert parse_scenario(base + "controller: {kind: excitation}\n").controller.mode == "computed_torque"
@@ -264,7 +265,7 @@ def test_excitation_torque_noise_mode_stays_in_limits_and_differs():
         lo, hi = np.asarray(robot.q_min), np.asarray(robot.q_max)
         taus = {}
         for mode in ("computed_torque", "torque_noise"):
-            ctl = ExcitationController(Excitation(mode=mode), pr, 0.01, seed=5)
+            ctl = ExcitationController(ExcitationConfig(mode=mode), pr, 0.01, seed=5)
             q, dq, out = np.linspace(0.3, -0.8, robot.nq), np.zeros(robot.nq), []
             for _ in range(400):  # 4 s, the plant integrated at 1 ms
                 tau = ctl.step(q, dq, q, dq, dq)

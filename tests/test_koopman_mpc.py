@@ -17,14 +17,15 @@ from hypothesis import strategies as st
 from controller.koopman.linearized import linearized_model
 from controller.koopman.model import save_model
 from controller.koopman_mpc import KoopmanMpcController
-from harness import wire
-from harness.dynamics import pin_robot
-from harness.paths import Hypotrochoid
-from harness.reference_file import joint_reference
-from harness.robots import load_robot
-from harness.runlog import read_log
-from harness.runner import run_scenario
-from harness.scenario import KoopmanMpc
+from harness.contract import wire
+from harness.contract import vocabulary as vocab
+from harness.model.dynamics import pin_robot
+from harness.contract.paths import Hypotrochoid
+from harness.model.ik import joint_reference
+from harness.model.robots import load_robot
+from harness.log.reader import read_log
+from harness.run.runner import run_scenario
+from controller.koopman_mpc import KoopmanMpcConfig
 
 ROBOT = load_robot("serial_3r")
 DT = 0.01
@@ -34,7 +35,7 @@ REF = joint_reference(ROBOT, Hypotrochoid(c=0.05, period_s=10.0, centre=(0.55, 0
 
 def controller(**opts) -> KoopmanMpcController:
     model = linearized_model(ROBOT, REF.q[0], DT, opts.pop("kind", "momentum"))
-    return KoopmanMpcController(KoopmanMpc(model="-", **opts), pin_robot(ROBOT), REF, DT, model=model)
+    return KoopmanMpcController(KoopmanMpcConfig(model="-", **opts), pin_robot(ROBOT), REF, DT, model=model)
 
 
 @settings(max_examples=40, deadline=None)
@@ -104,7 +105,7 @@ def test_observer_estimate_converges_to_a_constant_injected_torque(tmp_path):
     sc.write_text(yaml.safe_dump(data))
     r = run_scenario(sc, out=tmp_path / "runs")
     log = read_log(r.log_path)
-    assert r.outcome == wire.FINISHED
+    assert r.outcome == vocab.FINISHED
     t = (log.estimates.stamp_ns - log.estimates.stamp_ns[0]) / 1e9
     d = log.estimates.disturbance[:, 3:]  # momentum rows: torque, Nm
     before = d[(t > 0.2) & (t < 0.5)].mean(axis=0)
@@ -117,7 +118,7 @@ def test_momentum_with_observer_beats_nlk_under_a_constant_torque(tmp_path):
     d2 = [{"kind": "joint_torque", "torque": [10, 10, 10], "onset_s": 0.5}]
     mom = run_scenario(_scenario(tmp_path, "mom", "momentum", True, d2), out=tmp_path / "runs")
     nlk = run_scenario(_scenario(tmp_path, "nlk", "nlk", False, d2), out=tmp_path / "runs")
-    assert mom.outcome == nlk.outcome == wire.FINISHED
+    assert mom.outcome == nlk.outcome == vocab.FINISHED
     assert mom.metrics["ee_rmse_m"] < 0.005
     assert mom.metrics["ee_rmse_m"] < nlk.metrics["ee_rmse_m"] / 3
     # and the log carries the controller's internals for every step
@@ -127,7 +128,8 @@ def test_momentum_with_observer_beats_nlk_under_a_constant_torque(tmp_path):
 
 
 def test_bad_model_file_is_refused_before_the_run(tmp_path):
-    from harness.scenario import ScenarioError, load_scenario
+    from harness.contract.scenario import load_scenario
+    from harness.contract.errors import ScenarioError
 
     sc = _scenario(tmp_path, "bad", "momentum", True, [])
     data = yaml.safe_load(sc.read_text())
@@ -138,11 +140,12 @@ def test_bad_model_file_is_refused_before_the_run(tmp_path):
 
 
 def test_audit_recomputes_with_the_attached_model_and_catches_a_swapped_one(tmp_path):
-    from harness.audit import audit_log
-    from harness.seal import copy_log
+    from controller.process import recompute_commands
+    from harness.evaluate.audit import audit_log
+    from harness.log.seal import copy_log
 
     r = run_scenario(_scenario(tmp_path, "aud", "momentum", True, [], duration=1.0), out=tmp_path / "runs")
-    rep = audit_log(r.log_path)
+    rep = audit_log(r.log_path, recompute=recompute_commands)
     assert rep.passed, rep
     lines = str(rep)
     assert "attachment model.npz" in lines and "match bit for bit" in lines
@@ -151,7 +154,7 @@ def test_audit_recomputes_with_the_attached_model_and_catches_a_swapped_one(tmp_
     save_model(linearized_model(ROBOT, REF.q[50], DT, "momentum"), other)
     swapped = tmp_path / "swapped.mcap"
     copy_log(r.log_path, swapped, replace_attachments={"model.npz": other.read_bytes()})
-    bad = audit_log(swapped)
+    bad = audit_log(swapped, recompute=recompute_commands)
     assert not bad.passed
     failed = [line for line in str(bad).splitlines() if line.strip().startswith("FAIL")]
     assert any("attachment model.npz" in line for line in failed)

@@ -9,12 +9,14 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from harness import wire
-from harness.dynamics import ee_position, pin_robot
-from harness.metrics import compute_metrics, evaluate_checks
-from harness.robots import load_robot
-from harness.runlog import read_log
-from harness.scenario import Checks
+from harness.contract import wire
+from harness.contract import vocabulary as vocab
+from harness.model.dynamics import ee_position, pin_robot
+from harness.evaluate.checks import limit_checks
+from harness.evaluate.metrics import compute_metrics
+from harness.model.robots import load_robot
+from harness.log.reader import read_log
+from harness.contract.scenario import Checks
 
 NS = "hil/arm"
 PERIOD = 10_000_000
@@ -44,7 +46,7 @@ def write_log(path: Path, items: list[tuple[str, int, wire.Message]]) -> None:
 
 
 def crafted(robot, pr) -> tuple[list, list[float]]:
-    items: list = [(wire.STATUS, 0, wire.Status(0, "plant", wire.READY))]
+    items: list = [(wire.STATUS, 0, wire.Status(0, "plant", vocab.READY))]
     latencies = []
     cmd_seq = 0
     status_seq = 1
@@ -67,14 +69,14 @@ def crafted(robot, pr) -> tuple[list, list[float]]:
         if cmd_seq != DROPPED_CMD and not last:  # the last command is still in flight when the run ends
             lat = (1 + cmd_seq % 5) * 1_000_000
             latencies.append(lat / 1e6)
-            items.append((wire.STATUS, status_seq, wire.Status(t + lat, "plant", wire.RUNNING, cmd_seq, k, t + lat)))
+            items.append((wire.STATUS, status_seq, wire.Status(t + lat, "plant", vocab.RUNNING, cmd_seq, k, t + lat)))
             status_seq += 1
         cmd_seq += 1
     items.append((wire.EVENT, 0, wire.Event(5 * PERIOD, "plant", "torque_clamped", "warn", "joint 1")))
     items.append((wire.EVENT, 1, wire.Event(30 * PERIOD, "plant", "disturbance_onset", "info", "joint_torque")))
     items.append((wire.EVENT, 2, wire.Event(60 * PERIOD, "plant", "torque_clamped", "warn", "joint 2")))
     items.append((wire.EVENT, 3, wire.Event(90 * PERIOD, "plant", "watchdog", "error", "no fresh command")))
-    items.append((wire.STATUS, status_seq, wire.Status(N * PERIOD, "plant", wire.ABORTED)))
+    items.append((wire.STATUS, status_seq, wire.Status(N * PERIOD, "plant", vocab.ABORTED)))
     return items, latencies
 
 
@@ -113,26 +115,29 @@ def test_metrics_of_a_crafted_log(robot, log_and_latencies) -> None:
     assert all(isinstance(v, (int, float)) for v in m.values())
 
 
-def test_checks(robot, log_and_latencies) -> None:
+def test_the_scenario_limits_are_judged_on_the_metrics(robot, log_and_latencies) -> None:
     log, _ = log_and_latencies
     m = compute_metrics(log, robot)
     events = [e for _, _, e in log.events]
-    results = {r.name: r for r in evaluate_checks(m, Checks(ee_rmse_max_m=0.02, latency_p99_max_ms=4.0, drops_max=1), events)}
-    assert set(results) == {"ee_rmse_m", "latency_p99_ms", "drops", "error_events"}
-    assert results["ee_rmse_m"].passed and results["ee_rmse_m"].limit == 0.02
-    assert not results["latency_p99_ms"].passed and "> limit 4 ms" in results["latency_p99_ms"].message
-    assert not results["drops"].passed and results["drops"].value == 2
-    assert not results["error_events"].passed and "watchdog" in results["error_events"].message
-    # the log's own event rows work too, and allowing error events removes that check
-    allowed = evaluate_checks(m, Checks(allow_error_events=True, ee_max_err_max_m=0.005), log.events)
-    assert [(r.name, r.passed) for r in allowed] == [("ee_max_err_m", False)]
-    assert [r.passed for r in evaluate_checks(m, Checks(), [])] == [True]  # no error events given: passes
-    nodata = evaluate_checks({**m, "latency_p99_ms": math.nan}, Checks(latency_p99_max_ms=10.0, allow_error_events=True), [])
-    assert not nodata[0].passed and "no data" in nodata[0].message
+    results = {r.name: r for r in limit_checks(m, Checks(ee_rmse_max_m=0.02, latency_p99_max_ms=4.0, drops_max=1), events)}
+    assert set(results) == {"ee_max_err", "joint_rmse", "latency_p99", "drops", "error_events"}
+    assert results["ee_max_err"].verdict == results["joint_rmse"].verdict == "skip"  # no limit set
+    p99 = results["latency_p99"]
+    assert p99.verdict == "fail" and p99.value == pytest.approx(m["latency_p99_ms"]) and p99.limit == 4.0 and p99.unit == "ms"
+    assert results["drops"].verdict == "fail" and results["drops"].value == 2 and results["drops"].limit == 1
+    assert results["error_events"].verdict == "fail" and results["error_events"].value == 1
+    assert results["error_events"].where == "plant/watchdog"
+    # the log's own event rows work too, and allowing error events skips that rule
+    allowed = {r.name: r for r in limit_checks(m, Checks(allow_error_events=True, ee_max_err_max_m=0.005), log.events)}
+    assert allowed["ee_max_err"].verdict == "fail" and allowed["ee_max_err"].value == pytest.approx(0.01, abs=1e-9)
+    assert allowed["error_events"].verdict == "skip"
+    assert [r.verdict for r in limit_checks(m, Checks(), []) if r.verdict != "skip"] == ["pass"]  # no error events given
+    nodata = {r.name: r for r in limit_checks({**m, "latency_p99_ms": math.nan}, Checks(latency_p99_max_ms=10.0), [])}
+    assert nodata["latency_p99"].verdict == "fail" and nodata["latency_p99"].value is None
 
 
 def test_plot(robot, log_and_latencies, tmp_path: Path) -> None:
-    from harness.report import plot_run
+    from harness.present.plot import plot_run
 
     log, _ = log_and_latencies
     out = plot_run(log, robot, tmp_path / "run.png")

@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from harness import wire
-from harness.checks import Rules, check_log
-from harness.runlog import read_log
-from harness.scenario import parse_scenario
+from harness.contract import wire
+from harness.contract import vocabulary as vocab
+from harness.evaluate.checks import Rules, check_log
+from harness.log.reader import read_log
+from harness.contract.scenario import parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 NS = "hil/obs"
@@ -40,12 +41,12 @@ def _write(path: Path, tau_s: float, onset_s: float = 0.5, n: int = 300, rate: f
                     (wire.COMMAND, wire.TorqueCommand(t_ns, k, z)),
                     (wire.REFERENCE, wire.Reference(t_ns, k, q, z, z, np.zeros(3))),
                     (wire.ESTIMATE, wire.Estimate(t_ns, k, np.array([d, 0.0, 0.0]), np.zeros(6))),
-                    (wire.STATUS, wire.Status(t_ns, "plant", wire.RUNNING, k, k, t_ns))]
+                    (wire.STATUS, wire.Status(t_ns, "plant", vocab.RUNNING, k, k, t_ns))]
             if k == int(onset_s * rate):
                 msgs.append((wire.EVENT, wire.Event(t_ns, "plant", "disturbance_onset", "info", kind)))
             for ch, m in msgs:
                 w.add_message(ids[ch], log_time=t_ns + 1, publish_time=t_ns, data=m.encode(), sequence=k)
-        end = wire.Status(n * int(1e9 / rate), "plant", wire.FINISHED, detail=json.dumps({"states_dropped": 0}))
+        end = wire.Status(n * int(1e9 / rate), "plant", vocab.FINISHED, detail=json.dumps({"states_dropped": 0}))
         w.add_message(ids[wire.STATUS], log_time=n * int(1e9 / rate) + 1, publish_time=0, data=end.encode(), sequence=n)
         w.finish()
 
@@ -55,14 +56,15 @@ def test_observer_settling_passes_for_a_fast_estimate_and_names_the_onset_for_a_
     _write(fast, tau_s=0.1)  # within 10 % after 0.23 s
     _write(slow, tau_s=0.6)  # within 10 % after 1.38 s
     r_fast = {c.name: c for c in check_log(read_log(fast), Rules(settle_time_s=1.0))}
-    assert r_fast["observer_settling"].status == "pass", r_fast["observer_settling"].line()
-    assert "settles in 0.2" in r_fast["observer_settling"].detail
+    assert r_fast["observer_settling"].verdict == "pass", r_fast["observer_settling"].line()
+    fast_s = r_fast["observer_settling"]
+    assert fast_s.value == pytest.approx(0.1 * np.log(10), abs=0.02) and fast_s.limit == 1.0 and fast_s.unit == "s"
     r_slow = {c.name: c for c in check_log(read_log(slow), Rules(settle_time_s=1.0))}
     s = r_slow["observer_settling"]
-    assert s.status == "fail" and "settles after 1.2" in s.detail, s.line()  # band around the final 7.85
+    assert s.verdict == "fail" and 1.2 <= s.value < 1.3, s.line()  # band around the final 7.85
     assert s.at_s == pytest.approx(0.5 + 1.0) and "onset 1" in s.where
-    assert {c.name: c for c in check_log(read_log(slow), Rules(settle_time_s=1.5))}["observer_settling"].status == "pass"
-    assert r_slow["sequence"].status == "pass" and r_slow["latency"].status == "pass"
+    assert {c.name: c for c in check_log(read_log(slow), Rules(settle_time_s=1.5))}["observer_settling"].verdict == "pass"
+    assert r_slow["sequence"].verdict == "pass" and r_slow["latency"].verdict == "pass"
 
 
 def test_a_varying_disturbance_is_judged_against_its_moving_average(tmp_path):
@@ -74,8 +76,9 @@ def test_a_varying_disturbance_is_judged_against_its_moving_average(tmp_path):
     _write(bad, 0, kind="ee_force", shape=ringing)
     r_ok = {c.name: c for c in check_log(read_log(ok))}["observer_settling"]
     r_bad = {c.name: c for c in check_log(read_log(bad))}["observer_settling"]
-    assert r_ok.status == "pass", r_ok.line()
-    assert r_bad.status == "fail" and "moving average" in r_bad.detail and "(ee_force)" in r_bad.where, r_bad.line()
+    assert r_ok.verdict == "pass", r_ok.line()
+    assert r_bad.verdict == "fail" and r_bad.value > r_bad.limit and "(ee_force)" in r_bad.where, r_bad.line()
+    assert r_ok.value < 0.5 < r_bad.value  # settled onto the moving average at once vs. ringing for seconds
     # as a constant disturbance the drift itself would count as not settled
     _write(tmp_path / "drift.mcap", 0, kind="joint_torque", shape=smooth)
-    assert {c.name: c for c in check_log(read_log(tmp_path / "drift.mcap"))}["observer_settling"].status == "fail"
+    assert {c.name: c for c in check_log(read_log(tmp_path / "drift.mcap"))}["observer_settling"].verdict == "fail"

@@ -8,12 +8,11 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from harness.dynamics import ee_jacobian, ee_position, ee_velocity_acceleration, pin_robot
-from harness.paths import (
-    Helix, Hold, Hypotrochoid, JointSine, PathError, arm_reach, default_centre, ee_path,
-    joint_reference, parse_path,
-)
-from harness.robots import load_robot
+from harness.model.dynamics import ee_jacobian, ee_position, ee_velocity_acceleration, pin_robot
+from harness.model.ik import arm_reach, default_centre, ee_path, joint_reference
+from harness.contract.paths import Helix, Hold, Hypotrochoid, JointSine, parse_path
+from harness.contract.errors import PathError
+from harness.model.robots import load_robot
 
 DT = 0.01
 T = np.arange(0, 10.0 + DT / 2, DT)  # 1001 samples: a 10 s run at 100 Hz

@@ -19,11 +19,14 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from harness.audit import audit_log
-from harness.checks import check_log
-from harness.runlog import read_log
-from harness.runner import run_scenario
-from harness.scenario import ScenarioError, parse_scenario
+from controller.process import recompute_commands
+from harness.evaluate.audit import audit_log
+from harness.evaluate.checks import check_log
+from harness.log.reader import read_log
+from harness.run.runner import run_scenario
+from harness.contract.scenario import parse_scenario
+from harness.contract.errors import ScenarioError
+from harness.model.robots import load_robot
 
 _DEEP = os.environ.get("HIL_HYPOTHESIS_PROFILE") == "deep"
 settings.register_profile("hil-runs", max_examples=25 if _DEEP else 3, deadline=None, derandomize=not _DEEP,
@@ -95,12 +98,12 @@ def test_generated_scenarios_run_and_leave_a_log_that_checks_and_audits(data):
         log = read_log(r.log_path)
         res = {c.name: c for c in check_log(log)}
         for rule in ("commands_finite", "sequence"):
-            assert res[rule].status == "pass", res[rule].line()
+            assert res[rule].verdict == "pass", res[rule].line()
         # exponential latency has no bound: the deadline rule may fire, but it must name the late command
-        assert res["latency"].status == "pass" or res["latency"].where.startswith("command seq"), res["latency"].line()
-        rep = audit_log(r.log_path)
+        assert res["latency"].verdict == "pass" or res["latency"].where.startswith("command seq"), res["latency"].line()
+        rep = audit_log(r.log_path, recompute=recompute_commands)
         assert rep.passed, str(rep)
-        assert rep.item("commands").verdict == "ok"
+        assert rep.item("commands").verdict == "pass"
 
 
 # ------------------------------------------------------------------ invalid scenarios
@@ -135,7 +138,7 @@ def test_invalid_scenarios_are_refused_naming_the_field(which, v):
     data = yaml.safe_load(yaml.safe_dump(BASE))
     breaker(data, v)
     with pytest.raises(ScenarioError) as exc:
-        parse_scenario(yaml.safe_dump(data), "gen.yaml")
+        parse_scenario(yaml.safe_dump(data), "gen.yaml", robots=load_robot)
     msg = str(exc.value)
     assert msg.startswith("gen.yaml:") and f"field {field}" in msg, msg
 
@@ -143,4 +146,4 @@ def test_invalid_scenarios_are_refused_naming_the_field(which, v):
 @SCHEMA
 @given(data=valid_scenarios())
 def test_generated_valid_scenarios_validate(data):
-    parse_scenario(yaml.safe_dump(data), "gen.yaml")
+    parse_scenario(yaml.safe_dump(data), "gen.yaml", robots=load_robot)

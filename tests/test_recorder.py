@@ -17,12 +17,14 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from harness import wire
-from harness.info import describe
-from harness.recorder import Recorder, header_stamp_ns
-from harness.recover import recover
-from harness.runlog import LogError, read_log
-from harness.session import free_port, open_session
+from harness.contract import wire
+from harness.contract import vocabulary as vocab
+from harness.log.info import describe
+from harness.log.recorder import Recorder, header_stamp_ns
+from harness.log.recover import recover
+from harness.log.reader import read_log
+from harness.contract.errors import LogError
+from harness.transport.session import free_port, open_session
 
 import _recorder_helpers as helpers
 
@@ -72,7 +74,7 @@ def test_records_a_real_session_byte_for_byte(tmp_path: Path, hub) -> None:
     assert pub.wait(60) == 0
     rec.add_metadata("metrics", {"ee_rmse_m": "0.001"})
     rec.add_attachment("notes.txt", b"late attachment", "text/plain")
-    local.put(wire.Status(123, "runner", wire.STOP).encode(), attachment=wire.seq_attachment(1000))
+    local.put(wire.Status(123, "runner", vocab.STOP).encode(), attachment=wire.seq_attachment(1000))
     assert rec.wait_idle(0.3, 5.0)
     summary = rec.close()
     assert rec.close() is summary  # idempotent
@@ -262,6 +264,6 @@ def test_header_stamp_is_read_without_decoding(stamp: int, channel: str) -> None
         wire.STATE: lambda: wire.JointState(stamp, ("a",), np.zeros(1), np.zeros(1), np.zeros(1)),
         wire.COMMAND: lambda: wire.TorqueCommand(stamp, 3, np.ones(2)),
         wire.EVENT: lambda: wire.Event(stamp, "plant", "kind", "warn", "x"),
-        wire.STATUS: lambda: wire.Status(stamp, "plant", wire.RUNNING, 1, 2, 3),
+        wire.STATUS: lambda: wire.Status(stamp, "plant", vocab.RUNNING, 1, 2, 3),
     }[channel]()
     assert header_stamp_ns(msg.encode()) == stamp == wire.decode(channel, msg.encode()).stamp_ns

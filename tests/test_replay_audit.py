@@ -13,13 +13,14 @@ import pytest
 import yaml
 from mcap.reader import SeekingReader, make_reader
 
-from harness import wire
-from harness.audit import audit_log
-from harness.checks import Rules, assert_log_ok, check_log, settle_time
-from harness.runlog import read_log
-from harness.runner import run_scenario
-from harness.seal import copy_log
-from harness.session import free_port, open_session
+from harness.contract import wire
+from controller.process import recompute_commands
+from harness.evaluate.audit import audit_log
+from harness.evaluate.checks import Rules, assert_log_ok, check_log, settle_time
+from harness.log.reader import read_log
+from harness.run.runner import run_scenario
+from harness.log.seal import copy_log
+from harness.transport.session import free_port, open_session
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -47,9 +48,9 @@ def _messages(path: Path) -> list[tuple[str, int, int, bytes]]:
 
 
 def test_audit_passes_on_a_fresh_log(run_log):
-    rep = audit_log(run_log)
+    rep = audit_log(run_log, recompute=recompute_commands)
     assert rep.passed, str(rep)
-    assert {i.name for i in rep.items if i.verdict == "ok"} >= {
+    assert {i.name for i in rep.items if i.verdict == "pass"} >= {
         "file", "messages", "attachment scenario.yaml", "attachment reference.npz", "scenario", "reference", "commands", "metrics"}
     assert "bit for bit" in rep.item("commands").detail
 
@@ -66,13 +67,13 @@ def test_audit_fails_on_a_flipped_byte_in_a_command(run_log, tmp_path):
 
     forged = tmp_path / "forged.mcap"
     copy_log(run_log, forged, transform=flip)  # a well-formed file: only the audit's recompute and the seal can tell
-    rep = audit_log(forged)
+    rep = audit_log(forged, recompute=recompute_commands)
     assert not rep.passed
     assert rep.item("commands").verdict == "fail" and "1 of" in rep.item("commands").detail
     cmd_seq = read_log(run_log).commands.seq[target]
     assert f"command seq {cmd_seq} " in rep.item("commands").detail
     assert rep.item("messages").verdict == "fail" and "/command" in rep.item("messages").detail
-    assert rep.item("file").verdict == "ok" and rep.item("attachment scenario.yaml").verdict == "ok"
+    assert rep.item("file").verdict == "pass" and rep.item("attachment scenario.yaml").verdict == "pass"
 
 
 def test_audit_fails_on_a_flipped_byte_in_the_file_and_says_what_survives(run_log, tmp_path):
@@ -84,21 +85,21 @@ def test_audit_fails_on_a_flipped_byte_in_the_file_and_says_what_survives(run_lo
     raw[mid.chunk_start_offset + mid.chunk_length // 2] ^= 0xFF  # inside one chunk's compressed messages
     bad = tmp_path / "flipped.mcap"
     bad.write_bytes(raw)
-    rep = audit_log(bad)
+    rep = audit_log(bad, recompute=recompute_commands)
     assert not rep.passed and rep.item("file").verdict == "fail" and "CRC" in rep.item("file").detail
     assert rep.item("messages").verdict == "fail"  # fewer messages than sealed
-    assert rep.item("commands").verdict == "ok"  # the other chunks' commands still recompute bit for bit
-    assert rep.item("attachment scenario.yaml").verdict == "ok"
+    assert rep.item("commands").verdict == "pass"  # the other chunks' commands still recompute bit for bit
+    assert rep.item("attachment scenario.yaml").verdict == "pass"
 
 
 def test_audit_of_a_truncated_log_verifies_what_is_left(run_log, tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(run_log.read_bytes()[: int(run_log.stat().st_size * 0.7)])
-    rep = audit_log(cut)
+    rep = audit_log(cut, recompute=recompute_commands)
     assert not rep.passed
     assert "truncated" in rep.item("file").detail
-    assert rep.item("attachment scenario.yaml").verdict == "ok"  # written before the messages: still checkable
-    assert rep.item("commands").verdict == "ok"  # the commands that survive still recompute bit for bit
+    assert rep.item("attachment scenario.yaml").verdict == "pass"  # written before the messages: still checkable
+    assert rep.item("commands").verdict == "pass"  # the commands that survive still recompute bit for bit
     assert rep.item("messages").verdict == "fail"  # fewer than sealed
     assert "could not verify" in str(rep) or "failed:" in str(rep)
 
@@ -110,7 +111,7 @@ def test_audit_fails_on_every_swapped_attachment(run_log, tmp_path):
         original = read_log(run_log).attachments[name]
         swapped = tmp_path / f"swapped-{name}.mcap"
         copy_log(run_log, swapped, replace_attachments={name: original + b"\n# swapped\n"})
-        rep = audit_log(swapped)
+        rep = audit_log(swapped, recompute=recompute_commands)
         assert not rep.passed, name
         assert rep.item(f"attachment {name}").verdict == "fail", str(rep)
         assert all(i.verdict != "fail" for i in rep.items if i.name.startswith("attachment ") and i.name != f"attachment {name}")
@@ -121,7 +122,7 @@ def test_audit_fails_on_every_swapped_attachment(run_log, tmp_path):
 
 def test_replayed_log_reaches_a_subscriber_message_for_message(run_log, tmp_path):
     port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "harness.cli", "replay", str(run_log), "--port", str(port), "--speed", "1",
+    proc = subprocess.Popen([sys.executable, "-m", "harness.cli.main", "replay", str(run_log), "--port", str(port), "--speed", "1",
                              "--wait", "30"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         line = proc.stderr.readline()  # "replaying ... waiting for subscribers": listening now
@@ -166,9 +167,9 @@ def test_replayed_log_reaches_a_subscriber_message_for_message(run_log, tmp_path
 
 def test_log_checks_pass_on_a_good_run_and_skip_what_the_log_cannot_show(run_log):
     results = {r.name: r for r in assert_log_ok(run_log)}
-    assert results["torque_rate"].status == "skip"  # serial arms have no torque-rate limit
-    assert results["observer_settling"].status == "skip" and "no disturbance estimates" in results["observer_settling"].detail
-    assert results["sequence"].status == "pass"
+    assert results["torque_rate"].verdict == "skip"  # serial arms have no torque-rate limit
+    assert results["observer_settling"].verdict == "skip" and "no disturbance estimates" in results["observer_settling"].detail
+    assert results["sequence"].verdict == "pass"
 
 
 def test_log_checks_name_the_first_bad_command_and_its_time(run_log, tmp_path):
@@ -190,28 +191,28 @@ def test_log_checks_name_the_first_bad_command_and_its_time(run_log, tmp_path):
     res = {r.name: r for r in check_log(read_log(forged), Rules(tau_rate_max_nm_s=2000.0))}
     t0 = log.states.stamp_ns.min()
     lim = res["torque_limits"]
-    assert lim.status == "fail" and f"command seq {log.commands.seq[bad_i]}" == lim.where
+    assert lim.verdict == "fail" and f"command seq {log.commands.seq[bad_i]}" == lim.where
     assert lim.at_s == pytest.approx((log.commands.stamp_ns[bad_i] - t0) / 1e9)
-    assert "joint 2 commanded 80.000 Nm" in lim.detail
-    assert res["commands_finite"].status == "fail" and res["commands_finite"].where.startswith(f"command seq {log.commands.seq[bad_i + 5]}")
-    assert res["torque_rate"].status == "fail"
-    assert res["joint_limits"].status == "pass"  # the states were not touched
+    assert lim.value == np.inf and lim.limit == 1.0  # the NaN command five later counts as over every limit
+    assert res["commands_finite"].verdict == "fail" and res["commands_finite"].where.startswith(f"command seq {log.commands.seq[bad_i + 5]}")
+    assert res["torque_rate"].verdict == "fail"
+    assert res["joint_limits"].verdict == "pass"  # the states were not touched
 
-    cli = subprocess.run([sys.executable, "-m", "harness.cli", "check", str(forged)], capture_output=True, text=True, timeout=60)
+    cli = subprocess.run([sys.executable, "-m", "harness.cli.main", "check", str(forged)], capture_output=True, text=True, timeout=60)
     assert cli.returncode == 1 and "FAIL  torque_limits" in cli.stdout and "first at t=" in cli.stdout
-    ok = subprocess.run([sys.executable, "-m", "harness.cli", "check", str(run_log)], capture_output=True, text=True, timeout=60)
+    ok = subprocess.run([sys.executable, "-m", "harness.cli.main", "check", str(run_log)], capture_output=True, text=True, timeout=60)
     assert ok.returncode == 0, ok.stdout
 
 
 def test_tight_rules_fail_latency_and_rmse(run_log, tmp_path):
     rules = tmp_path / "rules.yaml"
     rules.write_text("latency_deadline_ms: 0.5\nee_rmse_max_m: 1.0e-9\n")
-    cli = subprocess.run([sys.executable, "-m", "harness.cli", "check", str(run_log), "--rules", str(rules)],
+    cli = subprocess.run([sys.executable, "-m", "harness.cli.main", "check", str(run_log), "--rules", str(rules)],
                          capture_output=True, text=True, timeout=60)
     assert cli.returncode == 1
     assert "FAIL  latency" in cli.stdout and "FAIL  ee_rmse" in cli.stdout
     rules.write_text("latency_deadline: 3\n")
-    bad = subprocess.run([sys.executable, "-m", "harness.cli", "check", str(run_log), "--rules", str(rules)],
+    bad = subprocess.run([sys.executable, "-m", "harness.cli.main", "check", str(run_log), "--rules", str(rules)],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "latency_deadline" in bad.stderr
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -11,15 +10,14 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from harness.dynamics import (
+from harness.model.dynamics import (
     ee_jacobian, ee_position, ee_position_jacobian, forward_dynamics, gravity, mass_matrix,
     nonlinear_effects, pin_robot,
 )
-from harness.robots import load_robot, mujoco_model, robot_names, serial
-from harness.robots.build_fr3 import build as build_fr3
+from harness.model.robots import load_robot, mujoco_model, robot_names, serial
+from fr3_bridge.emulator_process import EMU_PYTHON
+from harness.model.robots.build_fr3 import build as build_fr3, franka_sim_urdf
 
-URDF = Path(os.environ.get("HIL_FR3_URDF", Path(__file__).resolve().parents[2] / "shared" / "reference" / "fr3.urdf"))
-needs_urdf = pytest.mark.skipif(not URDF.is_file(), reason=f"FR3 reference URDF not at {URDF}")
 ALL = robot_names()
 N_SAMPLES = 20
 
@@ -185,15 +183,20 @@ def test_serial_files_are_deterministic():
 # ---------------------------------------------------------------- the FR3 is the URDF's
 
 
-def _urdf_joints():
-    root = ET.parse(URDF).getroot()
+@pytest.fixture(scope="module")
+def urdf() -> Path:
+    """The URDF franka-sim ships, found in the emulator's venv (make test builds it first)."""
+    return franka_sim_urdf(EMU_PYTHON)
+
+
+def _urdf_joints(urdf: Path):
+    root = ET.parse(urdf).getroot()
     return [j for j in root.findall("joint") if j.get("type") == "revolute"]
 
 
-@needs_urdf
-def test_fr3_limits_equal_the_urdf():
+def test_fr3_limits_equal_the_urdf(urdf):
     robot = load_robot("fr3")
-    joints = _urdf_joints()
+    joints = _urdf_joints(urdf)
     assert robot.joint_names == tuple(j.get("name") for j in joints)
     lim = [j.find("limit").attrib for j in joints]
     assert np.array_equal(robot.q_min, [float(a["lower"]) for a in lim])
@@ -206,12 +209,11 @@ def test_fr3_limits_equal_the_urdf():
     assert robot.ee_frame == "flange"
 
 
-@needs_urdf
-def test_fr3_dynamics_equal_the_urdf():
+def test_fr3_dynamics_equal_the_urdf(urdf):
     """Our MJCF against pinocchio's own URDF parser: catches any slip in the conversion."""
     robot = load_robot("fr3")
     ours = pin_robot(robot)
-    model = pin.buildModelFromUrdf(str(URDF))  # meshes are only read by the geometry parser
+    model = pin.buildModelFromUrdf(str(urdf))  # meshes are only read by the geometry parser
     ref = type(ours)(model, model.createData(), model.getFrameId("link8"), robot)
     assert tuple(model.names)[1:] == robot.joint_names
     for q, dq, tau in samples(robot, seed=5):
@@ -221,6 +223,5 @@ def test_fr3_dynamics_equal_the_urdf():
         assert rel(forward_dynamics(ours, q, dq, tau), forward_dynamics(ref, q, dq, tau)) <= 1e-8
 
 
-@needs_urdf
-def test_fr3_file_is_up_to_date():
-    assert load_robot("fr3").model_path.read_text() == build_fr3(URDF), "rerun python -m harness.robots.build_fr3"
+def test_fr3_file_is_up_to_date(urdf):
+    assert load_robot("fr3").model_path.read_text() == build_fr3(urdf), "rerun python -m harness.model.robots.build_fr3"

@@ -6,10 +6,11 @@ import subprocess
 import sys
 import time
 
-from harness import wire
-from harness.runlog import read_log
-from harness.runner import run_scenario
-from harness.session import free_port
+from harness.contract import wire
+from harness.contract import vocabulary as vocab
+from harness.log.reader import read_log
+from harness.run.runner import run_scenario
+from harness.transport.session import free_port
 from tests.test_closed_loop import ROOT, write_scenario
 
 ROUTER = """
@@ -30,7 +31,7 @@ def test_run_through_a_router_with_a_config_file(tmp_path):
         text = (ROOT / "config/zenoh/client.json5").read_text()
         conf.write_text(text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}"))
         r = run_scenario(write_scenario(tmp_path, duration_s=1.0), out=tmp_path, zenoh_config=str(conf))
-        assert r.outcome == wire.FINISHED and r.passed, r.problems
+        assert r.outcome == vocab.FINISHED and r.passed, r.problems
         assert len(read_log(r.log_path).states.seq) == 100
     finally:
         router.kill()

@@ -9,7 +9,10 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from harness.scenario import ScenarioError, load_scenario, parse_scenario
+from harness.contract.controllers import UnresolvedController, controller_kinds
+from harness.contract.errors import ScenarioError
+from harness.contract.scenario import load_scenario, parse_scenario
+from harness.model.robots import load_robot
 
 ROOT = Path(__file__).resolve().parent.parent
 # scenario files, not suite lists (those have a top-level list of scenarios)
@@ -20,7 +23,7 @@ BASE = yaml.safe_load((ROOT / "scenarios/computed_torque.yaml").read_text())
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.name)
 def test_every_shipped_scenario_loads(path):
-    sc = load_scenario(path)
+    sc = load_scenario(path, robots=load_robot)
     assert sc.n_steps > 0
 
 
@@ -44,7 +47,7 @@ def test_bad_fields_name_file_field_and_reason(tmp_path, change, field, reason):
     p = tmp_path / "bad.yaml"
     p.write_text(yaml.safe_dump({**BASE, **change}))
     with pytest.raises(ScenarioError) as e:
-        load_scenario(p)
+        load_scenario(p, robots=load_robot)
     msg = str(e.value)
     assert str(p) in msg and f"field {field}" in msg and reason in msg, msg
 
@@ -55,10 +58,10 @@ def test_unreadable_and_malformed_files(tmp_path):
     p = tmp_path / "x.yaml"
     p.write_text("name: [unclosed\n")
     with pytest.raises(ScenarioError, match="not valid YAML"):
-        load_scenario(p)
+        load_scenario(p, robots=load_robot)
     p.write_text("- a list\n")
     with pytest.raises(ScenarioError, match="mapping"):
-        load_scenario(p)
+        load_scenario(p, robots=load_robot)
 
 
 yaml_values = st.recursive(
@@ -82,6 +85,34 @@ def test_any_mutation_is_valid_or_a_scenario_error(field, value):
     except yaml.YAMLError:
         return
     try:
-        parse_scenario(text, "mutant.yaml")
+        parse_scenario(text, "mutant.yaml", robots=load_robot)
     except ScenarioError as exc:
         assert str(exc).startswith("mutant.yaml")
+
+
+def test_robot_facts_are_checked_only_with_a_robot_catalogue():
+    text = yaml.safe_dump({**BASE, "robot": "ur5"})
+    with pytest.raises(ScenarioError, match="field robot: .*unknown robot 'ur5'"):
+        parse_scenario(text, "r.yaml", robots=load_robot)
+    assert parse_scenario(text, "r.yaml").robot == "ur5"  # the schema alone knows no robots (harness.contract)
+
+
+def test_controller_kinds_come_from_the_registry_and_a_plant_can_leave_them_unresolved():
+    assert {"computed_torque", "excitation", "zero_torque", "koopman_mpc"} <= set(controller_kinds())
+    text = yaml.safe_dump({**BASE, "controller": {"kind": "no_such_kind", "gain": 3}})
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario(text, "c.yaml")
+    assert "field controller: " in str(e.value) and "koopman_mpc" in str(e.value)  # names the known kinds
+    sc = parse_scenario(text, "c.yaml", resolve_controller=False)
+    assert isinstance(sc.controller, UnresolvedController) and sc.controller.kind == "no_such_kind"
+    assert sc.model_dump(mode="json")["controller"] == {"kind": "no_such_kind", "gain": 3}
+
+
+def test_a_controller_file_is_relative_to_the_scenario_and_must_exist(tmp_path):
+    (tmp_path / "m.npz").write_bytes(b"x")
+    p = tmp_path / "k.yaml"
+    p.write_text(yaml.safe_dump({**BASE, "controller": {"kind": "koopman_mpc", "model": "m.npz"}}))
+    assert load_scenario(p).controller.model == str((tmp_path / "m.npz").resolve())
+    p.write_text(yaml.safe_dump({**BASE, "controller": {"kind": "koopman_mpc", "model": "gone.npz"}}))
+    with pytest.raises(ScenarioError, match="field controller.model: no file at"):
+        load_scenario(p)

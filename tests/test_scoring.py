@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from controller.koopman.scoring import DIVERGED, METRICS, Scales, combine, squared_errors
-from harness.dynamics import mass_matrix, pin_robot
-from harness.robots import load_robot
+from harness.model.dynamics import mass_matrix, pin_robot
+from harness.model.robots import load_robot
 
 
 @pytest.fixture(scope="module")

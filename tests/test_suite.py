@@ -11,9 +11,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from harness.baseline import Baseline, Tolerance, compare
-from harness.suite import SuiteError, load_suite
-from harness.suite_run import run_suite
+from harness.evaluate.baseline import Baseline, Tolerance, compare
+from harness.run.suite import load_suite
+from harness.contract.errors import SuiteError
+from harness.run.executor import run_suite
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -45,7 +46,7 @@ def test_suite_reports_a_failed_check_a_regression_and_a_run_that_could_not_be_m
     worse = {"file": reg, "set": {"controller": {"kind": "computed_torque", "kp": 25, "kd": 10}}}
     suite = _suite(tmp_path, "mixed", [ok, tight, worse, far])
     out = tmp_path / "s2"
-    cli = subprocess.run([sys.executable, "-m", "harness.cli", "suite", str(suite), "--jobs", "2", "--out", str(out),
+    cli = subprocess.run([sys.executable, "-m", "harness.cli.main", "suite", str(suite), "--jobs", "2", "--out", str(out),
                           "--baseline", str(baseline)], capture_output=True, text=True, timeout=300)
     assert cli.returncode == 1, cli.stdout + cli.stderr
     assert "[4/4]" in cli.stderr  # live progress: done/total
@@ -54,7 +55,7 @@ def test_suite_reports_a_failed_check_a_regression_and_a_run_that_could_not_be_m
     assert set(cases) == {"ok", "tight", "reg", "far"}
     assert cases["ok"].find("failure") is None and cases["ok"].find("error") is None
     f = cases["tight"].find("failure")
-    assert f is not None and f.get("type") == "CheckFailure" and "ee_rmse_m" in f.text
+    assert f is not None and f.get("type") == "CheckFailure" and "ee_rmse " in f.text
     r = cases["reg"].find("failure")
     assert r is not None and r.get("type") == "Regression" and "regression: ee_rmse_m:" in r.text
     e = cases["far"].find("error")
@@ -65,6 +66,9 @@ def test_suite_reports_a_failed_check_a_regression_and_a_run_that_could_not_be_m
     by_id = {s["id"]: s for s in summary["scenarios"]}
     assert summary["counts"] == {"total": 4, "passed": 1, "failed": 1, "errors": 1, "regressed": 1}
     assert by_id["reg"]["verdict"] == "pass" and "ee_rmse_m" in {g["metric"] for g in by_id["reg"]["regressions"]}
+    failed = [c for c in by_id["tight"]["checks"] if not c["passed"]]
+    assert [c["name"] for c in failed] == ["ee_rmse"] and failed[0]["limit"] == 1e-9
+    assert failed[0]["value"] == pytest.approx(by_id["tight"]["metrics"]["ee_rmse_m"]) and failed[0]["unit"] == "m"
     for label in ("PASS", "FAIL", "REGRESSED", "ERROR", "worse: ee_rmse_m"):
         assert label in page
     thumbs = [line for line in page.split("<img ")[1:]]

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mcap_ros2._dynamic import generate_dynamic, serialize_dynamic
 
-from harness import wire
+from harness.contract import wire
 
 floats = st.floats(allow_nan=False, allow_infinity=True, width=64)
 vec = st.lists(floats, min_size=0, max_size=8).map(lambda v: np.array(v, dtype=float))

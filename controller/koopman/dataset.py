@@ -18,10 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.runlog import LogError, read_log
+from harness.log.reader import read_log
+from harness.contract.errors import CollectError, LogError, ModelError
+from harness.log.manifest import MANIFEST, Manifest
 
 
-class DatasetError(ValueError):
+class DatasetError(ModelError):
     """Data that cannot be used for training, with the file and the reason."""
 
 
@@ -96,10 +98,11 @@ def load_folder(folder: str | Path) -> Dataset:
     folder = Path(folder)
     if not folder.is_dir():
         raise DatasetError(f"{folder}: no such data folder")
-    manifest = folder / "collect.json"
-    if manifest.exists():
-        entries = json.loads(manifest.read_text())["trajectories"]
-        paths = [(folder / e["log"], f"traj_{e['index']:04d}") for e in entries if e["outcome"] == "finished" and e["log"]]
+    if (folder / MANIFEST).exists():
+        try:
+            paths = Manifest.load(folder).finished_logs(folder)
+        except CollectError as exc:
+            raise DatasetError(str(exc)) from None
     else:
         paths = [(p, p.parent.name) for p in sorted(folder.rglob("run.mcap"))]
     if not paths:

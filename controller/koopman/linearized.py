@@ -12,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 
 from controller.koopman.model import KoopmanModel
-from harness.dynamics import gravity, mass_matrix, pin_robot
-from harness.robots import Robot
+from harness.model.dynamics import gravity, mass_matrix, pin_robot
+from harness.model.robots import Robot
 
 
 def _gravity_jacobian(pr, q0: np.ndarray, h: float = 1e-6) -> np.ndarray:

@@ -15,7 +15,7 @@ A model file (``.npz``) holds, in physical units:
   (momentum: x = [q, M(q) dq]; explicit: x = [q, dq]), robot, nq, dt, lifted
   size, data hash, training record, parameter count, train/val/test split.
 
-Why physical units in the file: the MPC and the GESO (issue 4) use A, B, C as the
+Why physical units in the file: the MPC and the GESO use A, B, C as the
 paper writes them and need not know how training normalised anything.
 """
 
@@ -28,12 +28,14 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.contract.errors import ModelError
+
 FORMAT = "hil-koopman"
 VERSION = 1
 MODELS = {"momentum": "momentum", "nlk": "explicit", "nbk": "explicit"}  # model -> state kind
 
 
-class ModelFileError(ValueError):
+class ModelFileError(ModelError):
     """A model file that cannot be used, with the file and the reason."""
 
 
@@ -203,7 +205,7 @@ def to_state(kind: str, q: np.ndarray, dq: np.ndarray, pr=None) -> np.ndarray:
     q, dq = np.atleast_2d(q), np.atleast_2d(dq)
     if kind == "explicit":
         return np.concatenate([q, dq], axis=1)
-    from harness.dynamics import mass_matrix
+    from harness.model.dynamics import mass_matrix
 
     p = np.stack([mass_matrix(pr, qi) @ vi for qi, vi in zip(q, dq)])
     return np.concatenate([q, p], axis=1)
@@ -216,6 +218,6 @@ def to_q_dq(kind: str, x: np.ndarray, pr=None) -> tuple[np.ndarray, np.ndarray]:
     q = x[:, :n]
     if kind == "explicit":
         return q, x[:, n:]
-    from harness.dynamics import mass_matrix
+    from harness.model.dynamics import mass_matrix
 
     return q, np.stack([np.linalg.solve(mass_matrix(pr, qi), pi) for qi, pi in zip(q, x[:, n:])])

@@ -166,8 +166,8 @@ class KoopmanNet(nn.Module):
 def trajectory_states(kind: str, trajs: list[Trajectory], robot: str) -> list[np.ndarray]:
     pr = None
     if MODELS[kind] == "momentum":
-        from harness.dynamics import pin_robot
-        from harness.robots import load_robot
+        from harness.model.dynamics import pin_robot
+        from harness.model.robots import load_robot
 
         pr = pin_robot(load_robot(robot))
     return [to_state(MODELS[kind], t.q, t.dq, pr) for t in trajs]
@@ -308,8 +308,8 @@ def train_model(
     if cfg.gain_prior == "mean-inertia":
         if kind == "nbk":
             raise ValueError("gain_prior mean-inertia is for the momentum and NLK models")
-        from harness.dynamics import mass_matrix, pin_robot
-        from harness.robots import load_robot
+        from harness.model.dynamics import mass_matrix, pin_robot
+        from harness.model.robots import load_robot
 
         pr = pin_robot(load_robot(train.robot))
         qs = np.concatenate([t.q for t in train.trajectories])

@@ -4,7 +4,7 @@
 
 The files are committed; this script is how they were made (and how to change
 them all at once). Paths: the paper gives no sizes, so these are chosen well
-inside each arm's reach (see PAPER.md, Paths).
+inside each arm's reach (see docs/paper.md, section 2).
 """
 
 from __future__ import annotations

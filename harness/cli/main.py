@@ -1,0 +1,103 @@
+"""The ``hil`` command."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from harness.contract.errors import CHECK_FAILED, PASSED, HilError, LogError, exit_status
+
+EPILOG = """examples:
+  hil run scenarios/default.yaml                 3R arm, hypotrochoid, lockstep on the MuJoCo plant
+  hil run scenarios/default_d2.yaml --clock realtime --seed 3
+  hil info runs/default-20261212-101500/run.mcap
+  hil recover broken.mcap fixed.mcap
+  hil suite scenarios/nightly.yaml --jobs 2 --baseline scenarios/nightly.baseline.json
+  hil check runs/default-20261212-101500/run.mcap --rules rules.yaml
+  hil replay runs/default-20261212-101500/run.mcap --speed 2 --port 7450
+  hil audit runs/default-20261212-101500/run.mcap
+  hil collect --robot serial_3r --trajectories 100 --kind actuated --jobs 2 --out data/3r
+  hil train --data data/3r --model momentum --out models/3r_momentum.npz
+"""
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from harness.present.summary import format_summary
+    from harness.run.runner import run_scenario
+
+    result = run_scenario(args.scenario, plant=args.plant, clock=args.clock, seed=args.seed, out=args.out,
+                          zenoh_config=args.zenoh_config, say=lambda s: print(s, file=sys.stderr),
+                          robot_ip=args.robot_ip)
+    print(format_summary(result))
+    return PASSED if result.passed else CHECK_FAILED
+
+
+def _cmd_info(args: argparse.Namespace) -> int:
+    from harness.log.info import describe
+
+    print(describe(args.log))
+    return PASSED
+
+
+def _cmd_recover(args: argparse.Namespace) -> int:
+    from harness.log.recover import recover
+
+    dst = args.out or args.log.with_name(args.log.stem + ".recovered.mcap")
+    try:
+        summary = recover(args.log, dst)
+    except (OSError, ValueError) as exc:
+        raise LogError(str(exc)) from None
+    print(summary)
+    return PASSED
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hil", description="Hardware-in-the-loop harness: run scenarios against a "
+                                "MuJoCo plant or a real FR3 over Zenoh, record MCAP logs, read them back.",
+                                epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    r = sub.add_parser("run", help="run one scenario and print its summary",
+                       description="Run a scenario: start plant and controller processes, record run.mcap, "
+                       "score it. Exits 1 when a check of the scenario fails, 2 when the run could not be made.")
+    r.add_argument("scenario", type=Path, help="scenario YAML file")
+    r.add_argument("--plant", choices=["sim", "fr3"], help="override the scenario's plant")
+    r.add_argument("--clock", choices=["lockstep", "realtime"], help="override the scenario's clock")
+    r.add_argument("--seed", type=int, help="override the scenario's seed")
+    r.add_argument("--out", type=Path, default=Path("runs"), help="folder for run folders (default: runs)")
+    r.add_argument("--zenoh-config", help="zenoh config file for every process (default: $HIL_ZENOH_CONFIG, else loopback)")
+    r.add_argument("--robot-ip", help="plant fr3: the FR3's (or franka-sim's) address, passed to python -m fr3_bridge")
+    r.set_defaults(fn=_cmd_run)
+
+    i = sub.add_parser("info", help="summarise a run log", description="Channels, counts, duration, metadata, metrics.")
+    i.add_argument("log", type=Path)
+    i.set_defaults(fn=_cmd_info)
+
+    v = sub.add_parser("recover", help="rewrite a truncated log as a valid one",
+                       description="Keep every complete record of a log whose writer died (no footer, cut chunk).")
+    v.add_argument("log", type=Path)
+    v.add_argument("out", type=Path, nargs="?", help="output file (default: LOG.recovered.mcap)")
+    v.set_defaults(fn=_cmd_recover)
+
+    from harness.cli.koopman import add_koopman_commands  # hil collect, hil train
+
+    add_koopman_commands(sub)
+    from harness.cli.tools import add_commands  # suite, check, replay, audit
+
+    add_commands(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Every subcommand's exit status: 0 passed, 1 a check failed, 2 not made (harness.contract.errors)."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except HilError as exc:  # the user's error, explained: no traceback
+        print(f"error: {exc}", file=sys.stderr)
+        return exit_status(exc)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""The ``hil`` subcommands for many runs and old logs: suite, check, replay, audit."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, LogError, SuiteError
+
+
+def _cmd_suite(args: argparse.Namespace) -> int:
+    from harness.run.executor import run_suite
+
+    if args.update_baseline and not args.baseline:
+        raise SuiteError("--update-baseline needs --baseline FILE (the file to write)")
+    res = run_suite(args.suite, jobs=args.jobs, out=args.out, baseline=args.baseline,
+                    update_baseline=args.update_baseline, say=lambda s: print(s, file=sys.stderr, flush=True))
+    c = res.counts()
+    print(f"{'PASS' if res.passed else 'FAIL'}  suite {res.name}: {c['passed']}/{c['total']} passed, {c['failed']} failed checks, "
+          f"{c['regressed']} regressed, {c['errors']} could not run, {res.wall_s:.1f} s with {res.jobs} worker(s)")
+    for r in res.results:
+        if r.ok:
+            continue
+        why = (r.error.splitlines() or ["?"])[0] if r.verdict == "error" else "; ".join(
+            [c["message"] for c in r.failed_checks] + [g["text"] for g in r.regressions] + r.problems[:1])
+        print(f"  {r.verdict.upper():5} {r.id}: {why}")
+    if res.baseline_written:
+        print(f"  baseline written: {res.baseline_written}")
+    print(f"  report: {res.out / 'index.html'}  (junit.xml, summary.json next to it)")
+    return PASSED if res.passed else CHECK_FAILED
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from harness.evaluate.checks import FAIL, PASS, SKIP, check_log, load_rules, scenario_of
+    from harness.log.reader import read_log
+
+    rules = load_rules(args.rules)
+    log = read_log(args.log)
+    try:
+        scenario = scenario_of(log)
+    except ValueError as exc:
+        raise LogError(str(exc)) from None
+    results = check_log(log, rules, scenario=scenario)
+    for r in results:
+        print(r.line())
+    n = {k: sum(r.verdict == k for r in results) for k in (PASS, FAIL, SKIP)}
+    print(f"{'FAIL' if n[FAIL] else 'PASS'}  {n[PASS]} passed, {n[FAIL]} failed, {n[SKIP]} skipped  {args.log}")
+    return CHECK_FAILED if n[FAIL] else PASSED
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from harness.log.replay import replay_log
+
+    stats = replay_log(args.log, speed=args.speed, ns=args.ns, port=args.port, zenoh_config=args.zenoh_config,
+                       wait_s=args.wait, say=lambda s: print(s, file=sys.stderr, flush=True))
+    print(stats)
+    return PASSED
+
+
+def _cmd_audit(args: argparse.Namespace) -> int:
+    from controller.process import recompute_commands  # the CLI is where harness and controller meet
+    from harness.evaluate.audit import audit_log
+
+    report = audit_log(args.log, recompute=recompute_commands)
+    print(report)
+    if not report.readable:
+        return NOT_MADE
+    return PASSED if report.passed else CHECK_FAILED
+
+
+def add_commands(sub) -> None:
+    s = sub.add_parser("suite", help="run a suite of scenarios in parallel, with reports and regression checks",
+                       description="Run every scenario of a suite file in parallel worker processes; write index.html, "
+                       "junit.xml and summary.json. Exits 1 when a check fails, a run cannot be made or a metric regressed.")
+    s.add_argument("suite", type=Path, help="suite YAML file (e.g. scenarios/nightly.yaml)")
+    s.add_argument("--jobs", "-j", type=int, default=2, help="scenarios run at once (default 2)")
+    s.add_argument("--out", type=Path, help="output folder (default runs/suite-NAME-STAMP)")
+    s.add_argument("--baseline", type=Path, help="baseline JSON to compare the metrics with")
+    s.add_argument("--update-baseline", action="store_true", help="write this run's metrics to --baseline instead of comparing")
+    s.set_defaults(fn=_cmd_suite)
+
+    c = sub.add_parser("check", help="check a log's properties (limits, sequence, latency, settling, RMSE)",
+                       description="Properties checked from the log alone; each prints PASS/FAIL/SKIP with where it first "
+                       "failed. Exits 1 when one fails, 2 when the log cannot be read.")
+    c.add_argument("log", type=Path)
+    c.add_argument("--rules", type=Path, help="YAML of rule limits (harness.evaluate.checks.Rules)")
+    c.set_defaults(fn=_cmd_check)
+
+    r = sub.add_parser("replay", help="re-publish a log on Zenoh with its original timing",
+                       description="Publish every message of a log again, same bytes and sequence attachments, "
+                       "on NS/<channel>; consumers connect to tcp/127.0.0.1:PORT (or use --zenoh-config).")
+    r.add_argument("log", type=Path)
+    r.add_argument("--speed", type=float, default=1.0, help="time factor (2 = twice as fast; 0 = as fast as possible)")
+    r.add_argument("--ns", help="namespace to publish under (default: the log's)")
+    r.add_argument("--port", type=int, help="loopback port to listen on (default: a free one, printed)")
+    r.add_argument("--zenoh-config", help="zenoh config file instead of the loopback listener")
+    r.add_argument("--wait", type=float, default=10.0, help="seconds to wait for subscribers before starting (default 10)")
+    r.set_defaults(fn=_cmd_replay)
+
+    a = sub.add_parser("audit", help="re-derive a run from its log: hashes, controller recompute, metrics",
+                       description="Check attachments against their recorded hashes, messages against the seal, "
+                       "recompute the controller's commands and the metrics. Exits 1 when anything fails.")
+    a.add_argument("log", type=Path)
+    a.set_defaults(fn=_cmd_audit)

@@ -1,0 +1,123 @@
+"""The controller registry: which ``controller.kind`` a scenario may name, and what its options are.
+
+A controller kind is a pair registered together: a pydantic config (the scenario's ``controller:``
+mapping, with a ``kind`` literal) and the class the controller process builds from it. The
+controller's own module registers both with a decorator, the way dm_control's suite registers its
+tasks::
+
+    class ComputedTorqueConfig(ControllerConfig):
+        kind: Literal["computed_torque"] = "computed_torque"
+        kp: float = 400.0
+
+    @register_controller(ComputedTorqueConfig)
+    class ComputedTorqueController: ...
+
+The harness never imports a controller module. It finds them through the ``hil.controllers`` entry
+point group (name = kind, value = the module or ``module:Class`` to import; importing it registers),
+so a kind installed by another package is found the same way as a built-in one. The scenario schema's
+``controller`` field is validated against whatever is registered at validation time.
+
+A process that does not run the controller (the plant, the bridge) may validate a scenario without
+resolving the kind (``resolve=False`` in harness.contract.scenario): it then holds an
+``UnresolvedController`` that keeps the fields as given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable, ClassVar
+
+from pydantic import ConfigDict
+
+from harness.contract.strict import Strict
+
+ENTRY_POINT_GROUP = "hil.controllers"
+
+
+class ControllerConfig(Strict):
+    """Base of every controller's options. ``file_fields``: fields that name files; a relative path is
+    relative to the scenario file that names it, and the run attaches each such file to its log."""
+
+    kind: str
+    file_fields: ClassVar[tuple[str, ...]] = ()
+
+
+class UnresolvedController(ControllerConfig):
+    """A controller section validated only for its ``kind`` (a process that will not build it)."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+
+
+@dataclass(frozen=True)
+class Registration:
+    kind: str
+    config: type[ControllerConfig]
+    implementation: type
+
+
+_REGISTRY: dict[str, Registration] = {}
+_discovered = False
+
+
+def register_controller(config: type[ControllerConfig]) -> Callable[[type], type]:
+    """Class decorator: ``config``'s ``kind`` literal names the kind, the decorated class implements it."""
+    kind = config.model_fields["kind"].default
+    if not isinstance(kind, str) or not kind:
+        raise TypeError(f"{config.__name__}: its kind field needs a string default (a Literal with that value)")
+
+    def register(implementation: type) -> type:
+        old = _REGISTRY.get(kind)
+        if old is not None and (old.config.__qualname__, old.implementation.__qualname__) != (
+                config.__qualname__, implementation.__qualname__):
+            raise ValueError(f"controller kind {kind!r} is registered twice: {old.implementation.__module__}."
+                             f"{old.implementation.__qualname__} and {implementation.__module__}.{implementation.__qualname__}")
+        _REGISTRY[kind] = Registration(kind, config, implementation)
+        return implementation
+
+    return register
+
+
+def _discover() -> None:
+    """Import every module the ``hil.controllers`` entry points name (once per process)."""
+    global _discovered
+    if _discovered:
+        return
+    _discovered = True
+    for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        ep.load()
+
+
+def registration(kind: str) -> Registration:
+    """The registration of ``kind``; a ValueError naming the known kinds when there is none."""
+    if kind not in _REGISTRY:
+        _discover()
+    if kind not in _REGISTRY:
+        raise ValueError(f"unknown controller kind {kind!r}; known kinds: {', '.join(controller_kinds())}")
+    return _REGISTRY[kind]
+
+
+def controller_kinds() -> list[str]:
+    _discover()
+    return sorted(_REGISTRY)
+
+
+def validate_controller(data: Any, *, resolve: bool = True, context: dict | None = None) -> ControllerConfig:
+    """A scenario's ``controller:`` mapping as its kind's config (or unresolved, see the module doc)."""
+    if isinstance(data, ControllerConfig):
+        return data
+    if not isinstance(data, dict):
+        raise ValueError(f"expected a mapping with a kind, got {type(data).__name__}")
+    kind = data.get("kind", DEFAULT_KIND)
+    if not resolve:
+        return UnresolvedController.model_validate({**data, "kind": kind})
+    return registration(kind).config.model_validate({**data, "kind": kind}, context=context)
+
+
+DEFAULT_KIND = "computed_torque"
+
+
+def file_attachment_name(field_name: str, path: str) -> str:
+    """The log attachment that holds a controller file: ``model`` + ``.npz`` -> ``model.npz``."""
+    return field_name + Path(path).suffix

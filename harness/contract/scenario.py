@@ -1,0 +1,264 @@
+"""Scenario files: the schema, and loading with errors that name file, field and reason.
+
+A scenario is everything a run needs: which robot and plant, which clock, how
+long, the controller and its options, the path, the disturbances, the injected
+timing jitter and the checks the run must pass. Plant and controller processes
+both load the same file, so there is one source of truth per run.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any, Callable, Literal, Protocol, Union
+
+import numpy as np
+import yaml
+from pydantic import (ConfigDict, Field, SerializeAsAny, ValidationError, ValidationInfo, field_validator,
+                      model_validator)
+
+from harness.contract.controllers import DEFAULT_KIND, ControllerConfig, registration, validate_controller
+from harness.contract.errors import ScenarioError
+from harness.contract.paths import PathSpec
+from harness.contract.strict import Strict
+
+
+# ---------------------------------------------------------------- disturbances
+
+
+class _Disturbance(Strict):
+    onset_s: float = Field(0.0, ge=0, description="time the disturbance starts acting")
+    end_s: float | None = Field(None, gt=0, description="time it stops (default: never)")
+
+    @model_validator(mode="after")
+    def _window(self):
+        if self.end_s is not None and self.end_s <= self.onset_s:
+            raise ValueError(f"end_s ({self.end_s}) must be after onset_s ({self.onset_s})")
+        return self
+
+
+class ActuatorFault(_Disturbance):
+    """d1: the actuators deliver (1 + gain) u; the paper uses gain = -0.6."""
+
+    kind: Literal["actuator_fault"] = "actuator_fault"
+    gain: float = Field(-0.6, ge=-1.0, le=1.0)
+
+
+class JointTorque(_Disturbance):
+    """d2: a constant torque on every joint (one value, or one per joint); the paper uses 10 Nm."""
+
+    kind: Literal["joint_torque"] = "joint_torque"
+    torque: float | list[float] = 10.0
+
+
+class EndEffectorForce(_Disturbance):
+    """d3: a constant force at the end effector in the world frame; the paper uses [20, 20, 20] N."""
+
+    kind: Literal["ee_force"] = "ee_force"
+    force: tuple[float, float, float] = (20.0, 20.0, 20.0)
+
+
+DisturbanceSpec = Annotated[Union[ActuatorFault, JointTorque, EndEffectorForce], Field(discriminator="kind")]
+
+
+# ---------------------------------------------------------------- jitter
+
+
+class Latency(Strict):
+    """A latency of ``constant_ms`` plus a random part: uniform on [0, random_ms] or exponential with that mean."""
+
+    constant_ms: float = Field(0.0, ge=0)
+    random_ms: float = Field(0.0, ge=0)
+    distribution: Literal["uniform", "exponential"] = "uniform"
+
+
+class Jitter(Strict):
+    state_latency: Latency = Latency()
+    command_latency: Latency = Latency()
+    state_drop_probability: float = Field(0.0, ge=0, lt=1)
+    command_drop_probability: float = Field(0.0, ge=0, lt=1)
+
+
+# ---------------------------------------------------------------- checks
+
+
+class Checks(Strict):
+    """Limits the run must meet; any that is set and missed fails the run."""
+
+    ee_rmse_max_m: float | None = Field(None, gt=0)
+    ee_max_err_max_m: float | None = Field(None, gt=0)
+    joint_rmse_max_rad: float | None = Field(None, gt=0)
+    latency_p99_max_ms: float | None = Field(None, gt=0)
+    drops_max: int | None = Field(None, ge=0)
+    allow_error_events: bool = Field(False, description="an error event (watchdog, abort) fails the run unless true")
+
+
+# ---------------------------------------------------------------- initial state
+
+
+class InitialState(Strict):
+    """Where the plant starts instead of the reference's first sample (hold paths hold this pose)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+    q: list[float] = Field(..., description="joint positions, rad")
+    dq: list[float] | None = Field(None, description="joint velocities, rad/s (default: at rest)")
+
+
+# ---------------------------------------------------------------- the scenario
+
+
+class RobotFacts(Protocol):
+    """What validation needs to know of an arm (harness.model.robots.Robot has it)."""
+
+    nq: int
+    joint_names: tuple[str, ...]
+    q_min: np.ndarray
+    q_max: np.ndarray
+    dq_max: np.ndarray
+
+
+RobotOf = Callable[[str], RobotFacts]  # a robot by name; ValueError (naming the known ones) when unknown
+
+
+class Scenario(Strict):
+    """One run. Validation context (``parse_scenario`` sets it): ``robots``, a ``RobotOf`` that checks the
+    robot name and the fields sized by the robot; ``resolve_controller`` False keeps the controller
+    section unresolved (see harness.contract.controllers)."""
+
+    name: str = Field(..., pattern=r"^[A-Za-z0-9_.-]+$", description="used in the run folder's name")
+    description: str = ""
+    robot: str = "serial_3r"
+    plant: Literal["sim", "fr3"] = "sim"
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    duration_s: float = Field(10.0, gt=0, le=3600)
+    control_rate_hz: float = Field(100.0, gt=0, le=1000)
+    physics_rate_hz: float = Field(1000.0, gt=0, le=10000)
+    seed: int = Field(0, ge=0)
+    controller: SerializeAsAny[ControllerConfig] = Field({"kind": DEFAULT_KIND}, validate_default=True)
+    path: PathSpec
+    disturbances: list[DisturbanceSpec] = []
+    jitter: Jitter = Jitter()
+    watchdog_ms: float = Field(20.0, gt=0, description="realtime: no fresh command for this long stops the arm")
+    lockstep_timeout_s: float = Field(10.0, gt=0, description="lockstep: wall time to wait for a command before declaring the controller dead")
+    checks: Checks = Checks()
+    initial: InitialState | None = None
+
+    @field_validator("controller", mode="before")
+    @classmethod
+    def _controller(cls, v: Any, info: ValidationInfo) -> ControllerConfig:
+        ctx = info.context or {}
+        return validate_controller(v, resolve=ctx.get("resolve_controller", True), context=ctx)
+
+    @field_validator("robot")
+    @classmethod
+    def _known_robot(cls, v: str, info: ValidationInfo) -> str:
+        robots = (info.context or {}).get("robots")
+        if robots is not None:
+            robots(v)  # its ValueError names the known robots
+        return v
+
+    @model_validator(mode="after")
+    def _rates(self, info: ValidationInfo):
+        ratio = self.physics_rate_hz / self.control_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                f"physics_rate_hz ({self.physics_rate_hz}) must be a whole multiple of control_rate_hz ({self.control_rate_hz})"
+            )
+        robots = (info.context or {}).get("robots")
+        if robots is not None:
+            _check_sized_by_robot(self, robots(self.robot))
+        return self
+
+    @property
+    def control_period_ns(self) -> int:
+        return round(1e9 / self.control_rate_hz)
+
+    @property
+    def substeps(self) -> int:
+        return round(self.physics_rate_hz / self.control_rate_hz)
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration_s * self.control_rate_hz))
+
+
+def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
+    for i, d in enumerate(sc.disturbances):
+        if isinstance(d, JointTorque) and isinstance(d.torque, list) and len(d.torque) != r.nq:
+            raise ValueError(f"disturbances.{i}.torque has {len(d.torque)} values; robot {sc.robot} has {r.nq} joints")
+    if sc.initial is None:
+        return
+    for name, v in (("q", sc.initial.q), ("dq", sc.initial.dq)):
+        if v is not None and len(v) != r.nq:
+            raise ValueError(f"initial.{name} has {len(v)} values; robot {sc.robot} has {r.nq} joints")
+    for j, (v, lo, hi) in enumerate(zip(sc.initial.q, r.q_min, r.q_max)):
+        if not lo <= v <= hi:
+            raise ValueError(f"initial.q[{j}] = {v} rad is outside {r.joint_names[j]}'s limits [{lo}, {hi}]")
+    for j, (v, lim) in enumerate(zip(sc.initial.dq or [], r.dq_max)):
+        if abs(v) > lim:
+            raise ValueError(f"initial.dq[{j}] = {v} rad/s is over {r.joint_names[j]}'s limit {lim}")
+
+
+def _field_path(loc: tuple, data: dict) -> str:
+    # pydantic puts a discriminated union's tag in the location (path.hypotrochoid.c); users wrote path.c
+    tags = {str(data.get("path", {}).get("kind", "")) if isinstance(data.get("path"), dict) else ""}
+    tags |= {str(d.get("kind", "")) for d in data.get("disturbances", []) or [] if isinstance(d, dict)}
+    parts = [str(p) for i, p in enumerate(loc) if not (isinstance(p, str) and p in tags and i > 0)]
+    return ".".join(parts) or "(top level)"
+
+
+def parse_scenario(text: str, source: str = "<string>", overrides: dict | None = None, *,
+                   robots: RobotOf | None = None, resolve_controller: bool = True, folder: Path | None = None) -> Scenario:
+    """Validate scenario YAML. ``robots``: check the robot and what it sizes (see ``Scenario``); ``folder``:
+    where relative controller files are (they become absolute and must exist)."""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ScenarioError(f"{source}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: expected a mapping of fields at the top level, got {type(data).__name__}")
+    if overrides:
+        data = {**data, **{k: v for k, v in overrides.items() if v is not None}}
+    if folder is not None and resolve_controller:
+        data = anchor_controller_files(data, folder)
+    try:
+        sc = Scenario.model_validate(data, context={"robots": robots, "resolve_controller": resolve_controller})
+    except ValidationError as exc:
+        lines = [f"{source}: {len(exc.errors())} problem(s):"]
+        for err in exc.errors():
+            lines.append(f"  field {_field_path(err['loc'], data)}: {err['msg']}")
+        raise ScenarioError("\n".join(lines)) from None
+    if folder is not None and resolve_controller:
+        for name in sc.controller.file_fields:
+            value = getattr(sc.controller, name)
+            if value is not None and not Path(value).is_file():
+                raise ScenarioError(f"{source}: field controller.{name}: no file at {value}")
+    return sc
+
+
+def load_scenario(path: str | Path, overrides: dict | None = None, *, robots: RobotOf | None = None,
+                  resolve_controller: bool = True) -> Scenario:
+    """``parse_scenario`` of a file; relative controller files are taken relative to it."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    return parse_scenario(text, str(path), overrides, robots=robots, resolve_controller=resolve_controller,
+                          folder=path.parent)
+
+
+def anchor_controller_files(data: dict, folder: Path) -> dict:
+    """Scenario data with the controller's relative file paths made absolute against ``folder``.
+
+    Done where the file naming them is still known: the processes read a copy of the scenario in the
+    run folder, and suite variants are written elsewhere."""
+    ctrl = data.get("controller")
+    if not isinstance(ctrl, dict):
+        return data
+    try:
+        names = registration(ctrl.get("kind", DEFAULT_KIND)).config.file_fields
+    except ValueError:
+        return data  # an unknown kind: validation says so
+    fixed = {k: str((folder / v).resolve()) for k, v in ctrl.items()
+             if k in names and isinstance(v, str) and not Path(v).is_absolute()}
+    return {**data, "controller": {**ctrl, **fixed}} if fixed else data

@@ -1,0 +1,96 @@
+"""The words on the wire besides the message layouts: who speaks, lifecycle states, event kinds, severities,
+and the plant's final status record.
+
+Every process and every reader of a log takes these names from here; a string written out by hand
+elsewhere is a bug waiting for a rename.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+# ---------------------------------------------------------------- nodes (Status.node, Event.source)
+
+PLANT = "plant"  # plant_sim or fr3_bridge: both speak as the plant
+CONTROLLER = "controller"
+RUNNER = "runner"
+NODES = (PLANT, CONTROLLER)  # the processes a run starts (the runner is the harness itself)
+
+# ---------------------------------------------------------------- lifecycle (Status.state)
+
+READY = "ready"  # detail: the peers heard so far, comma-separated
+START = "start"  # runner -> all
+RUNNING = "running"  # plant: a newly applied command (applied_* fields)
+FINISHED = "finished"  # plant: the run's end, detail = FinalStatus JSON
+ABORTED = "aborted"  # plant: ended early, detail = FinalStatus JSON (or the reason, before it could run)
+STOP = "stop"  # runner -> all
+ENDED = (FINISHED, ABORTED)
+
+# ---------------------------------------------------------------- severities (Event.severity)
+
+INFO = "info"
+WARN = "warn"
+ERROR = "error"  # fails a run unless the scenario's checks allow error events
+SEVERITIES = (INFO, WARN, ERROR)
+
+# ---------------------------------------------------------------- event kinds (Event.kind)
+
+# plant side (plant_sim and fr3_bridge)
+DISTURBANCE_ONSET = "disturbance_onset"  # detail: the disturbance kind
+TORQUE_CLAMPED = "torque_clamped"
+COMMAND_REJECTED = "command_rejected"
+CONTROLLER_TIMEOUT = "controller_timeout"  # lockstep: no answer within lockstep_timeout_s
+WATCHDOG = "watchdog"  # realtime: no fresh command within watchdog_ms
+# fr3_bridge only
+START_MOVE = "start_move"
+START_POSE_REACHED = "start_pose_reached"
+START_MOVE_FAILED = "start_move_failed"
+TORQUE_RATE_LIMITED = "torque_rate_limited"
+JOINT_LIMIT_GUARD = "joint_limit_guard"
+JOINT_LIMIT = "joint_limit"
+MOTION_FINISHED = "motion_finished"
+LIBFRANKA_ERROR = "libfranka_error"
+ERROR_RECOVERY = "error_recovery"
+ROBOT_UNREACHABLE = "robot_unreachable"
+SCENARIO_IGNORED = "scenario_ignored"
+# controller side
+STATE_REJECTED = "state_rejected"
+STATE_NONFINITE = "state_nonfinite"
+SOLVER_FALLBACK = "solver_fallback"
+
+
+# ---------------------------------------------------------------- the plant's final status
+
+
+@dataclass
+class FinalStatus:
+    """What the plant counted over the run; the JSON ``detail`` of its finished/aborted Status.
+
+    ``extra`` holds what one kind of plant adds (the bridge's loop timing, a watchdog's silence);
+    on the wire those keys sit beside the counters, flat.
+    """
+
+    states_dropped: int = 0  # injected on purpose (plant_sim jitter)
+    commands_dropped: int = 0  # injected on purpose
+    commands_rejected: int = 0  # undecodable, no seq, wrong length, non-finite
+    commands_applied: int = 0
+    clamped_steps: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        counts = {k: v for k, v in asdict(self).items() if k != "extra"}
+        return json.dumps({**counts, **self.extra})
+
+    @classmethod
+    def from_json(cls, text: str) -> "FinalStatus | None":
+        """The record in a Status detail, or None when the detail is not one (an early abort's reason)."""
+        try:
+            d = json.loads(text)
+        except ValueError:
+            return None
+        if not isinstance(d, dict):
+            return None
+        names = {f.name for f in fields(cls)} - {"extra"}
+        return cls(**{k: int(d[k]) for k in names if k in d}, extra={k: v for k, v in d.items() if k not in names})

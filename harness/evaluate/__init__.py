@@ -1,0 +1,6 @@
+"""Judging a run from its log alone: metrics (``metrics``), checks with one verdict vocabulary
+(``checks``), regression baselines (``baseline``), re-deriving a run (``audit``, which is handed the
+controller as a callable instead of importing it).
+
+May import: harness.contract, harness.model, harness.log.
+"""

@@ -1,0 +1,477 @@
+"""Properties of a run checked from its log alone (``hil check``, ``hil run``, ``hil suite``, pytest).
+
+Every rule gives one ``Check``: a verdict (pass, fail or skip, with the reason), the number it judged
+(``value``) against its ``limit`` in ``unit``, and for a failure the run time and the place it first
+failed. The scenario's own limits (its ``checks:`` section) are rules here too, so a run is judged by
+one list.
+
+Rules and their limits:
+
+- ``commands_finite``: every command effort is a finite number (value: non-finite commands);
+- ``torque_limits``: every command within the robot's ``tau_max`` (+ ``torque_margin_nm``)
+  (value: the peak |tau| / limit over all joints and commands);
+- ``torque_rate``: |d tau / dt| between consecutive commands within ``robot.tau_rate_max``
+  (or ``tau_rate_max_nm_s``; skipped when neither is known, e.g. the serial arms);
+  dt is the stamp difference of the states the two commands answer (value: the peak rate, Nm/s);
+- ``joint_limits``: every state position within ``[q_min, q_max]`` (+ ``joint_limit_margin_rad``)
+  (value: the largest excursion past that range, rad; negative = the smallest clearance);
+- ``sequence``: state seq gaps equal at most the plant's injected state drops (its final status),
+  commands and references have no gaps, every state was answered (the last ones may be in flight
+  when a realtime run ends) (value: the count of what is missing);
+- ``latency``: each applied command's state->torque latency within ``latency_deadline_ms``
+  (default: the scenario's ``watchdog_ms``, the deadline the realtime watchdog enforces) (value: max, ms);
+- ``observer_settling``: after each disturbance onset the estimate's disturbance stays within
+  ``settle_tol_rel`` (floor ``settle_tol_abs``) of its target from ``settle_time_s`` on: the final
+  value for a constant disturbance (joint_torque), else its ``settle_window_s`` moving average
+  (``settle_time``); skipped when the log has no estimates (a controller without an observer)
+  (value: the slowest settling time, s);
+- ``ee_rmse``: end-effector RMSE within ``ee_rmse_max_m`` (default: the scenario's checks);
+- ``ee_max_err``, ``joint_rmse``, ``latency_p99``, ``drops``: the metric (harness.evaluate.metrics)
+  within the scenario's limit of that name; skipped when the scenario sets none;
+- ``error_events``: no event of severity error, unless the scenario allows them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Callable, Iterable, Literal
+
+import numpy as np
+import yaml
+from pydantic import Field, ValidationError
+
+from harness.contract import vocabulary as vocab
+from harness.contract import wire
+from harness.contract.errors import ConfigError
+from harness.contract.scenario import Checks, Scenario
+from harness.contract.strict import Strict
+from harness.contract.vocabulary import FinalStatus
+from harness.evaluate.metrics import Metrics, applied_commands, compute_metrics, ee_errors
+from harness.log.reader import RunLog, read_log
+from harness.model.robots import Robot, load_robot
+
+Verdict = Literal["pass", "fail", "skip", "error"]  # error: could not be made (a suite job, an audit step)
+PASS: Verdict = "pass"
+FAIL: Verdict = "fail"
+SKIP: Verdict = "skip"
+ERROR: Verdict = "error"
+_U32 = 1 << 32
+
+
+@dataclass
+class Check:
+    """One judged property. ``passed`` is true for pass and skip: a skipped rule judged nothing."""
+
+    name: str
+    verdict: Verdict
+    detail: str
+    value: float | int | None = None
+    limit: float | int | None = None
+    unit: str = ""
+    at_s: float | None = None  # run time of the first failure
+    where: str | None = None  # what failed first (a seq, an onset)
+
+    @property
+    def passed(self) -> bool:
+        return self.verdict in (PASS, SKIP)
+
+    def line(self) -> str:
+        head = f"{self.verdict.upper():4}  {self.name:18}"
+        if self.verdict == FAIL and self.at_s is not None:
+            return f"{head} first at t={self.at_s:.3f} s, {self.where}: {self.detail}"
+        return f"{head} {self.detail}"
+
+    def as_dict(self) -> dict:
+        """JSON-ready (NaN and inf as None), with ``passed`` and the printed ``message``."""
+        d = {k: _json_number(v) for k, v in asdict(self).items()}
+        return {**d, "passed": self.passed, "message": self.line()}
+
+
+def _json_number(v):
+    return None if isinstance(v, float) and not math.isfinite(v) else v
+
+
+class Rules(Strict):
+    """Limits for the log checks; a YAML file of these fields is ``hil check --rules``."""
+
+    torque_margin_nm: float = Field(0.0, ge=0)
+    tau_rate_max_nm_s: float | None = Field(None, gt=0, description="overrides/supplies the robot's torque-rate limit")
+    joint_limit_margin_rad: float = Field(0.0, ge=0)
+    latency_deadline_ms: float | None = Field(None, gt=0, description="default: the scenario's watchdog_ms")
+    settle_time_s: float = Field(1.0, gt=0)
+    settle_tol_rel: float = Field(0.1, gt=0)
+    settle_tol_abs: float = Field(0.5, ge=0, description="Nm; floor of the settling band")
+    settle_window_s: float = Field(0.5, gt=0, description="moving-average window for disturbances that vary (harness.evaluate.checks.settle_time)")
+    ee_rmse_max_m: float | None = Field(None, gt=0, description="default: the scenario's checks.ee_rmse_max_m")
+    skip: tuple[str, ...] = Field((), description="rule names not to run")
+
+
+def load_rules(path: str | Path | None) -> Rules:
+    if path is None:
+        return Rules()
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+        return Rules.model_validate(data)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    except (yaml.YAMLError, ValidationError) as exc:
+        raise ConfigError(f"{path}: not valid rules: {exc}") from None
+
+
+@dataclass
+class _Ctx:
+    log: RunLog
+    robot: Robot
+    scenario: Scenario
+    rules: Rules
+    metrics: Metrics
+    t0_ns: int
+
+    def t(self, stamp_ns: int) -> float:
+        return (int(stamp_ns) - self.t0_ns) / 1e9
+
+
+def scenario_of(log: RunLog) -> Scenario:
+    """The effective scenario a log records (metadata ``scenario.effective``); its controller stays unresolved."""
+    text = log.metadata.get("scenario", {}).get("effective")
+    if not text:
+        raise ValueError(f"{log.path}: no effective scenario in the metadata (not written by hil run?)")
+    return Scenario.model_validate(json.loads(text), context={"resolve_controller": False})
+
+
+def plant_final_status(log: RunLog) -> FinalStatus | None:
+    """The plant's final status record (detail of its finished/aborted status), if logged."""
+    for _t, _s, st in reversed(log.statuses):
+        if st.node == vocab.PLANT and st.state in vocab.ENDED:
+            return FinalStatus.from_json(st.detail)
+    return None
+
+
+# ------------------------------------------------------------------ the rules
+
+
+def _commands_finite(c: _Ctx) -> Check:
+    cmd = c.log.commands
+    if len(cmd) == 0:
+        return Check("commands_finite", FAIL, "no commands in the log", 0, 0)
+    bad = ~np.all(np.isfinite(cmd.effort), axis=1)
+    n = int(bad.sum())
+    if not n:
+        return Check("commands_finite", PASS, f"{len(cmd)} commands, all finite", 0, 0)
+    i = int(np.flatnonzero(bad)[0])
+    return Check("commands_finite", FAIL, f"{n} command(s) with non-finite effort {cmd.effort[i].tolist()}", n, 0, "",
+                 c.t(cmd.stamp_ns[i]), f"command seq {cmd.seq[i]} (answers state {cmd.state_seq[i]})")
+
+
+def _torque_limits(c: _Ctx) -> Check:
+    cmd = c.log.commands
+    if len(cmd) == 0:
+        return Check("torque_limits", SKIP, "no commands in the log")
+    lim = np.asarray(c.robot.tau_max) + c.rules.torque_margin_nm
+    ratio = np.abs(np.nan_to_num(cmd.effort, nan=np.inf)) / lim
+    peak = float(ratio.max())
+    over = ratio > 1.0
+    rows = np.flatnonzero(over.any(axis=1))
+    if not len(rows):
+        return Check("torque_limits", PASS, f"all within tau_max {lim.tolist()} Nm (peak {peak:.0%} of the limit)",
+                     peak, 1.0, "of tau_max")
+    i = int(rows[0])
+    j = int(np.flatnonzero(over[i])[0])
+    return Check("torque_limits", FAIL,
+                 f"joint {j + 1} commanded {cmd.effort[i, j]:.3f} Nm, limit {lim[j]:g} Nm ({len(rows)} command(s) over)",
+                 peak, 1.0, "of tau_max", c.t(cmd.stamp_ns[i]), f"command seq {cmd.seq[i]}")
+
+
+def _answered_state_stamps(c: _Ctx) -> np.ndarray:
+    stamp_of = {s % _U32: t for s, t in zip(c.log.states.seq.tolist(), c.log.states.stamp_ns.tolist())}
+    return np.array([stamp_of.get(s % _U32, -1) for s in c.log.commands.state_seq.tolist()], dtype=np.int64)
+
+
+def _torque_rate(c: _Ctx) -> Check:
+    limit = c.rules.tau_rate_max_nm_s or c.robot.tau_rate_max
+    if limit is None:
+        return Check("torque_rate", SKIP, f"robot {c.robot.name} has no torque-rate limit and the rules set none")
+    cmd = c.log.commands
+    order = np.argsort(cmd.seq, kind="stable")
+    stamps = _answered_state_stamps(c)[order]
+    tau = cmd.effort[order]
+    if len(order) < 2:
+        return Check("torque_rate", SKIP, "fewer than two commands")
+    dt = np.diff(stamps) / 1e9
+    ok = (stamps[1:] >= 0) & (stamps[:-1] >= 0) & (dt > 0)
+    rate = np.zeros_like(tau[1:])
+    rate[ok] = np.abs(np.diff(tau, axis=0)[ok]) / dt[ok, None]
+    peak = float(rate.max())
+    bad = np.flatnonzero((rate > limit).any(axis=1))
+    if not len(bad):
+        return Check("torque_rate", PASS, f"max {peak:.1f} Nm/s <= {limit:g} Nm/s over {int(ok.sum())} steps",
+                     peak, limit, "Nm/s")
+    i = int(bad[0]) + 1
+    j = int(np.argmax(rate[i - 1]))
+    return Check("torque_rate", FAIL, f"joint {j + 1} at {rate[i - 1, j]:.1f} Nm/s > {limit:g} Nm/s ({len(bad)} step(s) over)",
+                 peak, limit, "Nm/s", c.t(cmd.stamp_ns[order[i]]), f"command seq {cmd.seq[order[i]]}")
+
+
+def _joint_limits(c: _Ctx) -> Check:
+    st = c.log.states
+    if len(st) == 0:
+        return Check("joint_limits", FAIL, "no states in the log")
+    m = c.rules.joint_limit_margin_rad
+    lo, hi = np.asarray(c.robot.q_min) - m, np.asarray(c.robot.q_max) + m
+    excursion = float(np.max(np.maximum(st.q - hi, lo - st.q)))
+    out = (st.q < lo) | (st.q > hi)
+    rows = np.flatnonzero(out.any(axis=1))
+    if not len(rows):
+        return Check("joint_limits", PASS, f"{len(st)} states within the joint ranges", excursion, 0.0, "rad")
+    i = int(rows[0])
+    j = int(np.flatnonzero(out[i])[0])
+    return Check("joint_limits", FAIL, f"joint {j + 1} at {st.q[i, j]:.4f} rad, range [{lo[j]:.4f}, {hi[j]:.4f}]",
+                 excursion, 0.0, "rad", c.t(st.stamp_ns[i]), f"state seq {st.seq[i]}")
+
+
+def _first_gap(seqs: np.ndarray) -> int | None:
+    """The first missing seq in 0..max of ``seqs`` (unique, sorted), or None."""
+    if not len(seqs):
+        return None
+    if seqs[0] != 0:
+        return 0
+    d = np.flatnonzero(np.diff(seqs) > 1)
+    return int(seqs[d[0]] + 1) if len(d) else None
+
+
+def _sequence(c: _Ctx) -> Check:
+    log = c.log
+    final = plant_final_status(log)
+    if final is None:
+        return Check("sequence", FAIL, "no final plant status in the log, so the injected drops are unknown")
+    injected = final.states_dropped
+    problems: list[tuple[float, str, str]] = []
+    missing_total = 0
+    st_seqs = np.unique(log.states.seq)
+    missing = int(st_seqs[-1] + 1 - len(st_seqs)) if len(st_seqs) else 0
+    if missing > injected:
+        missing_total += missing - injected
+        g = _first_gap(st_seqs)
+        prev = log.states.stamp_ns[log.states.seq < g] if g else log.states.stamp_ns[:1]
+        problems.append((c.t(prev.max()) if len(prev) else 0.0, f"state seq {g} missing",
+                         f"{missing} state(s) missing, the plant dropped {injected} on purpose"))
+    for name, series in (("command", log.commands), ("reference", log.references)):
+        seqs = np.unique(series.seq)
+        g = _first_gap(seqs)
+        if g is not None:
+            n = int(seqs[-1] + 1 - len(seqs)) if len(seqs) else 0
+            missing_total += n
+            before = series.stamp_ns[series.seq < g]
+            problems.append((c.t(before.max()) if len(before) else 0.0, f"{name} seq {g} missing",
+                             f"{n} {name}(s) missing from the log"))
+    answered = set((log.commands.state_seq % _U32).tolist())
+    unanswered = [i for i, s in enumerate(log.states.seq.tolist()) if s % _U32 not in answered]
+    tail_ok = c.scenario.clock == "realtime"  # the run may end before the newest states are answered
+    if unanswered and tail_ok:
+        n = len(log.states)
+        unanswered = [i for i in unanswered if i < n - 5]
+    if unanswered:
+        missing_total += len(unanswered)
+        i = unanswered[0]
+        problems.append((c.t(log.states.stamp_ns[i]), f"state seq {log.states.seq[i]}",
+                         f"{len(unanswered)} state(s) never answered by a command"))
+    if not problems:
+        return Check("sequence", PASS, f"{missing} state gap(s) = {injected} injected; commands and references complete",
+                     0, 0)
+    at, where, what = min(problems)
+    return Check("sequence", FAIL, "; ".join(p[2] for p in problems), missing_total, 0, "", at, where)
+
+
+def _latency(c: _Ctx) -> Check:
+    deadline = c.rules.latency_deadline_ms or c.scenario.watchdog_ms
+    ap = applied_commands(c.log)
+    if not len(ap.command_seq):
+        return Check("latency", FAIL, "no applied-command reports in the log", None, deadline, "ms")
+    lat = ap.latency_ns / 1e6
+    worst = float(lat.max())
+    bad = np.flatnonzero(lat > deadline)
+    if not len(bad):
+        return Check("latency", PASS, f"max {worst:.3f} ms <= deadline {deadline:g} ms ({len(lat)} commands)",
+                     worst, deadline, "ms")
+    i = int(bad[0])
+    return Check("latency", FAIL, f"{lat[i]:.3f} ms > deadline {deadline:g} ms ({len(bad)} command(s) late)",
+                 worst, deadline, "ms", c.t(ap.at_ns[i]), f"command seq {ap.command_seq[i]} (answers state {ap.state_seq[i]})")
+
+
+def moving_average(t: np.ndarray, d: np.ndarray, window_s: float) -> np.ndarray:
+    """Centred moving average of ``d`` (N, n) over ``window_s`` of ``t``, one-sided at the ends."""
+    c = np.vstack([np.zeros((1, d.shape[1])), np.cumsum(d, axis=0)])
+    lo = np.searchsorted(t, t - window_s / 2, side="left")
+    hi = np.searchsorted(t, t + window_s / 2, side="right")
+    return (c[hi] - c[lo]) / (hi - lo)[:, None]
+
+
+def settle_time(t: np.ndarray, d: np.ndarray, tol_rel: float, tol_abs: float,
+                window_s: float | None = None) -> tuple[float | None, np.ndarray]:
+    """Seconds from ``t[0]`` after which ``d`` (N, n) stays within a band around its target; None if never.
+
+    Target: the final value (mean over the last 10 %) when ``window_s`` is None, for a disturbance that
+    is constant once it acts; else the centred moving average over ``window_s``, for one that varies
+    along the path (an actuator fault scales the torque, an end-effector force maps through J(q)^T):
+    the estimate has settled when its onset transient is gone and it moves only as smoothly as that.
+    Band: ``max(tol_rel * |target|, tol_abs)``. Returns (settle time, final target).
+    """
+    n_tail = max(1, len(t) // 10)
+    if window_s is None:
+        target = np.broadcast_to(d[-n_tail:].mean(axis=0), d.shape)
+    else:
+        target = moving_average(t, d, window_s)
+        n_tail = max(1, len(t) - int(np.searchsorted(t, t[-1] - window_s / 2, side="right")))  # one-sided averages
+    band = np.maximum(tol_rel * np.abs(target), tol_abs)
+    outside = np.flatnonzero((np.abs(d - target) > band).any(axis=1))
+    final = np.asarray(target[-1])
+    if not len(outside):
+        return 0.0, final
+    last = int(outside[-1])
+    if last >= len(t) - n_tail:
+        return None, final
+    return float(t[last + 1] - t[0]), final
+
+
+# disturbance kinds (the onset event's detail) whose lumped effect is constant once it acts
+CONSTANT_DISTURBANCES = ("joint_torque",)
+
+
+def _observer_settling(c: _Ctx) -> Check:
+    est = c.log.estimates
+    if len(est) == 0 or est.disturbance.size == 0:
+        return Check("observer_settling", SKIP, "no disturbance estimates in the log (controller without an observer)")
+    onsets = sorted((e.stamp_ns, e.detail) for _t, _s, e in c.log.events if e.kind == vocab.DISTURBANCE_ONSET)
+    if not onsets:
+        return Check("observer_settling", SKIP, "no disturbance onset in the log")
+    order = np.argsort(est.stamp_ns, kind="stable")
+    ts, d = est.stamp_ns[order], est.disturbance[order]
+    T = c.rules.settle_time_s
+    worst = 0.0
+    for k, (onset, kind) in enumerate(onsets):
+        end = onsets[k + 1][0] if k + 1 < len(onsets) else np.iinfo(np.int64).max
+        sel = (ts >= onset) & (ts < end)
+        if sel.sum() < 10:
+            return Check("observer_settling", FAIL, f"only {int(sel.sum())} estimates after the onset", None, T, "s",
+                         c.t(onset), f"disturbance onset {k + 1} ({kind})")
+        window = None if kind in CONSTANT_DISTURBANCES else c.rules.settle_window_s
+        s, final = settle_time(ts[sel] / 1e9, d[sel], c.rules.settle_tol_rel, c.rules.settle_tol_abs, window)
+        if s is None or s > T:
+            what = "never settles" if s is None else f"settles after {s:.3f} s"
+            how = "to its final value" if window is None else f"onto its {window:g} s moving average"
+            return Check("observer_settling", FAIL, f"{what} {how} > {T:g} s (last estimate {np.round(final, 3).tolist()})",
+                         math.inf if s is None else s, T, "s", c.t(onset + int(T * 1e9)),
+                         f"estimate after disturbance onset {k + 1} ({kind})")
+        worst = max(worst, s)
+    return Check("observer_settling", PASS, f"{len(onsets)} onset(s), slowest settles in {worst:.3f} s <= {T:g} s",
+                 worst, T, "s")
+
+
+def _ee_rmse(c: _Ctx) -> Check:
+    bound = c.rules.ee_rmse_max_m or c.scenario.checks.ee_rmse_max_m
+    if bound is None:
+        return Check("ee_rmse", SKIP, "no bound (rules ee_rmse_max_m or the scenario's checks.ee_rmse_max_m)")
+    si, _ri, _a, err = ee_errors(c.log, c.robot)
+    if not err.size:
+        return Check("ee_rmse", FAIL, "no states paired with references", None, bound, "m")
+    rmse = float(np.sqrt(np.mean(err**2)))
+    if rmse <= bound:
+        return Check("ee_rmse", PASS, f"{rmse:.6g} m <= {bound:g} m", rmse, bound, "m")
+    # where it first failed: the first state from which the running RMSE exceeds the bound for good
+    running = np.sqrt(np.cumsum(err**2) / np.arange(1, len(err) + 1))
+    ok_idx = np.flatnonzero(running <= bound)
+    i = int(ok_idx[-1] + 1) if len(ok_idx) else 0
+    i = min(i, len(err) - 1)
+    st = c.log.states
+    return Check("ee_rmse", FAIL, f"{rmse:.6g} m > {bound:g} m (running RMSE over the bound from here on)",
+                 rmse, bound, "m", c.t(st.stamp_ns[si[i]]), f"state seq {st.seq[si[i]]}")
+
+
+# rule -> (the scenario's checks field, the metric it bounds, unit)
+METRIC_LIMITS: dict[str, tuple[str, str, str]] = {
+    "ee_max_err": ("ee_max_err_max_m", "ee_max_err_m", "m"),
+    "joint_rmse": ("joint_rmse_max_rad", "joint_rmse_rad", "rad"),
+    "latency_p99": ("latency_p99_max_ms", "latency_p99_ms", "ms"),
+    "drops": ("drops_max", "drops", ""),
+}
+
+
+def limit_checks(metrics: Metrics, limits: Checks, events: Iterable = ()) -> list[Check]:
+    """The scenario's metric limits and its error-event rule, judged on computed metrics.
+
+    ``events``: ``wire.Event`` objects or the ``(stamp_ns, seq, Event)`` rows of ``RunLog.events``."""
+    out = []
+    for rule, (field_name, key, unit) in METRIC_LIMITS.items():
+        limit = getattr(limits, field_name)
+        u = f" {unit}" if unit else ""
+        if limit is None:
+            out.append(Check(rule, SKIP, f"the scenario sets no checks.{field_name}", None, None, unit))
+            continue
+        value = metrics.get(key, math.nan)
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            out.append(Check(rule, FAIL, f"{key}: no data in the log (limit {limit:g}{u})", None, limit, unit))
+            continue
+        ok = bool(value <= limit)
+        out.append(Check(rule, PASS if ok else FAIL, f"{key} = {value:.6g}{u} {'<=' if ok else '>'} limit {limit:g}{u}",
+                         value, limit, unit))
+    if limits.allow_error_events:
+        out.append(Check("error_events", SKIP, "the scenario allows error events"))
+        return out
+    errors = [e for e in (x if isinstance(x, wire.Event) else x[-1] for x in events) if e.severity == vocab.ERROR]
+    if errors:
+        first = errors[0]
+        why = f" ({first.detail})" if first.detail else ""
+        out.append(Check("error_events", FAIL, f"{len(errors)} error event(s); first {first.source}/{first.kind}{why}",
+                         len(errors), 0, "", None, f"{first.source}/{first.kind}"))
+    else:
+        out.append(Check("error_events", PASS, "no error events", 0, 0))
+    return out
+
+
+RULES: dict[str, Callable[[_Ctx], Check]] = {
+    "commands_finite": _commands_finite,
+    "torque_limits": _torque_limits,
+    "torque_rate": _torque_rate,
+    "joint_limits": _joint_limits,
+    "sequence": _sequence,
+    "latency": _latency,
+    "observer_settling": _observer_settling,
+    "ee_rmse": _ee_rmse,
+}
+
+
+def check_log(log: RunLog, rules: Rules | None = None, *, scenario: Scenario | None = None, robot: Robot | None = None,
+              metrics: Metrics | None = None) -> list[Check]:
+    """Every rule on ``log``; scenario, robot and metrics default to the ones the log records or implies."""
+    rules = rules or Rules()
+    scenario = scenario or scenario_of(log)
+    robot = robot or load_robot(scenario.robot)
+    metrics = metrics if metrics is not None else compute_metrics(log, robot)
+    t0 = int(log.states.stamp_ns.min()) if len(log.states) else 0
+    ctx = _Ctx(log, robot, scenario, rules, metrics, t0)
+    out = []
+    for name, fn in RULES.items():
+        if name in rules.skip:
+            out.append(Check(name, SKIP, "skipped by the rules"))
+            continue
+        try:
+            out.append(fn(ctx))
+        except Exception as exc:  # a rule that cannot evaluate this log must say so, not hide the others
+            out.append(Check(name, FAIL, f"could not evaluate: {type(exc).__name__}: {exc}"))
+    for chk in limit_checks(metrics, scenario.checks, log.events):
+        out.append(Check(chk.name, SKIP, "skipped by the rules") if chk.name in rules.skip else chk)
+    return out
+
+
+def assert_log_ok(log: RunLog | str | Path, rules: Rules | None = None, only: tuple[str, ...] | None = None) -> list[Check]:
+    """pytest helper: raise AssertionError listing every failed rule (of ``only``, if given)."""
+    log = log if isinstance(log, RunLog) else read_log(log)
+    results = check_log(log, rules)
+    failed = [r for r in results if r.verdict == FAIL and (only is None or r.name in only)]
+    if failed:
+        raise AssertionError(f"{log.path}: log checks failed:\n" + "\n".join(r.line() for r in failed))
+    return results

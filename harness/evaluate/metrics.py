@@ -1,0 +1,138 @@
+"""Scoring a run from its log alone (the scenario's limits on these are rules in harness.evaluate.checks).
+
+Definitions (keys carry their units):
+
+- ``ee_rmse_m`` / ``ee_max_err_m``: per state, ``|FK(q) - ee_ref|`` where
+  ``ee_ref`` is the ``Reference.ee_position`` whose ``state_seq`` is that
+  state's seq (the desired position at that state's instant); RMS and max over
+  the paired states. States with no reference count as ``unanswered_states``.
+- ``joint_rmse_rad``: RMS of ``q - q_ref`` over every joint of every paired state.
+- ``latency_*_ms``: for each command the plant reports as applied (a ``running``
+  Status with ``applied_*``), ``applied_at_ns - stamp`` of the state it
+  answers: the whole loop, state sampling to torque in force.
+- ``state_drops``: states missing from the seq run ``0..max`` (the plant counts from 0).
+- ``command_drops``: commands in the log that never took effect (no applied
+  report), excluding ``commands_in_flight_at_end``: those newer than the last
+  applied command, which the run ended before they could take effect.
+- ``drops`` = ``state_drops + command_drops``.
+- ``max_abs_torque_nm``: the largest applied joint torque (state ``effort``).
+- ``duration_s``: span of the state stamps (run clock).
+
+A metric without data (e.g. no applied command) is NaN; a check on it fails.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from harness.contract import vocabulary as vocab
+from harness.log.reader import RunLog
+from harness.model.dynamics import ee_position, pin_robot
+
+Metrics = dict[str, float | int]
+
+_U32 = 1 << 32
+
+
+def ee_errors(log: RunLog, robot) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(state index, ref index, actual EE (N,3), error norm (N,)) for states paired with a reference."""
+    si, ri = pair_states_references(log)
+    if len(si) == 0:
+        return si, ri, np.zeros((0, 3)), np.zeros(0)
+    pr = pin_robot(robot)
+    actual = np.array([ee_position(pr, q) for q in log.states.q[si]])
+    err = np.linalg.norm(actual - log.references.ee[ri], axis=1)
+    return si, ri, actual, err
+
+
+def pair_states_references(log: RunLog) -> tuple[np.ndarray, np.ndarray]:
+    """Index arrays (into states, into references) of states and the reference answering each."""
+    # state_seq is u32 in the payload; compare modulo 2^32 so a (very) long run still pairs
+    ref_of: dict[int, int] = {}
+    for j, s in enumerate(log.references.state_seq.tolist()):
+        ref_of[s % _U32] = j  # a repeated answer: the last one is what the controller used
+    si, ri = [], []
+    for i, s in enumerate(log.states.seq.tolist()):
+        j = ref_of.get(s % _U32)
+        if j is not None:
+            si.append(i)
+            ri.append(j)
+    return np.asarray(si, dtype=np.int64), np.asarray(ri, dtype=np.int64)
+
+
+@dataclass
+class Applied:
+    command_seq: np.ndarray
+    state_seq: np.ndarray
+    at_ns: np.ndarray
+    latency_ns: np.ndarray  # at_ns - stamp of the answered state (NaN-free: unknown states are dropped)
+
+
+def applied_commands(log: RunLog) -> Applied:
+    """The plant's applied-command reports, one per command seq, with the state->torque latency."""
+    stamp_of = {s % _U32: t for s, t in zip(log.states.seq.tolist(), log.states.stamp_ns.tolist())}
+    seen: dict[int, tuple[int, int, int]] = {}
+    for _stamp, _seq, st in log.statuses:
+        if st.state != vocab.RUNNING:
+            continue
+        t_state = stamp_of.get(st.applied_state_seq)
+        if t_state is None or st.applied_at_ns < t_state:
+            continue  # names a state the log lacks, or a report that cannot be one (in force before sampled)
+        seen[st.applied_command_seq] = (st.applied_state_seq, st.applied_at_ns, st.applied_at_ns - t_state)
+    keys = sorted(seen)
+    return Applied(
+        command_seq=np.asarray(keys, dtype=np.int64),
+        state_seq=np.asarray([seen[k][0] for k in keys], dtype=np.int64),
+        at_ns=np.asarray([seen[k][1] for k in keys], dtype=np.int64),
+        latency_ns=np.asarray([seen[k][2] for k in keys], dtype=np.int64),
+    )
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(x)))) if x.size else math.nan
+
+
+def compute_metrics(log: RunLog, robot) -> Metrics:
+    m: Metrics = {}
+    st, cmd = log.states, log.commands
+
+    si, ri, _actual, err = ee_errors(log, robot)
+    m["ee_rmse_m"] = _rms(err)
+    m["ee_max_err_m"] = float(err.max()) if err.size else math.nan
+    m["joint_rmse_rad"] = _rms(st.q[si] - log.references.q[ri]) if len(si) else math.nan
+    m["paired_states"] = int(len(si))
+    m["unanswered_states"] = int(len(st) - len(si))
+
+    applied = applied_commands(log)
+    lat_ms = applied.latency_ns / 1e6
+    m["latency_p50_ms"] = float(np.percentile(lat_ms, 50)) if lat_ms.size else math.nan
+    m["latency_p99_ms"] = float(np.percentile(lat_ms, 99)) if lat_ms.size else math.nan
+    m["latency_max_ms"] = float(lat_ms.max()) if lat_ms.size else math.nan
+    m["commands_applied"] = int(len(applied.command_seq))
+
+    seqs = np.unique(st.seq)
+    m["state_drops"] = int(seqs[-1] + 1 - len(seqs)) if len(seqs) else 0
+    cseqs = np.unique(cmd.seq)
+    unapplied = np.setdiff1d(cseqs, applied.command_seq)
+    last_applied = int(applied.command_seq.max()) if len(applied.command_seq) else -1
+    in_flight = int(np.count_nonzero(unapplied > last_applied))
+    m["command_drops"] = int(len(unapplied) - in_flight)
+    m["commands_in_flight_at_end"] = in_flight
+    m["drops"] = m["state_drops"] + m["command_drops"]
+
+    m["states"] = int(len(st))
+    m["commands"] = int(len(cmd))
+    sev = [e.severity for _, _, e in log.events]
+    m["events_warn"] = sev.count("warn")
+    m["events_error"] = sev.count("error")
+    m["max_abs_torque_nm"] = float(np.abs(st.effort).max()) if st.effort.size else math.nan
+    m["duration_s"] = float((st.stamp_ns.max() - st.stamp_ns.min()) / 1e9) if len(st) else 0.0
+    return m
+
+
+def json_safe(metrics: Metrics) -> dict:
+    """NaN (a metric without data) as None, so metrics.json and summaries stay strict JSON for other tools."""
+    return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()}

@@ -1,0 +1,311 @@
+"""Reading a run log back: one MCAP file -> numpy arrays per channel.
+
+Channels are found by topic suffix (``/<ns>/state`` -> ``state``) and checked
+against the schema the wire contract puts on that channel, so the reader works
+for any namespace. Payloads are decoded with ``harness.contract.wire``'s decoders; the
+MCAP message ``sequence`` is the publisher's seq, ``log_time`` the recorder's
+receive time, and stamps come from the payload headers (the run clock).
+
+Rows keep the file's log-time order (the order the recorder received them);
+pair rows by seq/state_seq rather than by index.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+from mcap.reader import SeekingReader
+from mcap.stream_reader import MAGIC_SIZE
+
+from harness.contract import wire
+from harness.contract.errors import LogError
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+
+def _recover_hint(path: Path) -> str:
+    fixed = path.with_name(path.stem + ".recovered.mcap")
+    return f"if the recorder was killed or the disk filled, rewrite it with: hil recover {path} {fixed}"
+
+
+# ------------------------------------------------------------------------------ series
+
+
+def _i64(values: list[int]) -> np.ndarray:
+    return np.asarray(values, dtype=np.int64)
+
+
+def _rows(values: list[np.ndarray], path: Path, what: str) -> np.ndarray:
+    if not values:
+        return np.zeros((0, 0))
+    try:
+        return np.stack(values)
+    except ValueError:
+        sizes = sorted({len(v) for v in values})
+        raise LogError(f"{path}: {what} rows have different lengths {sizes}") from None
+
+
+@dataclass
+class StateSeries:
+    """``sensor_msgs/JointState`` on ``state`` (or ``state_raw``). Arrays are (N,) or (N, nq)."""
+
+    seq: np.ndarray
+    stamp_ns: np.ndarray
+    log_time_ns: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    effort: np.ndarray  # torque applied by the plant, Nm
+    names: tuple[str, ...] = ()
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+
+@dataclass
+class CommandSeries:
+    seq: np.ndarray
+    state_seq: np.ndarray
+    stamp_ns: np.ndarray
+    log_time_ns: np.ndarray
+    effort: np.ndarray  # (N, nq) Nm, gravity included
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+
+@dataclass
+class ReferenceSeries:
+    seq: np.ndarray
+    state_seq: np.ndarray
+    stamp_ns: np.ndarray
+    log_time_ns: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    ddq: np.ndarray
+    ee: np.ndarray  # (N, 3) desired end-effector position, m
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+
+@dataclass
+class EstimateSeries:
+    seq: np.ndarray
+    state_seq: np.ndarray
+    stamp_ns: np.ndarray
+    log_time_ns: np.ndarray
+    disturbance: np.ndarray
+    predicted_state: np.ndarray
+    solve_time_s: np.ndarray
+    solver_status: list[str]
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+
+class LoggedEvent(NamedTuple):
+    stamp_ns: int
+    seq: int
+    event: wire.Event
+
+
+class LoggedStatus(NamedTuple):
+    stamp_ns: int
+    seq: int
+    status: wire.Status
+
+
+@dataclass
+class ChannelInfo:
+    topic: str
+    schema: str
+    count: int
+    channel: str | None  # wire channel suffix, None for a topic that is not one
+
+
+@dataclass
+class RunLog:
+    path: Path
+    profile: str
+    states: StateSeries
+    states_raw: StateSeries
+    commands: CommandSeries
+    references: ReferenceSeries
+    estimates: EstimateSeries
+    events: list[LoggedEvent]
+    statuses: list[LoggedStatus]
+    metadata: dict[str, dict[str, str]]
+    attachments: dict[str, bytes]
+    channels: list[ChannelInfo]
+    start_ns: int  # first message log time (receive clock, ns since the epoch)
+    end_ns: int  # last message log time
+    namespace: str | None = None
+    undecodable: dict[str, int] = field(default_factory=dict)  # topic -> payloads that did not decode
+
+    @property
+    def duration_s(self) -> float:
+        return (self.end_ns - self.start_ns) / 1e9 if self.end_ns > self.start_ns else 0.0
+
+
+# ------------------------------------------------------------------------------ reading
+
+
+def channel_of_topic(topic: str, schema: str) -> tuple[str | None, str | None]:
+    """(namespace, channel suffix) of a topic that carries a wire channel, else (None, None)."""
+    ns, _, suffix = topic.strip("/").rpartition("/")
+    if suffix in wire.CHANNEL_TYPES and wire.CHANNEL_TYPES[suffix].SCHEMA == schema and ns:
+        return ns, suffix
+    return None, None
+
+
+def check_complete(path: Path) -> None:
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(MAGIC_SIZE)
+            if size >= 2 * MAGIC_SIZE:
+                f.seek(-MAGIC_SIZE, 2)
+                tail = f.read(MAGIC_SIZE)
+            else:
+                tail = b""
+    except FileNotFoundError:
+        raise LogError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise LogError(f"{path}: cannot read: {exc}") from None
+    if head != MCAP_MAGIC:
+        raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
+    if tail != MCAP_MAGIC:
+        raise LogError(f"{path}: truncated MCAP file (no footer; the recording did not finish); {_recover_hint(path)}")
+
+
+def read_log(path: str | Path, ns: str | None = None) -> RunLog:
+    """Read a complete run log. ``ns`` picks a namespace when a file holds several.
+
+    Raises ``LogError`` for a missing, non-MCAP, truncated or inconsistent file.
+    """
+    path = Path(path)
+    check_complete(path)
+    try:
+        with open(path, "rb") as f:
+            return _read(path, f, ns)
+    except LogError:
+        raise
+    except Exception as exc:  # mcap raises several types (McapError, EndOfFile, struct.error, zstd errors)
+        raise LogError(f"{path}: unreadable MCAP ({type(exc).__name__}: {exc}); {_recover_hint(path)}") from exc
+
+
+def _read(path: Path, f, ns_wanted: str | None) -> RunLog:
+    reader = SeekingReader(f)
+    header = reader.get_header()
+    summary = reader.get_summary()
+    if summary is None:
+        raise LogError(f"{path}: MCAP file without a summary section; {_recover_hint(path)}")
+    counts = dict(summary.statistics.channel_message_counts) if summary.statistics else {}
+
+    # channel id -> suffix, for the namespace we read
+    namespaces: set[str] = set()
+    infos: list[ChannelInfo] = []
+    by_id: dict[int, str] = {}
+    for cid, ch in sorted(summary.channels.items()):
+        schema = summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else ""
+        ns, suffix = channel_of_topic(ch.topic, schema)
+        if ns is not None:
+            namespaces.add(ns)
+        infos.append(ChannelInfo(ch.topic, schema, counts.get(cid, 0), suffix))
+    if ns_wanted is None:
+        if len(namespaces) > 1:
+            raise LogError(f"{path}: holds several namespaces ({', '.join(sorted(namespaces))}); pick one with ns=")
+        ns_wanted = next(iter(namespaces), None)
+    ns_wanted = ns_wanted.strip("/") if ns_wanted else None
+    for cid, ch in summary.channels.items():
+        schema = summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else ""
+        ns, suffix = channel_of_topic(ch.topic, schema)
+        if ns is not None and ns == ns_wanted:
+            by_id[cid] = suffix
+
+    rows: dict[str, list] = {c: [] for c in wire.CHANNEL_TYPES}
+    undecodable: dict[str, int] = {}
+    for _schema, channel, message in reader.iter_messages(log_time_order=True):
+        suffix = by_id.get(message.channel_id)
+        if suffix is None:
+            continue
+        try:
+            msg = wire.decode(suffix, message.data)
+        except wire.WireError:
+            undecodable[channel.topic] = undecodable.get(channel.topic, 0) + 1
+            continue
+        rows[suffix].append((message.sequence, message.log_time, msg))
+
+    metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+    st = summary.statistics
+    return RunLog(
+        path=path,
+        profile=header.profile,
+        states=_states(rows[wire.STATE], path),
+        states_raw=_states(rows[wire.STATE_RAW], path),
+        commands=_commands(rows[wire.COMMAND], path),
+        references=_references(rows[wire.REFERENCE], path),
+        estimates=_estimates(rows[wire.ESTIMATE], path),
+        events=[LoggedEvent(m.stamp_ns, s, m) for s, _, m in rows[wire.EVENT]],
+        statuses=[LoggedStatus(m.stamp_ns, s, m) for s, _, m in rows[wire.STATUS]],
+        metadata=metadata,
+        attachments=attachments,
+        channels=infos,
+        start_ns=st.message_start_time if st else 0,
+        end_ns=st.message_end_time if st else 0,
+        namespace=ns_wanted,
+        undecodable=undecodable,
+    )
+
+
+def _states(rows: list, path: Path) -> StateSeries:
+    return StateSeries(
+        seq=_i64([s for s, _, _ in rows]),
+        stamp_ns=_i64([m.stamp_ns for _, _, m in rows]),
+        log_time_ns=_i64([t for _, t, _ in rows]),
+        q=_rows([m.position for _, _, m in rows], path, "state position"),
+        dq=_rows([m.velocity for _, _, m in rows], path, "state velocity"),
+        effort=_rows([m.effort for _, _, m in rows], path, "state effort"),
+        names=rows[0][2].name if rows else (),
+    )
+
+
+def _commands(rows: list, path: Path) -> CommandSeries:
+    return CommandSeries(
+        seq=_i64([s for s, _, _ in rows]),
+        state_seq=_i64([m.state_seq for _, _, m in rows]),
+        stamp_ns=_i64([m.stamp_ns for _, _, m in rows]),
+        log_time_ns=_i64([t for _, t, _ in rows]),
+        effort=_rows([m.effort for _, _, m in rows], path, "command effort"),
+    )
+
+
+def _references(rows: list, path: Path) -> ReferenceSeries:
+    return ReferenceSeries(
+        seq=_i64([s for s, _, _ in rows]),
+        state_seq=_i64([m.state_seq for _, _, m in rows]),
+        stamp_ns=_i64([m.stamp_ns for _, _, m in rows]),
+        log_time_ns=_i64([t for _, t, _ in rows]),
+        q=_rows([m.position for _, _, m in rows], path, "reference position"),
+        dq=_rows([m.velocity for _, _, m in rows], path, "reference velocity"),
+        ddq=_rows([m.acceleration for _, _, m in rows], path, "reference acceleration"),
+        ee=_rows([m.ee_position for _, _, m in rows], path, "reference ee_position") if rows else np.zeros((0, 3)),
+    )
+
+
+def _estimates(rows: list, path: Path) -> EstimateSeries:
+    return EstimateSeries(
+        seq=_i64([s for s, _, _ in rows]),
+        state_seq=_i64([m.state_seq for _, _, m in rows]),
+        stamp_ns=_i64([m.stamp_ns for _, _, m in rows]),
+        log_time_ns=_i64([t for _, t, _ in rows]),
+        disturbance=_rows([m.disturbance for _, _, m in rows], path, "estimate disturbance"),
+        predicted_state=_rows([m.predicted_state for _, _, m in rows], path, "estimate predicted_state"),
+        solve_time_s=np.asarray([m.solve_time_s for _, _, m in rows], dtype=float),
+        solver_status=[m.solver_status for _, _, m in rows],
+    )

@@ -1,0 +1,7 @@
+"""Making runs: one scenario through real processes (``runner``: prepare, launch, supervise, score),
+suite files (``suite``), their executor and worker (``executor``, ``worker``), training-data collection
+(``collect``).
+
+May import: every harness layer above it except cli; never a controller, plant or bridge module (it
+starts them as processes).
+"""

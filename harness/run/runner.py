@@ -1,0 +1,370 @@
+"""Running one scenario: plant and controller as real processes, the recorder as a tap.
+
+Four phases, each a function of the previous one's result:
+
+- ``prepare``: everything that can be validated is, before anything is written or started: the
+  scenario (with the robot), the plant and its address, the Zenoh configuration, the controller's
+  files, the path's IK. A user error ends here, with a ``HilError`` and no run folder.
+- ``launch``: the run folder (scenario copy, reference, log), a fresh namespace and port, the
+  recorder, the plant and controller processes; waits until each has heard the other, says start.
+- ``supervise``: waits for the plant to finish or abort (or a process to die, or the wall-time budget
+  to pass), says stop, makes sure no process is left (a hung one is killed and that is reported).
+- ``score``: from the log alone: metrics, checks, seal, metrics.json, the plot.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from harness.contract import vocabulary as vocab
+from harness.contract import wire
+from harness.contract.controllers import file_attachment_name
+from harness.contract.errors import RunError, ScenarioError
+from harness.contract.reference import JointReference, reference_bytes
+from harness.contract.scenario import Scenario, load_scenario
+from harness.evaluate.checks import Check, check_log
+from harness.evaluate.metrics import Metrics, compute_metrics, json_safe
+from harness.log.provenance import provenance
+from harness.log.reader import read_log
+from harness.log.recorder import Recorder
+from harness.log.seal import seal_log, sha256
+from harness.model.reference import compute_reference
+from harness.model.robots import Robot, load_robot
+from harness.present.plot import plot_run
+from harness.run.processes import tail
+from harness.transport.session import config_file_in_use, free_port, open_session, read_config
+
+READY_TIMEOUT_S = 60.0
+EXIT_TIMEOUT_S = 5.0
+PLANT_MODULES = {"sim": "plant_sim", "fr3": "fr3_bridge"}
+CONTROLLER_MODULE = "controller"
+
+Say = Callable[[str], None]
+
+
+@dataclass
+class RunResult:
+    scenario: Scenario
+    run_dir: Path
+    log_path: Path
+    outcome: str  # finished | aborted | failed
+    metrics: Metrics
+    checks: list[Check]
+    problems: list[str] = field(default_factory=list)  # processes that crashed, hung or were killed
+    events: list[wire.Event] = field(default_factory=list)
+    plot_path: Path | None = None
+
+    @property
+    def passed(self) -> bool:
+        return self.outcome == vocab.FINISHED and not self.problems and all(c.passed for c in self.checks)
+
+
+# ------------------------------------------------------------------ prepare
+
+
+@dataclass
+class RunPlan:
+    """A validated run that has not started: nothing is written yet."""
+
+    scenario_path: Path
+    scenario_text: str
+    scenario: Scenario
+    robot: Robot
+    reference: JointReference
+    plant_module: str
+    plant_args: list[str]
+    zenoh_config: str | None
+    attachments: list[tuple[str, bytes, str]]  # (name, bytes, media type): what audit re-derives the run from
+    out: Path
+
+
+def prepare(path: str | Path, *, plant: str | None = None, clock: str | None = None, seed: int | None = None,
+            out: str | Path = "runs", zenoh_config: str | None = None, robot_ip: str | None = None,
+            say: Say = lambda s: None) -> RunPlan:
+    path = Path(path)
+    scenario = load_scenario(path, {"plant": plant, "clock": clock, "seed": seed}, robots=load_robot)
+    module = PLANT_MODULES[scenario.plant]
+    plant_args: list[str] = []
+    if scenario.plant == "fr3":
+        if not robot_ip:
+            raise RunError("plant fr3 needs the robot's address: --robot-ip IP (e.g. 127.0.0.1 for `make fr3-emulator`)")
+        plant_args = ["--robot-ip", robot_ip]  # the bridge drives the arm
+    zenoh_config = config_file_in_use(zenoh_config)
+    if zenoh_config:
+        read_config(zenoh_config)  # a missing or broken file is the user's error, before anything is made
+    text = path.read_text()
+    say(f"solving the reference ({scenario.path.kind}, {scenario.n_steps} steps) ...")
+    ref = compute_reference(scenario)  # an unreachable path fails here, before any process starts
+    attachments = [("scenario.yaml", text.encode(), "application/yaml"),
+                   ("reference.npz", reference_bytes(ref), "application/x-npz")]
+    for name in scenario.controller.file_fields:  # e.g. a learned model: audit recomputes with these bytes
+        value = getattr(scenario.controller, name)
+        if value:
+            try:
+                attachments.append((file_attachment_name(name, value), Path(value).read_bytes(), "application/octet-stream"))
+            except OSError as exc:
+                raise ScenarioError(f"{path}: field controller.{name}: cannot read {value}: {exc.strerror}") from None
+    return RunPlan(path, text, scenario, load_robot(scenario.robot), ref, module, plant_args, zenoh_config,
+                   attachments, Path(out))
+
+
+# ------------------------------------------------------------------ launch
+
+
+class Watch:
+    """The runner's view of the status channel."""
+
+    def __init__(self) -> None:
+        self.heard: dict[str, set[str]] = {}  # node -> the peers it has heard (from its ready)
+        self.plant_end: wire.Status | None = None
+        self.changed = threading.Condition()
+
+    def meshed(self, nodes: tuple[str, ...]) -> bool:
+        """Every node is ready and has heard every other one."""
+        return all(n in self.heard and set(nodes) - {n} <= self.heard[n] for n in nodes)
+
+    def on_status(self, sample) -> None:
+        try:
+            st = wire.Status.decode(sample.payload.to_bytes())
+        except wire.WireError:
+            return
+        self.heard_status(st)
+
+    def heard_status(self, st: wire.Status) -> None:
+        with self.changed:
+            if st.state == vocab.READY:
+                self.heard[st.node] = set(filter(None, st.detail.split(",")))
+            elif st.node == vocab.PLANT and st.state in vocab.ENDED:
+                self.plant_end = st
+            self.changed.notify_all()
+
+    def wait(self, pred: Callable[[], bool], timeout: float) -> bool:
+        with self.changed:
+            return self.changed.wait_for(pred, timeout)
+
+
+@dataclass
+class Launched:
+    """A run in progress: its folder, wire, recorder and processes."""
+
+    plan: RunPlan
+    run_dir: Path
+    log_path: Path
+    ns: str
+    session: object
+    recorder: Recorder
+    watch: Watch
+    status_sub: object
+    starter: object
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    logs: dict[str, Path] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+    _seq: int = 0
+
+    def tell(self, state: str) -> None:
+        self.starter.put(wire.Status(time.time_ns(), vocab.RUNNER, state).encode(), attachment=wire.seq_attachment(self._seq))
+        self._seq += 1
+
+    def exited(self) -> list[str]:
+        return [n for n, p in self.procs.items() if p.poll() is not None]
+
+
+def _run_dir(out: Path, name: str) -> Path:
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    d = out / f"{name}-{stamp}"
+    n = 1
+    while d.exists():
+        n += 1
+        d = out / f"{name}-{stamp}-{n}"
+    d.mkdir(parents=True)
+    return d
+
+
+def _spawn(module: str, args: list[str], log: Path, env: dict) -> subprocess.Popen:
+    f = open(log, "wb")
+    try:
+        return subprocess.Popen([sys.executable, "-m", module, *args], stdout=f, stderr=subprocess.STDOUT, env=env,
+                                start_new_session=True)  # a Ctrl-C in the terminal reaches the runner, which stops them in order
+    finally:
+        f.close()
+
+
+def run_metadata(plan: RunPlan, ns: str) -> dict[str, dict[str, str]]:
+    sc = plan.scenario
+    effective = sc.model_dump(mode="json")  # overrides applied, so the processes and the log agree on what ran
+    meta = {
+        "run": {"scenario": sc.name, "seed": str(sc.seed), "clock": sc.clock, "plant": sc.plant, "robot": sc.robot,
+                "namespace": ns, "started_at": _dt.datetime.now().isoformat(timespec="seconds")},
+        "scenario": {"file": str(plan.scenario_path), "text": plan.scenario_text, "effective": json.dumps(effective)},
+        "versions": provenance(),
+    }
+    # each attachment with its sha256, recorded before the run starts (audit checks them against it)
+    meta["attachments"] = {name: sha256(data) for name, data, _mt in plan.attachments}
+    return meta
+
+
+def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | None = None) -> Launched:
+    sc = plan.scenario
+    run_dir = _run_dir(plan.out, sc.name)
+    scenario_copy = run_dir / "scenario.yaml"
+    scenario_copy.write_text(json.dumps(sc.model_dump(mode="json"), indent=2))
+    ref_path = run_dir / "reference.npz"
+    ref_path.write_bytes(dict((n, d) for n, d, _mt in plan.attachments)["reference.npz"])
+
+    port = free_port()
+    ns = f"hil/run_{uuid.uuid4().hex[:12]}"
+    session = open_session(port, hub=True, config_file=plan.zenoh_config)
+    watch = Watch()
+    status_sub = session.declare_subscriber(wire.key(ns, wire.STATUS), watch.on_status)
+    log_path = run_dir / "run.mcap"
+    recorder = Recorder(log_path, session, ns, metadata=run_metadata(plan, ns), attachments=plan.attachments)
+    recorder.start()
+    starter = session.declare_publisher(wire.key(ns, wire.STATUS))
+    run = Launched(plan, run_dir, log_path, ns, session, recorder, watch, status_sub, starter,
+                   logs={vocab.PLANT: run_dir / "plant.log", vocab.CONTROLLER: run_dir / "controller.log"})
+
+    plant_port = free_port()
+    common = ["--scenario", str(scenario_copy), "--reference", str(ref_path), "--ns", ns, "--port", str(port)]
+    if plan.zenoh_config:
+        common += ["--zenoh-config", plan.zenoh_config]
+    env = dict(os.environ)
+    try:
+        say(f"starting plant ({plan.plant_module}) and controller ({sc.controller.kind}) on {ns} ...")
+        run.procs[vocab.PLANT] = _spawn(plan.plant_module, [*common, "--listen-port", str(plant_port), *plan.plant_args],
+                                        run.logs[vocab.PLANT], env)
+        run.procs[vocab.CONTROLLER] = _spawn(CONTROLLER_MODULE, [*common, "--connect-port", str(plant_port)],
+                                             run.logs[vocab.CONTROLLER], {**env, **(controller_env or {})})
+        ready_by = time.monotonic() + READY_TIMEOUT_S
+        # a process that exits says nothing on the wire, so the exit is polled, not waited for
+        while not watch.wait(lambda: watch.meshed(vocab.NODES) or bool(run.exited()), 0.1) and time.monotonic() < ready_by:
+            pass
+        if run.exited():
+            name = run.exited()[0]
+            raise RunError(f"{name} exited with code {run.procs[name].returncode} before it was ready:\n{tail(run.logs[name])}")
+        if not watch.meshed(vocab.NODES):
+            raise RunError(f"plant/controller not ready within {READY_TIMEOUT_S:.0f} s "
+                           f"(who heard whom: { {n: sorted(h) for n, h in watch.heard.items()} })")
+        run.tell(vocab.START)
+    except BaseException:
+        stop(run)
+        raise
+    return run
+
+
+# ------------------------------------------------------------------ supervise
+
+
+def budget_s(scenario: Scenario) -> float:
+    """Wall time a run may take once started: its duration in realtime, 20x in lockstep, plus slack."""
+    return scenario.duration_s * (1.0 if scenario.clock == "realtime" else 20.0) + 60.0
+
+
+def supervise(run: Launched, *, say: Say = lambda s: None) -> str:
+    """Wait for the plant's end; returns the outcome (finished | aborted). Stops everything before it returns."""
+    sc, watch = run.plan.scenario, run.watch
+    outcome = "failed"
+    try:
+        say(f"running {sc.duration_s:g} s ({sc.clock}) ...")
+        budget = budget_s(sc)
+        deadline = time.monotonic() + budget
+        # a dead process gets this long for the plant to notice on its own (watchdog, lockstep timeout)
+        grace = (sc.watchdog_ms / 1e3 + 1.0) if sc.clock == "realtime" else sc.lockstep_timeout_s + 1.0
+        died_at: float | None = None
+        while watch.plant_end is None and time.monotonic() < deadline:
+            watch.wait(lambda: watch.plant_end is not None, 0.05)
+            gone = run.exited()
+            if gone and died_at is None:
+                died_at = time.monotonic()
+                for n in gone:
+                    if run.procs[n].returncode != 0:
+                        run.problems.append(f"{n} exited with code {run.procs[n].returncode} mid-run:\n{tail(run.logs[n])}")
+            # a plant that exited sent its final status first: give that time to arrive, even under load
+            if died_at is not None and time.monotonic() - died_at > (EXIT_TIMEOUT_S if vocab.PLANT in gone else grace):
+                break
+        if watch.plant_end is None:
+            if time.monotonic() >= deadline:
+                run.problems.append(f"run did not end within {budget:.0f} s of wall time")
+            outcome = vocab.ABORTED
+        else:
+            outcome = watch.plant_end.state
+    finally:
+        stop(run)
+    return outcome
+
+
+def stop(run: Launched) -> None:
+    """Say stop, reap every process (killing a hung one), let the last samples land, close the log."""
+    try:
+        run.tell(vocab.STOP)
+    except Exception:  # the session may already be gone; the processes are reaped below either way
+        pass
+    for name, p in run.procs.items():
+        try:
+            rc = p.wait(EXIT_TIMEOUT_S)
+            if rc not in (0, 1) and not any(pr.startswith(name) for pr in run.problems):
+                run.problems.append(f"{name} exited with code {rc}:\n{tail(run.logs[name])}")
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            run.problems.append(f"{name} did not exit within {EXIT_TIMEOUT_S:.0f} s of the stop and was killed")
+    run.recorder.wait_idle(0.2, 2.0)  # last in-flight samples reach the recorder
+    run.status_sub.undeclare()
+    run.recorder.close()
+    run.session.close()
+
+
+# ------------------------------------------------------------------ score
+
+
+def score(run_dir: Path, log_path: Path, scenario: Scenario, robot: Robot, outcome: str,
+          problems: list[str] | None = None) -> RunResult:
+    """Judge a finished run from its log alone, seal the log, write metrics.json and run.png."""
+    problems = list(problems or [])
+    log = read_log(log_path)
+    metrics = compute_metrics(log, robot)
+    checks = check_log(log, scenario=scenario, robot=robot, metrics=metrics)
+    try:
+        seal_log(log_path, metrics)  # metrics and message digests into the MCAP itself (harness.log.seal)
+    except Exception as exc:  # the log stays as recorded; audit will say it is unsealed
+        problems.append(f"sealing the log failed: {exc}")
+    (run_dir / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2, sort_keys=True))
+    plot_path: Path | None = run_dir / "run.png"
+    try:
+        plot_run(log, robot, plot_path)
+    except Exception as exc:  # a plot is a convenience; its failure must not hide the run's result
+        problems.append(f"plot failed: {exc}")
+        plot_path = None
+    return RunResult(scenario, run_dir, log_path, outcome, metrics, checks, problems, [e for _, _, e in log.events],
+                     plot_path)
+
+
+# ------------------------------------------------------------------ all four
+
+
+def run_scenario(
+    path: str | Path,
+    *,
+    plant: str | None = None,
+    clock: str | None = None,
+    seed: int | None = None,
+    out: str | Path = "runs",
+    zenoh_config: str | None = None,
+    say: Say = lambda s: None,
+    controller_env: dict | None = None,
+    robot_ip: str | None = None,
+) -> RunResult:
+    plan = prepare(path, plant=plant, clock=clock, seed=seed, out=out, zenoh_config=zenoh_config, robot_ip=robot_ip,
+                   say=say)
+    run = launch(plan, say=say, controller_env=controller_env)
+    outcome = supervise(run, say=say)
+    return score(run.run_dir, run.log_path, plan.scenario, plan.robot, outcome, run.problems)

@@ -1,0 +1,52 @@
+"""One suite job in its own process: ``python -m harness.run.worker --scenario F --out DIR --result R.json``.
+
+A separate process per scenario, so a crash (exception, segfault, hang) costs
+that scenario only; the suite reads ``R.json`` and the captured stderr.
+Exit 0: the run was made (passed or not, see the JSON); 2: it could not be
+made (bad scenario, unreachable path, processes not ready); 3: a bug.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import traceback
+from pathlib import Path
+
+from harness.contract.errors import HilError, exit_status
+from harness.evaluate.metrics import json_safe
+from harness.run.runner import run_scenario
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m harness.run.worker")
+    p.add_argument("--scenario", required=True, type=Path)
+    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--result", required=True, type=Path)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--clock")
+    p.add_argument("--plant")
+    a = p.parse_args(argv)
+    try:
+        r = run_scenario(a.scenario, plant=a.plant, clock=a.clock, seed=a.seed, out=a.out,
+                         say=lambda s: print(s, file=sys.stderr, flush=True))
+    except HilError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return exit_status(exc)
+    except Exception:
+        traceback.print_exc()
+        return 3
+    doc = {
+        "outcome": r.outcome, "passed": r.passed, "run_dir": str(r.run_dir), "log_path": str(r.log_path),
+        "plot_path": str(r.plot_path) if r.plot_path else None,
+        "metrics": json_safe(r.metrics),
+        "checks": [c.as_dict() for c in r.checks],
+        "problems": r.problems,
+    }
+    a.result.write_text(json.dumps(doc, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,154 @@
+"""What every process of a run does on the wire: publish with sequence numbers,
+announce itself, wait for the runner's start, and hear the stop.
+
+Plant, controller and bridge processes are built on this; the runner is the
+other side of the handshake (``harness.run.runner``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Callable
+
+import zenoh
+
+from harness.contract import wire
+from harness.contract import vocabulary as vocab
+from harness.contract.errors import HilError, exit_status
+from harness.contract.scenario import RobotOf, load_scenario
+from harness.transport.session import open_session
+
+
+def parse_node_command(prog: str, description: str, argv: list[str] | None = None,
+                       extra: Callable[[argparse.ArgumentParser], None] | None = None, *,
+                       robots: RobotOf | None = None, resolve_controller: bool = True):
+    """A node's command line and its scenario; a bad scenario ends the process with code 2 and the message.
+
+    ``robots`` and ``resolve_controller`` as in harness.contract.scenario: a plant passes False, since it
+    never builds the controller (and must not import controller code to validate its options)."""
+    p = argparse.ArgumentParser(prog=prog, description=description)
+    add_node_arguments(p)
+    if extra is not None:
+        extra(p)
+    args = p.parse_args(argv)
+    try:
+        return args, load_scenario(args.scenario, robots=robots, resolve_controller=resolve_controller)
+    except HilError as exc:
+        print(exc, file=sys.stderr)
+        raise SystemExit(exit_status(exc)) from None
+
+
+def add_node_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, type=Path, help="scenario YAML file")
+    p.add_argument("--reference", type=Path, help="precomputed reference (.npz) written by the runner")
+    p.add_argument("--ns", default=wire.DEFAULT_NAMESPACE, help="key-expression namespace of the run")
+    p.add_argument("--port", type=int, help="the runner's loopback port (peer mode)")
+    p.add_argument("--listen-port", type=int, help="also listen here, for the run's other processes to dial")
+    p.add_argument("--connect-port", type=int, action="append", default=[], help="also dial this loopback port")
+    p.add_argument("--zenoh-config", help="zenoh configuration file (default: $HIL_ZENOH_CONFIG, else loopback peer)")
+    p.add_argument("--start-timeout", type=float, default=30.0, help="seconds to wait for the runner's start")
+
+
+class Node:
+    """One process's presence on the wire."""
+
+    def __init__(self, name: str, ns: str, port: int | None, zenoh_config: str | None = None,
+                 listen_port: int | None = None, connect_ports: tuple[int, ...] = ()) -> None:
+        self.name = name
+        self.ns = ns
+        self.session = open_session(port, listen_port=listen_port, connect_ports=tuple(connect_ports),
+                                    config_file=zenoh_config)
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._subs: list[zenoh.Subscriber] = []  # kept alive for the session's life
+        self._seq: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self.started = threading.Event()
+        self.stopped = threading.Event()  # runner said stop, or the plant finished/aborted
+        self.peer_states: dict[str, str] = {}
+        self._status_sub = self.session.declare_subscriber(wire.key(ns, wire.STATUS), self._on_status)
+
+    def publisher(self, channel: str) -> zenoh.Publisher:
+        pub = self._pubs.get(channel)
+        if pub is None:
+            pub = self.session.declare_publisher(
+                wire.key(self.ns, channel),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                express=True,  # no batching: one sample, one write; latency matters more than throughput here
+            )
+            self._pubs[channel] = pub
+            self._seq[channel] = 0
+        return pub
+
+    def publish(self, channel: str, msg: wire.Message, seq: int | None = None) -> int:
+        """Encode and put ``msg`` on ``channel``; returns its sequence number.
+
+        ``seq`` forces the number, so that a state the plant drops on purpose
+        still uses one up and shows in the log as a gap.
+        """
+        pub = self.publisher(channel)
+        with self._lock:
+            if seq is None:
+                seq = self._seq[channel]
+            self._seq[channel] = seq + 1
+        pub.put(msg.encode(), attachment=wire.seq_attachment(seq))
+        return seq
+
+    def status(self, state: str, stamp_ns: int | None = None, detail: str = "", **applied) -> None:
+        stamp = time.time_ns() if stamp_ns is None else stamp_ns
+        self.publish(wire.STATUS, wire.Status(stamp, self.name, state, detail=detail, **applied))
+
+    def event(self, kind: str, stamp_ns: int, severity: str = "info", detail: str = "") -> None:
+        self.publish(wire.EVENT, wire.Event(stamp_ns, self.name, kind, severity, detail))
+
+    def subscribe(self, channel: str, callback: Callable[[zenoh.Sample], None] | None = None):
+        """Subscribe to a channel; without a callback, samples go to a queue that is returned."""
+        if callback is None:
+            q: queue.SimpleQueue = queue.SimpleQueue()
+            self._subs.append(self.session.declare_subscriber(wire.key(self.ns, channel), q.put))
+            return q
+        sub = self.session.declare_subscriber(wire.key(self.ns, channel), callback)
+        self._subs.append(sub)
+        return sub
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            st = wire.Status.decode(sample.payload.to_bytes())
+        except wire.WireError:
+            return
+        if st.node == self.name:
+            return
+        if st.state in (vocab.READY, vocab.FINISHED, vocab.ABORTED, vocab.STOP, vocab.START):
+            self.peer_states[st.node] = st.state
+        if st.node == vocab.RUNNER and st.state == vocab.START:
+            self.started.set()
+        if (st.node == vocab.RUNNER and st.state == vocab.STOP) or st.state in vocab.ENDED:
+            self.stopped.set()
+
+    def announce_and_wait(self, timeout_s: float) -> bool:
+        """Say ready, naming the peers heard so far, until the runner says start.
+
+        A peer's ready heard here proves its link to us carries its subscriptions
+        (they were declared before it spoke), so our messages to it will not be
+        lost; the runner starts the run only when every process has heard every
+        other one.
+        """
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            heard = sorted(n for n in self.peer_states if n != vocab.RUNNER)
+            self.status(vocab.READY, detail=",".join(heard))
+            if self.started.wait(0.05):
+                return True
+            if self.stopped.is_set():
+                return False
+        return False
+
+    def close(self) -> None:
+        try:
+            self.session.close()
+        except Exception:  # closing twice or after the peer vanished is not our problem
+            pass

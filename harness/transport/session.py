@@ -1,0 +1,91 @@
+"""Opening Zenoh sessions the way every process of a run does.
+
+Default: peer mode on loopback with explicit links only. The runner listens on
+``tcp/127.0.0.1:PORT``; the plant listens on a second port the runner chose and
+connects to the runner; the controller connects to both. In peer mode nothing
+routes for others, so every pair that talks needs its own link. Scouting is off
+(multicast and gossip): gossip-made links were seen to come up with the
+subscriptions of one side missing when two peers dialled each other at once,
+which left the plant's states unheard; one dialler per link avoids that race.
+Two runs side by side never meet.
+
+A Zenoh configuration file (``--zenoh-config FILE`` or ``HIL_ZENOH_CONFIG``)
+replaces all of that, e.g. to point every process at a ``zenohd`` router on
+another machine (see ``config/zenoh/``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+from pathlib import Path
+
+import zenoh
+
+from harness.contract.errors import ConfigError
+
+ENV_CONFIG = "HIL_ZENOH_CONFIG"
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ep(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def loopback_config(listen: list[int], connect: list[int]) -> dict:
+    return {
+        "mode": "peer",
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "listen": {"endpoints": [_ep(p) for p in listen]},
+        "connect": {"endpoints": [_ep(p) for p in connect]},
+    }
+
+
+def config_file_in_use(config_file: str | Path | None) -> str | None:
+    """The Zenoh configuration file a process will use: the one given, else $HIL_ZENOH_CONFIG, else none."""
+    return str(config_file) if config_file else (os.environ.get(ENV_CONFIG) or None)
+
+
+def read_config(config_file: str | Path) -> zenoh.Config:
+    """A Zenoh configuration file, parsed; ConfigError naming the file when it is missing or does not parse."""
+    path = Path(config_file)
+    if not path.is_file():
+        raise ConfigError(f"zenoh config {path}: no such file")
+    try:
+        return zenoh.Config.from_file(str(path))
+    except Exception as exc:  # zenoh raises its own ZError with the parser's message
+        raise ConfigError(f"zenoh config {path}: {exc}") from None
+
+
+def open_session(
+    port: int | None,
+    *,
+    hub: bool = False,
+    listen_port: int | None = None,
+    connect_ports: tuple[int, ...] = (),
+    config_file: str | Path | None = None,
+) -> zenoh.Session:
+    """Open a session: from ``config_file`` (or $HIL_ZENOH_CONFIG) if given, else loopback peer.
+
+    ``hub``: listen on ``port``; otherwise connect to it. ``listen_port`` and
+    ``connect_ports`` add the direct links between the run's other processes.
+    """
+    config_file = config_file_in_use(config_file)
+    if config_file:
+        conf = read_config(config_file)
+    else:
+        if port is None:
+            raise ValueError("open_session needs a port or a zenoh config file")
+        listen = [port] if hub else []
+        connect = [] if hub else [port]
+        if listen_port is not None:
+            listen.append(listen_port)
+        connect.extend(connect_ports)
+        conf = zenoh.Config.from_json5(json.dumps(loopback_config(listen, connect)))
+    return zenoh.open(conf)
