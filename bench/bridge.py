@@ -27,7 +27,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fr3_bridge.emulator_process import Emulator  # noqa: E402
-from harness.contract import wire  # noqa: E402
 from harness.contract import vocabulary as vocab  # noqa: E402
 from harness.log.reader import read_log  # noqa: E402
 from harness.run.runner import run_scenario  # noqa: E402

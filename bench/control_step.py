@@ -24,13 +24,15 @@ sys.path.insert(0, str(ROOT))
 
 from controller.koopman.linearized import linearized_model  # noqa: E402
 from controller.koopman.model import load_model  # noqa: E402
-from controller.koopman_mpc import KoopmanMpcController  # noqa: E402
+from controller.koopman_mpc import (
+    KoopmanMpcConfig,  # noqa: E402
+    KoopmanMpcController,  # noqa: E402
+)
 from harness.contract import wire  # noqa: E402
-from harness.model.dynamics import pin_robot  # noqa: E402
 from harness.contract.paths import Hypotrochoid  # noqa: E402
+from harness.model.dynamics import pin_robot  # noqa: E402
 from harness.model.ik import joint_reference  # noqa: E402
 from harness.model.robots import load_robot  # noqa: E402
-from controller.koopman_mpc import KoopmanMpcConfig  # noqa: E402
 
 CASES = {
     # label: robot, rate, spec options. The first and the last are what scenarios/default.yaml and

@@ -24,8 +24,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from harness.model.robots import load_robot, mujoco_model  # noqa: E402
 from harness.log.reader import read_log  # noqa: E402
+from harness.model.robots import load_robot, mujoco_model  # noqa: E402
 from harness.run.runner import run_scenario  # noqa: E402
 from harness.transport.session import free_port, open_session  # noqa: E402
 

@@ -86,9 +86,9 @@ sys.path.insert(0, str(ROOT))
 from controller.koopman.dataset import Dataset, load_folder  # noqa: E402
 from controller.koopman.model import KoopmanModel, to_state  # noqa: E402
 from controller.koopman.scoring import METRICS, Scales, combine, squared_errors  # noqa: E402
-from harness.run.collect import collect  # noqa: E402
 from harness.model.dynamics import mass_matrix, pin_robot  # noqa: E402
 from harness.model.robots import load_robot  # noqa: E402
+from harness.run.collect import collect  # noqa: E402
 
 MODELS = ("momentum", "nlk", "nbk")
 EXCITATION_MODES = ("torque_noise", "computed_torque")  # the first is the default

@@ -10,12 +10,12 @@ import sys
 import threading
 import time
 
+from controller.factory import make_controller
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
-from harness.transport.node import Node, parse_node_command
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
-from controller.factory import make_controller
+from harness.transport.node import Node, parse_node_command
 
 
 def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None

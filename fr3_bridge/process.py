@@ -36,8 +36,8 @@ from fr3_bridge import motion
 from fr3_bridge.connect import RobotUnreachable, connect
 from fr3_bridge.priority import raise_priority
 from fr3_bridge.safety import TorqueGuard
-from harness.contract import wire
 from harness.contract import vocabulary as vocab
+from harness.contract import wire
 from harness.model.dynamics import gravity, pin_robot
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot

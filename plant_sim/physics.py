@@ -11,8 +11,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from harness.model.robots import Robot, mujoco_model
 from harness.contract.scenario import ActuatorFault, DisturbanceSpec, EndEffectorForce, JointTorque
+from harness.model.robots import Robot, mujoco_model
 
 
 @dataclass

@@ -16,13 +16,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from harness.contract import wire
 from harness.contract import vocabulary as vocab
-from harness.transport.endpoint import Command, PlantEndpoint
-from harness.transport.node import Node, parse_node_command
+from harness.contract import wire
+from harness.contract.scenario import Scenario
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
-from harness.contract.scenario import Scenario
+from harness.transport.endpoint import Command, PlantEndpoint
+from harness.transport.node import Node, parse_node_command
 from plant_sim.jitter import JitterModel
 from plant_sim.physics import ArmPhysics
 

@@ -19,8 +19,8 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from harness.contract import wire  # noqa: E402
 from harness.contract import vocabulary as vocab  # noqa: E402
+from harness.contract import wire  # noqa: E402
 from harness.transport.session import open_session  # noqa: E402
 
 NQ = 3

@@ -14,7 +14,6 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from harness.contract import wire
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import PathError
 from harness.log.reader import read_log

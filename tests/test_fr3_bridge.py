@@ -25,17 +25,17 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as hs
 from mcap.reader import make_reader
 
-from fr3_bridge.safety import TorqueGuard
-from harness.transport.endpoint import command_problem
-from harness.contract import wire
-from harness.contract import vocabulary as vocab
-from harness.cli.main import main as hil_main
-from harness.model.robots import load_robot
-from harness.log.reader import read_log
-from harness.run.runner import run_scenario
-from harness.contract.errors import RunError
-from harness.transport.session import free_port, open_session
 from fr3_bridge.emulator_process import Emulator
+from fr3_bridge.safety import TorqueGuard
+from harness.cli.main import main as hil_main
+from harness.contract import vocabulary as vocab
+from harness.contract import wire
+from harness.contract.errors import RunError
+from harness.log.reader import read_log
+from harness.model.robots import load_robot
+from harness.run.runner import run_scenario
+from harness.transport.endpoint import command_problem
+from harness.transport.session import free_port, open_session
 
 ROOT = Path(__file__).resolve().parent.parent
 FR3 = load_robot("fr3")

@@ -12,12 +12,12 @@ import pytest
 
 from controller.koopman.dataset import DatasetError, load_folder, split_by_trajectory
 from controller.koopman.model import ModelFileError, load_model, save_model, to_q_dq, to_state
-from harness.run.collect import collect
+from harness.contract.errors import ScenarioError
+from harness.contract.scenario import parse_scenario
+from harness.log.reader import read_log
 from harness.model.dynamics import pin_robot
 from harness.model.robots import load_robot
-from harness.log.reader import read_log
-from harness.contract.scenario import parse_scenario
-from harness.contract.errors import ScenarioError
+from harness.run.collect import collect
 
 ROBOT = "serial_3r"
 STEPS = 300
@@ -249,9 +249,8 @@ def test_scenario_excitation_and_initial_fields():
 
 
 def test_excitation_torque_noise_mode_stays_in_limits_and_differs():
-    from controller.excitation import ExcitationController
+    from controller.excitation import ExcitationConfig, ExcitationController
     from harness.model.dynamics import forward_dynamics
-    from controller.excitation import ExcitationConfig
 
     base = "name: x\nrobot: serial_3r\npath: {kind: hold}\n"
     assert parse_scenario(base + "controller: {kind: excitation}\n").controller.mode == "computed_torque"

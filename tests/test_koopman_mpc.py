@@ -16,16 +16,14 @@ from hypothesis import strategies as st
 
 from controller.koopman.linearized import linearized_model
 from controller.koopman.model import save_model
-from controller.koopman_mpc import KoopmanMpcController
-from harness.contract import wire
+from controller.koopman_mpc import KoopmanMpcConfig, KoopmanMpcController
 from harness.contract import vocabulary as vocab
-from harness.model.dynamics import pin_robot
 from harness.contract.paths import Hypotrochoid
+from harness.log.reader import read_log
+from harness.model.dynamics import pin_robot
 from harness.model.ik import joint_reference
 from harness.model.robots import load_robot
-from harness.log.reader import read_log
 from harness.run.runner import run_scenario
-from controller.koopman_mpc import KoopmanMpcConfig
 
 ROBOT = load_robot("serial_3r")
 DT = 0.01
@@ -128,8 +126,8 @@ def test_momentum_with_observer_beats_nlk_under_a_constant_torque(tmp_path):
 
 
 def test_bad_model_file_is_refused_before_the_run(tmp_path):
-    from harness.contract.scenario import load_scenario
     from harness.contract.errors import ScenarioError
+    from harness.contract.scenario import load_scenario
 
     sc = _scenario(tmp_path, "bad", "momentum", True, [])
     data = yaml.safe_load(sc.read_text())

@@ -7,16 +7,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mcap.writer import Writer
 
-from harness.contract import wire
+from conftest import write_wire_log
 from harness.contract import vocabulary as vocab
-from harness.model.dynamics import ee_position, pin_robot
+from harness.contract import wire
+from harness.contract.scenario import Checks
 from harness.evaluate.checks import limit_checks
 from harness.evaluate.metrics import compute_metrics
-from harness.model.robots import load_robot
 from harness.log.reader import read_log
-from harness.contract.scenario import Checks
+from harness.model.dynamics import ee_position, pin_robot
+from harness.model.robots import load_robot
 
 NS = "hil/arm"
 PERIOD = 10_000_000
@@ -29,20 +29,7 @@ DROPPED_CMD = 20  # sent, never applied
 
 
 def write_log(path: Path, items: list[tuple[str, int, wire.Message]]) -> None:
-    """A log laid out the way the recorder lays it out (topics, schemas, sequence, times)."""
-    w = Writer(str(path))
-    w.start(profile="ros2")
-    channels: dict[str, int] = {}
-    schemas: dict[str, int] = {}
-    for i, (ch, seq, msg) in enumerate(items):
-        if ch not in channels:
-            name = msg.SCHEMA
-            if name not in schemas:
-                schemas[name] = w.register_schema(name, "ros2msg", wire.SCHEMAS[name].encode())
-            channels[ch] = w.register_channel(f"/{NS}/{ch}", "cdr", schemas[name])
-        w.add_message(channels[ch], log_time=1_000 + i, data=msg.encode(), publish_time=msg.stamp_ns, sequence=seq)
-    w.add_metadata("run", {"scenario": "crafted", "robot": "serial_3r"})
-    w.finish()
+    write_wire_log(path, items, NS, {"run": {"scenario": "crafted", "robot": "serial_3r"}})
 
 
 def crafted(robot, pr) -> tuple[list, list[float]]:

@@ -7,13 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mcap.writer import Writer
 
-from harness.contract import wire
+from conftest import write_wire_log
 from harness.contract import vocabulary as vocab
+from harness.contract import wire
+from harness.contract.scenario import parse_scenario
 from harness.evaluate.checks import Rules, check_log
 from harness.log.reader import read_log
-from harness.contract.scenario import parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 NS = "hil/obs"
@@ -22,33 +22,24 @@ NS = "hil/obs"
 def _write(path: Path, tau_s: float, onset_s: float = 0.5, n: int = 300, rate: float = 100.0, kind: str = "joint_torque",
            shape=None) -> None:
     sc = parse_scenario((ROOT / "scenarios/computed_torque.yaml").read_text(), overrides={"duration_s": n / rate})
-    with open(path, "wb") as f:
-        w = Writer(f)
-        w.start(profile="ros2", library="test")
-        w.add_metadata("scenario", {"effective": json.dumps(sc.model_dump(mode="json"))})
-        ids = {}
-        for ch in (wire.STATE, wire.COMMAND, wire.REFERENCE, wire.ESTIMATE, wire.EVENT, wire.STATUS):
-            t = wire.CHANNEL_TYPES[ch]
-            sid = w.register_schema(t.SCHEMA, "ros2msg", wire.SCHEMAS[t.SCHEMA].encode())
-            ids[ch] = w.register_channel(f"/{NS}/{ch}", "cdr", sid)
-        q = np.array([0.0, -1.2, 1.8])
-        z = np.zeros(3)
-        for k in range(n):
-            t_ns = int(k * 1e9 / rate)
-            tt = k / rate
-            d = 0.0 if tt < onset_s else (8.0 * (1.0 - np.exp(-(tt - onset_s) / tau_s)) if shape is None else shape(tt - onset_s))
-            msgs = [(wire.STATE, wire.JointState(t_ns, ("j1", "j2", "j3"), q, z, z)),
-                    (wire.COMMAND, wire.TorqueCommand(t_ns, k, z)),
-                    (wire.REFERENCE, wire.Reference(t_ns, k, q, z, z, np.zeros(3))),
-                    (wire.ESTIMATE, wire.Estimate(t_ns, k, np.array([d, 0.0, 0.0]), np.zeros(6))),
-                    (wire.STATUS, wire.Status(t_ns, "plant", vocab.RUNNING, k, k, t_ns))]
-            if k == int(onset_s * rate):
-                msgs.append((wire.EVENT, wire.Event(t_ns, "plant", "disturbance_onset", "info", kind)))
-            for ch, m in msgs:
-                w.add_message(ids[ch], log_time=t_ns + 1, publish_time=t_ns, data=m.encode(), sequence=k)
-        end = wire.Status(n * int(1e9 / rate), "plant", vocab.FINISHED, detail=json.dumps({"states_dropped": 0}))
-        w.add_message(ids[wire.STATUS], log_time=n * int(1e9 / rate) + 1, publish_time=0, data=end.encode(), sequence=n)
-        w.finish()
+    items = []
+    q = np.array([0.0, -1.2, 1.8])
+    z = np.zeros(3)
+    for k in range(n):
+        t_ns = int(k * 1e9 / rate)
+        tt = k / rate
+        d = 0.0 if tt < onset_s else (8.0 * (1.0 - np.exp(-(tt - onset_s) / tau_s)) if shape is None else shape(tt - onset_s))
+        msgs = [(wire.STATE, wire.JointState(t_ns, ("j1", "j2", "j3"), q, z, z)),
+                (wire.COMMAND, wire.TorqueCommand(t_ns, k, z)),
+                (wire.REFERENCE, wire.Reference(t_ns, k, q, z, z, np.zeros(3))),
+                (wire.ESTIMATE, wire.Estimate(t_ns, k, np.array([d, 0.0, 0.0]), np.zeros(6))),
+                (wire.STATUS, wire.Status(t_ns, "plant", vocab.RUNNING, k, k, t_ns))]
+        if k == int(onset_s * rate):
+            msgs.append((wire.EVENT, wire.Event(t_ns, "plant", "disturbance_onset", "info", kind)))
+        items += [(ch, k, m, t_ns + 1) for ch, m in msgs]
+    end = wire.Status(n * int(1e9 / rate), "plant", vocab.FINISHED, detail=json.dumps({"states_dropped": 0}))
+    items.append((wire.STATUS, n, end, n * int(1e9 / rate) + 1))
+    write_wire_log(path, items, NS, scenario=sc)
 
 
 def test_observer_settling_passes_for_a_fast_estimate_and_names_the_onset_for_a_slow_one(tmp_path):

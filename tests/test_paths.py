@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from harness.contract.errors import PathError
+from harness.contract.paths import Helix, Hold, Hypotrochoid, JointSine, parse_path
 from harness.model.dynamics import ee_jacobian, ee_position, ee_velocity_acceleration, pin_robot
 from harness.model.ik import arm_reach, default_centre, ee_path, joint_reference
-from harness.contract.paths import Helix, Hold, Hypotrochoid, JointSine, parse_path
-from harness.contract.errors import PathError
 from harness.model.robots import load_robot
 
 DT = 0.01

@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from harness.contract.scenario import ActuatorFault, EndEffectorForce, Jitter, JointTorque, Latency
 from harness.model.dynamics import ee_jacobian, forward_dynamics, pin_robot
 from harness.model.robots import load_robot
-from harness.contract.scenario import ActuatorFault, EndEffectorForce, JointTorque
 from plant_sim.jitter import JitterModel
-from harness.contract.scenario import Jitter, Latency
 from plant_sim.physics import ArmPhysics
 
 Q = np.array([0.3, -0.9, 1.2])

@@ -20,13 +20,13 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from controller.process import recompute_commands
+from harness.contract.errors import ScenarioError
+from harness.contract.scenario import parse_scenario
 from harness.evaluate.audit import audit_log
 from harness.evaluate.checks import check_log
 from harness.log.reader import read_log
-from harness.run.runner import run_scenario
-from harness.contract.scenario import parse_scenario
-from harness.contract.errors import ScenarioError
 from harness.model.robots import load_robot
+from harness.run.runner import run_scenario
 
 _DEEP = os.environ.get("HIL_HYPOTHESIS_PROFILE") == "deep"
 settings.register_profile("hil-runs", max_examples=25 if _DEEP else 3, deadline=None, derandomize=not _DEEP,

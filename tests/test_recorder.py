@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import _recorder_helpers as helpers
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -17,16 +18,14 @@ from hypothesis import strategies as st
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from harness.contract import wire
 from harness.contract import vocabulary as vocab
+from harness.contract import wire
+from harness.contract.errors import LogError
 from harness.log.info import describe
+from harness.log.reader import read_log
 from harness.log.recorder import Recorder, header_stamp_ns
 from harness.log.recover import recover
-from harness.log.reader import read_log
-from harness.contract.errors import LogError
 from harness.transport.session import free_port, open_session
-
-import _recorder_helpers as helpers
 
 REPO = Path(__file__).resolve().parents[1]
 HELPER = Path(helpers.__file__).resolve()

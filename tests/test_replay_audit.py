@@ -13,13 +13,13 @@ import pytest
 import yaml
 from mcap.reader import SeekingReader, make_reader
 
-from harness.contract import wire
 from controller.process import recompute_commands
+from harness.contract import wire
 from harness.evaluate.audit import audit_log
 from harness.evaluate.checks import Rules, assert_log_ok, check_log, settle_time
 from harness.log.reader import read_log
-from harness.run.runner import run_scenario
 from harness.log.seal import copy_log
+from harness.run.runner import run_scenario
 from harness.transport.session import free_port, open_session
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -10,13 +10,20 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from fr3_bridge.emulator_process import EMU_PYTHON
 from harness.model.dynamics import (
-    ee_jacobian, ee_position, ee_position_jacobian, forward_dynamics, gravity, mass_matrix,
-    nonlinear_effects, pin_robot,
+    ee_jacobian,
+    ee_position,
+    ee_position_jacobian,
+    forward_dynamics,
+    gravity,
+    mass_matrix,
+    nonlinear_effects,
+    pin_robot,
 )
 from harness.model.robots import load_robot, mujoco_model, robot_names, serial
-from fr3_bridge.emulator_process import EMU_PYTHON
-from harness.model.robots.build_fr3 import build as build_fr3, franka_sim_urdf
+from harness.model.robots.build_fr3 import build as build_fr3
+from harness.model.robots.build_fr3 import franka_sim_urdf
 
 ALL = robot_names()
 N_SAMPLES = 20

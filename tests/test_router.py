@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
-from harness.contract import wire
 from harness.contract import vocabulary as vocab
 from harness.log.reader import read_log
 from harness.run.runner import run_scenario

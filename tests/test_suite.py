@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from harness.evaluate.baseline import Baseline, Tolerance, compare
-from harness.run.suite import load_suite
 from harness.contract.errors import SuiteError
+from harness.evaluate.baseline import Baseline, Tolerance, compare
 from harness.run.executor import run_suite
+from harness.run.suite import load_suite
 
 ROOT = Path(__file__).resolve().parent.parent
 

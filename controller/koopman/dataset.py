@@ -12,15 +12,14 @@ applied_at_ns) say so, and a log where they do not (latency, drops) is refused.
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from harness.log.reader import read_log
 from harness.contract.errors import CollectError, LogError, ModelError
 from harness.log.manifest import MANIFEST, Manifest
+from harness.log.reader import read_log
 
 
 class DatasetError(ModelError):

@@ -13,14 +13,12 @@ from typing import Annotated, Any, Callable, Literal, Protocol, Union
 
 import numpy as np
 import yaml
-from pydantic import (ConfigDict, Field, SerializeAsAny, ValidationError, ValidationInfo, field_validator,
-                      model_validator)
+from pydantic import Field, SerializeAsAny, ValidationError, ValidationInfo, field_validator, model_validator
 
 from harness.contract.controllers import DEFAULT_KIND, ControllerConfig, registration, validate_controller
 from harness.contract.errors import ScenarioError
 from harness.contract.paths import PathSpec
-from harness.contract.strict import Strict
-
+from harness.contract.strict import Strict, StrictFinite
 
 # ---------------------------------------------------------------- disturbances
 
@@ -95,10 +93,9 @@ class Checks(Strict):
 # ---------------------------------------------------------------- initial state
 
 
-class InitialState(Strict):
+class InitialState(StrictFinite):
     """Where the plant starts instead of the reference's first sample (hold paths hold this pose)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
     q: list[float] = Field(..., description="joint positions, rad")
     dq: list[float] | None = Field(None, description="joint velocities, rad/s (default: at rest)")
 

@@ -32,7 +32,6 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-
 import yaml
 
 from harness.contract import wire

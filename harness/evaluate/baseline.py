@@ -15,6 +15,7 @@ import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+from harness.evaluate.metrics import json_safe
 from harness.log.provenance import git_commit
 
 
@@ -115,8 +116,7 @@ def compare(scenario: str, metrics: dict, baseline: Baseline, tolerances: dict[s
 
 def write_baseline(path: str | Path, suite: str, per_scenario: dict[str, dict], tolerances: dict[str, Tolerance]) -> Path:
     path = Path(path)
-    keep = {s: {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in sorted(m.items()) if k in tolerances}
-            for s, m in sorted(per_scenario.items())}
+    keep = {s: {k: v for k, v in sorted(json_safe(m).items()) if k in tolerances} for s, m in sorted(per_scenario.items())}
     doc = {"suite": suite, "written_at": _dt.datetime.now().isoformat(timespec="seconds"), "git_commit": git_commit(),
            "tolerances": {k: asdict(t) for k, t in sorted(tolerances.items())}, "scenarios": keep}
     path.parent.mkdir(parents=True, exist_ok=True)

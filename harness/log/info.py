@@ -18,8 +18,8 @@ from pathlib import Path
 from mcap.reader import SeekingReader
 
 from harness.contract import wire
-from harness.log.reader import channel_of_topic, check_complete
 from harness.contract.errors import LogError
+from harness.log.reader import channels_of, check_complete
 
 MAX_EVENTS = 8
 WIDTH = 100
@@ -75,7 +75,6 @@ def _describe(path: Path, f) -> str:
     if summary is None:
         raise LogError(f"{path}: MCAP file without a summary section; try: hil recover {path}")
     st = summary.statistics
-    counts = dict(st.channel_message_counts) if st else {}
     size = path.stat().st_size
     out = [f"{path}  ({size / 1e6:.2f} MB, profile {header.profile or '-'}, written by {header.library or '?'})"]
 
@@ -87,16 +86,12 @@ def _describe(path: Path, f) -> str:
         out.append("no messages")
 
     out.append("channels:")
-    width = max((len(c.topic) for c in summary.channels.values()), default=10)
-    event_topics, state_topics = [], []
-    for cid, ch in sorted(summary.channels.items()):
-        schema = summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else "(no schema)"
-        out.append(f"  {ch.topic:<{width}}  {schema:<28} {counts.get(cid, 0):>8}")
-        _ns, suffix = channel_of_topic(ch.topic, schema)
-        if suffix == wire.EVENT:
-            event_topics.append(ch.topic)
-        elif suffix == wire.STATE:
-            state_topics.append(ch.topic)
+    infos = channels_of(summary)
+    width = max((len(c.topic) for c in infos), default=10)
+    for c in infos:
+        out.append(f"  {c.topic:<{width}}  {c.schema or '(no schema)':<28} {c.count:>8}")
+    event_topics = [c.topic for c in infos if c.channel == wire.EVENT]
+    state_topics = [c.topic for c in infos if c.channel == wire.STATE]
 
     metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     shown = {k: v for k, v in metadata.items() if k != "metrics"}

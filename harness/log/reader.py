@@ -19,12 +19,10 @@ from typing import NamedTuple
 import numpy as np
 from mcap.reader import SeekingReader
 from mcap.stream_reader import MAGIC_SIZE
+from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 
 from harness.contract import wire
 from harness.contract.errors import LogError
-
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-
 
 
 def _recover_hint(path: Path) -> str:
@@ -122,9 +120,11 @@ class LoggedStatus(NamedTuple):
 @dataclass
 class ChannelInfo:
     topic: str
-    schema: str
+    schema: str  # "" when the channel has none
     count: int
     channel: str | None  # wire channel suffix, None for a topic that is not one
+    id: int = 0  # the MCAP channel id
+    namespace: str | None = None  # the run namespace of a wire channel
 
 
 @dataclass
@@ -160,6 +160,27 @@ def channel_of_topic(topic: str, schema: str) -> tuple[str | None, str | None]:
     if suffix in wire.CHANNEL_TYPES and wire.CHANNEL_TYPES[suffix].SCHEMA == schema and ns:
         return ns, suffix
     return None, None
+
+
+def channels_of(summary) -> list[ChannelInfo]:
+    """Every channel of an MCAP summary, by id, with its schema name, message count and wire channel."""
+    counts = dict(summary.statistics.channel_message_counts) if summary.statistics else {}
+    out = []
+    for cid, ch in sorted(summary.channels.items()):
+        schema = summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else ""
+        ns, suffix = channel_of_topic(ch.topic, schema)
+        out.append(ChannelInfo(ch.topic, schema, counts.get(cid, 0), suffix, cid, ns))
+    return out
+
+
+def namespace_of(path: Path, infos: list[ChannelInfo], wanted: str | None, how: str = "ns=") -> str | None:
+    """The run namespace to read: ``wanted``, else the only one the log holds (LogError when it holds several)."""
+    if wanted is not None:
+        return wanted.strip("/")
+    namespaces = sorted({c.namespace for c in infos if c.namespace is not None})
+    if len(namespaces) > 1:
+        raise LogError(f"{path}: holds several namespaces ({', '.join(namespaces)}); pick one with {how}")
+    return namespaces[0] if namespaces else None
 
 
 def check_complete(path: Path) -> None:
@@ -204,28 +225,9 @@ def _read(path: Path, f, ns_wanted: str | None) -> RunLog:
     summary = reader.get_summary()
     if summary is None:
         raise LogError(f"{path}: MCAP file without a summary section; {_recover_hint(path)}")
-    counts = dict(summary.statistics.channel_message_counts) if summary.statistics else {}
-
-    # channel id -> suffix, for the namespace we read
-    namespaces: set[str] = set()
-    infos: list[ChannelInfo] = []
-    by_id: dict[int, str] = {}
-    for cid, ch in sorted(summary.channels.items()):
-        schema = summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else ""
-        ns, suffix = channel_of_topic(ch.topic, schema)
-        if ns is not None:
-            namespaces.add(ns)
-        infos.append(ChannelInfo(ch.topic, schema, counts.get(cid, 0), suffix))
-    if ns_wanted is None:
-        if len(namespaces) > 1:
-            raise LogError(f"{path}: holds several namespaces ({', '.join(sorted(namespaces))}); pick one with ns=")
-        ns_wanted = next(iter(namespaces), None)
-    ns_wanted = ns_wanted.strip("/") if ns_wanted else None
-    for cid, ch in summary.channels.items():
-        schema = summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else ""
-        ns, suffix = channel_of_topic(ch.topic, schema)
-        if ns is not None and ns == ns_wanted:
-            by_id[cid] = suffix
+    infos = channels_of(summary)
+    ns_wanted = namespace_of(path, infos, ns_wanted)
+    by_id = {c.id: c.channel for c in infos if c.namespace is not None and c.namespace == ns_wanted}  # id -> suffix
 
     rows: dict[str, list] = {c: [] for c in wire.CHANNEL_TYPES}
     undecodable: dict[str, int] = {}

@@ -22,8 +22,8 @@ from typing import Iterator
 from mcap.exceptions import EndOfFile
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 from mcap.writer import CompressionType, Writer
-
 
 _EOF = "end of file"
 
@@ -128,7 +128,7 @@ def recover(src: str | Path, dst: str | Path) -> RecoverSummary:
         exact = _Exact(fin)
         head = fin.read(8)
         fin.seek(0)
-        if head != b"\x89MCAP0\r\n":
+        if head != MCAP_MAGIC:
             raise ValueError(f"{src}: not an MCAP file (it does not start with the MCAP magic)")
         records = _records(exact, summary)
         first = next(records, None)

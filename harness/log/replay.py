@@ -27,8 +27,8 @@ import zenoh
 from mcap.reader import SeekingReader
 
 from harness.contract import wire
-from harness.log.reader import channel_of_topic, check_complete
 from harness.contract.errors import LogError
+from harness.log.reader import channels_of, check_complete, namespace_of
 from harness.transport.session import free_port, open_session
 
 
@@ -80,21 +80,12 @@ def replay_log(path: str | Path, *, speed: float = 1.0, ns: str | None = None, p
         summary = reader.get_summary()
         if summary is None:
             raise LogError(f"{path}: no summary section; run hil recover first")
-        routes: dict[int, str] = {}  # channel id -> wire channel suffix
-        namespaces: set[str] = set()
-        skipped: dict[str, int] = {}
-        for cid, ch in summary.channels.items():
-            schema = summary.schemas[ch.schema_id].name if ch.schema_id in summary.schemas else ""
-            log_ns, suffix = channel_of_topic(ch.topic, schema)
-            if suffix is None:
-                skipped[ch.topic] = 0
-                continue
-            namespaces.add(log_ns)
-            routes[cid] = suffix
+        infos = channels_of(summary)
+        routes = {c.id: c.channel for c in infos if c.channel is not None}  # channel id -> wire channel suffix
+        skipped = {c.topic: 0 for c in infos if c.channel is None}
+        ns = namespace_of(path, infos, ns, "--ns")
         if ns is None:
-            if len(namespaces) != 1:
-                raise LogError(f"{path}: holds {len(namespaces)} namespaces ({', '.join(sorted(namespaces))}); pick one with --ns")
-            ns = next(iter(namespaces))
+            raise LogError(f"{path}: holds no wire channels to replay")
         if port is None and not zenoh_config:
             port = free_port()
         session = open_session(port, hub=True, config_file=zenoh_config)

@@ -9,7 +9,6 @@ import os
 import xml.etree.ElementTree as ET
 from dataclasses import asdict
 from pathlib import Path
-
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # type names only: present never imports run (harness/__init__.py)

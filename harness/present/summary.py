@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections import Counter
-
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # type names only: present never imports run (harness/__init__.py)

@@ -13,7 +13,6 @@ ones already there and runs only the new ones.
 from __future__ import annotations
 
 import hashlib
-import json
 import multiprocessing as mp
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -23,9 +22,9 @@ from typing import Callable, Literal
 import numpy as np
 import yaml
 
-from harness.model.robots import load_robot
 from harness.contract.errors import CollectError
 from harness.log.manifest import MANIFEST, Manifest, TrajectoryRecord
+from harness.model.robots import load_robot
 
 Kind = Literal["actuated", "passive"]
 START_MARGIN = 0.15  # fraction of each joint range kept free at both ends for start poses
@@ -70,8 +69,8 @@ ATTEMPTS = 3  # a run that did not finish is tried again: the data are determini
 
 def _run_one(scenario_path: str, runs_dir: str) -> tuple[str | None, str, list[str]]:
     # a worker process: one run_scenario each, ports and namespaces are fresh per run
-    from harness.run.runner import run_scenario
     from harness.contract.errors import RunError
+    from harness.run.runner import run_scenario
 
     notes: list[str] = []
     for attempt in range(1, ATTEMPTS + 1):

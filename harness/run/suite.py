@@ -36,12 +36,10 @@ from typing import Any
 import yaml
 from pydantic import Field, ValidationError
 
+from harness.contract.errors import ScenarioError, SuiteError
 from harness.contract.scenario import anchor_controller_files, load_scenario, parse_scenario
 from harness.contract.strict import Strict
 from harness.model.robots import load_robot
-from harness.contract.errors import ScenarioError
-from harness.contract.errors import SuiteError
-
 
 
 class _Overrides(Strict):

@@ -17,8 +17,8 @@ from typing import Callable
 
 import zenoh
 
-from harness.contract import wire
 from harness.contract import vocabulary as vocab
+from harness.contract import wire
 from harness.contract.errors import HilError, exit_status
 from harness.contract.scenario import RobotOf, load_scenario
 from harness.transport.session import open_session
