@@ -263,26 +263,49 @@ def _apply_gain_prior(net: KoopmanNet, gain: np.ndarray, x_scale: np.ndarray, u_
     net.fix_()
 
 
-def train_model(
-    kind: str,
-    train: Dataset,
-    val: Dataset,
-    cfg: TrainConfig = TrainConfig(),
-    *,
-    passive: bool = False,
-    say: Callable[[str], None] = lambda s: None,
-    extra_meta: dict | None = None,
-) -> TrainResult:
+def _check_options(kind: str, cfg: TrainConfig, passive: bool, train: Dataset, val: Dataset) -> None:
     if kind not in MODELS:
         raise ValueError(f"unknown model {kind!r}; choose from {', '.join(MODELS)}")
     if passive and kind != "momentum":
         raise ValueError(f"--passive is for the momentum model only: {kind} learns B, which zero-torque data cannot identify")
     if train.robot != val.robot or abs(train.dt - val.dt) > 1e-12:
         raise ValueError("training and validation data come from different robots or rates")
-    torch.set_num_threads(cfg.threads)
-    torch.manual_seed(cfg.seed)
-    rng = np.random.default_rng(cfg.seed)
+    if cfg.loss_weight not in ("state", "delta"):
+        raise ValueError(f"loss_weight {cfg.loss_weight!r}: expected 'state' or 'delta'")
+    if cfg.gain_prior not in ("none", "mean-inertia"):
+        raise ValueError(f"gain_prior {cfg.gain_prior!r}: expected 'none' or 'mean-inertia'")
+    if cfg.gain_prior == "mean-inertia" and kind == "nbk":
+        raise ValueError("gain_prior mean-inertia is for the momentum and NLK models")
+    if cfg.lstsq not in ("none", "init", "final", "both"):
+        raise ValueError(f"lstsq {cfg.lstsq!r}: expected none, init, final or both")
 
+
+def _mean_inverse_inertia_gain(train: Dataset, cfg: TrainConfig) -> np.ndarray:
+    """dt E[M(q)^-1] over (up to 5000 of) the training poses: the input-to-motion gain the prior fixes."""
+    from harness.model.dynamics import mass_matrix, pin_robot
+    from harness.model.robots import load_robot
+
+    pr = pin_robot(load_robot(train.robot))
+    qs = np.concatenate([t.q for t in train.trajectories])
+    pick = np.random.default_rng(cfg.seed).choice(len(qs), min(len(qs), 5000), replace=False)
+    return train.dt * np.mean([np.linalg.inv(mass_matrix(pr, qs[i])) for i in pick], axis=0)
+
+
+@dataclass
+class _Fit:
+    """What the epochs work on: the net, the normalised training windows' sources and the validation windows."""
+
+    net: "KoopmanNet"
+    xs_n: list[np.ndarray]
+    us_n: list[np.ndarray]
+    vxw: torch.Tensor
+    vuw: torch.Tensor
+    x_scale: np.ndarray
+    u_scale: np.ndarray
+    n: int
+
+
+def _setup(kind: str, train: Dataset, val: Dataset, cfg: TrainConfig) -> _Fit:
     xs = trajectory_states(kind, train.trajectories, train.robot)
     us = [t.u for t in train.trajectories]
     xall, uall = np.concatenate(xs), np.concatenate(us)
@@ -302,39 +325,30 @@ def train_model(
         dstd = np.maximum(np.concatenate([np.diff(x, axis=0) for x in xs_n]).std(axis=0), 1e-9)
         wx = 1.0 / dstd ** 2
         net.loss_w[:n] = torch.tensor(wx / wx.mean(), dtype=DTYPE)
-    elif cfg.loss_weight != "state":
-        raise ValueError(f"loss_weight {cfg.loss_weight!r}: expected 'state' or 'delta'")
-    prior = None
-    if cfg.gain_prior == "mean-inertia":
-        if kind == "nbk":
-            raise ValueError("gain_prior mean-inertia is for the momentum and NLK models")
-        from harness.model.dynamics import mass_matrix, pin_robot
-        from harness.model.robots import load_robot
+    return _Fit(net, xs_n, us_n, vxw, vuw, x_scale, u_scale, n)
 
-        pr = pin_robot(load_robot(train.robot))
-        qs = np.concatenate([t.q for t in train.trajectories])
-        pick = np.random.default_rng(cfg.seed).choice(len(qs), min(len(qs), 5000), replace=False)
-        minv = np.mean([np.linalg.inv(mass_matrix(pr, qs[i])) for i in pick], axis=0)
-        prior = (train.dt * minv, n // 2)
-    elif cfg.gain_prior != "none":
-        raise ValueError(f"gain_prior {cfg.gain_prior!r}: expected 'none' or 'mean-inertia'")
-    if cfg.lstsq not in ("none", "init", "final", "both"):
-        raise ValueError(f"lstsq {cfg.lstsq!r}: expected none, init, final or both")
-    if cfg.lstsq in ("init", "both"):
-        _lstsq_fit(net, xs_n, us_n, passive)
 
+def _val_loss(f: _Fit, cfg: TrainConfig, passive: bool) -> tuple[float, float]:
+    """(total validation loss, its prediction part)."""
+    with torch.no_grad():
+        vp, vl = _loss(f.net, f.vxw, f.vuw, cfg, passive)
+    return float(cfg.a1 * vp + cfg.a2 * vl), float(vp)
+
+
+def _epochs(f: _Fit, kind: str, cfg: TrainConfig, passive: bool, rng: np.random.Generator,
+            say: Callable[[str], None]) -> tuple[tuple[float, int, dict | None], list[dict], float]:
+    """Adam over rollout windows with early stopping on validation; returns (best (val, epoch, state)), history, t0."""
+    net = f.net
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     sched = None
     if cfg.lr_min is not None:
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=max(1, cfg.epochs), eta_min=cfg.lr_min)
-    best = (float("inf"), 0, None)
-    history: list[dict] = []
-    with torch.no_grad():  # epoch 0: the untrained model, the yardstick for "validation loss falls"
-        vp, vl = _loss(net, vxw, vuw, cfg, passive)
-    history.append({"epoch": 0, "train": float("nan"), "val": float(cfg.a1 * vp + cfg.a2 * vl), "val_pred": float(vp)})
+    best: tuple[float, int, dict | None] = (float("inf"), 0, None)
+    v0, vp0 = _val_loss(f, cfg, passive)  # epoch 0: the untrained model, the yardstick for "validation loss falls"
+    history: list[dict] = [{"epoch": 0, "train": float("nan"), "val": v0, "val_pred": vp0}]
     t0 = time.monotonic()
     for epoch in range(1, cfg.epochs + 1):
-        xw, uw = _windows(xs_n, us_n, cfg.horizon, rng)
+        xw, uw = _windows(f.xs_n, f.us_n, cfg.horizon, rng)
         order = rng.permutation(len(xw))
         net.train()
         tot = 0.0
@@ -350,10 +364,8 @@ def train_model(
             opt.step()
             tot += float((cfg.a1 * pred + cfg.a2 * lift).detach()) * len(b)
         net.eval()
-        with torch.no_grad():
-            vp, vl = _loss(net, vxw, vuw, cfg, passive)
-            v = float(cfg.a1 * vp + cfg.a2 * vl)
-        history.append({"epoch": epoch, "train": tot / len(order), "val": v, "val_pred": float(vp)})
+        v, vp = _val_loss(f, cfg, passive)
+        history.append({"epoch": epoch, "train": tot / len(order), "val": v, "val_pred": vp})
         if sched is not None:
             sched.step()
         if v < best[0]:
@@ -365,20 +377,40 @@ def train_model(
         if not np.isfinite(v) or epoch - best[1] >= cfg.patience:
             say(f"{kind}: stopping at epoch {epoch} (no validation gain for {epoch - best[1]} epochs)")
             break
+    return best, history, t0
+
+
+def train_model(
+    kind: str,
+    train: Dataset,
+    val: Dataset,
+    cfg: TrainConfig = TrainConfig(),
+    *,
+    passive: bool = False,
+    say: Callable[[str], None] = lambda s: None,
+    extra_meta: dict | None = None,
+) -> TrainResult:
+    _check_options(kind, cfg, passive, train, val)
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    f = _setup(kind, train, val, cfg)
+    net, n = f.net, f.n
+    prior = (_mean_inverse_inertia_gain(train, cfg), n // 2) if cfg.gain_prior == "mean-inertia" else None
+    if cfg.lstsq in ("init", "both"):
+        _lstsq_fit(net, f.xs_n, f.us_n, passive)
+
+    best, history, t0 = _epochs(f, kind, cfg, passive, rng, say)
     net.load_state_dict(best[2])
     if prior is not None:
-        _apply_gain_prior(net, prior[0], x_scale, u_scale)
-        with torch.no_grad():
-            vp, vl = _loss(net, vxw, vuw, cfg, passive)
-            v = float(cfg.a1 * vp + cfg.a2 * vl)
+        _apply_gain_prior(net, prior[0], f.x_scale, f.u_scale)
+        v, _ = _val_loss(f, cfg, passive)
         say(f"{kind}: gain prior applied after training: val {v:.3e} (was {best[0]:.3e})")
         best = (v, best[1], {k: t.detach().clone() for k, t in net.state_dict().items()})
     lstsq_final = None
     if cfg.lstsq in ("final", "both"):
-        _lstsq_fit(net, xs_n, us_n, passive)
-        with torch.no_grad():
-            vp, vl = _loss(net, vxw, vuw, cfg, passive)
-            v = float(cfg.a1 * vp + cfg.a2 * vl)
+        _lstsq_fit(net, f.xs_n, f.us_n, passive)
+        v, _ = _val_loss(f, cfg, passive)
         kept = bool(np.isfinite(v) and v < best[0])
         say(f"{kind}: least-squares A after training: val {v:.3e} vs {best[0]:.3e} -> "
             f"{'kept' if kept else 'discarded'}")
