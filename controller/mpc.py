@@ -44,6 +44,34 @@ def _blocking(S: int, blocks: list[int] | None) -> np.ndarray:
     return T
 
 
+def _predictions(A: np.ndarray, B: np.ndarray, C: np.ndarray, S: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Phi (S n, N), Psi (S n, N), Gamma (S n, S m) of the condensed prediction X = Phi z0 + Psi e + Gamma U."""
+    N, m = B.shape
+    n = C.shape[0]
+    Ak = [np.eye(N)]  # powers of A, once
+    for _ in range(S):
+        Ak.append(A @ Ak[-1])
+    CA = [C @ a for a in Ak]  # C A^k
+    Phi = np.vstack([CA[k] for k in range(1, S + 1)])
+    Psi = np.vstack([sum(CA[i] for i in range(k)) for k in range(1, S + 1)])
+    Gam = np.zeros((S * n, S * m))
+    CAB = [c @ B for c in CA]
+    for k in range(1, S + 1):
+        for j in range(k):
+            Gam[(k - 1) * n:k * n, j * m:(j + 1) * m] = CAB[k - 1 - j]
+    return Phi, Psi, Gam
+
+
+def _rate_penalty(T: np.ndarray, du_weight: np.ndarray, S: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """|u_k - u_{k-1}|^2_W over the blocked inputs, u_{-1} the input in force: (its Hessian, the linear term's
+    factor on u_{-1}). It damps the fast modes a learned model gets wrong (without it a step disturbance
+    can set off chatter at the Nyquist rate)."""
+    D = np.eye(S * m) - np.eye(S * m, k=-m)
+    Wbar = np.tile(np.asarray(du_weight, float), S)
+    DT = D @ T
+    return DT.T @ (Wbar[:, None] * DT), -(DT.T[:, :m] * Wbar[:m])
+
+
 class LinearMpc:
     def __init__(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, *, horizon: int, q_weight: np.ndarray,
                  r_weight: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, q_min: np.ndarray | None = None,
@@ -53,18 +81,7 @@ class LinearMpc:
         n = C.shape[0]
         S = horizon
         self.S, self.m, self.n, self.N = S, m, n, N
-        # powers of A, once
-        Ak = [np.eye(N)]
-        for _ in range(S):
-            Ak.append(A @ Ak[-1])
-        CA = [C @ a for a in Ak]  # C A^k
-        self.Phi = np.vstack([CA[k] for k in range(1, S + 1)])  # (S n, N)
-        self.Psi = np.vstack([sum(CA[i] for i in range(k)) for k in range(1, S + 1)])  # (S n, N)
-        Gam = np.zeros((S * n, S * m))
-        CAB = [c @ B for c in CA]
-        for k in range(1, S + 1):
-            for j in range(k):
-                Gam[(k - 1) * n:k * n, j * m:(j + 1) * m] = CAB[k - 1 - j]
+        self.Phi, self.Psi, Gam = _predictions(A, B, C, S)
         T = np.kron(_blocking(S, blocks), np.eye(m))  # (S m, nb m)
         self.T = T
         G = Gam @ T
@@ -72,15 +89,10 @@ class LinearMpc:
         Rbar = np.tile(np.asarray(r_weight, float), S)
         self._GtQ = G.T * Qbar  # (nv, S n)
         P = self._GtQ @ G + T.T @ (Rbar[:, None] * T)
-        # input-rate penalty |u_k - u_{k-1}|^2_W, u_{-1} the input in force: damps the fast modes a learned
-        # model gets wrong (without it a step disturbance can set off chatter at the Nyquist rate)
         self._du_lin = None
         if du_weight is not None and np.any(np.asarray(du_weight) > 0):
-            D = np.eye(S * m) - np.eye(S * m, k=-m)
-            Wbar = np.tile(np.asarray(du_weight, float), S)
-            DT = D @ T
-            P = P + DT.T @ (Wbar[:, None] * DT)
-            self._du_lin = -(DT.T[:, :m] * Wbar[:m])  # times u_{-1}: the linear term of the first difference
+            P_du, self._du_lin = _rate_penalty(T, du_weight, S, m)
+            P = P + P_du
         P = 0.5 * (P + P.T)
         nv = T.shape[1]
         self.nv = nv
@@ -89,51 +101,49 @@ class LinearMpc:
         self.u_max = np.asarray(u_max, float)
         x_l = np.tile(self.u_min, self._nb)
         x_u = np.tile(self.u_max, self._nb)
-        # Joint-position bounds on the predicted q every limit_stride steps (and at the horizon's end):
-        # limits are approached slowly, and each bounded step costs the solver nq more rows. They are soft:
-        # one slack per bounded row, with an exact (L1) penalty, so a model that predicts a violation no
-        # allowed torque can avoid makes the plan pay for it instead of making the QP infeasible.
         self._qrows = None
         Gmat = hl = hu = None
-        ns = 0
+        self.ns = 0
         Pfull, cs = P, np.zeros(0)
         if q_min is not None and q_max is not None:
-            nq = len(q_min)
-            steps = sorted(set(range(limit_stride - 1, S, limit_stride)) | {S - 1})
-            rows = np.concatenate([np.arange(nq) + k * n for k in steps])
-            self._qrows = rows
-            Gq = G[rows]
-            self.Gamma_q = Gq  # predicted q = free_q + Gamma_q @ input variables
-            ns = len(rows)
-            I = np.eye(ns)
-            # q + s >= q_lo  and  q - s <= q_hi, with s >= 0
-            Gmat = np.asfortranarray(np.block([[Gq, I], [Gq, -I]]))
-            self._q_lo = np.tile(np.asarray(q_min, float), len(steps))
-            self._q_hi = np.tile(np.asarray(q_max, float), len(steps))
-            self._inf = np.full(ns, np.inf)
-            hl = np.r_[self._q_lo, -self._inf]
-            hu = np.r_[self._inf, self._q_hi]
-            self._hl, self._hu = hl.copy(), hu.copy()  # per-step bounds, filled in place
-            scale = max(float(np.max(q_weight)), 1.0)
-            Pfull = np.block([[P, np.zeros((nv, ns))], [np.zeros((ns, nv)), 1e2 * scale * np.eye(ns)]])
-            cs = np.full(ns, 1e3 * scale)
-            x_l = np.r_[x_l, np.zeros(ns)]
-            x_u = np.r_[x_u, np.full(ns, np.inf)]
-        self.ns = ns
-        self._c = np.zeros(nv + ns)
+            Gmat, hl, hu, Pfull, cs = self._soft_joint_limits(G, P, q_min, q_max, q_weight, limit_stride)
+            x_l = np.r_[x_l, np.zeros(self.ns)]
+            x_u = np.r_[x_u, np.full(self.ns, np.inf)]
+        self._c = np.zeros(nv + self.ns)
         self._c[nv:] = cs
-        self.solver = piqp.DenseSolver()
-        s = self.solver.settings
-        s.num_threads = 1  # the plant and the recorder need the other core
-        s.preconditioner_reuse_on_update = True  # P and G never change, only c and the bounds
-        s.eps_abs = eps
-        s.eps_rel = eps
-        s.max_iter = max_iter
-        s.verbose = False
-        s.compute_timings = False
+        self.solver = _dense_solver(eps, max_iter)
         self.solver.setup(np.asfortranarray(Pfull), self._c.copy(), None, None, Gmat, hl, hu, x_l, x_u)
         self._free = np.zeros(S * n)
         self._prev: np.ndarray | None = None
+
+    def _soft_joint_limits(self, G, P, q_min, q_max, q_weight, limit_stride: int):
+        """Joint-position bounds on the predicted q every ``limit_stride`` steps (and at the horizon's end).
+
+        Limits are approached slowly, and each bounded step costs the solver nq more rows. They are soft:
+        one slack per bounded row, with an exact (L1) penalty, so a model that predicts a violation no
+        allowed torque can avoid makes the plan pay for it instead of making the QP infeasible.
+        Returns the constraint matrix, its bounds, the Hessian with the slacks and the slacks' linear cost.
+        """
+        S, n, nv = self.S, self.n, self.nv
+        nq = len(q_min)
+        steps = sorted(set(range(limit_stride - 1, S, limit_stride)) | {S - 1})
+        rows = np.concatenate([np.arange(nq) + k * n for k in steps])
+        self._qrows = rows
+        Gq = G[rows]
+        self.Gamma_q = Gq  # predicted q = free_q + Gamma_q @ input variables
+        ns = self.ns = len(rows)
+        I = np.eye(ns)
+        # q + s >= q_lo  and  q - s <= q_hi, with s >= 0
+        Gmat = np.asfortranarray(np.block([[Gq, I], [Gq, -I]]))
+        self._q_lo = np.tile(np.asarray(q_min, float), len(steps))
+        self._q_hi = np.tile(np.asarray(q_max, float), len(steps))
+        self._inf = np.full(ns, np.inf)
+        hl = np.r_[self._q_lo, -self._inf]
+        hu = np.r_[self._inf, self._q_hi]
+        self._hl, self._hu = hl.copy(), hu.copy()  # per-step bounds, filled in place
+        scale = max(float(np.max(q_weight)), 1.0)
+        Pfull = np.block([[P, np.zeros((nv, ns))], [np.zeros((ns, nv)), 1e2 * scale * np.eye(ns)]])
+        return Gmat, hl, hu, Pfull, np.full(ns, 1e3 * scale)
 
     def free_response(self, z0: np.ndarray, e: np.ndarray) -> np.ndarray:
         """Predicted outputs X_1..X_S with zero input: Phi z0 + Psi e, shape (S n,)."""
@@ -180,3 +190,16 @@ class LinearMpc:
         plan = np.clip(np.nan_to_num(plan), self.u_min, self.u_max)
         self._prev = plan
         return plan
+
+
+def _dense_solver(eps: float, max_iter: int) -> "piqp.DenseSolver":
+    solver = piqp.DenseSolver()
+    s = solver.settings
+    s.num_threads = 1  # the plant and the recorder need the other core
+    s.preconditioner_reuse_on_update = True  # P and G never change, only c and the bounds
+    s.eps_abs = eps
+    s.eps_rel = eps
+    s.max_iter = max_iter
+    s.verbose = False
+    s.compute_timings = False
+    return solver

@@ -28,6 +28,7 @@ import queue
 import sys
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 import zenoh
@@ -47,6 +48,28 @@ from harness.transport.node import Node, parse_node_command
 STOP_MIN_S = 0.05
 STOP_MAX_S = 1.5
 ROBOT = "fr3"
+
+
+@dataclass
+class _Motion:
+    """Where one torque-control motion is: its phase and what the phases hand each other."""
+
+    q_start: np.ndarray
+    sub: int  # robot cycles per control step
+    total: int  # robot cycles of the run phase
+    watchdog_ns: int
+    first_grace_ns: int  # before the first command: the runner's start may still be on its way
+    phase: str = "move"  # move | hold | run | stop
+    mover: motion.StartMove | None = None
+    t_phase: float = 0.0  # robot time (s) at the phase's start
+    announcer: threading.Thread | None = None
+    run_i: int = 0
+    t_run0: int = 0
+    stop_reason: str = ""
+    outcome: str = vocab.FINISHED
+
+    def stop(self, reason: str, outcome: str, t_robot: float) -> None:
+        self.phase, self.stop_reason, self.outcome, self.t_phase = "stop", reason, outcome, t_robot
 
 
 class Bridge:
@@ -120,21 +143,93 @@ class Bridge:
             self.max_tau_d_rate = max(self.max_tau_d_rate, float(np.max(np.abs(tau_d - self._tau_d_prev))) / (t - self._t_prev))
         self._tau_d_prev, self._t_prev = tau_d, t
 
+    # ---------------------------------------------------------------- the phases, one cycle each
+
+    def _move(self, m: "_Motion", q: np.ndarray, dq: np.ndarray, t_robot: float, now: int) -> np.ndarray:
+        if m.mover is None:
+            m.mover = motion.StartMove(q, m.q_start)
+            m.t_phase = t_robot
+            self.event(vocab.START_MOVE, vocab.INFO, f"moving to the reference's first pose over {m.mover.duration_s:.1f} s "
+                       f"(largest joint move {np.max(np.abs(m.q_start - q)):.3f} rad)", now)
+        fci = m.mover.torque(t_robot - m.t_phase, q, dq)
+        if m.mover.settled(t_robot - m.t_phase, q, dq):
+            m.phase = "hold"
+            self.event(vocab.START_POSE_REACHED, vocab.INFO,
+                       f"max joint error {np.max(np.abs(q - m.q_start)):.4f} rad; ready", now)
+            m.announcer = threading.Thread(target=self.node.announce_and_wait, args=(self.args.start_timeout,),
+                                           daemon=True)
+            m.announcer.start()
+        elif t_robot - m.t_phase > m.mover.duration_s + 5.0:
+            self.event(vocab.START_MOVE_FAILED, vocab.ERROR, f"arm did not settle at the start pose: error "
+                       f"{np.round(q - m.q_start, 4).tolist()} rad", now)
+            m.stop("start move failed", vocab.ABORTED, t_robot)
+            fci = motion.stop_torque(dq)
+        self.drain(now, take=False)
+        return fci
+
+    def _hold(self, m: "_Motion", q: np.ndarray, dq: np.ndarray, t_robot: float, now: int) -> np.ndarray:
+        fci = motion.hold_torque(m.q_start, q, dq)
+        self.drain(now, take=False)
+        if self.node.started.is_set():
+            m.phase, m.run_i, m.t_run0 = "run", 0, now
+        elif self.node.stopped.is_set() or (m.announcer is not None and not m.announcer.is_alive()):
+            m.stop("no start from the runner", vocab.ABORTED, t_robot)
+        return fci
+
+    def _run(self, m: "_Motion", q: np.ndarray, dq: np.ndarray, g: np.ndarray, t_robot: float, now: int,
+             fci: np.ndarray | None) -> np.ndarray | None:
+        """The controller's torque in force (or a hold before its first command); None once the run stops."""
+        self.drain(now, take=True)
+        if m.run_i % m.sub == 0:
+            tau_now = self.guard.last + g  # the torque in force, gravity included
+            self.node.publish(wire.STATE, wire.JointState(now, self.names, q.copy(), dq.copy(), tau_now,
+                                                          frame_id=f"robot_time_ns={int(round(t_robot * 1e9))}"),
+                              seq=m.run_i // m.sub)
+        silent_since = self.last_fresh_ns if self.last_fresh_ns is not None else m.t_run0
+        limit = m.watchdog_ns if self.last_fresh_ns is not None else m.first_grace_ns
+        if now - silent_since > limit:
+            silence_ms = (now - silent_since) / 1e6
+            self.x["watchdog_silence_ms"] = silence_ms
+            self.event(vocab.WATCHDOG, vocab.ERROR, f"no fresh command for {silence_ms:.1f} ms (limit {limit / 1e6:.0f} ms): "
+                       "damped stop, motion ends", now)
+            m.stop("watchdog", vocab.ABORTED, t_robot)
+        elif self.node.stopped.is_set():
+            m.stop("runner stop", vocab.ABORTED, t_robot)
+        elif m.run_i >= m.total:
+            m.stop("end of run", m.outcome, t_robot)
+        else:
+            m.run_i += 1
+            return (self.target - g) if self.have_command else motion.hold_torque(m.q_start, q, dq)
+        return fci
+
+    def _report_guard(self, m: "_Motion", rep, fci: np.ndarray, g: np.ndarray, t_robot: float, now: int) -> None:
+        """Count and report what the safety guard did this cycle; a hard joint limit stops the motion."""
+        if m.phase == "run" and rep.clamped:
+            self.counters.clamped_steps += 1
+            over = np.flatnonzero(np.abs(fci) > self.robot.tau_max)
+            self.event(vocab.TORQUE_CLAMPED, vocab.WARN, f"joints {over.tolist()} commanded "
+                       f"{np.round(fci[over] + g[over], 2).tolist()} Nm (gravity incl.), limits "
+                       f"{self.robot.tau_max[over].tolist()} Nm", now, throttle=True)
+        if rep.rate_limited:
+            self.x["rate_limited_cycles"] += 1
+            if m.phase == "run":
+                self.event(vocab.TORQUE_RATE_LIMITED, vocab.WARN, f"step above {self.guard.step_max * 1e3:.0f} Nm/s held back",
+                           now, throttle=True)
+        if rep.guarded:
+            self.x["guard_cycles"] += 1
+            self.event(vocab.JOINT_LIMIT_GUARD, vocab.WARN, f"joints {rep.guarded} inside the {0.1:g} rad margin: "
+                       "torque towards the limit withheld", now, throttle=True)
+        if rep.at_hard_limit and m.phase in ("run", "move", "hold"):
+            self.event(vocab.JOINT_LIMIT, vocab.ERROR, f"joints {rep.at_hard_limit} within 0.02 rad of a limit: damped stop", now)
+            m.stop("joint limit", vocab.ABORTED, t_robot)
+
     def run(self, ctl, q_start: np.ndarray) -> str:
+        """One torque-control motion through move, hold, run and stop; returns the outcome."""
         import pylibfranka as pf
 
         sc = self.sc
-        sub = sc.substeps
-        total = sc.n_steps * sub
-        watchdog_ns = int(sc.watchdog_ms * 1e6)
-        first_grace_ns = int(sc.lockstep_timeout_s * 1e9)
-        phase = "move"
-        mover: motion.StartMove | None = None
-        t_phase = 0.0  # robot time (s) at the phase's start
-        announcer: threading.Thread | None = None
-        run_i = 0
-        t_run0 = 0
-        stop_reason, outcome = "", vocab.FINISHED
+        m = _Motion(q_start, sc.substeps, sc.n_steps * sc.substeps, int(sc.watchdog_ms * 1e6),
+                    int(sc.lockstep_timeout_s * 1e9))
         last_pc: float | None = None
         g = np.zeros(self.robot.nq)
         while True:
@@ -142,7 +237,7 @@ class Bridge:
             st, _dur = ctl.readOnce()
             pc = time.perf_counter()
             now = time.time_ns()
-            if last_pc is not None and phase == "run":
+            if last_pc is not None and m.phase == "run":
                 self._periods.append(pc - last_pc)
                 self._success.append(st.control_command_success_rate)
             last_pc = pc
@@ -152,97 +247,37 @@ class Bridge:
             self.audit(st)
             self.publish_raw(st, now)
             g[:] = gravity(self.pin, q)
-            fci: np.ndarray
-            if phase == "move":
-                if mover is None:
-                    mover = motion.StartMove(q, q_start)
-                    t_phase = t_robot
-                    self.event(vocab.START_MOVE, vocab.INFO, f"moving to the reference's first pose over {mover.duration_s:.1f} s "
-                               f"(largest joint move {np.max(np.abs(q_start - q)):.3f} rad)", now)
-                fci = mover.torque(t_robot - t_phase, q, dq)
-                if mover.settled(t_robot - t_phase, q, dq):
-                    phase = "hold"
-                    self.event(vocab.START_POSE_REACHED, vocab.INFO,
-                               f"max joint error {np.max(np.abs(q - q_start)):.4f} rad; ready", now)
-                    announcer = threading.Thread(target=self.node.announce_and_wait, args=(self.args.start_timeout,),
-                                                 daemon=True)
-                    announcer.start()
-                elif t_robot - t_phase > mover.duration_s + 5.0:
-                    self.event(vocab.START_MOVE_FAILED, vocab.ERROR, f"arm did not settle at the start pose: error "
-                               f"{np.round(q - q_start, 4).tolist()} rad", now)
-                    phase, stop_reason, outcome, t_phase = "stop", "start move failed", vocab.ABORTED, t_robot
-                    fci = motion.stop_torque(dq)
-                self.drain(now, take=False)
-            elif phase == "hold":
-                fci = motion.hold_torque(q_start, q, dq)
-                self.drain(now, take=False)
-                if self.node.started.is_set():
-                    phase, run_i, t_run0 = "run", 0, now
-                elif self.node.stopped.is_set() or (announcer is not None and not announcer.is_alive()):
-                    phase, stop_reason, outcome, t_phase = "stop", "no start from the runner", vocab.ABORTED, t_robot
-            if phase == "run":
-                self.drain(now, take=True)
-                if run_i % sub == 0:
-                    k = run_i // sub
-                    tau_now = self.guard.last + g  # the torque in force, gravity included
-                    self.node.publish(wire.STATE, wire.JointState(now, self.names, q.copy(), dq.copy(), tau_now,
-                                                                  frame_id=f"robot_time_ns={int(round(t_robot * 1e9))}"),
-                                      seq=k)
-                silent_since = self.last_fresh_ns if self.last_fresh_ns is not None else t_run0
-                limit = watchdog_ns if self.last_fresh_ns is not None else first_grace_ns
-                if now - silent_since > limit:
-                    silence_ms = (now - silent_since) / 1e6
-                    self.x["watchdog_silence_ms"] = silence_ms
-                    self.event(vocab.WATCHDOG, vocab.ERROR, f"no fresh command for {silence_ms:.1f} ms (limit {limit / 1e6:.0f} ms): "
-                               "damped stop, motion ends", now)
-                    phase, stop_reason, outcome, t_phase = "stop", "watchdog", vocab.ABORTED, t_robot
-                elif self.node.stopped.is_set():
-                    phase, stop_reason, outcome, t_phase = "stop", "runner stop", vocab.ABORTED, t_robot
-                elif run_i >= total:
-                    phase, stop_reason, t_phase = "stop", "end of run", t_robot
-                else:
-                    fci = (self.target - g) if self.have_command else motion.hold_torque(q_start, q, dq)
-                    run_i += 1
+            fci = None
+            # a phase may hand over to the next within the cycle (hold -> run, run -> stop)
+            if m.phase == "move":
+                fci = self._move(m, q, dq, t_robot, now)
+            elif m.phase == "hold":
+                fci = self._hold(m, q, dq, t_robot, now)
+            if m.phase == "run":
+                fci = self._run(m, q, dq, g, t_robot, now, fci)
             finish = False
-            if phase == "stop":
+            if m.phase == "stop":
                 self.drain(now, take=False)
                 fci = motion.stop_torque(dq)
-                elapsed = t_robot - t_phase
+                elapsed = t_robot - m.t_phase
                 finish = (elapsed >= STOP_MIN_S and float(np.max(np.abs(dq))) < motion.STOPPED_RADS) or elapsed >= STOP_MAX_S
             out, rep = self.guard(fci, q, dq, np.asarray(st.tau_J_d))
-            if phase == "run":
+            if m.phase == "run":
                 self._compute.append(time.perf_counter() - pc)
-                if rep.clamped:
-                    self.counters.clamped_steps += 1
-                    over = np.flatnonzero(np.abs(fci) > self.robot.tau_max)
-                    self.event(vocab.TORQUE_CLAMPED, vocab.WARN, f"joints {over.tolist()} commanded "
-                               f"{np.round(fci[over] + g[over], 2).tolist()} Nm (gravity incl.), limits "
-                               f"{self.robot.tau_max[over].tolist()} Nm", now, throttle=True)
-            if rep.rate_limited:
-                self.x["rate_limited_cycles"] += 1
-                if phase == "run":
-                    self.event(vocab.TORQUE_RATE_LIMITED, vocab.WARN, f"step above {self.guard.step_max * 1e3:.0f} Nm/s held back",
-                               now, throttle=True)
-            if rep.guarded:
-                self.x["guard_cycles"] += 1
-                self.event(vocab.JOINT_LIMIT_GUARD, vocab.WARN, f"joints {rep.guarded} inside the {0.1:g} rad margin: "
-                           "torque towards the limit withheld", now, throttle=True)
-            if rep.at_hard_limit and phase in ("run", "move", "hold"):
-                self.event(vocab.JOINT_LIMIT, vocab.ERROR, f"joints {rep.at_hard_limit} within 0.02 rad of a limit: damped stop", now)
-                phase, stop_reason, outcome, t_phase = "stop", "joint limit", vocab.ABORTED, t_robot
+            self._report_guard(m, rep, fci, g, t_robot, now)
             cmd = pf.Torques(out.tolist())
             if finish:
                 cmd.motion_finished = True
             t_write = time.perf_counter()
             ctl.writeOnce(cmd)
-            self.recent.append((phase, pc - t_wait, t_write - pc, time.perf_counter() - t_write))
+            self.recent.append((m.phase, pc - t_wait, t_write - pc, time.perf_counter() - t_write))
             if finish:
-                self.x["stop_reason"] = stop_reason
-                self.x["run_cycles"] = run_i
-                self.event(vocab.MOTION_FINISHED, vocab.INFO if outcome == vocab.FINISHED else vocab.WARN,
-                           f"{stop_reason}: arm stopped (max joint speed {np.max(np.abs(dq)):.3f} rad/s), "
+                self.x["stop_reason"] = m.stop_reason
+                self.x["run_cycles"] = m.run_i
+                self.event(vocab.MOTION_FINISHED, vocab.INFO if m.outcome == vocab.FINISHED else vocab.WARN,
+                           f"{m.stop_reason}: arm stopped (max joint speed {np.max(np.abs(dq)):.3f} rad/s), "
                            "torque control ended cleanly", now)
-                return outcome
+                return m.outcome
 
     def recent_timing(self) -> str:
         """Where the last second went: a reflex after a stall says whose stall it was."""
