@@ -13,6 +13,7 @@ import time
 from controller.factory import make_controller
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
+from harness.contract.errors import NOT_MADE
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
 from harness.transport.node import Node, parse_node_command
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         node.subscribe(wire.STATE, on_state)
         if not node.announce_and_wait(args.start_timeout):
             print("controller: no start from the runner in time", file=sys.stderr)
-            return 3
+            return NOT_MADE
         node.stopped.wait()
         return 0
     finally:

@@ -39,6 +39,7 @@ from fr3_bridge.priority import raise_priority
 from fr3_bridge.safety import TorqueGuard
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
+from harness.contract.errors import NOT_MADE
 from harness.model.dynamics import gravity, pin_robot
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
@@ -324,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     if scenario.robot != ROBOT or scenario.clock != "realtime":
         print(f"fr3_bridge: scenario {scenario.name} needs robot: fr3 and clock: realtime "
               f"(has {scenario.robot}, {scenario.clock}); a real arm has no lockstep", file=sys.stderr)
-        return 2
+        return NOT_MADE
     ref = load_reference(args.reference, scenario)
     node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
     robot = None
@@ -336,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"fr3_bridge: {exc}", file=sys.stderr)
             node.event(vocab.ROBOT_UNREACHABLE, time.time_ns(), vocab.ERROR, str(exc))
             node.status(vocab.ABORTED, detail=str(exc))
-            return 2
+            return NOT_MADE
         if scenario.disturbances or scenario.jitter != type(scenario.jitter)():
             bridge.event(vocab.SCENARIO_IGNORED, vocab.WARN, "disturbances and injected jitter are plant_sim features: "
                          "a real arm gets neither from the bridge")
@@ -349,7 +350,7 @@ def main(argv: list[str] | None = None) -> int:
                    "move it closer first")
             print(f"fr3_bridge: {msg}", file=sys.stderr)
             node.status(vocab.ABORTED, detail=msg)
-            return 2
+            return NOT_MADE
         import pylibfranka as pf
 
         if not args.realtime:

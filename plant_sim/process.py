@@ -18,6 +18,7 @@ import numpy as np
 
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
+from harness.contract.errors import NOT_MADE
 from harness.contract.scenario import Scenario
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
@@ -207,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
         if not node.announce_and_wait(args.start_timeout):
             print("plant: no start from the runner in time", file=sys.stderr)
             node.status(vocab.ABORTED, detail="no start")
-            return 3
+            return NOT_MADE
         run = run_lockstep if scenario.clock == "lockstep" else run_realtime
         outcome = run(plant, commands)
         stamp = int(plant.physics.time * 1e9) if scenario.clock == "lockstep" else time.time_ns()

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.contract import vocabulary as vocab
 from harness.contract.errors import CollectError, LogError, ModelError
 from harness.log.manifest import MANIFEST, Manifest
 from harness.log.reader import read_log
@@ -79,7 +80,7 @@ def load_trajectory(path: Path, name: str | None = None) -> tuple[str, float, Tr
         raise DatasetError(f"{path}: states are not evenly spaced in time (periods {periods[:5].tolist()} ns)")
     period = int(periods[0])
     applied = {st.status.applied_state_seq: st.status.applied_at_ns for st in log.statuses
-               if st.status.node == "plant" and st.status.applied_state_seq >= 0}
+               if st.status.node == vocab.PLANT and st.status.applied_state_seq >= 0}
     late = [k for k in range(len(s) - 1) if applied.get(k) != int(s.stamp_ns[k])]
     if late:
         k = late[0]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import traceback
 from pathlib import Path
 
 from harness.contract.errors import CHECK_FAILED, PASSED, HilError, LogError, exit_status
@@ -96,6 +97,9 @@ def main(argv: list[str] | None = None) -> int:
         return args.fn(args)
     except HilError as exc:  # the user's error, explained: no traceback
         print(f"error: {exc}", file=sys.stderr)
+        return exit_status(exc)
+    except Exception as exc:  # a bug: its traceback, and "could not be made" rather than Python's 1 ("a check failed")
+        traceback.print_exc()
         return exit_status(exc)
 
 

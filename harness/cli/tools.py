@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, LogError, SuiteError
+from harness.evaluate.checks import ERROR
 
 
 def _cmd_suite(args: argparse.Namespace) -> int:
@@ -22,7 +23,7 @@ def _cmd_suite(args: argparse.Namespace) -> int:
     for r in res.results:
         if r.ok:
             continue
-        why = (r.error.splitlines() or ["?"])[0] if r.verdict == "error" else "; ".join(
+        why = (r.error.splitlines() or ["?"])[0] if r.verdict == ERROR else "; ".join(
             [c["message"] for c in r.failed_checks] + [g["text"] for g in r.regressions] + r.problems[:1])
         print(f"  {r.verdict.upper():5} {r.id}: {why}")
     if res.baseline_written:

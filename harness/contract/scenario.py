@@ -4,6 +4,13 @@ A scenario is everything a run needs: which robot and plant, which clock, how
 long, the controller and its options, the path, the disturbances, the injected
 timing jitter and the checks the run must pass. Plant and controller processes
 both load the same file, so there is one source of truth per run.
+
+The schema needs no robot model: fields whose validity depends on the arm (the
+robot's name, per-joint values, the initial pose within the limits) are checked
+when the caller hands ``parse_scenario``/``load_scenario`` a robot catalogue
+(``robots=harness.model.robots.load_robot``), as every harness entry point does.
+The controller section is validated by the registered kind's own config
+(harness.contract.controllers).
 """
 
 from __future__ import annotations

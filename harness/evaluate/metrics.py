@@ -126,8 +126,8 @@ def compute_metrics(log: RunLog, robot) -> Metrics:
     m["states"] = int(len(st))
     m["commands"] = int(len(cmd))
     sev = [e.severity for _, _, e in log.events]
-    m["events_warn"] = sev.count("warn")
-    m["events_error"] = sev.count("error")
+    m["events_warn"] = sev.count(vocab.WARN)
+    m["events_error"] = sev.count(vocab.ERROR)
     m["max_abs_torque_nm"] = float(np.abs(st.effort).max()) if st.effort.size else math.nan
     m["duration_s"] = float((st.stamp_ns.max() - st.stamp_ns.min()) / 1e9) if len(st) else 0.0
     return m

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from mcap.reader import SeekingReader
 
+from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import LogError
 from harness.log.reader import channels_of, check_complete
@@ -131,7 +132,7 @@ def _describe(path: Path, f) -> str:
             except wire.WireError:
                 continue
     if events:
-        by_sev = {s: sum(e.severity == s for e in events) for s in ("info", "warn", "error")}
+        by_sev = {s: sum(e.severity == s for e in events) for s in vocab.SEVERITIES}
         out.append(f"events: {len(events)} ({', '.join(f'{n} {s}' for s, n in by_sev.items() if n)})"
                    + (f", first {MAX_EVENTS}:" if len(events) > MAX_EVENTS else ":"))
         for e in events[:MAX_EVENTS]:

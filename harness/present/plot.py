@@ -16,6 +16,7 @@ matplotlib.use("Agg")  # files only: no display on CI machines or over ssh
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from harness.contract import vocabulary as vocab  # noqa: E402
 from harness.evaluate.metrics import ee_errors  # noqa: E402
 from harness.log.reader import RunLog  # noqa: E402
 
@@ -67,10 +68,10 @@ def plot_run(log: RunLog, robot, out_png: str | Path) -> Path:
     if err.size:
         rmse = float(np.sqrt(np.mean(err**2)))
         ax_err.axhline(rmse * 1e3, color="tab:red", ls=":", lw=1, label=f"RMSE {rmse * 1e3:.2f} mm")
-    onsets = [(e.stamp_ns - t0) / 1e9 for _, _, e in log.events if e.kind == "disturbance_onset"]
+    onsets = [(e.stamp_ns - t0) / 1e9 for _, _, e in log.events if e.kind == vocab.DISTURBANCE_ONSET]
     for i, t in enumerate(onsets):
         ax_err.axvline(t, color="tab:purple", ls="--", lw=1, label="disturbance onset" if i == 0 else None)
-    for i, (_, _, e) in enumerate(ev for ev in log.events if ev[2].severity == "error"):
+    for i, (_, _, e) in enumerate(ev for ev in log.events if ev[2].severity == vocab.ERROR):
         ax_err.axvline((e.stamp_ns - t0) / 1e9, color="black", lw=1.5, label="error event" if i == 0 else None)
     ax_err.set_ylabel("EE error (mm)")
     ax_err.set_title("end-effector error")

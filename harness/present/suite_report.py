@@ -11,6 +11,8 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from harness.evaluate.checks import ERROR, FAIL
+
 if TYPE_CHECKING:  # type names only: present never imports run (harness/__init__.py)
     from harness.run.executor import JobResult, SuiteResult
 
@@ -39,9 +41,9 @@ def _rel(p: str | None, out: Path) -> str | None:
 
 
 def _verdict(r: JobResult) -> tuple[str, str]:
-    if r.verdict == "error":
+    if r.verdict == ERROR:
         return "ERROR", "error"
-    if r.verdict == "fail":
+    if r.verdict == FAIL:
         return ("FAIL + REGRESSED" if r.regressions else "FAIL"), "fail"
     if r.regressions:
         return "REGRESSED", "fail"
@@ -123,14 +125,14 @@ def write_junit(res: SuiteResult) -> Path:
                     errors=str(c["errors"]), time=f"{res.wall_s:.3f}", timestamp=res.started_at)
     for r in res.results:
         tc = ET.SubElement(ts, "testcase", classname=f"suite.{res.name}", name=r.id, time=f"{r.wall_s:.3f}")
-        if r.verdict == "error":
+        if r.verdict == ERROR:
             e = ET.SubElement(tc, "error", message=(r.error.splitlines() or ["could not run"])[0][:200], type="RunError")
             e.text = r.error
             continue
         bad = [f"check: {ch['message']}" for ch in r.failed_checks] + [f"problem: {p}" for p in r.problems]
         bad += [f"regression: {g['text']}" for g in r.regressions]
         if bad:
-            kind = "CheckFailure" if r.verdict == "fail" else "Regression"
+            kind = "CheckFailure" if r.verdict == FAIL else "Regression"
             f = ET.SubElement(tc, "failure", message=bad[0][:200], type=kind)
             f.text = "\n".join(bad)
         out = ET.SubElement(tc, "system-out")

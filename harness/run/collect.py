@@ -22,6 +22,7 @@ from typing import Callable, Literal
 import numpy as np
 import yaml
 
+from harness.contract import vocabulary as vocab
 from harness.contract.errors import CollectError
 from harness.log.manifest import MANIFEST, Manifest, TrajectoryRecord
 from harness.model.robots import load_robot
@@ -79,9 +80,9 @@ def _run_one(scenario_path: str, runs_dir: str) -> tuple[str | None, str, list[s
         except RunError as exc:
             notes.append(f"attempt {attempt}: {exc}")
             continue
-        if res.outcome == "finished" and not res.problems:
+        if res.outcome == vocab.FINISHED and not res.problems:
             return str(res.log_path), res.outcome, notes  # earlier failed attempts stay on record
-        why = "; ".join([*res.problems, *(e.detail for e in res.events if e.severity == "error")])
+        why = "; ".join([*res.problems, *(e.detail for e in res.events if e.severity == vocab.ERROR)])
         notes.append(f"attempt {attempt}: {res.outcome}: {why}")
     return None, "failed", notes
 

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Callable
 
 from harness.evaluate.baseline import Baseline, compare, load_baseline, tolerances_from, write_baseline
+from harness.evaluate.checks import ERROR, FAIL, PASS, Verdict
 from harness.present.suite_report import write_reports
 from harness.run.processes import tail
 from harness.run.suite import Job, load_suite
@@ -30,7 +31,7 @@ STDERR_TAIL = 40
 @dataclass
 class JobResult:
     id: str
-    verdict: str  # pass | fail | error
+    verdict: Verdict  # pass | fail | error (could not run)
     wall_s: float
     scenario_path: str
     overrides: dict = field(default_factory=dict)
@@ -51,7 +52,7 @@ class JobResult:
 
     @property
     def ok(self) -> bool:
-        return self.verdict == "pass" and not self.regressions
+        return self.verdict == PASS and not self.regressions
 
 
 @dataclass
@@ -71,8 +72,8 @@ class SuiteResult:
 
     def counts(self) -> dict[str, int]:
         return {"total": len(self.results), "passed": sum(r.ok for r in self.results),
-                "failed": sum(r.verdict == "fail" for r in self.results),
-                "errors": sum(r.verdict == "error" for r in self.results),
+                "failed": sum(r.verdict == FAIL for r in self.results),
+                "errors": sum(r.verdict == ERROR for r in self.results),
                 "regressed": sum(bool(r.regressions) for r in self.results)}
 
 
@@ -83,7 +84,7 @@ def job_budget_s(job: Job) -> float:
 
 def run_job(job: Job, out: Path) -> JobResult:
     t0 = time.monotonic()
-    base = JobResult(job.id, "error", 0.0, str(job.scenario_path), dict(job.overrides))
+    base = JobResult(job.id, ERROR, 0.0, str(job.scenario_path), dict(job.overrides))
     if job.error:
         base.error = job.error
         return base
@@ -110,7 +111,7 @@ def run_job(job: Job, out: Path) -> JobResult:
         base.error = f"{why}\n{tail(log, STDERR_TAIL)}".strip()
         return base
     doc = json.loads(result_path.read_text())
-    return JobResult(job.id, "pass" if doc["passed"] else "fail", base.wall_s, str(job.scenario_path), dict(job.overrides),
+    return JobResult(job.id, PASS if doc["passed"] else FAIL, base.wall_s, str(job.scenario_path), dict(job.overrides),
                      doc["outcome"], doc["run_dir"], doc["log_path"], doc["plot_path"], doc["metrics"], doc["checks"],
                      doc["problems"])
 
@@ -149,7 +150,7 @@ class Progress:
                 self.failed += 1
             what = r.verdict.upper() + (" +REGRESSED" if r.regressions else "")
             first = ""
-            if r.verdict == "error":
+            if r.verdict == ERROR:
                 first = " - " + r.error.splitlines()[-1][:120] if r.error else ""
             elif r.failed_checks:
                 first = " - " + r.failed_checks[0]["message"][:120]
@@ -170,7 +171,7 @@ class Progress:
 
 
 def _attach_regressions(r: JobResult, base: Baseline, tol: dict) -> None:
-    if r.verdict == "error":
+    if r.verdict == ERROR:
         return
     regs = compare(r.id, r.metrics, base, tol)
     if regs is None:
@@ -209,7 +210,7 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
                 try:
                     r = fut.result()
                 except Exception as exc:  # a bug in the suite runner itself: still report the job
-                    r = JobResult(j.id, "error", 0.0, str(j.scenario_path), dict(j.overrides), error=f"{type(exc).__name__}: {exc}")
+                    r = JobResult(j.id, ERROR, 0.0, str(j.scenario_path), dict(j.overrides), error=f"{type(exc).__name__}: {exc}")
                 if base_obj is not None:
                     _attach_regressions(r, base_obj, tol)
                 by_id[r.id] = r
@@ -222,7 +223,7 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
     if update_baseline:
         if baseline_path is None:
             raise ValueError("--update-baseline needs --baseline FILE")
-        good = {r.id: r.metrics for r in results if r.verdict != "error"}
+        good = {r.id: r.metrics for r in results if r.verdict != ERROR}
         keep = tolerances_from(suite.spec.tolerances,
                                load_baseline(baseline_path).tolerances if baseline_path.is_file() else None)
         write_baseline(baseline_path, suite.spec.name, good, keep)

@@ -3,7 +3,8 @@
 A separate process per scenario, so a crash (exception, segfault, hang) costs
 that scenario only; the suite reads ``R.json`` and the captured stderr.
 Exit 0: the run was made (passed or not, see the JSON); 2: it could not be
-made (bad scenario, unreachable path, processes not ready); 3: a bug.
+made (bad scenario, unreachable path, processes not ready: the message; a bug:
+its traceback), as harness.contract.errors maps them.
 """
 
 from __future__ import annotations
@@ -34,9 +35,9 @@ def main(argv: list[str] | None = None) -> int:
     except HilError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exit_status(exc)
-    except Exception:
+    except Exception as exc:
         traceback.print_exc()
-        return 3
+        return exit_status(exc)
     doc = {
         "outcome": r.outcome, "passed": r.passed, "run_dir": str(r.run_dir), "log_path": str(r.log_path),
         "plot_path": str(r.plot_path) if r.plot_path else None,
