@@ -41,6 +41,13 @@ def test_every_shipped_scenario_loads(path):
         ({"disturbances": [{"kind": "actuator_fault", "onset_s": 3, "end_s": 1}]}, "disturbances.0", "end_s"),
         ({"jitter": {"state_drop_probability": 1.5}}, "jitter.state_drop_probability", "less than 1"),
         ({"controller": {"kind": "computed_torque", "kp": 0}}, "controller.kp", "greater than 0"),
+        # no number is infinite or NaN: each of these once crashed the plant or reset MuJoCo silently
+        ({"watchdog_ms": float("inf")}, "watchdog_ms", "finite number"),
+        ({"lockstep_timeout_s": float("inf")}, "lockstep_timeout_s", "finite number"),
+        ({"jitter": {"state_latency": {"constant_ms": float("inf")}}}, "jitter.state_latency.constant_ms", "finite number"),
+        ({"disturbances": [{"kind": "joint_torque", "torque": float("nan")}]}, "disturbances.0.torque", "finite number"),
+        ({"disturbances": [{"kind": "ee_force", "force": [0, float("inf"), 0]}]}, "disturbances.0.force.1", "finite number"),
+        ({"controller": {"kind": "computed_torque", "kp": float("inf")}}, "controller.kp", "finite number"),
     ],
 )
 def test_bad_fields_name_file_field_and_reason(tmp_path, change, field, reason):

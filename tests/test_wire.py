@@ -76,6 +76,38 @@ def test_garbage_is_a_wire_error_not_a_crash(channel, data):
         pass
 
 
+@settings(max_examples=300, deadline=None)
+@given(messages, st.data())
+def test_every_decoder_raises_only_the_wire_error_on_mutated_messages(msg, data):
+    raw = bytearray(msg.encode())
+    how = data.draw(st.sampled_from(["flip", "cut", "insert", "garbage"]))
+    if how == "flip":
+        for _ in range(data.draw(st.integers(1, 4))):
+            i = data.draw(st.integers(0, len(raw) - 1))
+            raw[i] = data.draw(st.integers(0, 255))
+    elif how == "cut":
+        raw = raw[:data.draw(st.integers(0, len(raw) - 1))]
+    elif how == "insert":
+        i = data.draw(st.integers(0, len(raw)))
+        raw[i:i] = data.draw(st.binary(min_size=1, max_size=8))
+    else:
+        raw = bytearray(data.draw(st.binary(max_size=96)))
+    for cls in set(wire.CHANNEL_TYPES.values()):  # the direct decoders too, not only wire.decode
+        try:
+            cls.decode(bytes(raw))
+        except wire.WireError:
+            pass
+
+
+def test_invalid_utf8_and_out_of_range_values_are_wire_errors():
+    good = wire.TorqueCommand(5, 1, np.ones(3), frame_id="ok").encode()
+    bad = good.replace(b"ok\x00", b"\xff\xfe\x00")
+    with pytest.raises(wire.WireError, match="not UTF-8"):
+        wire.TorqueCommand.decode(bad)
+    with pytest.raises(wire.WireError, match="uint32"):
+        wire.Status(0, "plant", "running", applied_command_seq=2**32).encode()
+
+
 def test_truncated_payload_names_the_channel():
     b = wire.TorqueCommand(5, 1, np.ones(7)).encode()
     with pytest.raises(wire.WireError, match="command: payload truncated"):

@@ -13,10 +13,10 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import Field, TypeAdapter, field_validator
 
-from harness.contract.strict import StrictFinite
+from harness.contract.strict import Strict
 
 
-class _Figure(StrictFinite):
+class _Figure(Strict):
     c: float = Field(0.05, gt=0, description="figure size, m (the figure spans about 2c..3c around the centre)")
     period_s: float = Field(10.0, gt=0, description="time for one loop, s")
     centre: tuple[float, float, float] | None = Field(
@@ -42,11 +42,11 @@ class Helix(_Figure):
     pitch: float = Field(0.05, description="rise along the plane's normal per loop, m (negative: descend)")
 
 
-class Hold(StrictFinite):
+class Hold(Strict):
     kind: Literal["hold"] = "hold"
 
 
-class JointSine(StrictFinite):
+class JointSine(Strict):
     kind: Literal["joint_sine"] = "joint_sine"
     amp: float | list[float] = Field(0.2, description="amplitude, rad: one for all joints or one per joint")
     freq_hz: float | list[float] = Field(0.2, description="frequency, Hz: one for all joints or one per joint")

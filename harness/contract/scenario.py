@@ -25,7 +25,7 @@ from pydantic import Field, SerializeAsAny, ValidationError, ValidationInfo, fie
 from harness.contract.controllers import DEFAULT_KIND, ControllerConfig, registration, validate_controller
 from harness.contract.errors import ScenarioError
 from harness.contract.paths import PathSpec
-from harness.contract.strict import Strict, StrictFinite
+from harness.contract.strict import Strict
 
 # ---------------------------------------------------------------- disturbances
 
@@ -100,7 +100,7 @@ class Checks(Strict):
 # ---------------------------------------------------------------- initial state
 
 
-class InitialState(StrictFinite):
+class InitialState(Strict):
     """Where the plant starts instead of the reference's first sample (hold paths hold this pose)."""
 
     q: list[float] = Field(..., description="joint positions, rad")
@@ -204,8 +204,10 @@ def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
 
 def _field_path(loc: tuple, data: dict) -> str:
     # pydantic puts a discriminated union's tag in the location (path.hypotrochoid.c); users wrote path.c
-    tags = {str(data.get("path", {}).get("kind", "")) if isinstance(data.get("path"), dict) else ""}
-    tags |= {str(d.get("kind", "")) for d in data.get("disturbances", []) or [] if isinstance(d, dict)}
+    path, dists = data.get("path"), data.get("disturbances")
+    tags = {str(path.get("kind", ""))} if isinstance(path, dict) else set()
+    if isinstance(dists, list):
+        tags |= {str(d.get("kind", "")) for d in dists if isinstance(d, dict)}
     parts = [str(p) for i, p in enumerate(loc) if not (isinstance(p, str) and p in tags and i > 0)]
     return ".".join(parts) or "(top level)"
 

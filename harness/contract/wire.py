@@ -151,6 +151,8 @@ class _Writer:
             self.buf += b"\x00" * pad
 
     def u32(self, v: int) -> None:
+        if not 0 <= v <= 0xFFFFFFFF:
+            raise WireError(f"{v} does not fit a uint32 field")
         self._align(4)
         self.buf += struct.pack("<I", v)
 
@@ -190,6 +192,9 @@ class _Reader:
     __slots__ = ("data", "pos")
 
     def __init__(self, data: bytes) -> None:
+        if not isinstance(data, (bytes, bytearray, memoryview)):
+            raise WireError(f"payload must be bytes, got {type(data).__name__}")
+        data = bytes(data)
         if len(data) < 4 or data[:2] != b"\x00\x01":
             raise WireError("not a little-endian CDR payload")
         self.data = data
@@ -222,7 +227,13 @@ class _Reader:
         n = self.u32()
         if n == 0:
             return ""
-        return self._take(n)[:-1].decode()
+        raw = self._take(n)
+        if raw[-1:] != b"\x00":
+            raise WireError(f"string at byte {self.pos - n} is not NUL-terminated")
+        try:
+            return raw[:-1].decode()
+        except UnicodeDecodeError as exc:
+            raise WireError(f"string at byte {self.pos - n} is not UTF-8: {exc.reason}") from None
 
     def strings(self) -> tuple[str, ...]:
         return tuple(self.string() for _ in range(self.u32()))
