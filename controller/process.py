@@ -42,7 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     robot = load_robot(scenario.robot)
     ref = load_reference(args.reference, scenario)
     ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)
-    node = Node(vocab.CONTROLLER, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
+    node = Node(vocab.CONTROLLER, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port),
+                key=args.run_key)
     lockstep = scenario.clock == "lockstep"
     # held while a state is answered: the session must not close between the command and its reference
     # (the plant may finish as soon as the last command arrives, and the stop follows at once)
@@ -55,14 +56,16 @@ def main(argv: list[str] | None = None) -> int:
     def answer(sample) -> None:
         # answered on Zenoh's thread: a hand-off to another thread costs more than the step itself.
         # No check for the runner's start here: the plant's first state can overtake the start on its way to us.
-        seq = wire.seq_from_attachment(sample.attachment.to_bytes() if sample.attachment is not None else None)
+        seq = node.authentic(sample, wire.STATE)
+        if seq is None:
+            node.event(vocab.STATE_UNAUTHENTICATED, time.time_ns(), vocab.ERROR,
+                       f"ignored a state on {sample.key_expr} without this run's MAC: not from the run's plant",
+                       throttle=True)
+            return
         try:
             st = wire.JointState.decode(sample.payload.to_bytes())
         except wire.WireError as exc:
-            node.event(vocab.STATE_REJECTED, time.time_ns(), vocab.WARN, str(exc))
-            return
-        if seq is None:
-            node.event(vocab.STATE_REJECTED, st.stamp_ns, vocab.WARN, "state without a sequence number")
+            node.event(vocab.STATE_REJECTED, time.time_ns(), vocab.WARN, str(exc), throttle=True)
             return
         command, reference, estimate = respond(ctrl, ref, seq, st, None if lockstep else time.time_ns())
         node.publish(wire.COMMAND, command)

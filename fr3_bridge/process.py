@@ -37,8 +37,8 @@ from fr3_bridge import motion
 from fr3_bridge.connect import RobotUnreachable, connect
 from fr3_bridge.priority import raise_priority
 from fr3_bridge.safety import TorqueGuard
+from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
-from harness.contract import wire
 from harness.contract.errors import NOT_MADE
 from harness.model.dynamics import gravity, pin_robot
 from harness.model.reference import load_reference
@@ -86,6 +86,7 @@ class Bridge:
         self._raw_pub = node.session.declare_publisher(wire.key(node.ns, wire.STATE_RAW),
                                                        congestion_control=zenoh.CongestionControl.DROP, express=True)
         self._raw_seq = 0
+        self._raw_key = wire.key(node.ns, wire.STATE_RAW)
         for ch in (wire.STATE, wire.EVENT, wire.STATUS):
             node.publisher(ch)  # declared now: a first declaration inside the 1 kHz loop costs milliseconds
         self.target = np.zeros(self.robot.nq)  # full torque (gravity included) of the command in force
@@ -114,7 +115,8 @@ class Bridge:
     def publish_raw(self, st, now: int) -> None:
         msg = wire.JointState(now, self.names, np.asarray(st.q), np.asarray(st.dq), np.asarray(st.tau_J_d),
                               frame_id=f"robot_time_ns={int(round(st.time.to_sec() * 1e9))}")
-        self._raw_pub.put(msg.encode(), attachment=wire.seq_attachment(self._raw_seq))
+        payload = msg.encode()
+        self._raw_pub.put(payload, attachment=auth.signed_attachment(self.node.key, self._raw_key, self._raw_seq, payload))
         self._raw_seq += 1
 
     def accept(self, sample, now: int) -> None:
@@ -183,9 +185,11 @@ class Bridge:
         self.drain(now, take=True)
         if m.run_i % m.sub == 0:
             tau_now = self.guard.last + g  # the torque in force, gravity included
+            k = m.run_i // m.sub
+            self.endpoint.sent_state(k)  # first: the answer may be back before publish returns
             self.node.publish(wire.STATE, wire.JointState(now, self.names, q.copy(), dq.copy(), tau_now,
                                                           frame_id=f"robot_time_ns={int(round(t_robot * 1e9))}"),
-                              seq=m.run_i // m.sub)
+                              seq=k)
         silent_since = self.last_fresh_ns if self.last_fresh_ns is not None else m.t_run0
         limit = m.watchdog_ns if self.last_fresh_ns is not None else m.first_grace_ns
         if now - silent_since > limit:
@@ -327,7 +331,8 @@ def main(argv: list[str] | None = None) -> int:
               f"(has {scenario.robot}, {scenario.clock}); a real arm has no lockstep", file=sys.stderr)
         return NOT_MADE
     ref = load_reference(args.reference, scenario)
-    node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
+    node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port),
+                key=args.run_key)
     robot = None
     try:
         bridge = Bridge(node, scenario, ref, args)

@@ -51,6 +51,7 @@ class Plant:
         self.counters = self.endpoint.counters
         self.command = np.zeros(self.robot.nq)
         self.pending: list[Pending] = []
+        self.last_applied_ns: int | None = None  # when the newest command took effect (the watchdog's clock)
         self._last_clamp_event = -(10**18)
         self._clamping = False
         self.names = self.robot.joint_names
@@ -78,9 +79,14 @@ class Plant:
         if not due:
             return
         self.pending = [p for p in self.pending if p.apply_at_ns > now_ns]
-        newest = max(due, key=lambda p: p.command.seq).command
+        newest = max(due, key=lambda p: (p.command.state_seq, p.command.seq)).command
         if self.endpoint.apply(newest, now_ns):
             self.command[:] = newest.effort
+            self.last_applied_ns = now_ns
+
+    def send_state(self, msg: wire.JointState, seq: int) -> None:
+        self.endpoint.sent_state(seq)  # first: the answer may be back before publish returns
+        self.node.publish(wire.STATE, msg, seq=seq)
 
     def physics_step(self, now_ns: int) -> None:
         report = self.physics.step(self.command)
@@ -109,7 +115,7 @@ def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
             plant.counters.states_dropped += 1
         else:
             arrival = t_k + plant.jitter.state_latency.sample_ns()
-            plant.node.publish(wire.STATE, plant.state_message(t_k), seq=k)
+            plant.send_state(plant.state_message(t_k), k)
             deadline = time.monotonic() + sc.lockstep_timeout_s
             while True:
                 try:
@@ -135,7 +141,6 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
     watchdog_ns = int(sc.watchdog_ms * 1e6)
     t0 = time.time_ns()
     outbox: list[tuple[int, int, wire.JointState]] = []  # (due, seq, message): states in flight
-    last_fresh: int | None = None
     hold_until: int | None = None
     outcome = vocab.FINISHED
     total = sc.n_steps * sub
@@ -151,7 +156,6 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
                 break
             if hold_until is None:
                 plant.accept(sample, arrived)
-                last_fresh = arrived
         t_sim = t0 + i * dt_ns
         if i % sub == 0:
             k = i // sub
@@ -161,12 +165,15 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
                 outbox.append((t_sim + plant.jitter.state_latency.sample_ns(), k, plant.state_message(t_sim)))
         if outbox:
             for item in [o for o in outbox if o[0] <= now]:
-                plant.node.publish(wire.STATE, item[2], seq=item[1])
+                plant.send_state(item[2], item[1])
                 outbox.remove(item)
         plant.activate_due(now)
         if hold_until is None:
-            silent_since = last_fresh if last_fresh is not None else t0
-            limit = watchdog_ns if last_fresh is not None else int(sc.lockstep_timeout_s * 1e9)
+            # counted from the last command that took effect, not the last that arrived: commands that are
+            # dropped, refused or overtaken leave the arm as uncontrolled as no command at all
+            last = plant.last_applied_ns
+            silent_since = last if last is not None else t0
+            limit = watchdog_ns if last is not None else int(sc.lockstep_timeout_s * 1e9)
             if now - silent_since > limit:
                 plant.node.event(vocab.WATCHDOG, now, vocab.ERROR,
                                  f"no fresh command for {(now - silent_since) / 1e6:.1f} ms (limit {limit / 1e6:.0f} ms): damped hold, run ends")
@@ -188,7 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     args, scenario = parse_node_command("python -m plant_sim", "MuJoCo plant emulator speaking the HIL wire.", argv,
                                         robots=load_robot, resolve_controller=False)
     ref = load_reference(args.reference, scenario)
-    node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port))
+    node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port),
+                key=args.run_key)
     try:
         plant = Plant(node, scenario)
         if scenario.initial is not None:

@@ -28,8 +28,8 @@ from mcap.reader import make_reader
 from fr3_bridge.emulator_process import Emulator
 from fr3_bridge.safety import TorqueGuard
 from harness.cli.main import main as hil_main
+from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
-from harness.contract import wire
 from harness.contract.errors import RunError
 from harness.log.reader import read_log
 from harness.model.robots import load_robot
@@ -257,8 +257,10 @@ bad_vector = hs.one_of(
 class _Runner:
     """Just enough of the runner and a controller to feed the bridge arbitrary commands."""
 
-    def __init__(self, ns: str, port: int) -> None:
+    def __init__(self, ns: str, port: int, key_dir: Path) -> None:
         self.ns = ns
+        self.key = auth.new_key()  # the bridge takes commands and the start only when signed with it
+        self.key_file = auth.write_key_file(self.key, key_dir / "run.key")
         self.session = open_session(port, hub=True)
         self.status_pub = self.session.declare_publisher(wire.key(ns, wire.STATUS))
         self.cmd_pub = self.session.declare_publisher(wire.key(ns, wire.COMMAND))
@@ -291,11 +293,14 @@ class _Runner:
         self.raw.append((int(m.frame_id.split("=")[1]), m.effort))
 
     def tell(self, state: str) -> None:
-        self.status_pub.put(wire.Status(time.time_ns(), "runner", state).encode(), attachment=wire.seq_attachment(0))
+        payload = wire.Status(time.time_ns(), "runner", state).encode()
+        self.status_pub.put(payload, attachment=auth.signed_attachment(self.key, wire.key(self.ns, wire.STATUS), 0, payload))
 
     def command(self, effort: list[float]) -> None:
         msg = wire.TorqueCommand(time.time_ns(), max(self.newest_state, 0), np.asarray(effort, dtype=float))
-        self.cmd_pub.put(msg.encode(), attachment=wire.seq_attachment(self._seq))
+        payload = msg.encode()
+        self.cmd_pub.put(payload, attachment=auth.signed_attachment(self.key, wire.key(self.ns, wire.COMMAND), self._seq,
+                                                                    payload))
         self._seq += 1
 
     def close(self) -> None:
@@ -313,10 +318,11 @@ def test_bad_commands_never_reach_write_once_outside_the_limits(tmp_path_factory
         sc = fr3_scenario(tmp, duration_s=1.5, watchdog_ms=2000)
         port = free_port()
         ns = f"hil/bad_{os.getpid()}_{port}"
-        runner = _Runner(ns, port)
+        runner = _Runner(ns, port, tmp)
         log = open(tmp / "bridge.log", "wb")
         bridge = subprocess.Popen([sys.executable, "-m", "fr3_bridge", "--scenario", str(sc), "--ns", ns,
-                                   "--port", str(port), "--robot-ip", emu.ip], stdout=log, stderr=subprocess.STDOUT)
+                                   "--port", str(port), "--robot-ip", emu.ip, "--key-file", str(runner.key_file)],
+                                  stdout=log, stderr=subprocess.STDOUT)
         try:
             assert runner.ready.wait(60), (tmp / "bridge.log").read_text()[-2000:]
             runner.tell(vocab.START)
@@ -386,10 +392,11 @@ def test_a_robot_reflex_becomes_an_event_and_recover_clears_it(tmp_path, emulato
     sc = fr3_scenario(tmp_path, duration_s=5.0)
     port = free_port()
     ns = f"hil/reflex_{os.getpid()}_{port}"
-    runner = _Runner(ns, port)
+    runner = _Runner(ns, port, tmp_path)
     log = open(tmp_path / "bridge.log", "wb")
     bridge = subprocess.Popen([sys.executable, "-m", "fr3_bridge", "--scenario", str(sc), "--ns", ns, "--port", str(port),
-                               "--robot-ip", emulator.ip, "--recover"], stdout=log, stderr=subprocess.STDOUT)
+                               "--robot-ip", emulator.ip, "--recover", "--key-file", str(runner.key_file)],
+                              stdout=log, stderr=subprocess.STDOUT)
     try:
         assert runner.ready.wait(60), (tmp_path / "bridge.log").read_text()[-2000:]
         runner.tell(vocab.START)  # no commands: the bridge holds the start pose until its first-command grace

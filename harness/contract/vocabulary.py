@@ -40,7 +40,8 @@ SEVERITIES = (INFO, WARN, ERROR)
 # plant side (plant_sim and fr3_bridge)
 DISTURBANCE_ONSET = "disturbance_onset"  # detail: the disturbance kind
 TORQUE_CLAMPED = "torque_clamped"
-COMMAND_REJECTED = "command_rejected"
+COMMAND_REJECTED = "command_rejected"  # authentic but unusable (stale state, wrong length, non-finite)
+COMMAND_UNAUTHENTICATED = "command_unauthenticated"  # not signed with the run key: not the run's controller
 CONTROLLER_TIMEOUT = "controller_timeout"  # lockstep: no answer within lockstep_timeout_s
 WATCHDOG = "watchdog"  # realtime: no fresh command within watchdog_ms
 # fr3_bridge only
@@ -57,6 +58,7 @@ ROBOT_UNREACHABLE = "robot_unreachable"
 SCENARIO_IGNORED = "scenario_ignored"
 # controller side
 STATE_REJECTED = "state_rejected"
+STATE_UNAUTHENTICATED = "state_unauthenticated"  # a state without the run key's MAC: not from the run's plant
 STATE_NONFINITE = "state_nonfinite"
 SOLVER_FALLBACK = "solver_fallback"
 
@@ -74,7 +76,8 @@ class FinalStatus:
 
     states_dropped: int = 0  # injected on purpose (plant_sim jitter)
     commands_dropped: int = 0  # injected on purpose
-    commands_rejected: int = 0  # undecodable, no seq, wrong length, non-finite
+    commands_rejected: int = 0  # undecodable, stale or unknown state, wrong length, non-finite
+    commands_unauthenticated: int = 0  # without this run's MAC
     commands_applied: int = 0
     clamped_steps: int = 0
     extra: dict[str, Any] = field(default_factory=dict)

@@ -65,9 +65,15 @@ def seq_attachment(seq: int) -> bytes:
 
 
 def seq_from_attachment(att: bytes | None) -> int | None:
-    if att is None or len(att) != 8:
+    """The sequence number of a plain (8-byte) or signed (8 + MAC bytes, harness.contract.auth) attachment."""
+    if att is None or len(att) not in (8, 24):
         return None
-    return struct.unpack("<Q", att)[0]
+    return struct.unpack_from("<Q", att)[0]
+
+
+def liveliness_key(ns: str, node: str) -> str:
+    """The Zenoh liveliness token a node holds while it lives (the runner's: its processes stop without it)."""
+    return f"{ns}/alive/{node}"
 
 
 # --------------------------------------------------------------------------------------

@@ -25,6 +25,8 @@ Rules and their limits:
   value for a constant disturbance (joint_torque), else its ``settle_window_s`` moving average
   (``settle_time``); skipped when the log has no estimates (a controller without an observer)
   (value: the slowest settling time, s);
+- ``refused``: nothing was refused on the run's namespace: no sample without the run key's MAC reached the
+  recorder (its metadata), the plant refused no command (its final status) (value: the count);
 - ``ee_rmse``: end-effector RMSE within ``ee_rmse_max_m`` (default: the scenario's checks);
 - ``ee_max_err``, ``joint_rmse``, ``latency_p99``, ``drops``: the metric (harness.evaluate.metrics)
   within the scenario's limit of that name; skipped when the scenario sets none;
@@ -371,6 +373,32 @@ def _observer_settling(c: _Ctx) -> Check:
                  worst, T, "s")
 
 
+def _refused(c: _Ctx) -> Check:
+    rec = c.log.metadata.get("recorder", {})
+    if "samples_unauthenticated" not in rec:
+        return Check("refused", SKIP, "the recorder did not verify messages (a log from before run keys)")
+    forged = int(rec["samples_unauthenticated"])
+    final = plant_final_status(c.log)
+    rejected = final.commands_rejected + final.commands_unauthenticated if final else 0
+    n = forged + rejected
+    if not n:
+        return Check("refused", PASS, "every message carried the run key's MAC; the plant refused no command", 0, 0)
+    parts = []
+    if forged:
+        parts.append(f"{forged} sample(s) without the run key's MAC ({rec.get('unauthenticated_keys', '')})")
+    if final and final.commands_unauthenticated:
+        parts.append(f"the plant refused {final.commands_unauthenticated} unauthenticated command(s)")
+    if final and final.commands_rejected:
+        parts.append(f"the plant refused {final.commands_rejected} unusable command(s)")
+    first = next((e for _t, _s, e in c.log.events if e.kind in REFUSAL_EVENTS), None)
+    return Check("refused", FAIL, "; ".join(parts), n, 0, "", c.t(first.stamp_ns) if first else None,
+                 f"{first.source}/{first.kind}" if first else None)
+
+
+REFUSAL_EVENTS = (vocab.COMMAND_UNAUTHENTICATED, vocab.COMMAND_REJECTED, vocab.STATE_UNAUTHENTICATED,
+                  vocab.STATE_REJECTED)
+
+
 def _ee_rmse(c: _Ctx) -> Check:
     bound = c.rules.ee_rmse_max_m or c.scenario.checks.ee_rmse_max_m
     if bound is None:
@@ -440,6 +468,7 @@ RULES: dict[str, Callable[[_Ctx], Check]] = {
     "sequence": _sequence,
     "latency": _latency,
     "observer_settling": _observer_settling,
+    "refused": _refused,
     "ee_rmse": _ee_rmse,
 }
 

@@ -49,7 +49,7 @@ import zenoh
 from mcap.writer import CompressionType, Writer
 from mcap.writer import __version__ as MCAP_VERSION
 
-from harness.contract import wire
+from harness.contract import auth, wire
 from harness.contract.errors import RecorderError
 
 log = logging.getLogger(__name__)
@@ -140,11 +140,13 @@ class Recorder:
         attachments: list[tuple[str, bytes, str]] | None = None,
         chunk_interval_s: float = 0.5,
         chunk_size: int = 4 * 1024 * 1024,
+        key: bytes | None = None,
     ) -> None:
         if chunk_interval_s <= 0:
             raise ValueError(f"chunk_interval_s must be > 0, got {chunk_interval_s}")
         self.path = Path(path)
         self.ns = ns.strip("/")
+        self.key = key  # the run key: samples that do not verify are counted, not recorded
         self._session = session
         self._initial_meta = [_Meta(n, _check_meta(n, d)) for n, d in (metadata or {}).items()]
         self._initial_att = [_Attach(n, bytes(d), mt, 0) for n, d, mt in (attachments or [])]
@@ -296,6 +298,7 @@ class _WriterThread(threading.Thread):
         self.channels: dict[str, tuple[int, str] | None] = {}  # key -> (channel id, suffix) or None if skipped
         self.counts: dict[str, int] = {}
         self.skipped: dict[str, int] = {}
+        self.unauthenticated: dict[str, int] = {}
         self.no_seq = 0
         self.n_meta = 0
         self.n_att = 0
@@ -362,6 +365,8 @@ class _WriterThread(threading.Thread):
             "samples_skipped": str(sum(self.skipped.values())),
             "skipped_keys": ",".join(f"{k}={n}" for k, n in sorted(self.skipped.items())),
             "samples_without_seq": str(self.no_seq),
+            "samples_unauthenticated": str(sum(self.unauthenticated.values())),
+            "unauthenticated_keys": ",".join(f"{k}={n}" for k, n in sorted(self.unauthenticated.items())),
             "chunk_interval_s": str(self.rec._interval_s),
         }
         self._control(_Meta("recorder", extra))
@@ -377,6 +382,10 @@ class _WriterThread(threading.Thread):
             self.skipped[key_expr] = self.skipped.get(key_expr, 0) + 1
             return
         channel_id, suffix = ch
+        if self.rec.key is not None and auth.verify(self.rec.key, key_expr, payload, att) is None:
+            # a forged or replayed sample is evidence, not data: counted here, and the check fails on it
+            self.unauthenticated[key_expr] = self.unauthenticated.get(key_expr, 0) + 1
+            return
         seq = wire.seq_from_attachment(att)
         if seq is None:
             self.no_seq += 1

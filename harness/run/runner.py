@@ -26,8 +26,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
-from harness.contract import wire
 from harness.contract.controllers import file_attachment_name
 from harness.contract.errors import RunError, ScenarioError
 from harness.contract.reference import JointReference, reference_bytes
@@ -122,9 +122,11 @@ def prepare(path: str | Path, *, plant: str | None = None, clock: str | None = N
 
 
 class Watch:
-    """The runner's view of the status channel."""
+    """The runner's view of the status channel: only statuses signed with the run key count."""
 
-    def __init__(self) -> None:
+    def __init__(self, key: bytes | None = None) -> None:
+        self.key = key
+        self.forged = 0  # statuses that did not verify
         self.heard: dict[str, set[str]] = {}  # node -> the peers it has heard (from its ready)
         self.plant_end: wire.Status | None = None
         self.changed = threading.Condition()
@@ -134,6 +136,11 @@ class Watch:
         return all(n in self.heard and set(nodes) - {n} <= self.heard[n] for n in nodes)
 
     def on_status(self, sample) -> None:
+        if self.key is not None:
+            att = sample.attachment.to_bytes() if sample.attachment is not None else None
+            if auth.verify(self.key, str(sample.key_expr), sample.payload.to_bytes(), att) is None:
+                self.forged += 1
+                return
         try:
             st = wire.Status.decode(sample.payload.to_bytes())
         except wire.WireError:
@@ -166,13 +173,16 @@ class Launched:
     watch: Watch
     status_sub: object
     starter: object
+    key: bytes = b""
+    token: object = None  # the runner's liveliness token: its processes stop when it vanishes
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     logs: dict[str, Path] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
     _seq: int = 0
 
     def tell(self, state: str) -> None:
-        self.starter.put(wire.Status(time.time_ns(), vocab.RUNNER, state).encode(), attachment=wire.seq_attachment(self._seq))
+        payload = wire.Status(time.time_ns(), vocab.RUNNER, state).encode()
+        self.starter.put(payload, attachment=auth.signed_attachment(self.key, wire.key(self.ns, wire.STATUS), self._seq, payload))
         self._seq += 1
 
     def exited(self) -> list[str]:
@@ -190,13 +200,17 @@ def _run_dir(out: Path, name: str) -> Path:
     return d
 
 
-def _spawn(module: str, args: list[str], log: Path, env: dict) -> subprocess.Popen:
+def _spawn(module: str, args: list[str], log: Path, env: dict, key: bytes) -> subprocess.Popen:
+    """``python -m module args``, the run key on an inherited pipe (never on a command line or a disk)."""
     f = open(log, "wb")
+    fd = auth.key_pipe(key)
     try:
-        return subprocess.Popen([sys.executable, "-m", module, *args], stdout=f, stderr=subprocess.STDOUT, env=env,
+        return subprocess.Popen([sys.executable, "-m", module, *args, "--key-fd", str(fd)], stdout=f,
+                                stderr=subprocess.STDOUT, env=env, pass_fds=(fd,),
                                 start_new_session=True)  # a Ctrl-C in the terminal reaches the runner, which stops them in order
     finally:
         f.close()
+        os.close(fd)
 
 
 def run_metadata(plan: RunPlan, ns: str) -> dict[str, dict[str, str]]:
@@ -224,13 +238,15 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
     port = free_port()
     ns = f"hil/run_{uuid.uuid4().hex[:12]}"
     session = open_session(port, hub=True, config_file=plan.zenoh_config)
-    watch = Watch()
+    key = auth.new_key()
+    watch = Watch(key)
     status_sub = session.declare_subscriber(wire.key(ns, wire.STATUS), watch.on_status)
     log_path = run_dir / "run.mcap"
-    recorder = Recorder(log_path, session, ns, metadata=run_metadata(plan, ns), attachments=plan.attachments)
+    recorder = Recorder(log_path, session, ns, metadata=run_metadata(plan, ns), attachments=plan.attachments, key=key)
     recorder.start()
     starter = session.declare_publisher(wire.key(ns, wire.STATUS))
-    run = Launched(plan, run_dir, log_path, ns, session, recorder, watch, status_sub, starter,
+    token = session.liveliness().declare_token(wire.liveliness_key(ns, vocab.RUNNER))
+    run = Launched(plan, run_dir, log_path, ns, session, recorder, watch, status_sub, starter, key, token,
                    logs={vocab.PLANT: run_dir / "plant.log", vocab.CONTROLLER: run_dir / "controller.log"})
 
     plant_port = free_port()
@@ -239,11 +255,12 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
         common += ["--zenoh-config", plan.zenoh_config]
     env = dict(os.environ)
     try:
-        say(f"starting plant ({plan.plant_module}) and controller ({sc.controller.kind}) on {ns} ...")
+        where = plan.zenoh_config or f"tcp/127.0.0.1:{port} (plant: tcp/127.0.0.1:{plant_port})"
+        say(f"starting plant ({plan.plant_module}) and controller ({sc.controller.kind}) on {ns} via {where} ...")
         run.procs[vocab.PLANT] = _spawn(plan.plant_module, [*common, "--listen-port", str(plant_port), *plan.plant_args],
-                                        run.logs[vocab.PLANT], env)
+                                        run.logs[vocab.PLANT], env, key)
         run.procs[vocab.CONTROLLER] = _spawn(CONTROLLER_MODULE, [*common, "--connect-port", str(plant_port)],
-                                             run.logs[vocab.CONTROLLER], {**env, **(controller_env or {})})
+                                             run.logs[vocab.CONTROLLER], {**env, **(controller_env or {})}, key)
         ready_by = time.monotonic() + READY_TIMEOUT_S
         # a process that exits says nothing on the wire, so the exit is polled, not waited for
         while not watch.wait(lambda: watch.meshed(vocab.NODES) or bool(run.exited()), 0.1) and time.monotonic() < ready_by:

@@ -1,11 +1,14 @@
 """The plant's side of the wire, shared by plant_sim and fr3_bridge: which commands count, what they add up
 to, and how the plant says what took effect and how the run ended.
 
-A command sample is usable when it decodes, carries a sequence number, has one finite value per joint
-(``command_problem``); anything else is counted in ``commands_rejected`` and reported as a
-``command_rejected`` event (at most one per kind every ``EVENT_GAP_NS``, so a flood of bad commands
-cannot flood the log). Usable commands take effect in sequence order: one older than the command in
-force was overtaken and is dropped (``apply`` returns False). Each newly applied command is reported
+A command sample is usable when it is authentic (signed with the run key: harness.contract.auth),
+decodes, answers a state this plant sent recently (one of the last ``STATE_WINDOW``), and has one finite
+value per joint (``command_problem``). A forged one is counted in ``commands_unauthenticated``, any other
+refusal in ``commands_rejected``; each is reported as an event (``command_unauthenticated``,
+``command_rejected``; throttled by the node, so a flood cannot flood the log).
+Usable commands take effect in the order of the states they answer: one answering an older state than
+the command in force was overtaken and is dropped (``apply`` returns False). Since only states the plant
+sent count, no sequence number a sender picks can lock out the real controller. Each newly applied command is reported
 as ``Status(running, applied_command_seq, applied_state_seq, applied_at_ns)``, which is what the
 log's latency and drop metrics are computed from; the final ``Status(finished|aborted)`` carries the
 counters as a ``FinalStatus``. When a command arrives and when it is applied is the plant's business
@@ -14,6 +17,7 @@ counters as a ``FinalStatus``. When a command arrives and when it is applied is 
 
 from __future__ import annotations
 
+import collections
 import sys
 import time
 from dataclasses import dataclass
@@ -25,7 +29,8 @@ from harness.contract import wire
 from harness.contract.vocabulary import FinalStatus
 from harness.transport.node import Node
 
-EVENT_GAP_NS = 100_000_000  # at most one throttled event of a kind per 0.1 s
+STATE_WINDOW = 64  # a command may answer one of the last this many states sent (0.64 s at 100 Hz)
+_U32 = 1 << 32
 
 
 @dataclass
@@ -51,27 +56,48 @@ class PlantEndpoint:
         self.nq = nq
         self.echo = echo
         self.counters = FinalStatus()
-        self.applied_seq = -1  # the command in force
-        self._last_event: dict[str, int] = {}
+        self.applied = (-1, -1)  # (state seq, command seq) of the command in force
+        self._recent = collections.deque(maxlen=STATE_WINDOW)  # state seqs sent, newest last
+        self._recent_set: set[int] = set()
+
+    @property
+    def applied_seq(self) -> int:
+        """The command seq in force (-1 before the first)."""
+        return self.applied[1]
+
+    def sent_state(self, seq: int) -> None:
+        """Record that state ``seq`` went out: commands may answer it from now on."""
+        if len(self._recent) == self._recent.maxlen:
+            self._recent_set.discard(self._recent[0])
+        self._recent.append(seq)
+        self._recent_set.add(seq)
 
     def event(self, kind: str, severity: str, detail: str, now_ns: int | None = None, throttle: bool = False) -> None:
         now_ns = time.time_ns() if now_ns is None else now_ns
-        if throttle and now_ns - self._last_event.get(kind, -(10**18)) < EVENT_GAP_NS:
-            return
-        self._last_event[kind] = now_ns
-        self.node.event(kind, now_ns, severity, detail)
-        if self.echo:
+        if self.node.event(kind, now_ns, severity, detail, throttle) and self.echo:
             print(f"{self.node.name}: {severity} {kind}: {detail}", file=sys.stderr, flush=True)
 
     def receive(self, sample, now_ns: int) -> tuple[Command | None, int | None]:
-        """(the command, if usable; the state it answers, if that much decoded)."""
+        """(the command, if usable; the state it answers, if that much decoded and the sample is authentic)."""
+        seq = self.node.authentic(sample, wire.COMMAND)
+        if seq is None:
+            self.counters.commands_unauthenticated += 1
+            att = sample.attachment.to_bytes() if sample.attachment is not None else b""
+            self.event(vocab.COMMAND_UNAUTHENTICATED, vocab.ERROR,
+                       f"refused a command on {sample.key_expr} that does not carry this run's MAC "
+                       f"({len(att)}-byte attachment): not from the run's controller", now_ns, throttle=True)
+            return None, None
         try:
             cmd = wire.TorqueCommand.decode(sample.payload.to_bytes())
         except wire.WireError as exc:
             self._reject(f"undecodable: {exc}", now_ns)
             return None, None
-        seq = wire.seq_from_attachment(sample.attachment.to_bytes() if sample.attachment is not None else None)
-        why = "no sequence number" if seq is None else command_problem(cmd.effort, self.nq)
+        if seq >= _U32:
+            why = f"sequence number {seq} does not fit the status record's uint32"
+        elif cmd.state_seq not in self._recent_set:
+            why = f"answers state {cmd.state_seq}, not one of the last {STATE_WINDOW} states sent"
+        else:
+            why = command_problem(cmd.effort, self.nq)
         if why is not None:
             self._reject(f"state_seq {cmd.state_seq}: {why}", now_ns)
             return None, cmd.state_seq
@@ -82,10 +108,10 @@ class PlantEndpoint:
         self.event(vocab.COMMAND_REJECTED, vocab.WARN, why, now_ns, throttle=True)
 
     def apply(self, cmd: Command, now_ns: int) -> bool:
-        """Put ``cmd`` in force unless a newer one already is; report it. True when it took effect."""
-        if cmd.seq < self.applied_seq:
+        """Put ``cmd`` in force unless one answering a newer state already is; report it. True when it took effect."""
+        if (cmd.state_seq, cmd.seq) < self.applied:
             return False  # arrived late, overtaken by a newer command already in force
-        self.applied_seq = cmd.seq
+        self.applied = (cmd.state_seq, cmd.seq)
         self.counters.commands_applied += 1
         self.node.status(vocab.RUNNING, now_ns, applied_command_seq=cmd.seq, applied_state_seq=cmd.state_seq,
                          applied_at_ns=now_ns)

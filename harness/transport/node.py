@@ -17,17 +17,20 @@ from typing import Callable
 
 import zenoh
 
+from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
-from harness.contract import wire
-from harness.contract.errors import HilError, exit_status
+from harness.contract.errors import ConfigError, HilError, exit_status
 from harness.contract.scenario import RobotOf, load_scenario
 from harness.transport.session import open_session
+
+EVENT_GAP_NS = 100_000_000  # at most one throttled event of a kind per 0.1 s
 
 
 def parse_node_command(prog: str, description: str, argv: list[str] | None = None,
                        extra: Callable[[argparse.ArgumentParser], None] | None = None, *,
                        robots: RobotOf | None = None, resolve_controller: bool = True):
-    """A node's command line and its scenario; a bad scenario ends the process with code 2 and the message.
+    """A node's command line, its run key (``args.run_key``) and its scenario; bad input ends the process
+    with code 2 and the message.
 
     ``robots`` and ``resolve_controller`` as in harness.contract.scenario: a plant passes False, since it
     never builds the controller (and must not import controller code to validate its options)."""
@@ -37,6 +40,10 @@ def parse_node_command(prog: str, description: str, argv: list[str] | None = Non
         extra(p)
     args = p.parse_args(argv)
     try:
+        if args.key_fd is None and args.key_file is None:
+            raise ConfigError(f"{prog}: no run key (--key-fd or --key-file): a run's processes accept only each "
+                              "other's messages, and hil run hands them the key")
+        args.run_key = auth.read_key_fd(args.key_fd) if args.key_fd is not None else auth.read_key_file(args.key_file)
         return args, load_scenario(args.scenario, robots=robots, resolve_controller=resolve_controller)
     except HilError as exc:
         print(exc, file=sys.stderr)
@@ -52,15 +59,28 @@ def add_node_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect-port", type=int, action="append", default=[], help="also dial this loopback port")
     p.add_argument("--zenoh-config", help="zenoh configuration file (default: $HIL_ZENOH_CONFIG, else loopback peer)")
     p.add_argument("--start-timeout", type=float, default=30.0, help="seconds to wait for the runner's start")
+    keys = p.add_mutually_exclusive_group()
+    keys.add_argument("--key-fd", type=int, help="read the run key from this inherited file descriptor (hil run)")
+    keys.add_argument("--key-file", type=Path, help="read the run key from this file (mode 0600)")
 
 
 class Node:
-    """One process's presence on the wire."""
+    """One process's presence on the wire.
+
+    With a run key (harness.contract.auth) every message it puts is signed, and ``authentic`` tells a
+    received sample from a forged or replayed one; statuses that do not verify are ignored, so nobody
+    but the runner starts or stops this process. While the runner's liveliness token is seen, its
+    disappearance (the runner died, even by SIGKILL) stops the node as a runner's stop would.
+    """
 
     def __init__(self, name: str, ns: str, port: int | None, zenoh_config: str | None = None,
-                 listen_port: int | None = None, connect_ports: tuple[int, ...] = ()) -> None:
+                 listen_port: int | None = None, connect_ports: tuple[int, ...] = (), key: bytes | None = None) -> None:
         self.name = name
         self.ns = ns
+        self.key = key
+        self.refused: dict[str, int] = {}  # channel -> samples that failed authentication
+        self._last_event: dict[str, int] = {}  # kind -> stamp of the last throttled event
+        self.stop_reason = ""
         self.session = open_session(port, listen_port=listen_port, connect_ports=tuple(connect_ports),
                                     config_file=zenoh_config)
         self._pubs: dict[str, zenoh.Publisher] = {}
@@ -71,6 +91,9 @@ class Node:
         self.stopped = threading.Event()  # runner said stop, or the plant finished/aborted
         self.peer_states: dict[str, str] = {}
         self._status_sub = self.session.declare_subscriber(wire.key(ns, wire.STATUS), self._on_status)
+        self._runner_alive = False
+        self._live_sub = self.session.liveliness().declare_subscriber(
+            wire.liveliness_key(ns, vocab.RUNNER), self._on_runner_liveliness, history=True)
 
     def publisher(self, channel: str) -> zenoh.Publisher:
         pub = self._pubs.get(channel)
@@ -95,15 +118,35 @@ class Node:
             if seq is None:
                 seq = self._seq[channel]
             self._seq[channel] = seq + 1
-        pub.put(msg.encode(), attachment=wire.seq_attachment(seq))
+        payload = msg.encode()
+        att = (auth.signed_attachment(self.key, wire.key(self.ns, channel), seq, payload) if self.key is not None
+               else wire.seq_attachment(seq))
+        pub.put(payload, attachment=att)
+        return seq
+
+    def authentic(self, sample: zenoh.Sample, channel: str) -> int | None:
+        """The sample's sequence number when it is authentic (any readable one without a key), else None."""
+        att = sample.attachment.to_bytes() if sample.attachment is not None else None
+        if self.key is None:
+            return wire.seq_from_attachment(att)
+        seq = auth.verify(self.key, str(sample.key_expr), sample.payload.to_bytes(), att)
+        if seq is None:
+            self.refused[channel] = self.refused.get(channel, 0) + 1
         return seq
 
     def status(self, state: str, stamp_ns: int | None = None, detail: str = "", **applied) -> None:
         stamp = time.time_ns() if stamp_ns is None else stamp_ns
         self.publish(wire.STATUS, wire.Status(stamp, self.name, state, detail=detail, **applied))
 
-    def event(self, kind: str, stamp_ns: int, severity: str = "info", detail: str = "") -> None:
+    def event(self, kind: str, stamp_ns: int, severity: str = "info", detail: str = "", throttle: bool = False) -> bool:
+        """Put an event; ``throttle``: at most one of this kind every EVENT_GAP_NS (a flood must not flood the log).
+        True when it was put."""
+        if throttle:
+            if stamp_ns - self._last_event.get(kind, -(10**18)) < EVENT_GAP_NS:
+                return False
+            self._last_event[kind] = stamp_ns
         self.publish(wire.EVENT, wire.Event(stamp_ns, self.name, kind, severity, detail))
+        return True
 
     def subscribe(self, channel: str, callback: Callable[[zenoh.Sample], None] | None = None):
         """Subscribe to a channel; without a callback, samples go to a queue that is returned."""
@@ -115,7 +158,16 @@ class Node:
         self._subs.append(sub)
         return sub
 
+    def _on_runner_liveliness(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.PUT:
+            self._runner_alive = True
+        elif self._runner_alive:
+            self.stop_reason = self.stop_reason or "the runner is gone (its liveliness token vanished)"
+            self.stopped.set()
+
     def _on_status(self, sample: zenoh.Sample) -> None:
+        if self.authentic(sample, wire.STATUS) is None:
+            return
         try:
             st = wire.Status.decode(sample.payload.to_bytes())
         except wire.WireError:
@@ -127,6 +179,7 @@ class Node:
         if st.node == vocab.RUNNER and st.state == vocab.START:
             self.started.set()
         if (st.node == vocab.RUNNER and st.state == vocab.STOP) or st.state in vocab.ENDED:
+            self.stop_reason = self.stop_reason or f"{st.node} said {st.state}"
             self.stopped.set()
 
     def announce_and_wait(self, timeout_s: float) -> bool:
