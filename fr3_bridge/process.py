@@ -95,6 +95,7 @@ class Bridge:
         # the plant side of the wire; its counters' extra holds the bridge's own (cycles, guard, stop reason)
         self.endpoint = PlantEndpoint(node, self.robot.nq, echo=True)
         self.counters = self.endpoint.counters
+        self.counters.commands_pending = 0
         self.x = self.counters.extra
         self.x.update(rate_limited_cycles=0, guard_cycles=0, cycles=0)
         self._periods: list[float] = []
@@ -126,7 +127,9 @@ class Bridge:
             self.have_command = True
             self.last_fresh_ns = now
 
-    def drain(self, now: int, take: bool) -> None:
+    def drain(self, now: int, take: bool, late: bool = False) -> None:
+        """Empty the command queue, applying what arrived when ``take``; ``late``: commands that arrived after
+        the run ended count as still pending (in flight), not as lost."""
         while True:
             try:
                 sample = self.commands.get_nowait()
@@ -134,6 +137,8 @@ class Bridge:
                 return
             if take:
                 self.accept(sample, now)
+            elif late:
+                self.counters.commands_pending += 1
 
     # ---------------------------------------------------------------- the loop
 
@@ -262,7 +267,7 @@ class Bridge:
                 fci = self._run(m, q, dq, g, t_robot, now, fci)
             finish = False
             if m.phase == "stop":
-                self.drain(now, take=False)
+                self.drain(now, take=False, late=True)
                 fci = motion.stop_torque(dq)
                 elapsed = t_robot - m.t_phase
                 finish = (elapsed >= STOP_MIN_S and float(np.max(np.abs(dq))) < motion.STOPPED_RADS) or elapsed >= STOP_MAX_S

@@ -220,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         run = run_lockstep if scenario.clock == "lockstep" else run_realtime
         outcome = run(plant, commands)
         stamp = int(plant.physics.time * 1e9) if scenario.clock == "lockstep" else time.time_ns()
+        plant.counters.commands_pending = len(plant.pending) + commands.qsize()
         plant.endpoint.finish(outcome, stamp)
         time.sleep(0.05)  # let the last samples leave before the session closes
         return 0 if outcome == vocab.FINISHED else 1

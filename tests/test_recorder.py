@@ -132,7 +132,7 @@ def test_records_a_real_session_byte_for_byte(tmp_path: Path, hub) -> None:
     assert {c.channel: c.count for c in log.channels}[wire.STATE] == STEPS
     assert log.start_ns >= t_before and log.end_ns >= log.start_ns
 
-    text = describe(path)
+    text = describe(path).text
     assert f"/{ns}/state" in text and "recorder-test" in text and "ee_rmse_m=0.001" in text
     assert len(text.splitlines()) < 40
 
@@ -182,7 +182,7 @@ def test_killed_recorder_loses_at_most_the_last_half_second(tmp_path: Path) -> N
         read_log(path)
     with open(path, "rb") as f, pytest.raises(Exception):
         list(make_reader(f).iter_messages())
-    assert "incomplete" in describe(path)
+    assert "damaged" in describe(path).text and "truncated" in describe(path).damage
 
     fixed = tmp_path / "fixed.mcap"
     rs = recover(path, fixed)

@@ -147,7 +147,9 @@ def test_replayed_log_reaches_a_subscriber_message_for_message(run_log, tmp_path
     finally:
         if proc.poll() is None:
             proc.kill()
-    want = _messages(run_log)
+    # everything but the runner's start and stop, which would be commands to a live run
+    want = [m for m in _messages(run_log) if not (m[0] == wire.STATUS and wire.Status.decode(m[3]).node == "runner")]
+    assert len(want) < len(_messages(run_log))
     assert len(got) == len(want), out
     for ch in {w[0] for w in want}:
         w = [(seq, data) for c, seq, _t, data in want if c == ch]

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
 import traceback
 from pathlib import Path
 
-from harness.contract.errors import CHECK_FAILED, PASSED, HilError, LogError, exit_status
+from harness.contract import vocabulary as vocab
+from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, HilError, Interrupted, LogError, exit_status
 
 EPILOG = """examples:
   hil run scenarios/default.yaml                 3R arm, hypotrochoid, lockstep on the MuJoCo plant
@@ -26,19 +29,27 @@ EPILOG = """examples:
 def _cmd_run(args: argparse.Namespace) -> int:
     from harness.present.summary import format_summary
     from harness.run.runner import run_scenario
+    from harness.run.signals import stop_on_signals
 
-    result = run_scenario(args.scenario, plant=args.plant, clock=args.clock, seed=args.seed, out=args.out,
-                          zenoh_config=args.zenoh_config, say=lambda s: print(s, file=sys.stderr),
-                          robot_ip=args.robot_ip)
+    with stop_on_signals() as stop:
+        try:
+            result = run_scenario(args.scenario, plant=args.plant, clock=args.clock, seed=args.seed, out=args.out,
+                                  zenoh_config=args.zenoh_config, say=lambda s: print(s, file=sys.stderr),
+                                  robot_ip=args.robot_ip, interrupt=stop.event)
+        except Interrupted as exc:
+            raise Interrupted(str(exc), stop.signum or signal.SIGINT) from None
     print(format_summary(result))
+    if result.outcome == vocab.INTERRUPTED:
+        return stop.exit_status
     return PASSED if result.passed else CHECK_FAILED
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
     from harness.log.info import describe
 
-    print(describe(args.log))
-    return PASSED
+    d = describe(args.log)
+    print(d.text)
+    return PASSED if d.damage is None else NOT_MADE
 
 
 def _cmd_recover(args: argparse.Namespace) -> int:
@@ -95,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)
+    except BrokenPipeError:  # `hil info LOG | head`: the reader left; not our error, and not worth a traceback
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     except HilError as exc:  # the user's error, explained: no traceback
         print(f"error: {exc}", file=sys.stderr)
         return exit_status(exc)

@@ -12,11 +12,14 @@ from harness.evaluate.checks import ERROR
 
 def _cmd_suite(args: argparse.Namespace) -> int:
     from harness.run.executor import run_suite
+    from harness.run.signals import stop_on_signals
 
     if args.update_baseline and not args.baseline:
         raise SuiteError("--update-baseline needs --baseline FILE (the file to write)")
-    res = run_suite(args.suite, jobs=args.jobs, out=args.out, baseline=args.baseline,
-                    update_baseline=args.update_baseline, say=lambda s: print(s, file=sys.stderr, flush=True))
+    with stop_on_signals() as stop:
+        res = run_suite(args.suite, jobs=args.jobs, out=args.out, baseline=args.baseline,
+                        update_baseline=args.update_baseline, say=lambda s: print(s, file=sys.stderr, flush=True),
+                        interrupt=stop.event)
     c = res.counts()
     print(f"{'PASS' if res.passed else 'FAIL'}  suite {res.name}: {c['passed']}/{c['total']} passed, {c['failed']} failed checks, "
           f"{c['regressed']} regressed, {c['errors']} could not run, {res.wall_s:.1f} s with {res.jobs} worker(s)")
@@ -29,6 +32,9 @@ def _cmd_suite(args: argparse.Namespace) -> int:
     if res.baseline_written:
         print(f"  baseline written: {res.baseline_written}")
     print(f"  report: {res.out / 'index.html'}  (junit.xml, summary.json next to it)")
+    if res.interrupted:
+        print(f"  interrupted: {len(res.results)} scenario(s) reported, {res.not_run} not run")
+        return stop.exit_status
     return PASSED if res.passed else CHECK_FAILED
 
 

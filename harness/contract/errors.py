@@ -6,7 +6,9 @@ Exit statuses, the same from every entry point (``hil``, the node processes, the
 - 1: it ran and a check failed (``CHECK_FAILED``; not an exception: a verdict);
 - 2: it could not be made: bad input, an unreadable file, an unusable log, a process that would not
   start. Every ``HilError`` maps to 2 and its message is what the user sees: it names the file, the
-  field and the reason, so no traceback is printed for it.
+  field and the reason, so no traceback is printed for it;
+- 128 + N: stopped by signal N (SIGINT 130, SIGTERM 143), in order: processes ended, the log closed
+  and sealed with outcome ``interrupted``, the summary printed.
 
 The subclasses keep their historical standard bases (``ValueError``, ``RuntimeError``) so code that
 catches those keeps working.
@@ -51,6 +53,14 @@ class RecorderError(HilError, RuntimeError):
 
 class RunError(HilError, RuntimeError):
     """A run that could not be carried out (as opposed to one that ran and failed its checks)."""
+
+
+class Interrupted(HilError):
+    """SIGINT or SIGTERM before a run started: nothing moved; exit 128 + the signal, like a shell."""
+
+    def __init__(self, message: str, signum: int = 2) -> None:
+        super().__init__(message)
+        self.exit_status = 128 + signum
 
 
 class SuiteError(HilError, ValueError):

@@ -27,6 +27,7 @@ FINISHED = "finished"  # plant: the run's end, detail = FinalStatus JSON
 ABORTED = "aborted"  # plant: ended early, detail = FinalStatus JSON (or the reason, before it could run)
 STOP = "stop"  # runner -> all
 ENDED = (FINISHED, ABORTED)
+INTERRUPTED = "interrupted"  # a run's outcome (never a plant state): stopped by a signal to the runner
 
 # ---------------------------------------------------------------- severities (Event.severity)
 
@@ -79,6 +80,7 @@ class FinalStatus:
     commands_rejected: int = 0  # undecodable, stale or unknown state, wrong length, non-finite
     commands_unauthenticated: int = 0  # without this run's MAC
     commands_applied: int = 0
+    commands_pending: int = -1  # received but not yet in force when the run ended (-1: not reported)
     clamped_steps: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
 

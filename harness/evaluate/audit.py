@@ -36,7 +36,7 @@ import yaml
 
 from harness.contract import wire
 from harness.contract.controllers import file_attachment_name
-from harness.contract.errors import ScenarioError
+from harness.contract.errors import LogError, ScenarioError
 from harness.contract.reference import JointReference, read_reference
 from harness.contract.scenario import Scenario, anchor_controller_files, parse_scenario
 from harness.evaluate.checks import FAIL, PASS, SKIP, Check, Verdict
@@ -111,6 +111,11 @@ def _file(report: AuditReport, src: Path, tmp: Path) -> Path | None:
         problems.append(f"{rs.chunks_corrupt} chunk(s) fail their CRC or do not decompress (tampered or damaged); their messages are lost")
     if rs.orphan_messages:
         problems.append(f"{rs.orphan_messages} message(s) without a channel")
+    if not problems:
+        try:  # the stream salvages past a broken index or footer; the tools that seek do not: say it as they do
+            read_log(src)
+        except LogError as exc:
+            problems.append(f"does not read as a log ({str(exc).removeprefix(f'{src}: ')})")
     if problems:
         report.add("file", FAIL, "; ".join(problems) + f"; checking the {rs.messages} messages that survive")
     else:

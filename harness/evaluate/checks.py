@@ -25,6 +25,9 @@ Rules and their limits:
   value for a constant disturbance (joint_torque), else its ``settle_window_s`` moving average
   (``settle_time``); skipped when the log has no estimates (a controller without an observer)
   (value: the slowest settling time, s);
+- ``complete``: the run happened to its end: the plant's own final status is present and ``finished``, it
+  sent every state of the scenario but those it dropped on purpose, and the log is not sealed as
+  ``interrupted`` (value: the states missing; a run that ended early is never a pass);
 - ``refused``: nothing was refused on the run's namespace: no sample without the run key's MAC reached the
   recorder (its metadata), the plant refused no command (its final status) (value: the count);
 - ``ee_rmse``: end-effector RMSE within ``ee_rmse_max_m`` (default: the scenario's checks);
@@ -373,6 +376,28 @@ def _observer_settling(c: _Ctx) -> Check:
                  worst, T, "s")
 
 
+def _complete(c: _Ctx) -> Check:
+    n_steps = c.scenario.n_steps
+    outcome = c.log.metadata.get("seal", {}).get("outcome", "")
+    if outcome == vocab.INTERRUPTED:
+        return Check("complete", FAIL, "the run was interrupted (sealed with outcome interrupted)")
+    ended = [st for _t, _s, st in c.log.statuses if st.node == vocab.PLANT and st.state in vocab.ENDED]
+    if not ended:
+        return Check("complete", FAIL, "no final status from the plant: the run did not end as a run ends")
+    final = FinalStatus.from_json(ended[-1].detail)
+    injected = final.states_dropped if final else 0
+    sent = len(np.unique(c.log.states.seq)) + injected
+    missing = n_steps - sent
+    if ended[-1].state != vocab.FINISHED:
+        return Check("complete", FAIL, f"the plant {ended[-1].state}: {n_steps - missing} of {n_steps} states",
+                     missing, 0, "states", c.t(ended[-1].stamp_ns), f"plant {ended[-1].state}")
+    if missing:
+        return Check("complete", FAIL, f"{n_steps - missing} of {n_steps} states ({injected} dropped on purpose)",
+                     missing, 0, "states")
+    return Check("complete", PASS, f"all {n_steps} states ({injected} dropped on purpose); the plant finished", 0, 0,
+                 "states")
+
+
 def _refused(c: _Ctx) -> Check:
     rec = c.log.metadata.get("recorder", {})
     if "samples_unauthenticated" not in rec:
@@ -466,6 +491,7 @@ RULES: dict[str, Callable[[_Ctx], Check]] = {
     "torque_rate": _torque_rate,
     "joint_limits": _joint_limits,
     "sequence": _sequence,
+    "complete": _complete,
     "latency": _latency,
     "observer_settling": _observer_settling,
     "refused": _refused,

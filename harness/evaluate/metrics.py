@@ -13,7 +13,9 @@ Definitions (keys carry their units):
 - ``state_drops``: states missing from the seq run ``0..max`` (the plant counts from 0).
 - ``command_drops``: commands in the log that never took effect (no applied
   report), excluding ``commands_in_flight_at_end``: those newer than the last
-  applied command, which the run ended before they could take effect.
+  applied command, which the run ended before they could take effect (at most
+  as many as the plant says it still held, so a run in which nothing was ever
+  applied counts every command as dropped).
 - ``drops`` = ``state_drops + command_drops``.
 - ``max_abs_torque_nm``: the largest applied joint torque (state ``effort``).
 - ``duration_s``: span of the state stamps (run clock).
@@ -29,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.contract import vocabulary as vocab
+from harness.contract.vocabulary import FinalStatus
 from harness.log.reader import RunLog
 from harness.model.dynamics import ee_position, pin_robot
 
@@ -91,6 +94,15 @@ def applied_commands(log: RunLog) -> Applied:
     )
 
 
+def _pending_at_end(log: RunLog) -> int | None:
+    """The plant's count of commands received but not yet in force at the end (its final status), if reported."""
+    for _t, _s, st in reversed(log.statuses):
+        if st.node == vocab.PLANT and st.state in vocab.ENDED:
+            final = FinalStatus.from_json(st.detail)
+            return final.commands_pending if final is not None and final.commands_pending >= 0 else None
+    return None
+
+
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if x.size else math.nan
 
@@ -119,6 +131,9 @@ def compute_metrics(log: RunLog, robot) -> Metrics:
     unapplied = np.setdiff1d(cseqs, applied.command_seq)
     last_applied = int(applied.command_seq.max()) if len(applied.command_seq) else -1
     in_flight = int(np.count_nonzero(unapplied > last_applied))
+    pending = _pending_at_end(log)
+    if pending is not None:  # the plant says how many it still held: the rest never took effect
+        in_flight = min(in_flight, pending)
     m["command_drops"] = int(len(unapplied) - in_flight)
     m["commands_in_flight_at_end"] = in_flight
     m["drops"] = m["state_drops"] + m["command_drops"]

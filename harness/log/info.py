@@ -13,6 +13,7 @@ import datetime as _dt
 import json
 import tempfile
 import textwrap
+from dataclasses import dataclass
 from pathlib import Path
 
 from mcap.reader import SeekingReader
@@ -26,24 +27,42 @@ MAX_EVENTS = 8
 WIDTH = 100
 
 
-def describe(path: str | Path) -> str:
+@dataclass
+class Description:
+    """What ``hil info`` prints, and the damage it found (None for a sound log: the CLI exits 2 otherwise)."""
+
+    text: str
+    damage: str | None = None
+
+    def __str__(self) -> str:
+        return self.text
+
+
+def describe(path: str | Path) -> Description:
+    """A summary of any log; a damaged one (cut short, a chunk failing its CRC, a broken index) is summarised
+    from what ``hil recover`` salvages, under a warning that names the damage, as check and replay name it."""
     path = Path(path)
     try:
         check_complete(path)
+        with open(path, "rb") as f:
+            for _ in SeekingReader(f, validate_crcs=True).iter_messages():  # every chunk, as check reads them
+                pass
     except LogError as exc:
-        if "truncated" not in str(exc):
+        if "not an MCAP" in str(exc) or "no such file" in str(exc) or "cannot read" in str(exc):
             raise
-        return _describe_incomplete(path)
+        return _describe_damaged(path, str(exc))
+    except Exception as exc:  # mcap raises several types for a damaged file
+        return _describe_damaged(path, f"{path}: unreadable MCAP ({type(exc).__name__}: {exc})")
     try:
         with open(path, "rb") as f:
-            return _describe(path, f)
+            return Description(_describe(path, f))
     except LogError:
         raise
     except Exception as exc:
         raise LogError(f"{path}: unreadable MCAP ({type(exc).__name__}: {exc}); try: hil recover {path}") from exc
 
 
-def _describe_incomplete(path: Path) -> str:
+def _describe_damaged(path: Path, damage: str) -> Description:
     from harness.log.recover import recover
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -54,9 +73,11 @@ def _describe_incomplete(path: Path) -> str:
             raise LogError(str(exc)) from exc
         with open(fixed, "rb") as f:
             body = _describe(path, f)
-    warn = (f"WARNING: {path} is incomplete (no footer: {rs.stopped_because}); shown is what is readable, "
-            f"{rs.bytes_lost} bytes at the end are lost. Make a valid copy with: hil recover {path}")
-    return "\n".join(textwrap.wrap(warn, WIDTH)) + "\n" + body
+    lost = f"{rs.bytes_lost} bytes at the end are lost" if not rs.complete else "the end is intact"
+    bad = f", {rs.chunks_corrupt} chunk(s) fail their CRC" if rs.chunks_corrupt else ""
+    warn = (f"WARNING: {path} is damaged ({damage.removeprefix(f'{path}: ')}){bad}; shown is what is readable, "
+            f"{lost}. Make a valid copy with: hil recover {path}")
+    return Description("\n".join(textwrap.wrap(warn, WIDTH)) + "\n" + body, damage)
 
 
 def _short(value: str, n: int = 48) -> str:
@@ -70,7 +91,7 @@ def _wall(ns: int) -> str:
 
 
 def _describe(path: Path, f) -> str:
-    reader = SeekingReader(f)
+    reader = SeekingReader(f, validate_crcs=True)
     header = reader.get_header()
     summary = reader.get_summary()
     if summary is None:

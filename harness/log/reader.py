@@ -220,7 +220,7 @@ def read_log(path: str | Path, ns: str | None = None) -> RunLog:
 
 
 def _read(path: Path, f, ns_wanted: str | None) -> RunLog:
-    reader = SeekingReader(f)
+    reader = SeekingReader(f, validate_crcs=True)  # a chunk that fails its CRC is damage, never data
     header = reader.get_header()
     summary = reader.get_summary()
     if summary is None:

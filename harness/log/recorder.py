@@ -200,7 +200,8 @@ class Recorder:
         assert self._thread is not None
         self._thread.join()
         if self._thread.error is not None:
-            raise RecorderError(f"recording {self.path} failed: {self._thread.error}") from self._thread.error
+            raise RecorderError(f"recording {self.path} failed: {self._thread.error}; the run was stopped (nothing "
+                                "moves without a log) and what was written up to then is in the file") from None
         self._summary = self._thread.summary(self._late)
         return self._summary
 
@@ -226,6 +227,11 @@ class Recorder:
             self._queue.put(item)
 
     # ------------------------------------------------------------------ progress
+
+    @property
+    def error(self) -> BaseException | None:
+        """Why the writer stopped writing (disk full, I/O error), while the run may still be going."""
+        return self._thread.error if self._thread is not None else None
 
     @property
     def last_receive_ns(self) -> int:

@@ -1,6 +1,6 @@
 """``hil replay``: put a logged run back on Zenoh, as it happened or faster.
 
-Every message of the log's wire channels is published again, in log-time
+Every message of the log's wire channels but the runner's start and stop is published again, in log-time
 order, with its original bytes and its original sequence number as the 8-byte
 attachment (``wire.seq_attachment``), on ``NS/<channel>`` (the log's own
 namespace unless ``ns`` is given). Timing follows the log's ``log_time``
@@ -26,9 +26,10 @@ import numpy as np
 import zenoh
 from mcap.reader import SeekingReader
 
+from harness.contract import vocabulary as vocab
 from harness.contract import wire
-from harness.contract.errors import LogError
-from harness.log.reader import channels_of, check_complete, namespace_of
+from harness.contract.errors import ConfigError, LogError, RunError
+from harness.log.reader import channels_of, namespace_of, read_log
 from harness.transport.session import free_port, open_session
 
 
@@ -70,13 +71,20 @@ def _wait_matching(pubs: dict[str, zenoh.Publisher], wait_s: float) -> bool:
     return all(p.matching_status.matching for p in pubs.values())
 
 
+def _from_runner(data: bytes) -> bool:
+    try:
+        return wire.Status.decode(bytes(data)).node == vocab.RUNNER
+    except wire.WireError:
+        return False
+
+
 def replay_log(path: str | Path, *, speed: float = 1.0, ns: str | None = None, port: int | None = None,
                zenoh_config: str | None = None, wait_s: float = 10.0,
                say: Callable[[str], None] = lambda s: None) -> ReplayStats:
     path = Path(path)
-    check_complete(path)
+    read_log(path, ns)  # the same diagnosis as hil check and hil info: a damaged log is refused before anything is put
     with open(path, "rb") as f:
-        reader = SeekingReader(f)
+        reader = SeekingReader(f, validate_crcs=True)
         summary = reader.get_summary()
         if summary is None:
             raise LogError(f"{path}: no summary section; run hil recover first")
@@ -88,7 +96,12 @@ def replay_log(path: str | Path, *, speed: float = 1.0, ns: str | None = None, p
             raise LogError(f"{path}: holds no wire channels to replay")
         if port is None and not zenoh_config:
             port = free_port()
-        session = open_session(port, hub=True, config_file=zenoh_config)
+        try:
+            session = open_session(port, hub=True, config_file=zenoh_config)
+        except ConfigError:
+            raise
+        except Exception as exc:  # zenoh's own error, e.g. the port is taken (by a live run?)
+            raise RunError(f"replay: cannot listen on tcp/127.0.0.1:{port}: {exc}") from None
         try:
             pubs = _publishers(session, ns, set(routes.values()))
             where = zenoh_config or f"tcp/127.0.0.1:{port}"
@@ -101,7 +114,8 @@ def replay_log(path: str | Path, *, speed: float = 1.0, ns: str | None = None, p
             t0 = time.monotonic_ns()
             for _schema, channel, msg in reader.iter_messages(log_time_order=True):
                 suffix = routes.get(msg.channel_id)
-                if suffix is None:
+                if suffix is None or (suffix == wire.STATUS and _from_runner(msg.data)):
+                    # a runner's start or stop is a command to live processes, not a record to show again
                     skipped[channel.topic] = skipped.get(channel.topic, 0) + 1
                     continue
                 if first_log is None:

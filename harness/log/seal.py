@@ -120,13 +120,14 @@ def message_digests(path: str | Path) -> Digests:
     return d
 
 
-def seal_log(path: str | Path, metrics: dict) -> dict[str, str]:
-    """Rewrite the log at ``path`` once, adding ``metrics`` and ``seal`` metadata; returns the seal record."""
+def seal_log(path: str | Path, metrics: dict, outcome: str = "") -> dict[str, str]:
+    """Rewrite the log at ``path`` once, adding ``metrics`` and ``seal`` metadata (with the run's ``outcome``:
+    finished, aborted, interrupted); returns the seal record."""
     path = Path(path)
     tmp = path.with_name(path.name + ".sealing")
     # the digests cover the messages as they are in the file now; the copy re-derives them while writing
     pre = message_digests(path)
-    seal = {**pre.record(), "sealed_at": _dt.datetime.now().isoformat(timespec="seconds")}
+    seal = {**pre.record(), "sealed_at": _dt.datetime.now().isoformat(timespec="seconds"), "outcome": outcome}
     try:
         written = copy_log(path, tmp, extra_metadata={"metrics": metrics_record(metrics), "seal": seal})
         if written.record() != pre.record():

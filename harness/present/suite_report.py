@@ -104,7 +104,9 @@ def write_html(res: SuiteResult) -> Path:
     base = f"baseline {html.escape(res.baseline_path)}" if res.baseline_path else "no baseline"
     if res.baseline_written:
         base += " (rewritten by this run)"
-    verdict = "PASSED" if res.passed else "FAILED"
+    verdict = "INTERRUPTED" if res.interrupted else "PASSED" if res.passed else "FAILED"
+    if res.interrupted:
+        base += f"; stopped by a signal: {res.not_run} scenario(s) not run"
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>suite {html.escape(res.name)}: {verdict}</title>
 <style>{CSS}</style></head><body>
 <h1>suite {html.escape(res.name)}: {verdict}</h1>
@@ -145,6 +147,7 @@ def write_junit(res: SuiteResult) -> Path:
 def write_summary(res: SuiteResult) -> Path:
     doc = {"suite": res.name, "passed": res.passed, "counts": res.counts(), "wall_s": res.wall_s, "jobs": res.jobs,
            "started_at": res.started_at, "baseline": res.baseline_path, "baseline_written": res.baseline_written,
+           "interrupted": res.interrupted, "not_run": res.not_run,
            "scenarios": [asdict(r) for r in res.results]}
     p = res.out / "summary.json"
     p.write_text(json.dumps(doc, indent=2))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import signal
 import subprocess
 import sys
 import threading
@@ -19,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from harness.contract import vocabulary as vocab
 from harness.evaluate.baseline import Baseline, compare, load_baseline, tolerances_from, write_baseline
 from harness.evaluate.checks import ERROR, FAIL, PASS, Verdict
 from harness.present.suite_report import write_reports
@@ -65,10 +67,12 @@ class SuiteResult:
     baseline_path: str | None = None
     baseline_written: str | None = None
     started_at: str = ""
+    interrupted: bool = False  # stopped by a signal: the results are what finished
+    not_run: int = 0  # jobs the stop came before
 
     @property
     def passed(self) -> bool:
-        return all(r.ok for r in self.results)
+        return not self.interrupted and all(r.ok for r in self.results)
 
     def counts(self) -> dict[str, int]:
         return {"total": len(self.results), "passed": sum(r.ok for r in self.results),
@@ -79,10 +83,40 @@ class SuiteResult:
 
 def job_budget_s(job: Job) -> float:
     """Wall time a job may take before it is killed: the runner's own budget plus start-up slack."""
-    return job.duration_s * (1.0 if job.clock == "realtime" else 20.0) + 180.0
+    return job.duration_s * (1.0 if job.clock == "realtime" else 5.0) + 180.0
 
 
-def run_job(job: Job, out: Path) -> JobResult:
+class Workers:
+    """The worker processes running now, so that a stop request reaches every one of them."""
+
+    def __init__(self) -> None:
+        self._live: set[subprocess.Popen] = set()
+        self._lock = threading.Lock()
+        self.stopping = threading.Event()
+
+    def start(self, cmd: list[str], stderr) -> subprocess.Popen | None:
+        with self._lock:
+            if self.stopping.is_set():
+                return None
+            p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, start_new_session=True)
+            self._live.add(p)
+            return p
+
+    def done(self, p: subprocess.Popen) -> None:
+        with self._lock:
+            self._live.discard(p)
+
+    def stop_all(self, signum: int = signal.SIGTERM) -> None:
+        """Ask every running worker to stop in order (each stops its run, seals its log and reports)."""
+        with self._lock:
+            self.stopping.set()
+            for p in self._live:
+                if p.poll() is None:
+                    p.send_signal(signum)
+
+
+def run_job(job: Job, out: Path, workers: Workers | None = None) -> JobResult:
+    workers = workers or Workers()
     t0 = time.monotonic()
     base = JobResult(job.id, ERROR, 0.0, str(job.scenario_path), dict(job.overrides))
     if job.error:
@@ -97,20 +131,29 @@ def run_job(job: Job, out: Path) -> JobResult:
     for k, v in job.overrides.items():
         cmd += [f"--{k}", str(v)]
     with open(log, "wb") as err:
-        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+        p = workers.start(cmd, err)
+        if p is None:
+            base.error = "not run: the suite was stopped first"
+            return base
         try:
             rc = p.wait(job_budget_s(job))
         except subprocess.TimeoutExpired:
-            p.kill()
+            p.kill()  # its runner's liveliness token goes with it: the plant and controller stop too
             p.wait()
             rc = None
+        finally:
+            workers.done(p)
     base.wall_s = time.monotonic() - t0
-    if rc != 0 or not result_path.is_file():
+    if rc not in (0, 128 + signal.SIGTERM, 128 + signal.SIGINT) or not result_path.is_file():
         why = "killed after exceeding its time budget" if rc is None else (
             f"worker died by signal {-rc}" if rc < 0 else f"worker exited with code {rc}")
         base.error = f"{why}\n{tail(log, STDERR_TAIL)}".strip()
         return base
     doc = json.loads(result_path.read_text())
+    if doc["outcome"] == vocab.INTERRUPTED:
+        base.error = "interrupted: the suite was stopped while this scenario ran (its log is sealed as interrupted)"
+        base.run_dir, base.log_path, base.outcome = doc["run_dir"], doc["log_path"], doc["outcome"]
+        return base
     return JobResult(job.id, PASS if doc["passed"] else FAIL, base.wall_s, str(job.scenario_path), dict(job.overrides),
                      doc["outcome"], doc["run_dir"], doc["log_path"], doc["plot_path"], doc["metrics"], doc["checks"],
                      doc["problems"])
@@ -182,9 +225,18 @@ def _attach_regressions(r: JobResult, base: Baseline, tol: dict) -> None:
                      for g in regs]
 
 
+def _relay_stop(interrupt: threading.Event, workers: Workers) -> None:
+    while not workers.stopping.is_set():
+        if interrupt.wait(0.2):
+            workers.stop_all(signal.SIGTERM)
+            return
+
+
 def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None, baseline: str | Path | None = None,
               update_baseline: bool = False, say: Callable[[str], None] = lambda s: None,
-              live: bool | None = None) -> SuiteResult:
+              live: bool | None = None, interrupt: threading.Event | None = None) -> SuiteResult:
+    """Every job of the suite, ``jobs`` at a time; the report for all that ran. ``interrupt`` (set on SIGINT or
+    SIGTERM) stops the workers in order, starts no more jobs, and reports what finished."""
     started = _dt.datetime.now()
     path = Path(path)
     if out is None:
@@ -202,25 +254,34 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
     compare_to = baseline_path if (baseline_path and not update_baseline) else None
     base_obj = load_baseline(compare_to) if compare_to else None  # a bad baseline file fails before any run
     tol = tolerances_from(suite.spec.tolerances, base_obj.tolerances) if base_obj else {}
+    workers = Workers()
+    relay = threading.Thread(target=_relay_stop, args=(interrupt, workers), daemon=True) if interrupt else None
+    if relay is not None:
+        relay.start()
     try:
         with ThreadPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(run_job, j, out): j for j in suite.jobs}
+            futures = {pool.submit(run_job, j, out, workers): j for j in suite.jobs}
             for fut in as_completed(futures):
                 j = futures[fut]
                 try:
                     r = fut.result()
                 except Exception as exc:  # a bug in the suite runner itself: still report the job
                     r = JobResult(j.id, ERROR, 0.0, str(j.scenario_path), dict(j.overrides), error=f"{type(exc).__name__}: {exc}")
+                if r.error.startswith("not run"):
+                    continue
                 if base_obj is not None:
                     _attach_regressions(r, base_obj, tol)
                 by_id[r.id] = r
                 progress.finished(r)
     finally:
         progress.close()
+        workers.stopping.set()  # ends the relay
     results = [by_id[j.id] for j in suite.jobs if j.id in by_id]
+    stopped = bool(interrupt is not None and interrupt.is_set())
     res = SuiteResult(suite.spec.name, out, results, time.monotonic() - t0, jobs,
-                      str(baseline_path) if baseline_path else None, started_at=started.isoformat(timespec="seconds"))
-    if update_baseline:
+                      str(baseline_path) if baseline_path else None, started_at=started.isoformat(timespec="seconds"),
+                      interrupted=stopped, not_run=len(suite.jobs) - len(results))
+    if update_baseline and not stopped:
         if baseline_path is None:
             raise ValueError("--update-baseline needs --baseline FILE")
         good = {r.id: r.metrics for r in results if r.verdict != ERROR}

@@ -17,6 +17,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import os
+import shutil
 import subprocess
 import sys
 import threading
@@ -29,7 +30,7 @@ from typing import Callable
 from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
 from harness.contract.controllers import file_attachment_name
-from harness.contract.errors import RunError, ScenarioError
+from harness.contract.errors import Interrupted, RunError, ScenarioError
 from harness.contract.reference import JointReference, reference_bytes
 from harness.contract.scenario import Scenario, load_scenario
 from harness.evaluate.checks import Check, check_log
@@ -114,8 +115,28 @@ def prepare(path: str | Path, *, plant: str | None = None, clock: str | None = N
                 attachments.append((file_attachment_name(name, value), Path(value).read_bytes(), "application/octet-stream"))
             except OSError as exc:
                 raise ScenarioError(f"{path}: field controller.{name}: cannot read {value}: {exc.strerror}") from None
+    check_free_space(Path(out), expected_log_bytes(scenario, sum(len(d) for _n, d, _mt in attachments)))
     return RunPlan(path, text, scenario, load_robot(scenario.robot), ref, module, plant_args, zenoh_config,
                    attachments, Path(out))
+
+
+def expected_log_bytes(scenario: Scenario, attachment_bytes: int) -> int:
+    """A generous bound on what a run writes: ~5 messages per control step (state, command, reference,
+    estimate, status) of at most 250 B each after compression, the bridge's 1 kHz raw states, the
+    attachments; twice, since sealing writes a copy before it replaces the original."""
+    per_s = scenario.control_rate_hz * 5 * 250 + (1000 * 350 if scenario.plant == "fr3" else 0)
+    return int(2 * (scenario.duration_s * per_s + attachment_bytes) + (1 << 20))
+
+
+def check_free_space(out: Path, need: int) -> None:
+    """No motion without a log: refuse to start when the run's folder cannot hold it."""
+    folder = out
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    free = shutil.disk_usage(folder).free
+    if free < need:
+        raise RunError(f"{out}: {free / 1e6:.1f} MB free, the run's log needs about {need / 1e6:.1f} MB "
+                       "(free some space or give --out elsewhere)")
 
 
 # ------------------------------------------------------------------ launch
@@ -227,13 +248,17 @@ def run_metadata(plan: RunPlan, ns: str) -> dict[str, dict[str, str]]:
     return meta
 
 
-def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | None = None) -> Launched:
+def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | None = None,
+           interrupt: threading.Event | None = None) -> Launched:
     sc = plan.scenario
     run_dir = _run_dir(plan.out, sc.name)
     scenario_copy = run_dir / "scenario.yaml"
-    scenario_copy.write_text(json.dumps(sc.model_dump(mode="json"), indent=2))
     ref_path = run_dir / "reference.npz"
-    ref_path.write_bytes(dict((n, d) for n, d, _mt in plan.attachments)["reference.npz"])
+    try:
+        scenario_copy.write_text(json.dumps(sc.model_dump(mode="json"), indent=2))
+        ref_path.write_bytes(dict((n, d) for n, d, _mt in plan.attachments)["reference.npz"])
+    except OSError as exc:
+        raise RunError(f"cannot write the run folder {run_dir}: {exc.strerror or exc}") from None
 
     port = free_port()
     ns = f"hil/run_{uuid.uuid4().hex[:12]}"
@@ -243,7 +268,11 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
     status_sub = session.declare_subscriber(wire.key(ns, wire.STATUS), watch.on_status)
     log_path = run_dir / "run.mcap"
     recorder = Recorder(log_path, session, ns, metadata=run_metadata(plan, ns), attachments=plan.attachments, key=key)
-    recorder.start()
+    try:
+        recorder.start()
+    except BaseException:  # e.g. the disk is full: nothing may move without a log, and nothing may be left open
+        session.close()
+        raise
     starter = session.declare_publisher(wire.key(ns, wire.STATUS))
     token = session.liveliness().declare_token(wire.liveliness_key(ns, vocab.RUNNER))
     run = Launched(plan, run_dir, log_path, ns, session, recorder, watch, status_sub, starter, key, token,
@@ -264,7 +293,8 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
         ready_by = time.monotonic() + READY_TIMEOUT_S
         # a process that exits says nothing on the wire, so the exit is polled, not waited for
         while not watch.wait(lambda: watch.meshed(vocab.NODES) or bool(run.exited()), 0.1) and time.monotonic() < ready_by:
-            pass
+            if interrupt is not None and interrupt.is_set():
+                raise Interrupted("interrupted before the run started")
         if run.exited():
             name = run.exited()[0]
             raise RunError(f"{name} exited with code {run.procs[name].returncode} before it was ready:\n{tail(run.logs[name])}")
@@ -282,12 +312,16 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
 
 
 def budget_s(scenario: Scenario) -> float:
-    """Wall time a run may take once started: its duration in realtime, 20x in lockstep, plus slack."""
-    return scenario.duration_s * (1.0 if scenario.clock == "realtime" else 20.0) + 60.0
+    """Wall time a run may take once started: its duration in realtime, 5x in lockstep (which runs faster than
+    real time; a hung process is caught sooner, by the silence rule in ``supervise``), plus slack."""
+    return scenario.duration_s * (1.0 if scenario.clock == "realtime" else 5.0) + 60.0
 
 
-def supervise(run: Launched, *, say: Say = lambda s: None) -> str:
-    """Wait for the plant's end; returns the outcome (finished | aborted). Stops everything before it returns."""
+def supervise(run: Launched, *, say: Say = lambda s: None, interrupt: threading.Event | None = None) -> str:
+    """Wait for the plant's end; returns the outcome (finished | aborted | interrupted). Stops everything
+    before it returns. Ends early, with a problem noted, when ``interrupt`` is set, when the log cannot be
+    written (no motion without a recorder), or in lockstep when the wire falls silent for longer than
+    ``lockstep_timeout_s`` (a hung process)."""
     sc, watch = run.plan.scenario, run.watch
     outcome = "failed"
     try:
@@ -299,6 +333,17 @@ def supervise(run: Launched, *, say: Say = lambda s: None) -> str:
         died_at: float | None = None
         while watch.plant_end is None and time.monotonic() < deadline:
             watch.wait(lambda: watch.plant_end is not None, 0.05)
+            if interrupt is not None and interrupt.is_set():
+                run.problems.append("interrupted: stopped on request before the end of the scenario")
+                return vocab.INTERRUPTED
+            if run.recorder.error is not None:
+                run.problems.append(f"the log cannot be written ({run.recorder.error}): the run was stopped")
+                return vocab.ABORTED
+            silent_s = (time.time_ns() - run.recorder.last_receive_ns) / 1e9
+            if sc.clock == "lockstep" and silent_s > sc.lockstep_timeout_s + 1.0:
+                run.problems.append(f"nothing on the wire for {silent_s:.1f} s (lockstep_timeout_s "
+                                    f"{sc.lockstep_timeout_s:g}): a process hung; the run was stopped")
+                return vocab.ABORTED
             gone = run.exited()
             if gone and died_at is None:
                 died_at = time.monotonic()
@@ -320,7 +365,9 @@ def supervise(run: Launched, *, say: Say = lambda s: None) -> str:
 
 
 def stop(run: Launched) -> None:
-    """Say stop, reap every process (killing a hung one), let the last samples land, close the log."""
+    """Say stop, reap every process (killing a hung one), let the last samples land, close the log.
+
+    RecorderError when the log could not be written (after everything else is closed)."""
     try:
         run.tell(vocab.STOP)
     except Exception:  # the session may already be gone; the processes are reaped below either way
@@ -336,8 +383,10 @@ def stop(run: Launched) -> None:
             run.problems.append(f"{name} did not exit within {EXIT_TIMEOUT_S:.0f} s of the stop and was killed")
     run.recorder.wait_idle(0.2, 2.0)  # last in-flight samples reach the recorder
     run.status_sub.undeclare()
-    run.recorder.close()
-    run.session.close()
+    try:
+        run.recorder.close()
+    finally:
+        run.session.close()
 
 
 # ------------------------------------------------------------------ score
@@ -351,7 +400,7 @@ def score(run_dir: Path, log_path: Path, scenario: Scenario, robot: Robot, outco
     metrics = compute_metrics(log, robot)
     checks = check_log(log, scenario=scenario, robot=robot, metrics=metrics)
     try:
-        seal_log(log_path, metrics)  # metrics and message digests into the MCAP itself (harness.log.seal)
+        seal_log(log_path, metrics, outcome)  # metrics, digests and outcome into the MCAP itself (harness.log.seal)
     except Exception as exc:  # the log stays as recorded; audit will say it is unsealed
         problems.append(f"sealing the log failed: {exc}")
     (run_dir / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2, sort_keys=True))
@@ -379,9 +428,14 @@ def run_scenario(
     say: Say = lambda s: None,
     controller_env: dict | None = None,
     robot_ip: str | None = None,
+    interrupt: threading.Event | None = None,
 ) -> RunResult:
+    """prepare, launch, supervise, score. ``interrupt`` (set by a signal handler, see harness.cli.main) ends the
+    run in order: processes stopped, the log closed, scored and sealed with outcome ``interrupted``."""
     plan = prepare(path, plant=plant, clock=clock, seed=seed, out=out, zenoh_config=zenoh_config, robot_ip=robot_ip,
                    say=say)
-    run = launch(plan, say=say, controller_env=controller_env)
-    outcome = supervise(run, say=say)
+    if interrupt is not None and interrupt.is_set():
+        raise Interrupted("interrupted before the run started")
+    run = launch(plan, say=say, controller_env=controller_env, interrupt=interrupt)
+    outcome = supervise(run, say=say, interrupt=interrupt)
     return score(run.run_dir, run.log_path, plan.scenario, plan.robot, outcome, run.problems)

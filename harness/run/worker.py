@@ -15,9 +15,11 @@ import sys
 import traceback
 from pathlib import Path
 
+from harness.contract import vocabulary as vocab
 from harness.contract.errors import HilError, exit_status
 from harness.evaluate.metrics import json_safe
 from harness.run.runner import run_scenario
+from harness.run.signals import stop_on_signals
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,8 +32,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plant")
     a = p.parse_args(argv)
     try:
-        r = run_scenario(a.scenario, plant=a.plant, clock=a.clock, seed=a.seed, out=a.out,
-                         say=lambda s: print(s, file=sys.stderr, flush=True))
+        with stop_on_signals() as stop:  # SIGTERM from the suite: stop the run in order and report it
+            r = run_scenario(a.scenario, plant=a.plant, clock=a.clock, seed=a.seed, out=a.out,
+                             say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event)
     except HilError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return exit_status(exc)
@@ -46,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         "problems": r.problems,
     }
     a.result.write_text(json.dumps(doc, indent=2))
-    return 0
+    return stop.exit_status if r.outcome == vocab.INTERRUPTED else 0
 
 
 if __name__ == "__main__":

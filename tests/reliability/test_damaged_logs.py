@@ -1,0 +1,75 @@
+"""Damaged logs against every log tool: each says what is wrong, none prints a traceback, and the tools that
+read messages agree that a log with a bad chunk is not data."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import ROOT
+from harness.run.runner import run_scenario
+
+HIL = [sys.executable, "-m", "harness.cli.main"]
+
+
+@pytest.fixture(scope="module")
+def good_log(tmp_path_factory) -> Path:
+    tmp = tmp_path_factory.mktemp("damaged")
+    data = {**yaml.safe_load((ROOT / "scenarios" / "computed_torque.yaml").read_text()), "duration_s": 2.0}
+    sc = tmp / "s.yaml"
+    sc.write_text(yaml.safe_dump(data))
+    r = run_scenario(sc, out=tmp / "runs")
+    assert r.passed
+    return r.log_path
+
+
+def _chunk_offsets(path: Path) -> list[int]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes]
+
+
+def _damaged(good: Path, tmp: Path, how: str) -> Path:
+    data = bytearray(good.read_bytes())
+    if how == "chunk":  # one byte inside the compressed data of a chunk in the middle
+        start = _chunk_offsets(good)[len(_chunk_offsets(good)) // 2]
+        data[start + 200] ^= 0xFF
+    elif how == "truncated":
+        data = data[: len(data) * 2 // 3]
+    elif how == "footer":  # the summary's start in the footer
+        data[-25] ^= 0xFF
+    out = tmp / f"{how}.mcap"
+    out.write_bytes(bytes(data))
+    return out
+
+
+@pytest.mark.parametrize("how", ["chunk", "truncated", "footer"])
+def test_every_tool_diagnoses_a_damaged_log_without_a_traceback(good_log, tmp_path, how):
+    bad = _damaged(good_log, tmp_path, how)
+    results = {}
+    for tool in (["info"], ["check"], ["replay", "--wait", "0", "--speed", "0"], ["audit"]):
+        r = subprocess.run([*HIL, *tool, str(bad)], capture_output=True, text=True, timeout=120)
+        assert "Traceback" not in r.stderr, f"{tool}: {r.stderr}"
+        results[tool[0]] = r
+    for tool in ("info", "check", "replay"):  # they read messages: a damaged log is an unusable one
+        assert results[tool].returncode == 2, f"{tool}: {results[tool].stdout} {results[tool].stderr}"
+        said = results[tool].stderr + results[tool].stdout
+        assert "hil recover" in said, f"{tool} gives no way out: {said}"
+    assert "WARNING" in results["info"].stdout  # and it shows what can still be read
+    audit = results["audit"]
+    assert audit.returncode == 1 and "AUDIT FAIL" in audit.stdout  # it salvages and says what still holds
+    rec = subprocess.run([*HIL, "recover", str(bad), str(tmp_path / "fixed.mcap")], capture_output=True, text=True,
+                         timeout=120)
+    assert rec.returncode == 0 and "Traceback" not in rec.stderr, rec.stderr
+
+
+def test_a_closed_pipe_is_not_a_traceback(good_log):
+    r = subprocess.run(f"{sys.executable} -m harness.cli.main info {good_log} | head -1", shell=True, capture_output=True,
+                       text=True, timeout=60)
+    assert "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr, r.stderr
+    assert r.stdout.strip()
