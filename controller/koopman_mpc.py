@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from controller.geso import Geso
-from controller.koopman.model import KoopmanModel, load_model
+from controller.koopman.model import KoopmanModel, ModelFileError, load_model
 from controller.mpc import LinearMpc
 from harness.contract import vocabulary as vocab
 from harness.contract.controllers import ControllerConfig, register_controller
@@ -50,6 +50,11 @@ class KoopmanMpcConfig(ControllerConfig):
     limit_stride: int = Field(5, ge=1, description="bound the predicted joint positions every this many steps")
     eps: float = Field(1e-6, gt=0, description="solver tolerance (absolute and relative)")
     max_iter: int = Field(50, ge=1)
+
+    def preflight(self, robot, dt: float) -> None:
+        model = load_model(self.model, robot=robot.name, dt=dt)  # ModelFileError names the file and the mismatch
+        if model.bilinear:
+            raise ModelFileError(f"{self.model}: an NBK (bilinear) model cannot drive a linear MPC; use momentum or nlk")
 
     @model_validator(mode="after")
     def _blocks(self):

@@ -47,6 +47,16 @@ def test_prepare_refuses_bad_input_before_anything_is_written(tmp_path, change, 
     assert not out.exists()
 
 
+def test_prepare_refuses_a_model_file_for_another_robot_before_any_process_starts(tmp_path):
+    data = yaml.safe_load((ROOT / "scenarios" / "fr3_hypotrochoid_koopman.yaml").read_text())
+    data["controller"]["model"] = str(ROOT / "models" / "3r_momentum.npz")  # a 3R model for the FR3
+    p = tmp_path / "wrong.yaml"
+    p.write_text(yaml.safe_dump(data))
+    with pytest.raises(ScenarioError, match=r"wrong.yaml: field controller: .*3r_momentum.npz.*serial_3r"):
+        prepare(p, out=tmp_path / "runs", plant="sim")
+    assert not (tmp_path / "runs").exists()
+
+
 def test_prepare_refuses_a_missing_or_broken_zenoh_config(tmp_path):
     out = tmp_path / "runs"
     with pytest.raises(ConfigError, match="no such file"):

@@ -43,6 +43,11 @@ class ControllerConfig(Strict):
     kind: str
     file_fields: ClassVar[tuple[str, ...]] = ()
 
+    def preflight(self, robot, dt: float) -> None:
+        """Checks that need more than the schema, run before any process starts (a model file trained for
+        another robot or rate, say); raise a HilError saying what is wrong. ``robot`` is the run's arm
+        (name, nq, limits), ``dt`` its control period in seconds."""
+
 
 class UnresolvedController(ControllerConfig):
     """A controller section validated only for its ``kind`` (a process that will not build it)."""

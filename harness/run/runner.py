@@ -30,7 +30,7 @@ from typing import Callable
 from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
 from harness.contract.controllers import file_attachment_name
-from harness.contract.errors import Interrupted, RunError, ScenarioError
+from harness.contract.errors import HilError, Interrupted, RunError, ScenarioError
 from harness.contract.reference import JointReference, reference_bytes
 from harness.contract.scenario import Scenario, load_scenario
 from harness.evaluate.checks import Check, check_log
@@ -104,6 +104,10 @@ def prepare(path: str | Path, *, plant: str | None = None, clock: str | None = N
     if zenoh_config:
         read_config(zenoh_config)  # a missing or broken file is the user's error, before anything is made
     text = path.read_text()
+    try:  # e.g. a model file for another robot: refused here, not after the processes started
+        scenario.controller.preflight(load_robot(scenario.robot), 1.0 / scenario.control_rate_hz)
+    except HilError as exc:
+        raise ScenarioError(f"{path}: field controller: {exc}") from None
     say(f"solving the reference ({scenario.path.kind}, {scenario.n_steps} steps) ...")
     ref = compute_reference(scenario)  # an unreachable path fails here, before any process starts
     attachments = [("scenario.yaml", text.encode(), "application/yaml"),

@@ -8,7 +8,10 @@ other side of the handshake (``harness.run.runner``).
 from __future__ import annotations
 
 import argparse
+import ctypes
+import os
 import queue
+import signal
 import sys
 import threading
 import time
@@ -39,6 +42,7 @@ def parse_node_command(prog: str, description: str, argv: list[str] | None = Non
     if extra is not None:
         extra(p)
     args = p.parse_args(argv)
+    die_with_parent()
     try:
         if args.key_fd is None and args.key_file is None:
             raise ConfigError(f"{prog}: no run key (--key-fd or --key-file): a run's processes accept only each "
@@ -62,6 +66,24 @@ def add_node_arguments(p: argparse.ArgumentParser) -> None:
     keys = p.add_mutually_exclusive_group()
     keys.add_argument("--key-fd", type=int, help="read the run key from this inherited file descriptor (hil run)")
     keys.add_argument("--key-file", type=Path, help="read the run key from this file (mode 0600)")
+
+
+def die_with_parent() -> None:
+    """Ask the kernel for a SIGTERM when the process that started this one dies (Linux), so even a runner
+    killed with SIGKILL on a machine where Zenoh's liveliness cannot tell takes its processes with it; the
+    SIGTERM stops the node in order (``Node``). Elsewhere this does nothing: liveliness still does the job."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if os.getppid() == 1:  # the parent died before the request was made
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+PR_SET_PDEATHSIG = 1
 
 
 class Node:
@@ -91,6 +113,8 @@ class Node:
         self.stopped = threading.Event()  # runner said stop, or the plant finished/aborted
         self.peer_states: dict[str, str] = {}
         self._status_sub = self.session.declare_subscriber(wire.key(ns, wire.STATUS), self._on_status)
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, self._on_sigterm)  # the parent died, or someone asks: stop in order
         self._runner_alive = False
         self._live_sub = self.session.liveliness().declare_subscriber(
             wire.liveliness_key(ns, vocab.RUNNER), self._on_runner_liveliness, history=True)
@@ -157,6 +181,10 @@ class Node:
         sub = self.session.declare_subscriber(wire.key(self.ns, channel), callback)
         self._subs.append(sub)
         return sub
+
+    def _on_sigterm(self, signum, _frame) -> None:
+        self.stop_reason = self.stop_reason or "SIGTERM (the runner died, or the process was asked to stop)"
+        self.stopped.set()
 
     def _on_runner_liveliness(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.PUT:
