@@ -35,7 +35,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         try:
             result = run_scenario(args.scenario, plant=args.plant, clock=args.clock, seed=args.seed, out=args.out,
                                   zenoh_config=args.zenoh_config, say=lambda s: print(s, file=sys.stderr),
-                                  robot_ip=args.robot_ip, interrupt=stop.event)
+                                  robot_ip=args.robot_ip, interrupt=stop.event, sign_key=args.sign_key)
         except Interrupted as exc:
             raise Interrupted(str(exc), stop.signum or signal.SIGINT) from None
     print(format_summary(result))
@@ -80,6 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", type=Path, default=Path("runs"), help="folder for run folders (default: runs)")
     r.add_argument("--zenoh-config", help="zenoh config file for every process (default: $HIL_ZENOH_CONFIG, else loopback)")
     r.add_argument("--robot-ip", help="plant fr3: the FR3's (or franka-sim's) address, passed to python -m fr3_bridge")
+    r.add_argument("--sign-key", type=Path, help="sign the sealed log with this Ed25519 key (hil keygen; default: "
+                   "$HIL_SIGN_KEY, else unsigned)")
     r.set_defaults(fn=_cmd_run)
 
     i = sub.add_parser("info", help="summarise a run log", description="Channels, counts, duration, metadata, metrics.")

@@ -68,12 +68,21 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 def _cmd_audit(args: argparse.Namespace) -> int:
     from controller.process import recompute_commands  # the CLI is where harness and controller meet
     from harness.evaluate.audit import audit_log
+    from harness.log.signing import load_public_key
 
-    report = audit_log(args.log, recompute=recompute_commands)
+    report = audit_log(args.log, recompute=recompute_commands, public_key=load_public_key(args.key) if args.key else None)
     print(report)
     if not report.readable:
         return NOT_MADE
     return PASSED if report.passed else CHECK_FAILED
+
+
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    from harness.log.signing import generate_keypair
+
+    priv, pub = generate_keypair(args.out)
+    print(f"private key {priv} (keep it; mode 0600), public key {pub} (give it to auditors)")
+    return PASSED
 
 
 def add_commands(sub) -> None:
@@ -109,4 +118,11 @@ def add_commands(sub) -> None:
                        description="Check attachments against their recorded hashes, messages against the seal, "
                        "recompute the controller's commands and the metrics. Exits 1 when anything fails.")
     a.add_argument("log", type=Path)
+    a.add_argument("--key", type=Path, help="public key (from hil keygen) that must have signed the seal")
     a.set_defaults(fn=_cmd_audit)
+
+    k = sub.add_parser("keygen", help="make an Ed25519 key pair for signing sealed logs",
+                       description="Write a private key (PEM, mode 0600) to OUT and its public key to OUT.pub. Sign runs "
+                       "with hil run --sign-key OUT (or $HIL_SIGN_KEY); verify with hil audit LOG --key OUT.pub.")
+    k.add_argument("--out", type=Path, required=True)
+    k.set_defaults(fn=_cmd_keygen)

@@ -8,6 +8,9 @@ Steps, each one ``Check`` (pass / fail / skip with the reason; harness.evaluate.
    remains allow, and the report says what could not be verified.
 2. ``messages``: each channel's message count and SHA-256 against the ``seal``
    record written when the run was scored (``harness.log.seal``).
+   ``signature``: with a public key, the seal's Ed25519 signature over the seal,
+   every metadata record and every attachment (``harness.log.signing``): the
+   step that tells tampering from damage, since anyone can re-seal a log.
 3. ``attachment <name>``: every attachment against the sha256 the runner
    recorded in the ``attachments`` metadata before the run started.
 4. ``scenario``: the attached scenario text, with the run's overrides (seed,
@@ -41,6 +44,7 @@ from harness.contract.reference import JointReference, read_reference
 from harness.contract.scenario import Scenario, anchor_controller_files, parse_scenario
 from harness.evaluate.checks import FAIL, PASS, SKIP, Check, Verdict
 from harness.evaluate.metrics import compute_metrics
+from harness.log import signing
 from harness.log.reader import RunLog, read_log
 from harness.log.recover import recover
 from harness.log.seal import message_digests, parse_metrics_record, sha256
@@ -142,6 +146,30 @@ def _messages(report: AuditReport, log: RunLog, salvaged: Path) -> None:
         report.add("messages", FAIL, "; ".join(bad))
     else:
         report.add("messages", PASS, f"{len(want_topics)} channel(s) match their sealed count and SHA-256")
+
+
+def _signature(report: AuditReport, log: RunLog, public_key) -> None:
+    seal = log.metadata.get("seal") or {}
+    sig = seal.get("signature")
+    if public_key is None:
+        if sig:
+            report.add("signature", SKIP, f"signed by key {seal.get('public_key', '?')[:16]}...; give its public key "
+                       "(hil audit --key FILE.pub) to verify")
+        else:
+            report.add("signature", SKIP, "the seal is not signed: it shows damage, not tampering (hil run --sign-key)")
+        return
+    if not sig:
+        report.add("signature", FAIL, "the seal is not signed, but a key was given: anyone could have sealed this log")
+        return
+    if seal.get("public_key") != signing.public_key_hex(public_key):
+        report.add("signature", FAIL, f"signed by another key ({seal.get('public_key', '?')[:16]}...)")
+        return
+    if not signing.verify(public_key, signing.statement(seal, log.metadata, log.attachments), sig):
+        report.add("signature", FAIL, "the signature does not match the log's seal, metadata or attachments: "
+                   "changed after it was signed")
+        return
+    report.add("signature", PASS, "the seal, every metadata record and every attachment are as the key holder signed "
+               "them (and the messages match the seal, above)")
 
 
 def _attachments(report: AuditReport, log: RunLog) -> None:
@@ -313,8 +341,9 @@ def _metrics(report: AuditReport, log: RunLog, scenario: Scenario) -> None:
         report.add("metrics", PASS, f"{len(recorded)} recorded metrics recomputed exactly")
 
 
-def audit_log(path: str | Path, recompute: Recompute | None = None) -> AuditReport:
-    """Every step of the module doc on the log at ``path``; ``recompute`` rebuilds the controller (step 6)."""
+def audit_log(path: str | Path, recompute: Recompute | None = None, public_key=None) -> AuditReport:
+    """Every step of the module doc on the log at ``path``; ``recompute`` rebuilds the controller (step 6),
+    ``public_key`` (harness.log.signing.load_public_key) verifies the seal's signature."""
     path = Path(path)
     report = AuditReport(path)
     with tempfile.TemporaryDirectory(prefix="hil-audit-") as tmp:
@@ -328,6 +357,7 @@ def audit_log(path: str | Path, recompute: Recompute | None = None) -> AuditRepo
             return report
         log.path = path
         _messages(report, log, salvaged)
+    _signature(report, log, public_key)
     _attachments(report, log)
     scenario = _scenario(report, log, resolve=recompute is not None)
     if scenario is None:

@@ -14,37 +14,19 @@ Original message fields (log/publish time, sequence, bytes) are kept as they are
 
 from __future__ import annotations
 
+import io
 import os
+import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
-from mcap.exceptions import EndOfFile
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 from mcap.writer import CompressionType, Writer
 
 _EOF = "end of file"
-
-
-class _Exact:
-    """A file reader whose short reads raise, so a cut record is never parsed as a whole one.
-
-    (mcap's ReadDataStream only raises when a read returns nothing, and would
-    hand a record parser the partial bytes at the end of a truncated file.)
-    """
-
-    def __init__(self, f) -> None:
-        self.f = f
-        self.pos = 0
-
-    def read(self, n: int) -> bytes:
-        data = self.f.read(n)
-        if len(data) < n:
-            raise EndOfFile()
-        self.pos += n
-        return data
 
 
 @dataclass
@@ -60,6 +42,9 @@ class RecoverSummary:
     attachments: int = 0
     chunks: int = 0
     chunks_corrupt: int = 0
+    records_damaged: int = 0  # records whose frame was intact but whose content did not parse (skipped)
+    resyncs: int = 0  # damaged frames skipped up to the next sound chunk
+    bytes_skipped: int = 0  # in those skips
     orphan_messages: int = 0  # messages whose channel record was lost
     bytes_read: int = 0  # of the source, up to the end of the last complete record
     bytes_lost: int = 0  # after it: the cut record and anything behind it
@@ -83,6 +68,10 @@ class RecoverSummary:
             lost.append(f"{self.bytes_lost} bytes at the end (a cut record)")
         if self.chunks_corrupt:
             lost.append(f"{self.chunks_corrupt} corrupt chunk(s)")
+        if self.records_damaged:
+            lost.append(f"{self.records_damaged} damaged record(s)")
+        if self.resyncs:
+            lost.append(f"{self.bytes_skipped} bytes of damaged framing, skipped to the next sound record ({self.resyncs}x)")
         if self.orphan_messages:
             lost.append(f"{self.orphan_messages} messages without a channel record")
         if not lost:
@@ -92,25 +81,98 @@ class RecoverSummary:
         return "\n".join(lines)
 
 
-def _records(exact: _Exact, summary: RecoverSummary) -> Iterator[object]:
-    """Top-level records up to the first one that is incomplete or unparsable."""
-    reader = StreamReader(exact, emit_chunks=True, record_size_limit=None)
-    it = reader.records
-    record = None
-    while True:
+_OPCODES = set(range(0x01, 0x10))  # header .. data end: every top-level record MCAP defines
+_CHUNK = 0x06
+_FRAME = struct.Struct("<BQ")
+
+
+def _parse(frame: bytes) -> object:
+    """The one record in ``frame`` (opcode, length, content); raises when it does not parse."""
+    return next(StreamReader(io.BytesIO(frame), skip_magic=True, emit_chunks=True, record_size_limit=None).records)
+
+
+def _sound(data: bytes, at: int) -> bool:
+    """A record starts at ``at``: it parses (a chunk also passes its CRC), and the two frames after it are
+    plausible (known opcode, inside the file), or the file ends cleanly after it."""
+    for hop in range(3):
+        if at == len(data) - len(MCAP_MAGIC) and data[at:] == MCAP_MAGIC:
+            return hop > 0
+        if at + 9 > len(data):
+            return False
+        op, length = _FRAME.unpack_from(data, at)
+        end = at + 9 + length
+        if op not in _OPCODES or end > len(data):
+            return False
+        if hop == 0:
+            try:
+                rec = _parse(data[at:end])
+                if isinstance(rec, Chunk):
+                    breakup_chunk(rec, validate_crc=True)
+            except Exception:
+                return False
+            if isinstance(rec, Footer):
+                return True
+        at = end
+    return True
+
+
+def _next_record(f, start: int, size: int) -> int | None:
+    """The offset of the next sound record at or after ``start``: where reading can go on after a record whose
+    frame was damaged."""
+    f.seek(start)
+    data = f.read(size - start)  # to the end of the file: _sound recognises its closing magic
+    for at in range(len(data) - 9):
+        if data[at] in _OPCODES and _sound(data, at):
+            return start + at
+    return None
+
+
+def _records(f, size: int, summary: RecoverSummary) -> Iterator[object]:
+    """Every top-level record that survives. A record that does not parse but whose frame is intact is skipped;
+    a damaged frame (an unknown opcode, a length past the end, a length that lands on no record) is skipped up
+    to the next sound record, so one bad record costs that record, not the rest of the file."""
+    pos = len(MCAP_MAGIC)
+    while pos < size:
+        f.seek(pos)
+        head = f.read(9)
+        if len(head) < 9:
+            summary.stopped_because = _EOF
+            return
+        op, length = _FRAME.unpack(head)
+        end = pos + 9 + length
+        if op not in _OPCODES or end > size:
+            nxt = _next_record(f, pos + 1, size)
+            if nxt is None:  # a cut record at the end (a killed writer), or damage with nothing sound after it
+                summary.stopped_because = _EOF if op in _OPCODES else f"unreadable record at byte {pos}"
+                return
+            summary.bytes_skipped += nxt - pos
+            summary.resyncs += 1
+            pos = nxt
+            continue
+        f.seek(pos)
+        frame = f.read(9 + length)
+        nxt_head = f.read(9)
+        if len(nxt_head) == 9 and (nxt_head[0] not in _OPCODES or end + 9 + _FRAME.unpack(nxt_head)[1] > size):
+            # what follows is no record: this one's length was damaged (a record that parses anyway, like a
+            # metadata map, would swallow what comes after it). Drop it and pick up at the next sound record.
+            nxt = _next_record(f, pos + 1, size)
+            if nxt is not None and nxt < end:
+                summary.records_damaged += 1
+                summary.bytes_skipped += nxt - pos
+                summary.resyncs += 1
+                pos = nxt
+                continue
         try:
-            record = next(it)
-        except StopIteration:
-            return
-        except EndOfFile:
-            if not isinstance(record, Footer):  # after the footer only the closing magic was missing
-                summary.stopped_because = _EOF
-            return
-        except Exception as exc:  # an unparsable record: nothing after it can be trusted to be framed right
-            summary.stopped_because = f"unreadable record at byte {summary.bytes_read}: {type(exc).__name__}: {exc}"
-            return
-        summary.bytes_read = exact.pos
+            record = _parse(frame)
+        except Exception:  # its own content is damaged; its frame says where the next record starts
+            summary.records_damaged += 1
+            pos = end
+            continue
+        summary.bytes_read = end
         yield record
+        pos = end
+        if isinstance(record, Footer):
+            return
 
 
 def recover(src: str | Path, dst: str | Path) -> RecoverSummary:
@@ -125,12 +187,10 @@ def recover(src: str | Path, dst: str | Path) -> RecoverSummary:
     total = os.path.getsize(src)
     summary = RecoverSummary(src=src, dst=dst, complete=False)
     with open(src, "rb") as fin:
-        exact = _Exact(fin)
         head = fin.read(8)
-        fin.seek(0)
         if head != MCAP_MAGIC:
             raise ValueError(f"{src}: not an MCAP file (it does not start with the MCAP magic)")
-        records = _records(exact, summary)
+        records = _records(fin, total, summary)
         first = next(records, None)
         if not isinstance(first, Header):
             raise ValueError(f"{src}: no MCAP header record ({summary.stopped_because or 'unexpected record'})")
@@ -145,7 +205,7 @@ def recover(src: str | Path, dst: str | Path) -> RecoverSummary:
             os.replace(tmp, dst)  # dst only ever holds a complete file
         finally:
             tmp.unlink(missing_ok=True)
-    summary.bytes_lost = 0 if summary.complete else total - summary.bytes_read
+    summary.bytes_lost = 0 if summary.complete else max(0, total - summary.bytes_read - summary.bytes_skipped)
     if summary.stopped_because == _EOF:
         summary.stopped_because = (f"the file ends inside a record ({summary.bytes_lost} bytes of it)" if summary.bytes_lost
                                    else "the file ends after a complete record, without a footer")

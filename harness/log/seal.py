@@ -30,6 +30,8 @@ from typing import Callable
 from mcap.reader import SeekingReader
 from mcap.writer import CompressionType, Writer
 
+from harness.log import signing
+
 SEAL_VERSION = "1"
 _REC = struct.Struct("<IQQI")
 
@@ -120,16 +122,25 @@ def message_digests(path: str | Path) -> Digests:
     return d
 
 
-def seal_log(path: str | Path, metrics: dict, outcome: str = "") -> dict[str, str]:
+def seal_log(path: str | Path, metrics: dict, outcome: str = "", sign_key=None) -> dict[str, str]:
     """Rewrite the log at ``path`` once, adding ``metrics`` and ``seal`` metadata (with the run's ``outcome``:
-    finished, aborted, interrupted); returns the seal record."""
+    finished, aborted, interrupted); returns the seal record. ``sign_key`` (an Ed25519 private key,
+    harness.log.signing) adds a signature over the seal, the metadata and the attachments."""
     path = Path(path)
     tmp = path.with_name(path.name + ".sealing")
     # the digests cover the messages as they are in the file now; the copy re-derives them while writing
     pre = message_digests(path)
     seal = {**pre.record(), "sealed_at": _dt.datetime.now().isoformat(timespec="seconds"), "outcome": outcome}
+    metrics_rec = metrics_record(metrics)
+    if sign_key is not None:
+        with open(path, "rb") as f:
+            reader = SeekingReader(f)
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
+        metadata["metrics"] = metrics_rec
+        seal["signature"], seal["public_key"] = signing.sign(sign_key, signing.statement(seal, metadata, attachments))
     try:
-        written = copy_log(path, tmp, extra_metadata={"metrics": metrics_record(metrics), "seal": seal})
+        written = copy_log(path, tmp, extra_metadata={"metrics": metrics_rec, "seal": seal})
         if written.record() != pre.record():
             raise RuntimeError(f"{path}: the sealed copy's messages differ from the original's")
         os.replace(tmp, path)

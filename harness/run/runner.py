@@ -35,6 +35,7 @@ from harness.contract.reference import JointReference, reference_bytes
 from harness.contract.scenario import Scenario, load_scenario
 from harness.evaluate.checks import Check, check_log
 from harness.evaluate.metrics import Metrics, compute_metrics, json_safe
+from harness.log import signing
 from harness.log.provenance import provenance
 from harness.log.reader import read_log
 from harness.log.recorder import Recorder
@@ -397,14 +398,15 @@ def stop(run: Launched) -> None:
 
 
 def score(run_dir: Path, log_path: Path, scenario: Scenario, robot: Robot, outcome: str,
-          problems: list[str] | None = None) -> RunResult:
-    """Judge a finished run from its log alone, seal the log, write metrics.json and run.png."""
+          problems: list[str] | None = None, sign_key=None) -> RunResult:
+    """Judge a finished run from its log alone, seal the log (signed with ``sign_key`` when given), write
+    metrics.json and run.png."""
     problems = list(problems or [])
     log = read_log(log_path)
     metrics = compute_metrics(log, robot)
     checks = check_log(log, scenario=scenario, robot=robot, metrics=metrics)
     try:
-        seal_log(log_path, metrics, outcome)  # metrics, digests and outcome into the MCAP itself (harness.log.seal)
+        seal_log(log_path, metrics, outcome, sign_key)  # metrics, digests, outcome (and signature) into the MCAP
     except Exception as exc:  # the log stays as recorded; audit will say it is unsealed
         problems.append(f"sealing the log failed: {exc}")
     (run_dir / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2, sort_keys=True))
@@ -433,13 +435,16 @@ def run_scenario(
     controller_env: dict | None = None,
     robot_ip: str | None = None,
     interrupt: threading.Event | None = None,
+    sign_key: str | Path | None = None,
 ) -> RunResult:
     """prepare, launch, supervise, score. ``interrupt`` (set by a signal handler, see harness.cli.main) ends the
     run in order: processes stopped, the log closed, scored and sealed with outcome ``interrupted``."""
+    sign_key = sign_key or os.environ.get(signing.ENV_SIGN_KEY) or None
+    private_key = signing.load_private_key(sign_key) if sign_key else None  # a bad key file fails before the run
     plan = prepare(path, plant=plant, clock=clock, seed=seed, out=out, zenoh_config=zenoh_config, robot_ip=robot_ip,
                    say=say)
     if interrupt is not None and interrupt.is_set():
         raise Interrupted("interrupted before the run started")
     run = launch(plan, say=say, controller_env=controller_env, interrupt=interrupt)
     outcome = supervise(run, say=say, interrupt=interrupt)
-    return score(run.run_dir, run.log_path, plan.scenario, plan.robot, outcome, run.problems)
+    return score(run.run_dir, run.log_path, plan.scenario, plan.robot, outcome, run.problems, private_key)

@@ -73,3 +73,56 @@ def test_a_closed_pipe_is_not_a_traceback(good_log):
                        text=True, timeout=60)
     assert "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr, r.stderr
     assert r.stdout.strip()
+
+
+@pytest.mark.parametrize("where", ["chunk header", "metadata content", "metadata length"])
+def test_recover_keeps_every_intact_chunk_after_a_damaged_record(good_log, tmp_path, where):
+    from mcap.reader import make_reader
+
+    from harness.log.recover import recover
+
+    with open(good_log, "rb") as f:
+        s = make_reader(f).get_summary()
+    total = sum(s.statistics.channel_message_counts.values())
+    chunks = sorted(c.chunk_start_offset for c in s.chunk_indexes)
+    meta = sorted(m.offset for m in s.metadata_indexes)
+    at = {"chunk header": chunks[len(chunks) // 2] + 3, "metadata content": meta[-1] + 20,
+          "metadata length": meta[0] + 3}[where]
+    data = bytearray(good_log.read_bytes())
+    data[at] ^= 0xFF
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    rs = recover(bad, tmp_path / "fixed.mcap")
+    per_chunk = total / len(chunks)
+    if where == "chunk header":  # that chunk's messages are gone, every later chunk's are not
+        assert total - 1.5 * per_chunk <= rs.messages < total
+    else:  # damaged metadata costs no messages (on main: 0 kept)
+        assert rs.messages == total
+    assert rs.attachments == 2 and rs.metadata >= 5
+
+
+def test_replay_on_a_port_in_use_is_a_clear_error(good_log):
+    from harness.transport.session import free_port, open_session
+
+    port = free_port()
+    live = open_session(port, hub=True)  # e.g. a live run's runner
+    try:
+        r = subprocess.run([*HIL, "replay", str(good_log), "--port", str(port), "--wait", "0"], capture_output=True,
+                           text=True, timeout=60)
+    finally:
+        live.close()
+    assert r.returncode == 2 and "Traceback" not in r.stderr and f"cannot listen on tcp/127.0.0.1:{port}" in r.stderr
+
+
+def test_audit_of_a_flipped_byte_in_an_attachment_is_a_finding_not_a_crash(good_log, tmp_path):
+    from mcap.reader import make_reader
+
+    with open(good_log, "rb") as f:
+        att = next(a for a in make_reader(f).get_summary().attachment_indexes if a.name == "scenario.yaml")
+    data = bytearray(good_log.read_bytes())
+    data[att.offset + att.length - 30] ^= 0x80  # inside the scenario text: invalid UTF-8 or a changed character
+    bad = tmp_path / "att.mcap"
+    bad.write_bytes(bytes(data))
+    r = subprocess.run([*HIL, "audit", str(bad)], capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in r.stderr, r.stderr
+    assert r.returncode == 1 and "AUDIT FAIL" in r.stdout

@@ -28,7 +28,8 @@ HIL = [sys.executable, "-m", "harness.cli.main"]
 
 
 def _scenario(tmp_path: Path, name: str = "s", **change) -> Path:
-    data = {**yaml.safe_load(CT.read_text()), "name": name, **change}
+    # a generous watchdog: these tests are about stopping, and a busy CI machine must not end the run first
+    data = {**yaml.safe_load(CT.read_text()), "name": name, "watchdog_ms": 500, **change}
     p = tmp_path / f"{name}.yaml"
     p.write_text(yaml.safe_dump(data))
     return p
@@ -76,7 +77,7 @@ def _gone_within(ns: str, seconds: float) -> bool:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL])
-def test_a_killed_runner_takes_its_plant_and_controller_with_it(tmp_path, sig):
+def test_a_killed_runner_takes_its_plant_and_controller_with_it(tmp_path, sig):  # SIGTERM and SIGINT: below
     p, ns = _start_run(tmp_path, _scenario(tmp_path, clock="realtime", duration_s=30.0))
     assert len(_processes_of(ns)) == 2
     p.send_signal(sig)
@@ -91,7 +92,7 @@ def test_a_signal_stops_a_run_in_order_with_its_log_sealed_and_summary_printed(t
     time.sleep(1.0)
     p.send_signal(sig)
     out, err = p.communicate(timeout=60)
-    assert p.returncode == status, err
+    assert p.returncode == status, out + err
     assert "Traceback" not in err and "interrupted" in out
     assert _gone_within(ns, 2.0)
     log_path = Path(re.search(r"log\s+(\S+run\.mcap)", out).group(1))
@@ -102,7 +103,8 @@ def test_a_signal_stops_a_run_in_order_with_its_log_sealed_and_summary_printed(t
     assert checks.returncode == 1 and "FAIL  complete" in checks.stdout  # never a pass
 
 
-def test_a_signal_stops_a_suite_and_the_report_has_what_finished(tmp_path):
+@pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_stops_a_suite_and_the_report_has_what_finished(tmp_path, sig, status):
     quick = _scenario(tmp_path, "quick", duration_s=0.5)
     slow = _scenario(tmp_path, "slow", clock="realtime", duration_s=40.0)
     later = [_scenario(tmp_path, f"later{i}", duration_s=0.5) for i in range(3)]
@@ -115,10 +117,10 @@ def test_a_signal_stops_a_suite_and_the_report_has_what_finished(tmp_path):
         time.sleep(0.2)
     time.sleep(1.5)
     t0 = time.monotonic()
-    p.send_signal(signal.SIGINT)
+    p.send_signal(sig)
     out, err = p.communicate(timeout=60)
     assert time.monotonic() - t0 < 30  # not the 40 s scenario, nor the three after it
-    assert p.returncode == 130, out + err
+    assert p.returncode == status, out + err
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     by_id = {s["id"]: s for s in summary["scenarios"]}
     assert summary["interrupted"] is True and summary["not_run"] == 3
@@ -165,6 +167,20 @@ def test_no_motion_without_a_log_when_the_disk_fills_mid_run(tmp_path):
     assert time.monotonic() - t0 < 25  # the arm was stopped, not run to the end of 30 s unrecorded
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert "recording" in r.stderr and "failed" in r.stderr
+
+
+def test_a_disk_full_at_the_start_is_a_prompt_error_not_a_hang(tmp_path):
+    sc = _scenario(tmp_path, clock="realtime", duration_s=30.0)
+
+    def no_room() -> None:
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (2_000, 2_000))
+
+    t0 = time.monotonic()
+    r = subprocess.run([*HIL, "run", str(sc), "--out", str(tmp_path / "runs")], capture_output=True, text=True,
+                       timeout=120, preexec_fn=no_room)
+    assert time.monotonic() - t0 < 20  # on main: more than 10 minutes
+    assert r.returncode == 2 and "Traceback" not in r.stderr and "cannot write the run folder" in r.stderr, r.stderr
 
 
 def test_a_run_that_cannot_fit_on_the_disk_does_not_start(tmp_path):
