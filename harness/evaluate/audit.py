@@ -23,6 +23,10 @@ Steps, each one ``Check`` (pass / fail / skip with the reason; harness.evaluate.
    must equal the logged commands bit for bit in lockstep, within ``RT_ATOL`` in
    realtime. (The reference it tracks is the attached one, checked in step 5.)
 7. ``metrics``: ``compute_metrics`` on the log against the recorded ``metrics``.
+8. ``complete`` and ``refused``: the log against its scenario, as ``hil check``
+   judges it (harness.evaluate.checks): the run went to its end, every state of
+   the scenario is there but the injected drops, and nothing was refused on its
+   namespace. A sealed log of a run cut short or forged into never passes.
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ from harness.contract.controllers import file_attachment_name
 from harness.contract.errors import LogError, ScenarioError
 from harness.contract.reference import JointReference, read_reference
 from harness.contract.scenario import Scenario, anchor_controller_files, parse_scenario
-from harness.evaluate.checks import FAIL, PASS, SKIP, Check, Verdict
+from harness.evaluate.checks import FAIL, PASS, SKIP, Check, Verdict, check_log
 from harness.evaluate.metrics import compute_metrics
 from harness.log import signing
 from harness.log.reader import RunLog, read_log
@@ -366,4 +370,12 @@ def audit_log(path: str | Path, recompute: Recompute | None = None, public_key=N
     _reference(report, log, ref)
     _commands(report, log, scenario, ref, recompute)
     _metrics(report, log, scenario)
+    _as_a_run(report, log, scenario)
     return report
+
+
+def _as_a_run(report: AuditReport, log: RunLog, scenario: Scenario) -> None:
+    """The log against its scenario, as hil check judges it: it ran to its end, and nothing was refused."""
+    for c in check_log(log, scenario=scenario):
+        if c.name in ("complete", "refused"):
+            report.items.append(c)

@@ -101,6 +101,8 @@ def test_a_signal_stops_a_run_in_order_with_its_log_sealed_and_summary_printed(t
     assert "metrics" in log.metadata
     checks = subprocess.run([*HIL, "check", str(log_path)], capture_output=True, text=True, timeout=60)
     assert checks.returncode == 1 and "FAIL  complete" in checks.stdout  # never a pass
+    audit = subprocess.run([*HIL, "audit", str(log_path)], capture_output=True, text=True, timeout=120)
+    assert audit.returncode == 1 and "FAIL  complete" in audit.stdout, audit.stdout  # nor an audit pass
 
 
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
