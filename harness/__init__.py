@@ -1,4 +1,5 @@
-"""The HIL harness, in layers; each may import only the layers listed before it (docs/architecture.md).
+"""The HIL harness, in layers; each imports only layers listed before it, and only those docs/architecture.md
+allows (model and transport know nothing of each other; log uses transport, not model).
 
 contract   wire messages and vocabulary, scenario schema, path specs, reference file, controller
            registry, errors (no MuJoCo, pinocchio or torch)
