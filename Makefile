@@ -9,10 +9,12 @@ EMU_STAMP := $(EMU_VENV)/.installed
 
 .PHONY: setup demo test bench bench-prediction models clean fr3-emulator-env fr3-emulator bench-bridge test-deep nightly
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml examples/plugin_controller/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test,train]'
+	# the example controller plug-in (examples/plugin_controller): the tests run it from scenarios
+	$(PY) -m pip install --quiet --no-deps -e examples/plugin_controller
 	touch $(STAMP)
 
 setup: $(STAMP)

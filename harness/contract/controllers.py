@@ -24,12 +24,13 @@ resolving the kind (``resolve=False`` in harness.contract.scenario): it then hol
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Callable, ClassVar
+from typing import Any, Callable, ClassVar, Literal
 
-from pydantic import ConfigDict
+from pydantic import ConfigDict, Field, ValidationInfo, field_validator
 
 from harness.contract.strict import Strict
 
@@ -121,6 +122,52 @@ def validate_controller(data: Any, *, resolve: bool = True, context: dict | None
 
 
 DEFAULT_KIND = "computed_torque"
+
+
+def load_entry(entry: str) -> type:
+    """The class an ``"pkg.module:Class"`` entry names (ValueError saying why not)."""
+    module, _, name = entry.partition(":")
+    if not module or not name:
+        raise ValueError(f"entry {entry!r}: expected 'package.module:Class'")
+    try:
+        obj = importlib.import_module(module)
+    except Exception as exc:  # ImportError, or whatever the plug-in's module raises on import
+        raise ValueError(f"entry {entry!r}: cannot import {module}: {type(exc).__name__}: {exc}") from None
+    for part in name.split("."):
+        obj = getattr(obj, part, None)
+        if obj is None:
+            raise ValueError(f"entry {entry!r}: {module} has no {name}")
+    if not isinstance(obj, type):
+        raise ValueError(f"entry {entry!r}: {name} is not a class")
+    return obj
+
+
+class PythonController(ControllerConfig):
+    """A controller class from any importable package, its options validated by the class's own ``Params``
+    model (controller.base.Controller): ``{kind: python, entry: "pkg.module:Class", params: {...}}``."""
+
+    kind: Literal["python"] = "python"
+    entry: str = Field(..., description="'package.module:Class' of a controller.base.Controller subclass")
+    params: dict[str, Any] = Field(default_factory=dict, description="the class's options (its Params model)")
+
+    @field_validator("params")
+    @classmethod
+    def _params(cls, v: dict, info: ValidationInfo) -> dict:
+        entry = info.data.get("entry")
+        if entry is None:
+            return v  # the entry's own error is reported
+        impl = load_entry(entry)
+        params_model = getattr(impl, "Params", None)
+        if params_model is None or not hasattr(params_model, "model_validate"):
+            raise ValueError(f"entry {entry!r}: {impl.__name__} has no pydantic Params model (subclass controller.base.Controller)")
+        # the class's own validation: its errors come out as controller.params.<field>
+        return params_model.model_validate(v).model_dump(mode="json")
+
+    @field_validator("entry")
+    @classmethod
+    def _entry(cls, v: str) -> str:
+        load_entry(v)
+        return v
 
 
 def file_attachment_name(field_name: str, path: str) -> str:

@@ -1,0 +1,57 @@
+"""Controllers from outside the harness: the example plug-in package (examples/plugin_controller, installed by
+make test) runs from scenarios, by entry and as a kind of its own, with no edit to the harness."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import ROOT
+from controller.process import recompute_commands
+from harness.contract.errors import ScenarioError
+from harness.contract.scenario import load_scenario
+from harness.evaluate.audit import audit_log
+from harness.model.robots import load_robot
+from harness.run.runner import run_scenario
+
+BASE = yaml.safe_load((ROOT / "scenarios" / "computed_torque.yaml").read_text())
+
+
+def _scenario(tmp_path: Path, controller: dict) -> Path:
+    p = tmp_path / "plugin.yaml"
+    p.write_text(yaml.safe_dump({**BASE, "duration_s": 2.0, "controller": controller,
+                                 "checks": {"ee_rmse_max_m": 0.02}}))
+    return p
+
+
+@pytest.mark.parametrize("controller", [
+    {"kind": "python", "entry": "hil_example_pd:JointPd", "params": {"kp": 60}},
+    {"kind": "joint_pd", "kp": 60},
+], ids=["entry", "entry-point kind"])
+def test_a_plug_in_runs_from_a_scenario_and_audits_bit_for_bit(tmp_path, controller):
+    r = run_scenario(_scenario(tmp_path, controller), out=tmp_path / "runs")
+    assert r.outcome == "finished" and not r.problems
+    checks = {c.name: c for c in r.checks}
+    assert checks["ee_rmse"].verdict == "pass" and checks["ee_rmse"].value < 0.02
+    if controller["kind"] == "python":
+        assert r.scenario.controller.params == {"kp": 60.0, "kd": 3.0}  # the class's defaults filled in
+    rep = audit_log(r.log_path, recompute=recompute_commands)
+    assert rep.item("commands").verdict == "pass" and "bit for bit" in rep.item("commands").detail
+
+
+@pytest.mark.parametrize("controller, field, says", [
+    ({"kind": "python", "entry": "hil_example_pd:JointPd", "params": {"kp": -1}}, "controller.params.kp", "greater than 0"),
+    ({"kind": "python", "entry": "hil_example_pd:JointPd", "params": {"kq": 1}}, "controller.params.kq", "Extra inputs"),
+    ({"kind": "python", "entry": "no_such_pkg.mod:X"}, "controller.entry", "cannot import no_such_pkg.mod"),
+    ({"kind": "python", "entry": "hil_example_pd:Nope"}, "controller.entry", "has no Nope"),
+    ({"kind": "python", "entry": "hil_example_pd"}, "controller.entry", "expected 'package.module:Class'"),
+    ({"kind": "joint_pd", "kp": 0}, "controller.kp", "greater than 0"),
+])
+def test_plug_in_options_are_validated_by_the_plug_in_and_errors_name_file_and_field(tmp_path, controller, field, says):
+    p = _scenario(tmp_path, controller)
+    with pytest.raises(ScenarioError) as e:
+        load_scenario(p, robots=load_robot)
+    msg = str(e.value)
+    assert str(p) in msg and f"field {field}" in msg and says in msg, msg
