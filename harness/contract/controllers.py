@@ -173,3 +173,19 @@ class PythonController(ControllerConfig):
 def file_attachment_name(field_name: str, path: str) -> str:
     """The log attachment that holds a controller file: ``model`` + ``.npz`` -> ``model.npz``."""
     return field_name + Path(path).suffix
+
+
+class ExternalController(ControllerConfig):
+    """A controller the harness does not start: a process of the user's, in any language, that speaks the wire
+    (docs/wire.md). The runner starts the plant and the recorder, writes ``connect.json`` in the run folder
+    (namespace, endpoints, the run key's file, the wire version) and waits for the controller to join."""
+
+    kind: Literal["external"] = "external"
+    external_timeout_s: float = Field(60.0, gt=0, description="how long the runner waits for the controller to join")
+
+
+@register_controller(ExternalController)
+class _External:
+    @classmethod
+    def from_config(cls, config, robot, **_kw):
+        raise ValueError("an external controller runs in a process of its own: the harness cannot build or recompute it")

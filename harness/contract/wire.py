@@ -33,6 +33,7 @@ import numpy as np
 from harness.contract.errors import WireError
 
 DEFAULT_NAMESPACE = "hil/arm"
+WIRE_VERSION = "1"  # what connect.json states; docs/wire.md describes this version
 
 # One suffix per channel. Keys are NS/<suffix>.
 STATE = "state"

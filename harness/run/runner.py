@@ -29,7 +29,7 @@ from typing import Callable
 
 from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
-from harness.contract.controllers import file_attachment_name
+from harness.contract.controllers import ExternalController, file_attachment_name
 from harness.contract.errors import HilError, Interrupted, RunError, ScenarioError
 from harness.contract.reference import JointReference, reference_bytes
 from harness.contract.scenario import Scenario, load_scenario
@@ -253,6 +253,34 @@ def run_metadata(plan: RunPlan, ns: str) -> dict[str, dict[str, str]]:
     return meta
 
 
+CONNECT_FILE = "connect.json"
+KEY_FILE = "run.key"
+
+
+def write_connect_file(run: "Launched", port: int, plant_port: int, scenario_copy: Path, ref_path: Path) -> Path:
+    """What an external controller needs to join the run (docs/wire.md), and the run key in a 0600 file beside
+    it; the key file is removed when the run stops."""
+    key_path = auth.write_key_file(run.key, run.run_dir / KEY_FILE)
+    zenoh_cfg = run.plan.zenoh_config
+    doc = {
+        "wire_version": wire.WIRE_VERSION,
+        "namespace": run.ns,
+        "node": vocab.CONTROLLER,
+        "connect": [] if zenoh_cfg else [f"tcp/127.0.0.1:{port}", f"tcp/127.0.0.1:{plant_port}"],
+        "zenoh_config": zenoh_cfg,
+        "key_file": str(key_path.resolve()),
+        "scenario": str(scenario_copy.resolve()),
+        "reference": str(ref_path.resolve()),
+        "control_rate_hz": run.plan.scenario.control_rate_hz,
+        "clock": run.plan.scenario.clock,
+        "command_line": (f"python -m controller --scenario SCENARIO --reference {ref_path.resolve()} --ns {run.ns} "
+                         f"--port {port} --connect-port {plant_port} --key-file {key_path.resolve()}"),
+    }
+    path = run.run_dir / CONNECT_FILE
+    path.write_text(json.dumps(doc, indent=2) + "\n")
+    return path
+
+
 def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | None = None,
            interrupt: threading.Event | None = None) -> Launched:
     sc = plan.scenario
@@ -293,9 +321,15 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
         say(f"starting plant ({plan.plant_module}) and controller ({sc.controller.kind}) on {ns} via {where} ...")
         run.procs[vocab.PLANT] = _spawn(plan.plant_module, [*common, "--listen-port", str(plant_port), *plan.plant_args],
                                         run.logs[vocab.PLANT], env, key)
-        run.procs[vocab.CONTROLLER] = _spawn(CONTROLLER_MODULE, [*common, "--connect-port", str(plant_port)],
-                                             run.logs[vocab.CONTROLLER], {**env, **(controller_env or {})}, key)
-        ready_by = time.monotonic() + READY_TIMEOUT_S
+        ready_s = READY_TIMEOUT_S
+        if isinstance(sc.controller, ExternalController):
+            connect = write_connect_file(run, port, plant_port, scenario_copy, ref_path)
+            ready_s = sc.controller.external_timeout_s
+            say(f"waiting up to {ready_s:g} s for an external controller to join: {connect}")
+        else:
+            run.procs[vocab.CONTROLLER] = _spawn(CONTROLLER_MODULE, [*common, "--connect-port", str(plant_port)],
+                                                 run.logs[vocab.CONTROLLER], {**env, **(controller_env or {})}, key)
+        ready_by = time.monotonic() + ready_s
         # a process that exits says nothing on the wire, so the exit is polled, not waited for
         while not watch.wait(lambda: watch.meshed(vocab.NODES) or bool(run.exited()), 0.1) and time.monotonic() < ready_by:
             if interrupt is not None and interrupt.is_set():
@@ -304,7 +338,7 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
             name = run.exited()[0]
             raise RunError(f"{name} exited with code {run.procs[name].returncode} before it was ready:\n{tail(run.logs[name])}")
         if not watch.meshed(vocab.NODES):
-            raise RunError(f"plant/controller not ready within {READY_TIMEOUT_S:.0f} s "
+            raise RunError(f"plant/controller not ready within {ready_s:.0f} s "
                            f"(who heard whom: { {n: sorted(h) for n, h in watch.heard.items()} })")
         run.tell(vocab.START)
     except BaseException:
@@ -386,6 +420,7 @@ def stop(run: Launched) -> None:
             p.kill()
             p.wait()
             run.problems.append(f"{name} did not exit within {EXIT_TIMEOUT_S:.0f} s of the stop and was killed")
+    (run.run_dir / KEY_FILE).unlink(missing_ok=True)  # an external controller's copy of the key: the run is over
     run.recorder.wait_idle(0.2, 2.0)  # last in-flight samples reach the recorder
     run.status_sub.undeclare()
     try:

@@ -1,0 +1,81 @@
+"""A controller the harness does not start: the runner starts the plant and the recorder, writes connect.json,
+and waits; a process of the user's joins with what connect.json says. Here that process is this project's own
+controller process, started by hand from connect.json alone."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import ROOT
+from controller.process import recompute_commands
+from harness.contract.errors import RunError
+from harness.evaluate.audit import audit_log
+from harness.log.reader import read_log
+from harness.run.runner import run_scenario
+
+BASE = yaml.safe_load((ROOT / "scenarios" / "computed_torque.yaml").read_text())
+
+
+def _files(tmp_path: Path, **change) -> tuple[Path, Path]:
+    run = tmp_path / "external.yaml"
+    run.write_text(yaml.safe_dump({**BASE, "duration_s": 2.0, "controller": {"kind": "external", "external_timeout_s": 30},
+                                   **change}))
+    mine = tmp_path / "mine.yaml"  # the external controller's own configuration
+    mine.write_text(yaml.safe_dump({**BASE, "duration_s": 2.0, **change}))
+    return run, mine
+
+
+def _run_with_external_controller(tmp_path: Path, out: Path) -> tuple[object, dict]:
+    run, mine = _files(tmp_path)
+    said: list[str] = []
+    result: dict = {}
+    t = threading.Thread(target=lambda: result.setdefault("r", run_scenario(run, out=out, say=said.append)), daemon=True)
+    t.start()
+    deadline = time.monotonic() + 60
+    connect = None
+    while time.monotonic() < deadline and connect is None:
+        m = next((re.search(r"to join: (\S+connect\.json)", s) for s in said if "to join" in s), None)
+        connect = Path(m.group(1)) if m else None
+        time.sleep(0.05)
+    assert connect is not None, said
+    doc = json.loads(connect.read_text())
+    assert Path(doc["key_file"]).stat().st_mode & 0o077 == 0
+    ports = [int(e.rsplit(":", 1)[1]) for e in doc["connect"]]
+    ctl = subprocess.Popen([sys.executable, "-m", "controller", "--scenario", str(mine), "--reference", doc["reference"],
+                            "--ns", doc["namespace"], "--port", str(ports[0]), "--connect-port", str(ports[1]),
+                            "--key-file", doc["key_file"]], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    t.join(120)
+    assert ctl.wait(20) == 0, ctl.stdout.read()
+    assert not Path(doc["key_file"]).exists()  # the run's secret does not outlive the run
+    return result["r"], doc
+
+
+def test_an_external_controller_joins_from_connect_json_and_two_runs_are_byte_identical(tmp_path):
+    r1, doc = _run_with_external_controller(tmp_path, tmp_path / "a")
+    assert doc["wire_version"] == "1" and doc["node"] == "controller"
+    assert r1.passed, [c.line() for c in r1.checks if not c.passed] + r1.problems
+    r2, _ = _run_with_external_controller(tmp_path, tmp_path / "b")
+    a, b = read_log(r1.log_path), read_log(r2.log_path)
+    assert a.states.seq.tolist() == b.states.seq.tolist() and a.states.q.tobytes() == b.states.q.tobytes()
+    assert a.states.dq.tobytes() == b.states.dq.tobytes() and a.states.effort.tobytes() == b.states.effort.tobytes()
+    assert a.commands.effort.tobytes() == b.commands.effort.tobytes()
+    assert a.references.q.tobytes() == b.references.q.tobytes() and a.references.ee.tobytes() == b.references.ee.tobytes()
+    rep = audit_log(r1.log_path, recompute=recompute_commands)
+    assert rep.item("commands").verdict == "skip" and "external" in rep.item("commands").detail
+
+
+def test_no_external_controller_is_a_clear_error_after_its_timeout(tmp_path):
+    run, _ = _files(tmp_path, controller={"kind": "external", "external_timeout_s": 2})
+    t0 = time.monotonic()
+    with pytest.raises(RunError, match="not ready within 2 s"):
+        run_scenario(run, out=tmp_path / "runs")
+    assert time.monotonic() - t0 < 30
