@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         node.subscribe(wire.STATE, on_state)
         if not node.announce_and_wait(args.start_timeout):
-            print("controller: no start from the runner in time", file=sys.stderr)
+            print(f"controller: {node.stop_reason or 'no start from the runner in time'}", file=sys.stderr)
             return NOT_MADE
         node.stopped.wait()
         return 0

@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
             # stamped on arrival, not at the next 1 kHz tick, so the injected latency starts from the real arrival
             node.subscribe(wire.COMMAND, lambda s: commands.put((time.time_ns(), s)))
         if not node.announce_and_wait(args.start_timeout):
-            print("plant: no start from the runner in time", file=sys.stderr)
+            print(f"plant: {node.stop_reason or 'no start from the runner in time'}", file=sys.stderr)
             node.status(vocab.ABORTED, detail="no start")
             return NOT_MADE
         run = run_lockstep if scenario.clock == "lockstep" else run_realtime

@@ -79,3 +79,44 @@ def test_no_external_controller_is_a_clear_error_after_its_timeout(tmp_path):
     with pytest.raises(RunError, match="not ready within 2 s"):
         run_scenario(run, out=tmp_path / "runs")
     assert time.monotonic() - t0 < 30
+
+
+def test_a_controller_of_another_wire_version_is_a_clear_error_on_both_sides(tmp_path):
+    """A joiner announcing wire version 0 is refused by the runner; a start of another version is refused by a node."""
+    from harness.contract import auth, wire
+    from harness.contract import vocabulary as vocab
+    from harness.transport.session import open_session
+
+    run, _ = _files(tmp_path)
+    said: list[str] = []
+    errors: list[BaseException] = []
+
+    def go() -> None:
+        try:
+            run_scenario(run, out=tmp_path / "runs", say=said.append)
+        except BaseException as exc:  # noqa: BLE001 - the test inspects it
+            errors.append(exc)
+
+    t = threading.Thread(target=go, daemon=True)
+    t.start()
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not any("to join" in s for s in said):
+        time.sleep(0.05)
+    doc = json.loads(Path(re.search(r"to join: (\S+)", next(s for s in said if "to join" in s)).group(1)).read_text())
+    key = Path(doc["key_file"]).read_bytes()
+    ports = [int(e.rsplit(":", 1)[1]) for e in doc["connect"]]
+    s = open_session(ports[0], connect_ports=(ports[1],))
+    try:
+        pub = s.declare_publisher(wire.key(doc["namespace"], wire.STATUS))
+        for i in range(40):
+            ready = wire.Status(time.time_ns(), vocab.CONTROLLER, vocab.READY,
+                                detail=json.dumps({"wire": "0", "heard": [vocab.PLANT]})).encode()
+            pub.put(ready, attachment=auth.signed_attachment(key, wire.key(doc["namespace"], wire.STATUS), i, ready))
+            time.sleep(0.05)
+            if errors:
+                break
+        t.join(30)
+    finally:
+        s.close()
+    assert errors and isinstance(errors[0], RunError), errors
+    assert "controller speaks wire version 0; this run speaks 1" in str(errors[0])

@@ -293,7 +293,8 @@ class _Runner:
         self.raw.append((int(m.frame_id.split("=")[1]), m.effort))
 
     def tell(self, state: str) -> None:
-        payload = wire.Status(time.time_ns(), "runner", state).encode()
+        detail = wire.handshake_detail() if state == vocab.START else ""
+        payload = wire.Status(time.time_ns(), "runner", state, detail=detail).encode()
         self.status_pub.put(payload, attachment=auth.signed_attachment(self.key, wire.key(self.ns, wire.STATUS), 0, payload))
 
     def command(self, effort: list[float]) -> None:

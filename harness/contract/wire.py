@@ -24,6 +24,7 @@ generic encoder and decoder.
 
 from __future__ import annotations
 
+import json
 import struct
 from dataclasses import dataclass
 from typing import ClassVar
@@ -33,7 +34,24 @@ import numpy as np
 from harness.contract.errors import WireError
 
 DEFAULT_NAMESPACE = "hil/arm"
-WIRE_VERSION = "1"  # what connect.json states; docs/wire.md describes this version
+WIRE_VERSION = "1"  # in every ready and start (handshake_detail) and in connect.json; docs/wire.md describes it
+
+
+def handshake_detail(heard: list[str] | None = None) -> str:
+    """The ``detail`` of a ready (the peers heard so far) or a start: ``{"wire": VERSION, "heard": [...]}``."""
+    return json.dumps({"wire": WIRE_VERSION, **({"heard": sorted(heard)} if heard is not None else {})})
+
+
+def parse_handshake(detail: str) -> tuple[str | None, list[str]]:
+    """(wire version, peers heard) of a ready or start detail; version None when it states none."""
+    try:
+        d = json.loads(detail)
+    except ValueError:
+        return None, [p for p in detail.split(",") if p]
+    if not isinstance(d, dict):
+        return None, []
+    heard = d.get("heard", [])
+    return (str(d["wire"]) if "wire" in d else None), [str(p) for p in heard] if isinstance(heard, list) else []
 
 # One suffix per channel. Keys are NS/<suffix>.
 STATE = "state"

@@ -153,6 +153,7 @@ class Watch:
     def __init__(self, key: bytes | None = None) -> None:
         self.key = key
         self.forged = 0  # statuses that did not verify
+        self.mismatch: dict[str, str | None] = {}  # node -> the wire version it announced, when not ours
         self.heard: dict[str, set[str]] = {}  # node -> the peers it has heard (from its ready)
         self.plant_end: wire.Status | None = None
         self.changed = threading.Condition()
@@ -176,7 +177,10 @@ class Watch:
     def heard_status(self, st: wire.Status) -> None:
         with self.changed:
             if st.state == vocab.READY:
-                self.heard[st.node] = set(filter(None, st.detail.split(",")))
+                version, heard = wire.parse_handshake(st.detail)
+                if version != wire.WIRE_VERSION:
+                    self.mismatch[st.node] = version
+                self.heard[st.node] = set(heard)
             elif st.node == vocab.PLANT and st.state in vocab.ENDED:
                 self.plant_end = st
             self.changed.notify_all()
@@ -207,7 +211,8 @@ class Launched:
     _seq: int = 0
 
     def tell(self, state: str) -> None:
-        payload = wire.Status(time.time_ns(), vocab.RUNNER, state).encode()
+        detail = wire.handshake_detail() if state == vocab.START else ""
+        payload = wire.Status(time.time_ns(), vocab.RUNNER, state, detail=detail).encode()
         self.starter.put(payload, attachment=auth.signed_attachment(self.key, wire.key(self.ns, wire.STATUS), self._seq, payload))
         self._seq += 1
 
@@ -334,6 +339,10 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
         while not watch.wait(lambda: watch.meshed(vocab.NODES) or bool(run.exited()), 0.1) and time.monotonic() < ready_by:
             if interrupt is not None and interrupt.is_set():
                 raise Interrupted("interrupted before the run started")
+            if watch.mismatch:
+                node, version = next(iter(watch.mismatch.items()))
+                raise RunError(f"{node} speaks wire version {version}; this run speaks {wire.WIRE_VERSION} "
+                               "(docs/wire.md)")
         if run.exited():
             name = run.exited()[0]
             raise RunError(f"{name} exited with code {run.procs[name].returncode} before it was ready:\n{tail(run.logs[name])}")

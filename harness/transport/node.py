@@ -205,6 +205,12 @@ class Node:
         if st.state in (vocab.READY, vocab.FINISHED, vocab.ABORTED, vocab.STOP, vocab.START):
             self.peer_states[st.node] = st.state
         if st.node == vocab.RUNNER and st.state == vocab.START:
+            version, _ = wire.parse_handshake(st.detail)
+            if version != wire.WIRE_VERSION:
+                self.stop_reason = (f"the runner speaks wire version {version}, this {self.name} speaks "
+                                    f"{wire.WIRE_VERSION} (docs/wire.md): not starting")
+                self.stopped.set()
+                return
             self.started.set()
         if (st.node == vocab.RUNNER and st.state == vocab.STOP) or st.state in vocab.ENDED:
             self.stop_reason = self.stop_reason or f"{st.node} said {st.state}"
@@ -220,8 +226,8 @@ class Node:
         """
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            heard = sorted(n for n in self.peer_states if n != vocab.RUNNER)
-            self.status(vocab.READY, detail=",".join(heard))
+            heard = [n for n in self.peer_states if n != vocab.RUNNER]
+            self.status(vocab.READY, detail=wire.handshake_detail(heard))
             if self.started.wait(0.05):
                 return True
             if self.stopped.is_set():

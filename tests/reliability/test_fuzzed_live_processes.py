@@ -88,7 +88,7 @@ def test_signed_garbage_on_every_channel_crashes_nothing_and_is_counted(tmp_path
         assert watch.wait(lambda: watch.meshed(vocab.NODES), 60), {n: (tmp_path / f"{n}.log").read_text() for n in logs}
         t = threading.Thread(target=flood, daemon=True)
         t.start()
-        start = wire.Status(time.time_ns(), vocab.RUNNER, vocab.START).encode()
+        start = wire.Status(time.time_ns(), vocab.RUNNER, vocab.START, detail=wire.handshake_detail()).encode()
         hub.declare_publisher(wire.key(ns, wire.STATUS)).put(
             start, attachment=auth.signed_attachment(key, wire.key(ns, wire.STATUS), 0, start))
         assert watch.wait(lambda: watch.plant_end is not None, 60), (tmp_path / "plant.log").read_text()

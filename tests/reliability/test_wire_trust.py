@@ -150,3 +150,26 @@ def test_a_signed_command_with_an_oversized_sequence_is_refused_not_a_crash(tmp_
     finally:
         node.close()
         hub.close()
+
+
+def test_a_node_refuses_a_start_of_another_wire_version():
+    import json
+
+    from harness.transport.node import Node
+    from harness.transport.session import free_port
+
+    key = auth.new_key()
+    port = free_port()
+    ns = f"hil/ver_{port}"
+    hub = open_session(port, hub=True)
+    node = Node(vocab.PLANT, ns, port, key=key)
+    try:
+        time.sleep(0.3)
+        pub = hub.declare_publisher(wire.key(ns, wire.STATUS))
+        start = wire.Status(0, vocab.RUNNER, vocab.START, detail=json.dumps({"wire": "0"})).encode()
+        pub.put(start, attachment=auth.signed_attachment(key, wire.key(ns, wire.STATUS), 0, start))
+        assert node.stopped.wait(5) and not node.started.is_set()
+        assert "wire version 0" in node.stop_reason and f"speaks {wire.WIRE_VERSION}" in node.stop_reason
+    finally:
+        node.close()
+        hub.close()
