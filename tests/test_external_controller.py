@@ -120,3 +120,48 @@ def test_a_controller_of_another_wire_version_is_a_clear_error_on_both_sides(tmp
         s.close()
     assert errors and isinstance(errors[0], RunError), errors
     assert "controller speaks wire version 0; this run speaks 1" in str(errors[0])
+
+
+FOREIGN = ROOT / "examples" / "foreign_controller" / "pd_controller.py"
+
+
+def _run_with_foreign_controller(tmp_path: Path, out: Path, clock: str) -> object:
+    run = tmp_path / f"foreign_{clock}.yaml"
+    run.write_text(yaml.safe_dump({**BASE, "duration_s": 2.0, "clock": clock, "watchdog_ms": 200,
+                                   "controller": {"kind": "external", "external_timeout_s": 30},
+                                   "checks": {"ee_rmse_max_m": 0.02}}))
+    said: list[str] = []
+    result: dict = {}
+    t = threading.Thread(target=lambda: result.setdefault("r", run_scenario(run, out=out, say=said.append)), daemon=True)
+    t.start()
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not any("to join" in s for s in said):
+        time.sleep(0.05)
+    connect = re.search(r"to join: (\S+)", next(s for s in said if "to join" in s)).group(1)
+    # a fresh interpreter with no path to this project: the example imports only zenoh, rosbags and numpy
+    ctl = subprocess.Popen([sys.executable, "-I", str(FOREIGN), connect], stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, cwd=tmp_path)
+    t.join(120)
+    out_text = ctl.communicate(timeout=20)[0].decode()
+    assert ctl.returncode == 0, out_text
+    return result["r"]
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_a_controller_written_from_the_wire_doc_alone_passes_a_run(tmp_path, clock):
+    import ast
+
+    tree = ast.parse(FOREIGN.read_text())
+    imported = {(n.module or "").split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    imported |= {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert imported <= {"__future__", "argparse", "hashlib", "hmac", "json", "struct", "sys", "threading", "time",
+                        "numpy", "zenoh", "rosbags"}, imported  # nothing of this project
+    r = _run_with_foreign_controller(tmp_path, tmp_path / "runs", clock)
+    assert r.passed, [c.line() for c in r.checks if not c.passed] + r.problems
+    checks = {c.name: c for c in r.checks}
+    assert checks["sequence"].value == 0 and checks["refused"].value == 0 and checks["complete"].value == 0
+    if clock == "lockstep":  # plant time: the same run twice gives the same bytes
+        r2 = _run_with_foreign_controller(tmp_path, tmp_path / "runs2", clock)
+        a, b = read_log(r.log_path), read_log(r2.log_path)
+        assert a.states.q.tobytes() == b.states.q.tobytes() and a.commands.effort.tobytes() == b.commands.effort.tobytes()
+        assert a.references.ee.tobytes() == b.references.ee.tobytes()
