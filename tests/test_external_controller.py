@@ -165,3 +165,16 @@ def test_a_controller_written_from_the_wire_doc_alone_passes_a_run(tmp_path, clo
         a, b = read_log(r.log_path), read_log(r2.log_path)
         assert a.states.q.tobytes() == b.states.q.tobytes() and a.commands.effort.tobytes() == b.commands.effort.tobytes()
         assert a.references.ee.tobytes() == b.references.ee.tobytes()
+
+
+def test_hil_conform_passes_a_conforming_controller_and_names_what_a_broken_one_gets_wrong(tmp_path):
+    good = subprocess.run([sys.executable, "-m", "harness.cli.main", "conform", f"{sys.executable} -I {FOREIGN} {{connect}}",
+                           "--out", str(tmp_path / "good")], capture_output=True, text=True, timeout=180)
+    assert good.returncode == 0, good.stdout + good.stderr
+    for rule in ("commands_finite", "torque_limits", "sequence", "answered_once", "complete", "latency", "refused"):
+        assert f"PASS  {rule}" in good.stdout, good.stdout
+    bad = subprocess.run([sys.executable, "-m", "harness.cli.main", "conform",
+                          f"{sys.executable} -I {FOREIGN} {{connect}} --kp nan", "--out", str(tmp_path / "bad")],
+                         capture_output=True, text=True, timeout=180)
+    assert bad.returncode == 1, bad.stdout + bad.stderr
+    assert "FAIL  commands_finite" in bad.stdout and "FAIL  refused" in bad.stdout

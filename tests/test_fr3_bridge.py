@@ -327,6 +327,9 @@ def test_bad_commands_never_reach_write_once_outside_the_limits(tmp_path_factory
         try:
             assert runner.ready.wait(60), (tmp / "bridge.log").read_text()[-2000:]
             runner.tell(vocab.START)
+            deadline = time.monotonic() + 10  # a command must answer a state the bridge sent: wait for the first
+            while runner.newest_state < 0 and time.monotonic() < deadline:
+                time.sleep(0.005)
             for effort in commands * (1 + 300 // len(commands)):  # ~1.5 s at 200 Hz, then the run ends
                 if runner.ended:
                     break

@@ -85,7 +85,34 @@ def _cmd_keygen(args: argparse.Namespace) -> int:
     return PASSED
 
 
+def _cmd_conform(args: argparse.Namespace) -> int:
+    from harness.run.conform import conform
+
+    c = conform(args.command, robot=args.robot, clock=args.clock, duration_s=args.duration, out=args.out,
+                timeout_s=args.timeout, say=lambda s: print(s, file=sys.stderr, flush=True))
+    for chk in c.checks:
+        print(chk.line())
+    print(f"{'PASS' if c.passed else 'FAIL'}  conformance of {args.command!r} ({args.robot}, {args.clock}); "
+          f"controller exit {c.controller_exit}; log {c.result.log_path}")
+    if c.controller_exit != 0 and c.controller_output:
+        print("controller output (last lines):\n" + "\n".join(c.controller_output.splitlines()[-15:]))
+    return PASSED if c.passed else CHECK_FAILED
+
+
 def add_commands(sub) -> None:
+    f = sub.add_parser("conform", help="check that an external controller speaks the wire (docs/wire.md)",
+                       description="Run a short scenario with controller kind external, start COMMAND once the run's "
+                       "connect.json exists ({connect} in COMMAND is its path), and judge the controller: every state "
+                       "answered exactly once, right sequence, length, finiteness and limits, within the deadline, "
+                       "nothing refused. Exits 1 when a rule fails, 2 when the run could not be made.")
+    f.add_argument("command", help='the controller\'s command line, e.g. "python my_ctl.py {connect}"')
+    f.add_argument("--robot", default="serial_3r")
+    f.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+    f.add_argument("--duration", type=float, default=2.0, help="seconds of run (default 2)")
+    f.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the controller to join")
+    f.add_argument("--out", type=Path, default=Path("runs"))
+    f.set_defaults(fn=_cmd_conform)
+
     s = sub.add_parser("suite", help="run a suite of scenarios in parallel, with reports and regression checks",
                        description="Run every scenario of a suite file in parallel worker processes; write index.html, "
                        "junit.xml and summary.json. Exits 1 when a check fails, a run cannot be made or a metric regressed.")

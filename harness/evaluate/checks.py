@@ -18,6 +18,7 @@ Rules and their limits:
 - ``sequence``: state seq gaps equal at most the plant's injected state drops (its final status),
   commands and references have no gaps, every state was answered (the last ones may be in flight
   when a realtime run ends) (value: the count of what is missing);
+- ``answered_once``: no state was answered by more than one command (value: the states answered twice or more);
 - ``latency``: each applied command's state->torque latency within ``latency_deadline_ms``
   (default: the scenario's ``watchdog_ms``, the deadline the realtime watchdog enforces) (value: max, ms);
 - ``observer_settling``: after each disturbance onset the estimate's disturbance stays within
@@ -291,6 +292,21 @@ def _sequence(c: _Ctx) -> Check:
     return Check("sequence", FAIL, "; ".join(p[2] for p in problems), missing_total, 0, "", at, where)
 
 
+def _answered_once(c: _Ctx) -> Check:
+    cmd = c.log.commands
+    if len(cmd) == 0:
+        return Check("answered_once", SKIP, "no commands in the log")
+    _states, counts = np.unique(cmd.state_seq % _U32, return_counts=True)
+    twice = np.flatnonzero(counts > 1)
+    if not len(twice):
+        return Check("answered_once", PASS, f"{len(counts)} states, each answered by one command", 0, 0)
+    k = int(_states[twice[0]])
+    i = int(np.flatnonzero(cmd.state_seq % _U32 == k)[1])
+    return Check("answered_once", FAIL, f"{len(twice)} state(s) answered more than once (state {k}: "
+                 f"{int(counts[twice[0]])} commands)", int(len(twice)), 0, "", c.t(cmd.stamp_ns[i]),
+                 f"command seq {cmd.seq[i]} (answers state {k})")
+
+
 def _latency(c: _Ctx) -> Check:
     deadline = c.rules.latency_deadline_ms or c.scenario.watchdog_ms
     ap = applied_commands(c.log)
@@ -491,6 +507,7 @@ RULES: dict[str, Callable[[_Ctx], Check]] = {
     "torque_rate": _torque_rate,
     "joint_limits": _joint_limits,
     "sequence": _sequence,
+    "answered_once": _answered_once,
     "complete": _complete,
     "latency": _latency,
     "observer_settling": _observer_settling,
