@@ -60,31 +60,26 @@ def load_private_key(path: str | Path):
     from cryptography.hazmat.primitives import serialization
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey
 
-    path = Path(path)
-    try:
-        key = serialization.load_pem_private_key(path.read_bytes(), password=None)
-    except OSError as exc:
-        raise ConfigError(f"signing key {path}: cannot read: {exc.strerror}") from None
-    except ValueError as exc:
-        raise ConfigError(f"signing key {path}: not a PEM private key ({exc})") from None
-    if not isinstance(key, Ed25519PrivateKey):
-        raise ConfigError(f"signing key {path}: not an Ed25519 key (make one with hil keygen)")
-    return key
+    return _load(Path(path), "signing key", "private", lambda b: serialization.load_pem_private_key(b, password=None),
+                 Ed25519PrivateKey)
 
 
 def load_public_key(path: str | Path):
     from cryptography.hazmat.primitives import serialization
     from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 
-    path = Path(path)
+    return _load(Path(path), "public key", "public", serialization.load_pem_public_key, Ed25519PublicKey)
+
+
+def _load(path: Path, what: str, kind: str, parse, cls):
     try:
-        key = serialization.load_pem_public_key(path.read_bytes())
+        key = parse(path.read_bytes())
     except OSError as exc:
-        raise ConfigError(f"public key {path}: cannot read: {exc.strerror}") from None
+        raise ConfigError(f"{what} {path}: cannot read: {exc.strerror}") from None
     except ValueError as exc:
-        raise ConfigError(f"public key {path}: not a PEM public key ({exc})") from None
-    if not isinstance(key, Ed25519PublicKey):
-        raise ConfigError(f"public key {path}: not an Ed25519 key")
+        raise ConfigError(f"{what} {path}: not a PEM {kind} key ({exc})") from None
+    if not isinstance(key, cls):
+        raise ConfigError(f"{what} {path}: not an Ed25519 key (make one with hil keygen)")
     return key
 
 

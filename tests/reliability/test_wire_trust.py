@@ -122,54 +122,51 @@ def test_replayed_or_unsigned_messages_never_pass_for_the_run(tmp_path):
     assert {c.name: c for c in check_log(log)}["refused"].verdict == "skip"
 
 
-@pytest.mark.parametrize("seq", [2**32, 2**63])
-def test_a_signed_command_with_an_oversized_sequence_is_refused_not_a_crash(tmp_path, seq):
-    from harness.transport.endpoint import PlantEndpoint
+@pytest.fixture
+def keyed_node():
+    """A plant node with a run key, on a hub session the test publishes from: (hub, node, key, ns)."""
     from harness.transport.node import Node
     from harness.transport.session import free_port
 
     key = auth.new_key()
     port = free_port()
-    ns = f"hil/seq_{port}"
+    ns = f"hil/node_{port}"
     hub = open_session(port, hub=True)
     node = Node(vocab.PLANT, ns, port, key=key)
     try:
-        ep = PlantEndpoint(node, 3)
-        ep.sent_state(0)
-        got: list = []
-        node.subscribe(wire.COMMAND, got.append)
-        time.sleep(0.3)
-        pub = hub.declare_publisher(wire.key(ns, wire.COMMAND))
-        payload = wire.TorqueCommand(0, 0, np.zeros(3)).encode()
-        pub.put(payload, attachment=auth.signed_attachment(key, wire.key(ns, wire.COMMAND), seq, payload))
-        deadline = time.monotonic() + 5
-        while not got and time.monotonic() < deadline:
-            time.sleep(0.01)
-        cmd, state_seq = ep.receive(got[0], 0)
-        assert cmd is None and state_seq == 0 and ep.counters.commands_rejected == 1
+        yield hub, node, key, ns
     finally:
         node.close()
         hub.close()
 
 
-def test_a_node_refuses_a_start_of_another_wire_version():
+@pytest.mark.parametrize("seq", [2**32, 2**63])
+def test_a_signed_command_with_an_oversized_sequence_is_refused_not_a_crash(keyed_node, seq):
+    from harness.transport.endpoint import PlantEndpoint
+
+    hub, node, key, ns = keyed_node
+    ep = PlantEndpoint(node, 3)
+    ep.sent_state(0)
+    got: list = []
+    node.subscribe(wire.COMMAND, got.append)
+    time.sleep(0.3)
+    pub = hub.declare_publisher(wire.key(ns, wire.COMMAND))
+    payload = wire.TorqueCommand(0, 0, np.zeros(3)).encode()
+    pub.put(payload, attachment=auth.signed_attachment(key, wire.key(ns, wire.COMMAND), seq, payload))
+    deadline = time.monotonic() + 5
+    while not got and time.monotonic() < deadline:
+        time.sleep(0.01)
+    cmd, state_seq = ep.receive(got[0], 0)
+    assert cmd is None and state_seq == 0 and ep.counters.commands_rejected == 1
+
+
+def test_a_node_refuses_a_start_of_another_wire_version(keyed_node):
     import json
 
-    from harness.transport.node import Node
-    from harness.transport.session import free_port
-
-    key = auth.new_key()
-    port = free_port()
-    ns = f"hil/ver_{port}"
-    hub = open_session(port, hub=True)
-    node = Node(vocab.PLANT, ns, port, key=key)
-    try:
-        time.sleep(0.3)
-        pub = hub.declare_publisher(wire.key(ns, wire.STATUS))
-        start = wire.Status(0, vocab.RUNNER, vocab.START, detail=json.dumps({"wire": "0"})).encode()
-        pub.put(start, attachment=auth.signed_attachment(key, wire.key(ns, wire.STATUS), 0, start))
-        assert node.stopped.wait(5) and not node.started.is_set()
-        assert "wire version 0" in node.stop_reason and f"speaks {wire.WIRE_VERSION}" in node.stop_reason
-    finally:
-        node.close()
-        hub.close()
+    hub, node, key, ns = keyed_node
+    time.sleep(0.3)
+    pub = hub.declare_publisher(wire.key(ns, wire.STATUS))
+    start = wire.Status(0, vocab.RUNNER, vocab.START, detail=json.dumps({"wire": "0"})).encode()
+    pub.put(start, attachment=auth.signed_attachment(key, wire.key(ns, wire.STATUS), 0, start))
+    assert node.stopped.wait(5) and not node.started.is_set()
+    assert "wire version 0" in node.stop_reason and f"speaks {wire.WIRE_VERSION}" in node.stop_reason
