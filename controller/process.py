@@ -56,14 +56,15 @@ def main(argv: list[str] | None = None) -> int:
     def answer(sample) -> None:
         # answered on Zenoh's thread: a hand-off to another thread costs more than the step itself.
         # No check for the runner's start here: the plant's first state can overtake the start on its way to us.
-        seq = node.authentic(sample, wire.STATE)
-        if seq is None:
+        got = node.verified(sample, wire.STATE)
+        if got is None:
             node.event(vocab.STATE_UNAUTHENTICATED, time.time_ns(), vocab.ERROR,
                        f"ignored a state on {sample.key_expr} without this run's MAC: not from the run's plant",
                        throttle=True)
             return
+        seq, payload = got
         try:
-            st = wire.JointState.decode(sample.payload.to_bytes())
+            st = wire.JointState.decode(payload)
         except wire.WireError as exc:
             node.event(vocab.STATE_REJECTED, time.time_ns(), vocab.WARN, str(exc), throttle=True)
             return

@@ -36,8 +36,15 @@ def new_key() -> bytes:
     return secrets.token_bytes(KEY_BYTES)
 
 
+_KEYED: dict[bytes, "hmac.HMAC"] = {}  # key -> HMAC already keyed: a copy skips re-keying (two SHA-256 blocks)
+
+
 def mac(key: bytes, key_expr: str, seq: int, payload: bytes) -> bytes:
-    h = hmac.new(key, key_expr.encode(), hashlib.sha256)
+    base = _KEYED.get(key)
+    if base is None:
+        base = _KEYED[key] = hmac.new(key, digestmod=hashlib.sha256)
+    h = base.copy()
+    h.update(key_expr.encode())
     h.update(_SEQ.pack(seq))
     h.update(payload)
     return h.digest()[:MAC_BYTES]

@@ -79,16 +79,17 @@ class PlantEndpoint:
 
     def receive(self, sample, now_ns: int) -> tuple[Command | None, int | None]:
         """(the command, if usable; the state it answers, if that much decoded and the sample is authentic)."""
-        seq = self.node.authentic(sample, wire.COMMAND)
-        if seq is None:
+        got = self.node.verified(sample, wire.COMMAND)
+        if got is None:
             self.counters.commands_unauthenticated += 1
             att = sample.attachment.to_bytes() if sample.attachment is not None else b""
             self.event(vocab.COMMAND_UNAUTHENTICATED, vocab.ERROR,
                        f"refused a command on {sample.key_expr} that does not carry this run's MAC "
                        f"({len(att)}-byte attachment): not from the run's controller", now_ns, throttle=True)
             return None, None
+        seq, payload = got
         try:
-            cmd = wire.TorqueCommand.decode(sample.payload.to_bytes())
+            cmd = wire.TorqueCommand.decode(payload)
         except wire.WireError as exc:
             self._reject(f"undecodable: {exc}", now_ns)
             return None, None

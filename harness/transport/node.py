@@ -148,15 +148,19 @@ class Node:
         pub.put(payload, attachment=att)
         return seq
 
-    def authentic(self, sample: zenoh.Sample, channel: str) -> int | None:
-        """The sample's sequence number when it is authentic (any readable one without a key), else None."""
+    def verified(self, sample: zenoh.Sample, channel: str) -> tuple[int, bytes] | None:
+        """(sequence number, payload) of an authentic sample (any readable one without a key), else None.
+
+        The payload is copied out of Zenoh once, here, for both the MAC and the decoder."""
         att = sample.attachment.to_bytes() if sample.attachment is not None else None
+        payload = sample.payload.to_bytes()
         if self.key is None:
-            return wire.seq_from_attachment(att)
-        seq = auth.verify(self.key, str(sample.key_expr), sample.payload.to_bytes(), att)
-        if seq is None:
-            self.refused[channel] = self.refused.get(channel, 0) + 1
-        return seq
+            seq = wire.seq_from_attachment(att)
+        else:
+            seq = auth.verify(self.key, str(sample.key_expr), payload, att)
+            if seq is None:
+                self.refused[channel] = self.refused.get(channel, 0) + 1
+        return None if seq is None else (seq, payload)
 
     def status(self, state: str, stamp_ns: int | None = None, detail: str = "", **applied) -> None:
         stamp = time.time_ns() if stamp_ns is None else stamp_ns
@@ -194,13 +198,13 @@ class Node:
             self.stopped.set()
 
     def _on_status(self, sample: zenoh.Sample) -> None:
-        if self.authentic(sample, wire.STATUS) is None:
-            return
         try:
             st = wire.Status.decode(sample.payload.to_bytes())
         except wire.WireError:
             return
-        if st.node == self.name:
+        if st.node == self.name:  # our own (or a forgery of one): nothing to act on, no MAC to spend
+            return
+        if self.verified(sample, wire.STATUS) is None:
             return
         if st.state in (vocab.READY, vocab.FINISHED, vocab.ABORTED, vocab.STOP, vocab.START):
             self.peer_states[st.node] = st.state
