@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     def answer(sample) -> None:
         # answered on Zenoh's thread: a hand-off to another thread costs more than the step itself.
         # No check for the runner's start here: the plant's first state can overtake the start on its way to us.
-        got = node.verified(sample, wire.STATE)
+        got = node.verified(sample)
         if got is None:
             node.event(vocab.STATE_UNAUTHENTICATED, time.time_ns(), vocab.ERROR,
                        f"ignored a state on {sample.key_expr} without this run's MAC: not from the run's plant",

@@ -29,7 +29,6 @@ from plant_sim.physics import ArmPhysics
 
 HOLD_DAMPING = 5.0  # Nm s/rad on every joint while holding after a watchdog trip
 HOLD_S = 0.2  # how long the damped hold is simulated before the run ends
-CLAMP_EVENT_GAP_NS = 100_000_000  # at most one clamp event per 0.1 s: a run at the limit must not flood the log
 
 
 @dataclass
@@ -52,7 +51,6 @@ class Plant:
         self.command = np.zeros(self.robot.nq)
         self.pending: list[Pending] = []
         self.last_applied_ns: int | None = None  # when the newest command took effect (the watchdog's clock)
-        self._last_clamp_event = -(10**18)
         self._clamping = False
         self.names = self.robot.joint_names
 
@@ -94,12 +92,11 @@ class Plant:
             self.node.event(vocab.DISTURBANCE_ONSET, now_ns, vocab.INFO, kind)
         if report.clamped:
             self.counters.clamped_steps += 1
-            if not self._clamping and now_ns - self._last_clamp_event >= CLAMP_EVENT_GAP_NS:
+            if not self._clamping:  # the start of a clamping spell; throttled: a run at the limit must not flood the log
                 over = np.flatnonzero(np.abs(self.command) > self.robot.tau_max)
                 self.node.event(vocab.TORQUE_CLAMPED, now_ns, vocab.WARN,
                                 f"joints {over.tolist()} commanded {np.round(self.command[over], 2).tolist()} Nm, "
-                                f"limits {self.robot.tau_max[over].tolist()} Nm")
-                self._last_clamp_event = now_ns
+                                f"limits {self.robot.tau_max[over].tolist()} Nm", throttle=True)
         self._clamping = report.clamped
 
 

@@ -40,10 +40,6 @@ def reference_bytes(ref: JointReference) -> bytes:
     return buf.getvalue()
 
 
-def save_reference(ref: JointReference, path: Path) -> None:
-    Path(path).write_bytes(reference_bytes(ref))
-
-
 def read_reference(source: Path | bytes) -> JointReference:
     """A reference from its file, or from the bytes of a log's ``reference.npz`` attachment."""
     with np.load(io.BytesIO(source) if isinstance(source, bytes) else source) as f:

@@ -330,13 +330,12 @@ def _same(a, b) -> bool:
     return a == b
 
 
-def _metrics(report: AuditReport, log: RunLog, scenario: Scenario) -> None:
+def _metrics(report: AuditReport, log: RunLog, scenario: Scenario, now: dict) -> None:
     rec = log.metadata.get("metrics")
     if not rec:
         report.add("metrics", SKIP, "no metrics record in the log (unsealed or cut)")
         return
     recorded = parse_metrics_record(rec)
-    now = compute_metrics(log, load_robot(scenario.robot))
     diff = [f"{k}: recorded {recorded.get(k)!r}, recomputed {now.get(k)!r}"
             for k in sorted(set(recorded) | set(now)) if not _same(recorded.get(k), now.get(k))]
     if diff:
@@ -369,13 +368,14 @@ def audit_log(path: str | Path, recompute: Recompute | None = None, public_key=N
     ref = _attached_reference(log)
     _reference(report, log, ref)
     _commands(report, log, scenario, ref, recompute)
-    _metrics(report, log, scenario)
-    _as_a_run(report, log, scenario)
+    metrics = compute_metrics(log, load_robot(scenario.robot))  # once, for both steps below
+    _metrics(report, log, scenario, metrics)
+    _as_a_run(report, log, scenario, metrics)
     return report
 
 
-def _as_a_run(report: AuditReport, log: RunLog, scenario: Scenario) -> None:
+def _as_a_run(report: AuditReport, log: RunLog, scenario: Scenario, metrics: dict) -> None:
     """The log against its scenario, as hil check judges it: it ran to its end, and nothing was refused."""
-    for c in check_log(log, scenario=scenario):
+    for c in check_log(log, scenario=scenario, metrics=metrics):
         if c.name in ("complete", "refused"):
             report.items.append(c)

@@ -44,6 +44,7 @@ from harness.model.reference import compute_reference
 from harness.model.robots import Robot, load_robot
 from harness.present.plot import plot_run
 from harness.run.processes import tail
+from harness.transport.node import verify_sample
 from harness.transport.session import config_file_in_use, free_port, open_session, read_config
 
 READY_TIMEOUT_S = 60.0
@@ -151,8 +152,7 @@ class Watch:
     """The runner's view of the status channel: only statuses signed with the run key count."""
 
     def __init__(self, key: bytes | None = None) -> None:
-        self.key = key
-        self.forged = 0  # statuses that did not verify
+        self.key = key  # None: every readable status counts (a test's watch without a run)
         self.mismatch: dict[str, str | None] = {}  # node -> the wire version it announced, when not ours
         self.heard: dict[str, set[str]] = {}  # node -> the peers it has heard (from its ready)
         self.plant_end: wire.Status | None = None
@@ -163,13 +163,11 @@ class Watch:
         return all(n in self.heard and set(nodes) - {n} <= self.heard[n] for n in nodes)
 
     def on_status(self, sample) -> None:
-        if self.key is not None:
-            att = sample.attachment.to_bytes() if sample.attachment is not None else None
-            if auth.verify(self.key, str(sample.key_expr), sample.payload.to_bytes(), att) is None:
-                self.forged += 1
-                return
+        got = verify_sample(self.key, sample)
+        if got is None:
+            return
         try:
-            st = wire.Status.decode(sample.payload.to_bytes())
+            st = wire.Status.decode(got[1])
         except wire.WireError:
             return
         self.heard_status(st)

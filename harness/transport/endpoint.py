@@ -60,11 +60,6 @@ class PlantEndpoint:
         self._recent = collections.deque(maxlen=STATE_WINDOW)  # state seqs sent, newest last
         self._recent_set: set[int] = set()
 
-    @property
-    def applied_seq(self) -> int:
-        """The command seq in force (-1 before the first)."""
-        return self.applied[1]
-
     def sent_state(self, seq: int) -> None:
         """Record that state ``seq`` went out: commands may answer it from now on."""
         if len(self._recent) == self._recent.maxlen:
@@ -79,7 +74,7 @@ class PlantEndpoint:
 
     def receive(self, sample, now_ns: int) -> tuple[Command | None, int | None]:
         """(the command, if usable; the state it answers, if that much decoded and the sample is authentic)."""
-        got = self.node.verified(sample, wire.COMMAND)
+        got = self.node.verified(sample)
         if got is None:
             self.counters.commands_unauthenticated += 1
             att = sample.attachment.to_bytes() if sample.attachment is not None else b""

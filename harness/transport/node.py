@@ -68,6 +68,15 @@ def add_node_arguments(p: argparse.ArgumentParser) -> None:
     keys.add_argument("--key-file", type=Path, help="read the run key from this file (mode 0600)")
 
 
+def verify_sample(key: bytes | None, sample: zenoh.Sample, payload: bytes | None = None) -> tuple[int, bytes] | None:
+    """(sequence number, payload) of a sample that carries ``key``'s MAC (any readable one when ``key`` is None),
+    else None. The payload is copied out of Zenoh once (or handed in), for both the MAC and the decoder."""
+    att = sample.attachment.to_bytes() if sample.attachment is not None else None
+    payload = sample.payload.to_bytes() if payload is None else payload
+    seq = wire.seq_from_attachment(att) if key is None else auth.verify(key, str(sample.key_expr), payload, att)
+    return None if seq is None else (seq, payload)
+
+
 def die_with_parent() -> None:
     """Ask the kernel for a SIGTERM when the process that started this one dies (Linux), so even a runner
     killed with SIGKILL on a machine where Zenoh's liveliness cannot tell takes its processes with it; the
@@ -100,7 +109,6 @@ class Node:
         self.name = name
         self.ns = ns
         self.key = key
-        self.refused: dict[str, int] = {}  # channel -> samples that failed authentication
         self._last_event: dict[str, int] = {}  # kind -> stamp of the last throttled event
         self.stop_reason = ""
         self.session = open_session(port, listen_port=listen_port, connect_ports=tuple(connect_ports),
@@ -148,19 +156,9 @@ class Node:
         pub.put(payload, attachment=att)
         return seq
 
-    def verified(self, sample: zenoh.Sample, channel: str) -> tuple[int, bytes] | None:
-        """(sequence number, payload) of an authentic sample (any readable one without a key), else None.
-
-        The payload is copied out of Zenoh once, here, for both the MAC and the decoder."""
-        att = sample.attachment.to_bytes() if sample.attachment is not None else None
-        payload = sample.payload.to_bytes()
-        if self.key is None:
-            seq = wire.seq_from_attachment(att)
-        else:
-            seq = auth.verify(self.key, str(sample.key_expr), payload, att)
-            if seq is None:
-                self.refused[channel] = self.refused.get(channel, 0) + 1
-        return None if seq is None else (seq, payload)
+    def verified(self, sample: zenoh.Sample, payload: bytes | None = None) -> tuple[int, bytes] | None:
+        """``verify_sample`` with this node's key."""
+        return verify_sample(self.key, sample, payload)
 
     def status(self, state: str, stamp_ns: int | None = None, detail: str = "", **applied) -> None:
         stamp = time.time_ns() if stamp_ns is None else stamp_ns
@@ -198,13 +196,14 @@ class Node:
             self.stopped.set()
 
     def _on_status(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
         try:
-            st = wire.Status.decode(sample.payload.to_bytes())
+            st = wire.Status.decode(payload)
         except wire.WireError:
             return
         if st.node == self.name:  # our own (or a forgery of one): nothing to act on, no MAC to spend
             return
-        if self.verified(sample, wire.STATUS) is None:
+        if self.verified(sample, payload) is None:
             return
         if st.state in (vocab.READY, vocab.FINISHED, vocab.ABORTED, vocab.STOP, vocab.START):
             self.peer_states[st.node] = st.state
