@@ -12,6 +12,7 @@ applied_at_ns) say so, and a log where they do not (latency, drops) is refused.
 from __future__ import annotations
 
 import hashlib
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,7 +40,7 @@ class Trajectory:
 
 @dataclass
 class Dataset:
-    robot: str
+    robot: str | dict  # the robot spec the runs were made with (harness.contract.robot_file): load_robot takes it
     dt: float
     trajectories: list[Trajectory]
     data_hash: str
@@ -56,15 +57,15 @@ class Split:
     test: list[int]
 
 
-def hash_trajectories(robot: str, dt: float, trajs: list[Trajectory]) -> str:
-    h = hashlib.sha256(f"{robot}|{dt!r}|{len(trajs)}".encode())
+def hash_trajectories(robot: str | dict, dt: float, trajs: list[Trajectory]) -> str:
+    h = hashlib.sha256(f"{json.dumps(robot, sort_keys=True)}|{dt!r}|{len(trajs)}".encode())
     for t in trajs:
         for a in (t.q, t.dq, t.u):
             h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
     return h.hexdigest()
 
 
-def load_trajectory(path: Path, name: str | None = None) -> tuple[str, float, Trajectory]:
+def load_trajectory(path: Path, name: str | None = None) -> tuple[str | dict, float, Trajectory]:
     """(robot, dt, trajectory) from one run log; refuses gaps and mistimed commands."""
     try:
         log = read_log(path)
@@ -87,7 +88,10 @@ def load_trajectory(path: Path, name: str | None = None) -> tuple[str, float, Tr
         raise DatasetError(f"{path}: the command answering state {k} took effect at {applied.get(k)} ns, not at the "
                            f"state's instant {int(s.stamp_ns[k])} ns ({len(late)} such periods): the torque over a "
                            "period is not one value; collect data without latency or drops")
-    robot = log.metadata.get("run", {}).get("robot")
+    try:  # the spec as the scenario gave it (a name, a file, a mapping), not the label the summary shows
+        robot = json.loads(log.metadata["scenario"]["effective"])["robot"]
+    except (KeyError, TypeError, json.JSONDecodeError):
+        robot = log.metadata.get("run", {}).get("robot")
     if not robot:
         raise DatasetError(f"{path}: no robot in the log's run metadata")
     return robot, period / 1e9, Trajectory(name or path.parent.name, s.q.copy(), s.dq.copy(), s.effort[1:].copy())
@@ -107,15 +111,15 @@ def load_folder(folder: str | Path) -> Dataset:
         paths = [(p, p.parent.name) for p in sorted(folder.rglob("run.mcap"))]
     if not paths:
         raise DatasetError(f"{folder}: no finished trajectories (run hil collect --out {folder} first)")
-    robots, dts, trajs = set(), set(), []
+    robots, dts, trajs = {}, set(), []
     for p, name in paths:
         robot, dt, traj = load_trajectory(p, name)
-        robots.add(robot)
+        robots[json.dumps(robot, sort_keys=True)] = robot
         dts.add(round(dt, 12))
         trajs.append(traj)
     if len(robots) > 1 or len(dts) > 1:
         raise DatasetError(f"{folder}: mixes robots {sorted(robots)} / control periods {sorted(dts)} s")
-    robot, dt = robots.pop(), dts.pop()
+    robot, dt = robots.popitem()[1], dts.pop()
     return Dataset(robot, dt, trajs, hash_trajectories(robot, dt, trajs))
 
 

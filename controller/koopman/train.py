@@ -28,6 +28,7 @@ from torch import nn
 
 from controller.koopman.dataset import Dataset, Trajectory, load_folder, split_by_trajectory
 from controller.koopman.model import MODELS, KoopmanModel, save_model, to_state
+from harness.contract.robot_file import robot_label
 
 DTYPE = torch.float64
 
@@ -421,7 +422,7 @@ def train_model(
             net.load_state_dict(best[2])
     seconds = time.monotonic() - t0
     meta = {
-        "model": kind, "state": MODELS[kind], "robot": train.robot, "nq": n // 2, "dt": train.dt,
+        "model": kind, "state": MODELS[kind], "robot": robot_label(train.robot), "nq": n // 2, "dt": train.dt,
         "lifted": cfg.lifted, "activation": "tanh", "passive": passive, "data_hash": train.data_hash,
         "params": net.param_count(), "train_seconds": seconds, "best_epoch": best[1], "best_val": best[0],
         "epochs_run": len(history) - 1, "lstsq_final": lstsq_final,

@@ -10,7 +10,16 @@ import traceback
 from pathlib import Path
 
 from harness.contract import vocabulary as vocab
-from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, HilError, Interrupted, LogError, exit_status
+from harness.contract.errors import (
+    CHECK_FAILED,
+    NOT_MADE,
+    PASSED,
+    ConfigError,
+    HilError,
+    Interrupted,
+    LogError,
+    exit_status,
+)
 
 EPILOG = """examples:
   hil run scenarios/default.yaml                 3R arm, hypotrochoid, lockstep on the MuJoCo plant
@@ -45,6 +54,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
+    if (args.log is None) == (args.robot is None):
+        raise ConfigError("hil info takes a run log or --robot ROBOT (one of the two)")
+    if args.robot is not None:
+        from harness.model.robots import load_robot
+        from harness.model.robots.describe import describe_robot
+
+        print(describe_robot(load_robot(args.robot)))
+        return PASSED
     from harness.log.info import describe
 
     d = describe(args.log)
@@ -84,8 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
                    "$HIL_SIGN_KEY, else unsigned)")
     r.set_defaults(fn=_cmd_run)
 
-    i = sub.add_parser("info", help="summarise a run log", description="Channels, counts, duration, metadata, metrics.")
-    i.add_argument("log", type=Path)
+    i = sub.add_parser("info", help="summarise a run log, or what the harness reads of an arm",
+                       description="A run log: channels, counts, duration, metadata, metrics. --robot: the joints, "
+                       "limits, home pose and end effector the harness reads from a built-in arm or a URDF/MJCF file, "
+                       "and what it left out.")
+    i.add_argument("log", type=Path, nargs="?")
+    i.add_argument("--robot", help="a built-in name (serial_3r .. serial_7r, fr3) or a .urdf, .xml (MJCF) or .yaml "
+                   "(robot mapping) file")
     i.set_defaults(fn=_cmd_info)
 
     v = sub.add_parser("recover", help="rewrite a truncated log as a valid one",

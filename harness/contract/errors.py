@@ -71,6 +71,10 @@ class CollectError(HilError, RuntimeError):
     """A data folder that cannot be (re)used, or a collection run that could not be made."""
 
 
+class RobotError(HilError, ValueError):
+    """A robot description (URDF, MJCF, robot mapping) that cannot be used; names the file and the element."""
+
+
 class ModelError(HilError, ValueError):
     """A learned model or data set that cannot be used (missing, wrong format, wrong robot)."""
 

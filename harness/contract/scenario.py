@@ -25,6 +25,7 @@ from pydantic import Field, SerializeAsAny, ValidationError, ValidationInfo, fie
 from harness.contract.controllers import DEFAULT_KIND, ControllerConfig, registration, validate_controller
 from harness.contract.errors import ScenarioError
 from harness.contract.paths import PathSpec
+from harness.contract.robot_file import RobotFile, RobotSpec, anchor_robot, robot_label
 from harness.contract.strict import Strict
 
 # ---------------------------------------------------------------- disturbances
@@ -120,7 +121,7 @@ class RobotFacts(Protocol):
     dq_max: np.ndarray
 
 
-RobotOf = Callable[[str], RobotFacts]  # a robot by name; ValueError (naming the known ones) when unknown
+RobotOf = Callable[[RobotSpec], RobotFacts]  # a robot by name or file; ValueError (saying why) when unusable
 
 
 class Scenario(Strict):
@@ -130,7 +131,8 @@ class Scenario(Strict):
 
     name: str = Field(..., pattern=r"^[A-Za-z0-9_.-]+$", description="used in the run folder's name")
     description: str = ""
-    robot: str = "serial_3r"
+    robot: RobotSpec = Field("serial_3r", description="a built-in arm's name, a URDF/MJCF/robot-mapping file, or "
+                             "a mapping {file, ee_frame, joints, q_home, tau_rate_max, limits} (harness.contract.robot_file)")
     plant: Literal["sim", "fr3"] = "sim"
     clock: Literal["lockstep", "realtime"] = "lockstep"
     duration_s: float = Field(10.0, gt=0, le=3600)
@@ -152,12 +154,19 @@ class Scenario(Strict):
         ctx = info.context or {}
         return validate_controller(v, resolve=ctx.get("resolve_controller", True), context=ctx)
 
-    @field_validator("robot")
+    @field_validator("robot", mode="before")
     @classmethod
-    def _known_robot(cls, v: str, info: ValidationInfo) -> str:
+    def _known_robot(cls, v: Any, info: ValidationInfo) -> RobotSpec:
+        if isinstance(v, dict):
+            try:
+                v = RobotFile.model_validate(v)
+            except ValidationError as exc:  # one message, not one per member of the str | mapping union
+                raise ValueError("; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()))
+        elif not isinstance(v, (str, RobotFile)):
+            raise ValueError(f"expected a robot name, a file or a mapping, got {type(v).__name__}")
         robots = (info.context or {}).get("robots")
         if robots is not None:
-            robots(v)  # its ValueError names the known robots
+            robots(v)  # its ValueError says why: an unknown name, a missing file, a broken description
         return v
 
     @model_validator(mode="after")
@@ -171,6 +180,10 @@ class Scenario(Strict):
         if robots is not None:
             _check_sized_by_robot(self, robots(self.robot))
         return self
+
+    @property
+    def robot_label(self) -> str:
+        return robot_label(self.robot)
 
     @property
     def control_period_ns(self) -> int:
@@ -188,12 +201,12 @@ class Scenario(Strict):
 def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
     for i, d in enumerate(sc.disturbances):
         if isinstance(d, JointTorque) and isinstance(d.torque, list) and len(d.torque) != r.nq:
-            raise ValueError(f"disturbances.{i}.torque has {len(d.torque)} values; robot {sc.robot} has {r.nq} joints")
+            raise ValueError(f"disturbances.{i}.torque has {len(d.torque)} values; robot {sc.robot_label} has {r.nq} joints")
     if sc.initial is None:
         return
     for name, v in (("q", sc.initial.q), ("dq", sc.initial.dq)):
         if v is not None and len(v) != r.nq:
-            raise ValueError(f"initial.{name} has {len(v)} values; robot {sc.robot} has {r.nq} joints")
+            raise ValueError(f"initial.{name} has {len(v)} values; robot {sc.robot_label} has {r.nq} joints")
     for j, (v, lo, hi) in enumerate(zip(sc.initial.q, r.q_min, r.q_max)):
         if not lo <= v <= hi:
             raise ValueError(f"initial.q[{j}] = {v} rad is outside {r.joint_names[j]}'s limits [{lo}, {hi}]")
@@ -224,8 +237,8 @@ def parse_scenario(text: str, source: str = "<string>", overrides: dict | None =
         raise ScenarioError(f"{source}: expected a mapping of fields at the top level, got {type(data).__name__}")
     if overrides:
         data = {**data, **{k: v for k, v in overrides.items() if v is not None}}
-    if folder is not None and resolve_controller:
-        data = anchor_controller_files(data, folder)
+    if folder is not None:
+        data = anchor_files(data, folder, controller=resolve_controller)
     try:
         sc = Scenario.model_validate(data, context={"robots": robots, "resolve_controller": resolve_controller})
     except ValidationError as exc:
@@ -253,13 +266,15 @@ def load_scenario(path: str | Path, overrides: dict | None = None, *, robots: Ro
                           folder=path.parent)
 
 
-def anchor_controller_files(data: dict, folder: Path) -> dict:
-    """Scenario data with the controller's relative file paths made absolute against ``folder``.
+def anchor_files(data: dict, folder: Path, controller: bool = True) -> dict:
+    """Scenario data with relative file paths (the robot's; the controller's, unless ``controller`` is
+    False) made absolute against ``folder``.
 
     Done where the file naming them is still known: the processes read a copy of the scenario in the
     run folder, and suite variants are written elsewhere."""
+    data = {**data, "robot": anchor_robot(data["robot"], folder)} if "robot" in data else data
     ctrl = data.get("controller")
-    if not isinstance(ctrl, dict):
+    if not controller or not isinstance(ctrl, dict):
         return data
     try:
         names = registration(ctrl.get("kind", DEFAULT_KIND)).config.file_fields

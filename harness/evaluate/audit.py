@@ -45,7 +45,7 @@ from harness.contract import wire
 from harness.contract.controllers import file_attachment_name
 from harness.contract.errors import LogError, ScenarioError
 from harness.contract.reference import JointReference, read_reference
-from harness.contract.scenario import Scenario, anchor_controller_files, parse_scenario
+from harness.contract.scenario import Scenario, anchor_files, parse_scenario
 from harness.evaluate.checks import FAIL, PASS, SKIP, Check, Verdict, check_log
 from harness.evaluate.metrics import compute_metrics
 from harness.log import signing
@@ -211,7 +211,7 @@ def _scenario(report: AuditReport, log: RunLog, resolve: bool) -> Scenario | Non
         data = yaml.safe_load(text.decode())
         if isinstance(data, dict) and meta.get("file"):
             # relative controller files as the runner resolved them (without asking that they still exist)
-            data = anchor_controller_files(data, Path(meta["file"]).parent)
+            data = anchor_files(data, Path(meta["file"]).parent)
         attached = parse_scenario(yaml.safe_dump(data), "attachment scenario.yaml", overrides, robots=load_robot,
                                   resolve_controller=resolve)
     except (ScenarioError, yaml.YAMLError, UnicodeDecodeError) as exc:

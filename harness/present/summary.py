@@ -14,7 +14,7 @@ def format_summary(r: RunResult) -> str:
     sc = r.scenario
     verdict = "PASS" if r.passed else "FAIL"
     lines = [
-        f"{verdict}  {sc.name}  ({sc.robot}, {sc.plant} plant, {sc.clock}, {sc.duration_s:g} s at {sc.control_rate_hz:g} Hz, "
+        f"{verdict}  {sc.name}  ({sc.robot_label}, {sc.plant} plant, {sc.clock}, {sc.duration_s:g} s at {sc.control_rate_hz:g} Hz, "
         f"seed {sc.seed}, controller {sc.controller.kind})",
         f"  outcome          {r.outcome}",
         f"  ee RMSE          {m.get('ee_rmse_m', float('nan')) * 1e3:8.3f} mm",

@@ -24,6 +24,7 @@ import yaml
 
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import CollectError
+from harness.contract.robot_file import anchor_robot
 from harness.log.manifest import MANIFEST, Manifest, TrajectoryRecord
 from harness.model.robots import load_robot
 
@@ -100,6 +101,7 @@ def collect(
     excitation: str = "computed_torque",
     say: Callable[[str], None] = print,
 ) -> Manifest:
+    robot = str(anchor_robot(robot, Path.cwd()))  # the trajectory scenarios live elsewhere: a file by its full path
     load_robot(robot)  # an unknown robot fails before any folder is made
     if trajectories < 1 or steps < 2 or jobs < 1:
         raise CollectError("need trajectories >= 1, steps >= 2 and jobs >= 1")

@@ -246,7 +246,7 @@ def run_metadata(plan: RunPlan, ns: str) -> dict[str, dict[str, str]]:
     sc = plan.scenario
     effective = sc.model_dump(mode="json")  # overrides applied, so the processes and the log agree on what ran
     meta = {
-        "run": {"scenario": sc.name, "seed": str(sc.seed), "clock": sc.clock, "plant": sc.plant, "robot": sc.robot,
+        "run": {"scenario": sc.name, "seed": str(sc.seed), "clock": sc.clock, "plant": sc.plant, "robot": sc.robot_label,
                 "namespace": ns, "started_at": _dt.datetime.now().isoformat(timespec="seconds")},
         "scenario": {"file": str(plan.scenario_path), "text": plan.scenario_text, "effective": json.dumps(effective)},
         "versions": provenance(),

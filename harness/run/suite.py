@@ -37,7 +37,7 @@ import yaml
 from pydantic import Field, ValidationError
 
 from harness.contract.errors import ScenarioError, SuiteError
-from harness.contract.scenario import anchor_controller_files, load_scenario, parse_scenario
+from harness.contract.scenario import anchor_files, load_scenario, parse_scenario
 from harness.contract.strict import Strict
 from harness.model.robots import load_robot
 
@@ -146,7 +146,7 @@ def _read(path: Path, where: str) -> dict:
         raise SuiteError(f"{where}: cannot read {path}: {exc}") from None
     if not isinstance(data, dict):
         raise SuiteError(f"{where}: {path} is not a mapping of scenario fields")
-    return anchor_controller_files(data, path.parent)
+    return anchor_files(data, path.parent)
 
 
 def _file_jobs(e: FileEntry, root: Path, out: Path, where: str) -> list[Job]:
@@ -183,7 +183,7 @@ def _matrix_jobs(m: Matrix, root: Path, out: Path, where: str) -> list[Job]:
         data = copy.deepcopy(base)
         for (field_, _ax), (_label, value) in zip(axes, combo):
             data[field_] = copy.deepcopy(value)
-        data = anchor_controller_files(data, root)  # a matrix controller's files are relative to the suite file
+        data = anchor_files(data, root)  # a matrix controller's files are relative to the suite file
         name = "-".join([str(base.get("name", base_files[0].stem)), *(label for label, _v in combo)])
         p = _write_variant(out, name, data)
         jobs.append(_validated(Job(name + _suffix(ov), p, ov, source=where), {**data, "name": name}))

@@ -17,11 +17,17 @@ from the "home" keyframe (see harness.model.robots.mjcf).
 - `fr3`: harness/robots/fr3.xml, committed, generated from the FR3 URDF by
   harness.model.robots.build_fr3. End effector: the site "flange" at link8's origin
   (0.107 m along link7's z), no hand.
+- any other arm: a URDF or MJCF file, or a robot mapping naming one (harness.contract.robot_file).
+  It is read (harness.model.robots.from_file), written as one MJCF file of the same subset to the
+  cache folder, named by its content's hash, and checked: the source read by pinocchio's URDF parser
+  (or MuJoCo's MJCF compiler), the written file in MuJoCo and in pinocchio must agree on M(q), g(q)
+  and the forward dynamics (harness.model.robots.agree).
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
 import os
 import tempfile
 from dataclasses import dataclass
@@ -30,7 +36,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from harness.contract.errors import RobotError
+from harness.contract.robot_file import RobotFile, RobotSpec, is_robot_path, robot_file
 from harness.model.robots import mjcf, serial
+from harness.model.robots.mjcf_source import custom_numeric, custom_text
 
 __all__ = ["Robot", "robot_names", "load_robot", "mujoco_model"]
 
@@ -53,6 +62,8 @@ class Robot:
     tau_rate_max: float | None
     q_home: np.ndarray
     ee_frame: str
+    source: str | None = None  # the URDF/MJCF file it was read from; None for the built-in arms
+    notes: tuple[str, ...] = ()  # what reading the source left out or chose (hil info prints them)
 
     @property
     def nq(self) -> int:
@@ -63,15 +74,49 @@ def robot_names() -> list[str]:
     return [*_SERIAL, *_FILES]
 
 
+def load_robot(spec: RobotSpec | dict) -> Robot:
+    """A built-in arm by name, or one from a file (a path: relative to the working folder) or a mapping."""
+    if isinstance(spec, str) and not is_robot_path(spec):
+        return _builtin(spec)
+    rf = robot_file(spec)
+    path = Path(rf.file).resolve()
+    try:  # the content is part of the key: a file edited while a process lives is read again
+        content = hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as exc:
+        raise RobotError(f"no robot file at {path}" if not path.exists() else f"{path}: cannot read: {exc.strerror}") from None
+    return _from_file(rf.model_copy(update={"file": str(path)}).model_dump_json(), content)
+
+
 @functools.lru_cache(maxsize=None)
-def load_robot(name: str) -> Robot:
+def _builtin(name: str) -> Robot:
     if name in _SERIAL:
         path = _write_cached(f"{name}.xml", serial.mjcf_text(_SERIAL[name]))
     elif name in _FILES:
         path = _FILES[name]
     else:
-        raise ValueError(f"unknown robot {name!r}; valid robots: {', '.join(robot_names())}")
+        raise RobotError(f"unknown robot {name!r}; valid robots: {', '.join(robot_names())}, or a path to a "
+                         ".urdf, .xml (MJCF) or .yaml (robot mapping) file")
     return _from_model(name, path, mujoco.MjModel.from_xml_path(str(path)))
+
+
+@functools.lru_cache(maxsize=64)
+def _from_file(key: str, _content: str) -> Robot:
+    from harness.model.robots.agree import check_agreement
+    from harness.model.robots.from_file import import_robot
+
+    rf = RobotFile.model_validate_json(key)
+    imported = import_robot(rf)
+    digest = hashlib.sha256(imported.text.encode()).hexdigest()[:12]
+    path = _write_cached(f"{rf.label}-{digest}.xml", imported.text)
+    try:
+        m = mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:
+        raise RobotError(f"{rf.file}: MuJoCo refuses the MJCF written from it ({path}): "
+                         f"{str(exc).strip().splitlines()[0]}") from None
+    robot = _from_model(rf.label, path, m, source=rf.file, notes=imported.notes)
+    check_agreement(imported.tree, imported.format, path, robot.joint_names, robot.q_min, robot.q_max,
+                    robot.dq_max, robot.tau_max)
+    return robot
 
 
 def mujoco_model(robot: Robot) -> mujoco.MjModel:
@@ -79,39 +124,30 @@ def mujoco_model(robot: Robot) -> mujoco.MjModel:
     m = mujoco.MjModel.from_xml_path(str(robot.model_path))
     names = tuple(m.actuator(i).name for i in range(m.nu))
     if names != robot.joint_names or not np.all(m.actuator_gear[:, 0] == 1.0) or np.any(m.actuator_ctrllimited):
-        raise ValueError(f"{robot.model_path}: expected one unclamped gear-1 motor per joint, in joint order")
+        raise RobotError(f"{robot.model_path}: expected one unclamped gear-1 motor per joint, in joint order")
     return m
 
 
-def _from_model(name: str, path: Path, m: mujoco.MjModel) -> Robot:
+def _from_model(name: str, path: Path, m: mujoco.MjModel, *, source: str | None = None,
+                notes: tuple[str, ...] = ()) -> Robot:
     if m.nq != m.nv or not np.all(m.jnt_type == mujoco.mjtJoint.mjJNT_HINGE):
-        raise ValueError(f"{path}: only hinge joints are supported")
+        raise RobotError(f"{path}: only hinge joints are supported")
     n = m.nq
 
-    def numeric(key: str, size: int) -> np.ndarray | None:
-        if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, key) < 0:
-            return None
-        data = np.array(m.numeric(key).data, dtype=float)
-        if data.shape != (size,):
-            raise ValueError(f"{path}: custom numeric {key} has {data.size} values, expected {size}")
-        return data
-
     def need(key: str, size: int) -> np.ndarray:
-        data = numeric(key, size)
+        data = custom_numeric(m, key, size, str(path))
         if data is None:
-            raise ValueError(f"{path}: custom numeric {key} is missing")
+            raise RobotError(f"{path}: custom numeric {key} is missing")
         return data
 
     if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, mjcf.HOME_KEY) < 0:
-        raise ValueError(f"{path}: keyframe {mjcf.HOME_KEY!r} is missing")
-    tid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TEXT, mjcf.EE_FRAME)
-    if tid < 0:
-        raise ValueError(f"{path}: custom text {mjcf.EE_FRAME} is missing")
-    adr, size = m.text_adr[tid], m.text_size[tid]
-    ee = m.text_data[adr : adr + size].rstrip(b"\0").decode()
+        raise RobotError(f"{path}: keyframe {mjcf.HOME_KEY!r} is missing")
+    ee = custom_text(m, mjcf.EE_FRAME)
+    if ee is None:
+        raise RobotError(f"{path}: custom text {mjcf.EE_FRAME} is missing")
     if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, ee) < 0:
-        raise ValueError(f"{path}: end-effector site {ee!r} is missing")
-    rate = numeric(mjcf.TAU_RATE_MAX, 1)
+        raise RobotError(f"{path}: end-effector site {ee!r} is missing")
+    rate = custom_numeric(m, mjcf.TAU_RATE_MAX, 1, str(path))
     robot = Robot(
         name=name,
         model_path=path,
@@ -123,9 +159,11 @@ def _from_model(name: str, path: Path, m: mujoco.MjModel) -> Robot:
         tau_rate_max=None if rate is None else float(rate[0]),
         q_home=_frozen(m.key(mjcf.HOME_KEY).qpos),
         ee_frame=ee,
+        source=source,
+        notes=notes,
     )
     if np.any(robot.q_home <= robot.q_min) or np.any(robot.q_home >= robot.q_max):
-        raise ValueError(f"{path}: home pose {robot.q_home} is not inside the joint limits")
+        raise RobotError(f"{path}: home pose {robot.q_home} is not inside the joint limits")
     return robot
 
 

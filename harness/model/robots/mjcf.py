@@ -71,11 +71,15 @@ def body(parent: ET.Element, name: str, pos: Sequence[float], quat: Sequence[flo
     return ET.SubElement(parent, "body", attrs)
 
 
-def hinge(parent: ET.Element, lim: JointLimits, axis: Sequence[float]) -> ET.Element:
-    # no damping, friction or armature: pinocchio's ABA would not see them
-    return ET.SubElement(
-        parent, "joint", {"name": lim.name, "type": "hinge", "axis": num(*axis), "range": num(lim.q_min, lim.q_max)}
-    )
+def hinge(parent: ET.Element, lim: JointLimits, axis: Sequence[float], pos: Sequence[float] | None = None,
+          armature: float = 0.0) -> ET.Element:
+    # no damping or friction: pinocchio's ABA would not see them (armature it does: both add it to M(q))
+    attrs = {"name": lim.name, "type": "hinge", "axis": num(*axis), "range": num(lim.q_min, lim.q_max)}
+    if pos is not None and any(pos):
+        attrs["pos"] = num(*pos)
+    if armature:
+        attrs["armature"] = num(armature)
+    return ET.SubElement(parent, "joint", attrs)
 
 
 def inertial(parent: ET.Element, pos: Sequence[float], mass: float, full: Sequence[float]) -> ET.Element:

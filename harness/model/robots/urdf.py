@@ -1,0 +1,170 @@
+"""Reading a URDF file into a `Tree`: kinematics, inertials and limits; geometry is never opened.
+
+So ``package://`` meshes need not resolve: the dynamics do not depend on them. Read here: each
+``<joint>``'s type, ``<origin xyz rpy>``, ``<axis>`` and ``<limit lower upper velocity effort>``, each
+``<link>``'s ``<inertial>`` (its origin may be rotated). Joints of other types (floating, planar) are
+refused; ``<mimic>`` and ``<dynamics>`` are ignored (a mimic joint is locked like any joint not chosen,
+and pinocchio's dynamics have no damping or friction), which `hil info` says.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from harness.contract.errors import RobotError
+from harness.model.robots.tree import CONTINUOUS_RANGE, MOVABLE, Limits, Link, Tree, transform
+
+
+def rpy_matrix(r: float, p: float, y: float) -> np.ndarray:
+    """URDF roll-pitch-yaw (fixed axes x, y, z): R = Rz(y) Ry(p) Rx(r)."""
+    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+def read_urdf(path: Path) -> Tree:
+    src = str(path)
+    try:
+        root = ET.parse(path).getroot()
+    except (OSError, ET.ParseError) as exc:
+        raise RobotError(f"{src}: not a readable URDF: {exc}") from None
+    if root.tag != "robot":
+        raise RobotError(f"{src}: the top element is <{root.tag}>, a URDF's is <robot>")
+
+    def floats(el: ET.Element | None, attr: str, n: int, where: str) -> np.ndarray:
+        text = None if el is None else el.get(attr)
+        if text is None:
+            return np.zeros(n)
+        try:
+            v = np.array([float(x) for x in text.split()])
+        except ValueError:
+            raise RobotError(f"{src}: {where}: {attr}={text!r} is not {n} numbers") from None
+        if v.shape != (n,) or not np.all(np.isfinite(v)):
+            raise RobotError(f"{src}: {where}: {attr}={text!r} is not {n} finite numbers")
+        return v
+
+    def origin(el: ET.Element | None, where: str) -> np.ndarray:
+        o = None if el is None else el.find("origin")
+        return transform(rpy_matrix(*floats(o, "rpy", 3, where)), floats(o, "xyz", 3, where))
+
+    links: dict[str, Link] = {}
+    for el in root.findall("link"):
+        name = el.get("name")
+        if not name:
+            raise RobotError(f"{src}: a <link> has no name")
+        lk = Link(name, None, None, element=f'link "{name}"')
+        inertial = el.find("inertial")
+        if inertial is not None:
+            where = f'link "{name}" <inertial>'
+            mass_el = inertial.find("mass")
+            if mass_el is None or mass_el.get("value") is None:
+                raise RobotError(f"{src}: {where} has no <mass value=...>")
+            lk.mass = float(floats(mass_el, "value", 1, where)[0])
+            if lk.mass < 0:
+                raise RobotError(f"{src}: {where}: negative mass {lk.mass}")
+            i = inertial.find("inertia")
+            if i is None:
+                raise RobotError(f"{src}: {where} has no <inertia>")
+            try:
+                ixx, iyy, izz, ixy, ixz, iyz = (float(i.attrib[k]) for k in ("ixx", "iyy", "izz", "ixy", "ixz", "iyz"))
+            except KeyError as exc:
+                raise RobotError(f"{src}: {where} <inertia> has no {exc.args[0]}") from None
+            except ValueError as exc:
+                raise RobotError(f"{src}: {where} <inertia>: {exc}") from None
+            frame = origin(inertial, where)
+            r = frame[:3, :3]
+            lk.com = frame[:3, 3]
+            lk.inertia = r @ np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]]) @ r.T
+            lk.has_inertial = True
+        if name in links:
+            raise RobotError(f"{src}: two links named {name!r}")
+        links[name] = lk
+
+    notes: list[str] = []
+    damped: list[str] = []
+    seen: set[str] = set()
+    for el in root.findall("joint"):
+        name, kind = el.get("name"), el.get("type")
+        where = f'joint "{name}"'
+        if not name:
+            raise RobotError(f"{src}: a <joint> has no name")
+        if name in seen:
+            raise RobotError(f"{src}: two joints named {name!r}")
+        seen.add(name)
+        if kind not in (*MOVABLE, "fixed"):
+            raise RobotError(f"{src}: {where} is of type {kind!r}; an arm's joints are revolute, continuous, "
+                             "prismatic or fixed")
+        parent_el, child_el = el.find("parent"), el.find("child")
+        parent = None if parent_el is None else parent_el.get("link")
+        child = None if child_el is None else child_el.get("link")
+        for role, link in (("parent", parent), ("child", child)):
+            if link not in links:
+                raise RobotError(f"{src}: {where}: its {role} link {link!r} is not a <link> of the file")
+        lk = links[child]
+        if lk.parent is not None:
+            raise RobotError(f"{src}: link {child!r} is the child of two joints ({lk.joint!r} and {name!r})")
+        lk.parent, lk.joint, lk.kind, lk.element = parent, name, kind, where
+        lk.origin = origin(el, where)
+        if kind in MOVABLE:
+            axis = floats(el.find("axis"), "xyz", 3, where) if el.find("axis") is not None else np.array([1.0, 0, 0])
+            norm = float(np.linalg.norm(axis))
+            if norm < 1e-9:
+                raise RobotError(f"{src}: {where}: <axis xyz> is zero")
+            lk.axis = axis / norm
+            lk.limits = _limits(el.find("limit"), kind, f"{src}: {where} <limit>")
+            if el.find("mimic") is not None:
+                notes.append(f"{where} mimics another joint: held fixed unless chosen (then driven on its own)")
+        dyn = el.find("dynamics")
+        if dyn is not None and any(dyn.get(a, "0").strip() not in ("0", "0.0", "") for a in ("damping", "friction")):
+            damped.append(name)
+
+    if damped:
+        notes.append(f"<dynamics> damping/friction left out (pinocchio's dynamics have no such term): {', '.join(damped)}")
+    roots = [lk for lk in links.values() if lk.parent is None]
+    if len(roots) != 1:
+        names = ", ".join(repr(lk.name) for lk in roots[:5])
+        raise RobotError(f"{src}: the links form {len(roots)} trees (roots {names}); a robot is one tree")
+    return Tree(src, _parents_first(src, roots[0].name, links), notes=notes)
+
+
+def _limits(el: ET.Element | None, kind: str, where: str) -> Limits:
+    def get(attr: str) -> float | None:
+        text = None if el is None else el.get(attr)
+        if text is None:
+            return None
+        try:
+            v = float(text)
+        except ValueError:
+            raise RobotError(f"{where}: {attr}={text!r} is not a number") from None
+        if not math.isfinite(v):
+            raise RobotError(f"{where}: {attr}={text!r} is not finite")
+        return v
+
+    lim = Limits(get("lower"), get("upper"), get("velocity"), get("effort"))
+    if kind == "continuous" and (lim.lower is None or lim.upper is None or lim.lower >= lim.upper):
+        lim.lower, lim.upper = CONTINUOUS_RANGE
+    return lim
+
+
+def _parents_first(src: str, root: str, links: dict[str, Link]) -> dict[str, Link]:
+    kids: dict[str, list[str]] = {}
+    for lk in links.values():
+        if lk.parent is not None:
+            kids.setdefault(lk.parent, []).append(lk.name)
+    ordered: dict[str, Link] = {}
+    stack = [root]
+    while stack:  # depth first, children in file order: the joint order pinocchio's URDF parser uses
+        name = stack.pop()
+        ordered[name] = links[name]
+        stack.extend(reversed(kids.get(name, [])))
+    if len(ordered) != len(links):
+        lost = sorted(set(links) - set(ordered))
+        raise RobotError(f"{src}: links not reachable from the root {root!r} (a joint cycle?): {', '.join(lost[:5])}")
+    return ordered
