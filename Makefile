@@ -60,8 +60,11 @@ bench-prediction: setup
 # input gain is set from the robot model after training (--gain-prior; see the README).
 models: setup
 	$(VENV)/bin/hil collect --robot serial_3r --trajectories 100 --kind actuated --jobs 2 --out data/3r --seed 1
-	$(VENV)/bin/hil train --data data/3r --model momentum --out models/3r_momentum.npz --epochs 100 --batch 256 --seed 0
-	$(VENV)/bin/hil train --data data/3r --model nlk --out models/3r_nlk.npz --epochs 100 --batch 256 --seed 0
+	# the 3R models predate the new-arm defaults: the paper's loss, everything learned
+	$(VENV)/bin/hil train --data data/3r --model momentum --out models/3r_momentum.npz --epochs 100 --batch 256 --seed 0 \
+		--gain-prior none --loss-weight state --lr-min none --lstsq none --no-fitness
+	$(VENV)/bin/hil train --data data/3r --model nlk --out models/3r_nlk.npz --epochs 100 --batch 256 --seed 0 \
+		--gain-prior none --loss-weight state --lr-min none --lstsq none --no-fitness
 	$(VENV)/bin/hil collect --robot fr3 --trajectories 100 --kind actuated --jobs 2 --out data/fr3 --seed 1 --rate 200 --steps 1000
 	$(VENV)/bin/hil train --data data/fr3 --model momentum --out models/fr3_momentum.npz --epochs 150 --seed 0 \
 		--gain-prior mean-inertia --loss-weight delta --lr-min 1e-5 --lstsq init

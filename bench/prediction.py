@@ -198,7 +198,10 @@ def _train_unit(kind: str, setting: Setting, train: Dataset, val: Dataset, epoch
     from controller.koopman.train import TrainConfig, train_model
 
     horizon, lr = setting
-    res = train_model(kind, train, val, TrainConfig(epochs=epochs, horizon=horizon, lr=lr, threads=threads))
+    res = train_model(kind, train, val, TrainConfig(epochs=epochs, horizon=horizon, lr=lr, threads=threads,
+                                                        # the paper's loss, as this benchmark has always measured it
+                                                        loss_weight="state", lr_min=None, lstsq="none",
+                                                        gain_prior="none"))
     meta = {"key": key, "params": res.params, "seconds": res.seconds, "epoch": res.best_epoch,
             "epochs_run": len(res.history) - 1}
     npz, meta_path = _unit_paths(Path(cache), key)

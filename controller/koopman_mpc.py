@@ -21,7 +21,7 @@ from controller.mpc import LinearMpc
 from harness.contract import vocabulary as vocab
 from harness.contract.controllers import ControllerConfig, register_controller
 from harness.contract.reference import JointReference
-from harness.model.dynamics import PinRobot, momentum, pin_robot
+from harness.model.dynamics import PinRobot, inverse_dynamics, mass_matrix, momentum, pin_robot
 
 
 class KoopmanMpcConfig(ControllerConfig):
@@ -42,8 +42,13 @@ class KoopmanMpcConfig(ControllerConfig):
     blocks: list[int] | None = Field(None, description="move blocking: inputs held for these many steps; sum = horizon")
     q_weight: float = Field(1e4, ge=0)
     p_weight: float = Field(1.0, ge=0)
-    r_weight: float = Field(1e-4, ge=0)
-    du_weight: float = Field(0.0, ge=0, description="weight on the torque's change per step, 1/Nm^2 (0: the paper's cost)")
+    # "auto" (the default): per joint, from the model's own input gain (see auto_weights), and the torque is
+    # weighed by its distance from the reference's inverse dynamics less the estimated disturbance, not from
+    # zero: r |u|^2 trades position for the torque that holds the arm up (10 mm on a UR5 at r = 0.01).
+    # Numbers give the paper's cost: r |u|^2, one weight for every joint.
+    r_weight: float | Literal["auto"] = Field("auto", description="torque weight, 1/Nm^2, or auto")
+    du_weight: float | Literal["auto"] = Field("auto", description="weight on the torque's change per step, 1/Nm^2 "
+                                               "(0: the paper's cost), or auto")
     joint_limits: bool = Field(True, description="constrain the predicted joint positions to the robot's limits")
     delay_ms: float = Field(0.0, ge=0, description="plan from the state predicted this far ahead with the input in "
                             "force: the expected state->torque latency of a realtime loop (0 in lockstep)")
@@ -61,6 +66,31 @@ class KoopmanMpcConfig(ControllerConfig):
         if self.blocks is not None and (sum(self.blocks) != self.horizon or min(self.blocks) < 1):
             raise ValueError(f"blocks {self.blocks} must be positive and sum to horizon {self.horizon}")
         return self
+
+
+R_FLOOR = 0.01  # auto weights: the torque weight of a joint below the bandwidth cap (the default 3R scenario's)
+BANDWIDTH_PERIODS = 4  # auto weights: no joint's bandwidth above 2 pi / (this many control periods)
+DU_OVER_R = 10.0  # auto weights: the rate weight over the torque weight (the default 3R scenario's ratio)
+
+
+def auto_weights(model: KoopmanModel, q_weight: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Torque and torque-rate weights per joint from the model's input gain.
+
+    For joint j seen as a double integrator q'' = g_j u (g_j: the model's two-step q response to u over
+    dt^2, i.e. its M(q)^-1 diagonal), a q_weight on the position error and r_j on the torque give a
+    closed-loop bandwidth of (q_weight g_j^2 / r_j)^(1/4). One r for all joints gives a light wrist (g 100x
+    a shoulder's) ten times the shoulder's bandwidth, past the loop's Nyquist rate, where any error in the
+    learned gain becomes full-limit chatter. So r_j = max(R_FLOOR, q_weight g_j^2 / w^4), w = 2 pi /
+    (BANDWIDTH_PERIODS dt): a quarter of the control rate (157 rad/s at 100 Hz) caps every joint, and the
+    heavy joints keep R_FLOOR. Measured (bench/new_arm.py's arms, 10 s hypotrochoid): a cap at 1/20 of the
+    rate made the panda sluggish (36 mm), no cap let the UR5 and the panda under load diverge (1 m).
+    """
+    nq = model.m
+    g = np.abs(np.diag((model.C @ model.A @ model.B)[:nq])) / (dt * dt)
+    g = np.where(g > 0, g, np.max(g) if np.any(g > 0) else 1.0)
+    w = 2 * np.pi / (BANDWIDTH_PERIODS * dt)
+    r = np.maximum(R_FLOOR, q_weight * g * g / w ** 4)
+    return r, DU_OVER_R * r
 
 
 @dataclass
@@ -93,19 +123,29 @@ class KoopmanMpcController:
         n = 2 * nq
         S = spec.horizon
         self.S = S
+        r_w, du_w = auto_weights(self.model, spec.q_weight, dt)
+        if spec.r_weight != "auto":
+            r_w = np.full(nq, float(spec.r_weight))
+        if spec.du_weight != "auto":
+            du_w = np.full(nq, float(spec.du_weight))
+        self.weights = {"r_weight": r_w, "du_weight": du_w}
         self.mpc = LinearMpc(
             self.model.A, self.model.B, self.model.C, horizon=S,
             q_weight=np.r_[np.full(nq, spec.q_weight), np.full(nq, spec.p_weight)],
-            r_weight=np.full(nq, spec.r_weight), u_min=-robot.tau_max, u_max=robot.tau_max,
+            r_weight=r_w, u_min=-robot.tau_max, u_max=robot.tau_max,
             q_min=robot.q_min if spec.joint_limits else None, q_max=robot.q_max if spec.joint_limits else None,
             blocks=spec.blocks, eps=spec.eps, max_iter=spec.max_iter, limit_stride=spec.limit_stride,
-            du_weight=np.full(nq, spec.du_weight))
+            du_weight=du_w)
         self.geso = Geso(n, spec.k1, spec.k2, dt) if spec.observer else None
         self.dt = dt
         # the reference in the model's state coordinates, once: x_ref = [q_ref, M(q_ref) dq_ref] or [q_ref, dq_ref]
         second = [momentum(pr, q, v) for q, v in zip(ref.q, ref.dq)] if self.momentum else ref.dq
         self.x_ref = np.hstack([ref.q, np.asarray(second)])
         self._pad = np.vstack([self.x_ref, np.repeat(self.x_ref[-1:], S, axis=0)])
+        self._tau_pad = None
+        if spec.r_weight == "auto":  # the reference's inverse dynamics, padded like x_ref
+            tau = np.array([inverse_dynamics(pr, q, v, a) for q, v, a in zip(ref.q, ref.dq, ref.ddq)])
+            self._tau_pad = np.vstack([tau, np.repeat(tau[-1:], S, axis=0)])
         self._e = np.zeros(self.model.N)
         self._A_x = np.ascontiguousarray(self.model.C @ self.model.A)
         self._B_x = np.ascontiguousarray(self.model.C @ self.model.B)
@@ -139,7 +179,13 @@ class KoopmanMpcController:
             # the command takes effect delay_ms after the state was sampled; until then the old one acts:
             # start the plan from the state then, a fraction of one model step along z+ = A z + B u + e
             z_plan = z + self._delay * (self.model.A @ z + self.model.B @ self._u_prev + self._e - z)
-        res = self.mpc.solve(z_plan, self._e, self._pad[k + 1:k + 1 + self.S], self._u_prev)
+        u_ref = None
+        if self._tau_pad is not None:
+            u_ref = self._tau_pad[k:k + self.S]
+            if self.geso is not None:  # what the estimated disturbance already supplies, the input need not
+                u_ref = u_ref - (self.geso.d_hat[n // 2:] if self.momentum
+                                 else mass_matrix(self.pr, q) @ self.geso.d_hat[n // 2:])
+        res = self.mpc.solve(z_plan, self._e, self._pad[k + 1:k + 1 + self.S], self._u_prev, u_ref)
         self.mpc_last = res
         u = res.plan[0]
         self._u_prev = u

@@ -88,6 +88,7 @@ class LinearMpc:
         Qbar = np.tile(np.asarray(q_weight, float), S)
         Rbar = np.tile(np.asarray(r_weight, float), S)
         self._GtQ = G.T * Qbar  # (nv, S n)
+        self._TtR = T.T * Rbar  # (nv, S m): the linear cost of a torque reference
         P = self._GtQ @ G + T.T @ (Rbar[:, None] * T)
         self._du_lin = None
         if du_weight is not None and np.any(np.asarray(du_weight) > 0):
@@ -151,11 +152,15 @@ class LinearMpc:
         self._free += self.Psi @ e
         return self._free
 
-    def solve(self, z0: np.ndarray, e: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray | None = None) -> MpcResult:
-        """x_ref (S, n): the reference for steps 1..S; u_prev: the input in force (for the rate penalty)."""
+    def solve(self, z0: np.ndarray, e: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray | None = None,
+              u_ref: np.ndarray | None = None) -> MpcResult:
+        """x_ref (S, n): the reference for steps 1..S; u_prev: the input in force (for the rate penalty);
+        u_ref (S, m): the torques the input cost is measured from (default zero: r |u|^2)."""
         t0 = time.perf_counter()
         free = self.free_response(z0, e)
         c = self._GtQ @ (free - x_ref.reshape(-1))
+        if u_ref is not None:
+            c -= self._TtR @ u_ref.reshape(-1)
         if self._du_lin is not None and u_prev is not None:
             c += self._du_lin @ u_prev
         if not np.all(np.isfinite(c)):

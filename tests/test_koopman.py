@@ -45,7 +45,10 @@ def trained(data):
 
     ds = load_folder(data)
     sp = split_by_trajectory(len(ds.trajectories), 0.2, 0.2, seed=0)
-    cfg = TrainConfig(epochs=25, lifted=8, hidden=16, horizon=5, batch=64, patience=100, lr=3e-3)
+    # the paper's loss and everything learned: these tests are about the training itself (the new-arm
+    # defaults are judged end to end in tests/test_new_arm.py)
+    cfg = TrainConfig(epochs=25, lifted=8, hidden=16, horizon=5, batch=64, patience=100, lr=3e-3,
+                      loss_weight="state", lr_min=None, lstsq="none", gain_prior="none")
     return {k: train_model(k, ds.subset(sp.train), ds.subset(sp.val), cfg) for k in ("momentum", "nlk", "nbk")}
 
 
@@ -165,12 +168,18 @@ def test_passive_training_and_its_refusals(passive_data, data):
         train_model("nlk", ds.subset([0, 1]), ds.subset([2]), cfg, passive=True)
 
 
-def test_hil_train_writes_a_model_file(data, tmp_path):
+def test_hil_train_writes_a_model_file_and_says_it_is_unfit(data, tmp_path, capsys):
     from harness.cli.main import main
 
     out = tmp_path / "m.npz"
+    # two epochs on six short runs: a model, but not one to control with; the fitness report says so (exit 1)
     assert main(["train", "--data", str(data), "--model", "nlk", "--out", str(out), "--epochs", "2",
-                 "--lifted", "4", "--hidden", "8", "--val-fraction", "0.2", "--test-fraction", "0.2"]) == 0
+                 "--lifted", "4", "--hidden", "8", "--val-fraction", "0.2", "--test-fraction", "0.2"]) == 1
+    printed = capsys.readouterr().out
+    assert "fitness for control: UNFIT" in printed and "unfit: " in printed
+    fitness = json.loads(out.with_suffix(".fitness.json").read_text())
+    assert fitness["fit"] is False and fitness["reasons"] and len(fitness["gain_ratio"]) == 3
+    assert fitness["closed_loop"] is not None
     m = load_model(out, robot=ROBOT, dt=0.01)
     assert m.kind == "nlk" and len(m.meta["test_trajectories"]) == 1
     assert m.meta["data_hash"] and set(m.meta["test_trajectories"]).isdisjoint(m.meta["train_trajectories"])

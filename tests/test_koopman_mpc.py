@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.koopman.linearized import linearized_model
-from controller.koopman.model import save_model
+from controller.koopman.model import load_model, save_model
 from controller.koopman_mpc import KoopmanMpcConfig, KoopmanMpcController
 from harness.contract import vocabulary as vocab
 from harness.contract.paths import Hypotrochoid
@@ -25,6 +25,7 @@ from harness.model.ik import joint_reference
 from harness.model.robots import load_robot
 from harness.run.runner import run_scenario
 
+ROOT = Path(__file__).resolve().parent.parent
 ROBOT = load_robot("serial_3r")
 DT = 0.01
 T = np.arange(301) * DT
@@ -84,7 +85,9 @@ def _scenario(tmp_path: Path, name: str, kind: str, observer: bool, disturbances
     save_model(linearized_model(ROBOT, q0, DT, kind), model)
     data = {
         "name": name, "robot": "serial_3r", "duration_s": duration, "control_rate_hz": 100,
-        "controller": {"kind": "koopman_mpc", "model": model.name, "observer": observer},
+        # the paper's cost (one torque weight, no rate term): what these tests measure against the paper
+        "controller": {"kind": "koopman_mpc", "model": model.name, "observer": observer, "r_weight": 1e-4,
+                       "du_weight": 0.0},
         "path": path or {"kind": "hypotrochoid", "c": 0.05, "period_s": 10, "centre": [0.55, 0.0, 0.25]},
         "disturbances": disturbances,
     }
@@ -157,3 +160,42 @@ def test_audit_recomputes_with_the_attached_model_and_catches_a_swapped_one(tmp_
     failed = [line for line in str(bad).splitlines() if line.strip().startswith("FAIL")]
     assert any("attachment model.npz" in line for line in failed)
     assert any("commands" in line and "differ" in line for line in failed)
+
+
+def test_a_torque_reference_removes_the_offset_that_r_u_squared_leaves():
+    # a unit mass on a line under a constant 5 N pull back (a "gravity" the input must hold), at rest on its
+    # reference: with r |u|^2 the cheapest plan gives up position to spend less force; with the force the
+    # reference needs as u_ref, holding still is free and the plan holds exactly 5 N
+    from controller.mpc import LinearMpc
+
+    dt = 0.01
+    A = np.array([[1.0, dt, 0.0], [0.0, 1.0, -5.0 * dt], [0.0, 0.0, 1.0]])  # z = [x, v, 1]: the pull is in A
+    B = np.array([[0.0], [dt], [0.0]])
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    mpc = LinearMpc(A, B, C, horizon=20, q_weight=np.array([1e4, 1.0]), r_weight=np.array([0.01]),
+                    u_min=np.array([-50.0]), u_max=np.array([50.0]))
+    e, x_ref = np.zeros(3), np.zeros((20, 2))
+
+    def settle(u_ref):
+        z = np.array([0.0, 0.0, 1.0])
+        for _ in range(300):
+            z = A @ z + B @ mpc.solve(z, e, x_ref, u_ref=u_ref).plan[0]
+        return z
+
+    plain = settle(None)
+    held = settle(np.full((20, 1), 5.0))
+    assert abs(plain[0]) > 5e-5  # r |u|^2: it settles off the reference, trading position for force
+    assert abs(held[0]) < 1e-8 and abs(held[1]) < 1e-8
+
+
+def test_auto_weights_cap_the_bandwidth_of_light_joints_only():
+    from controller.koopman_mpc import BANDWIDTH_PERIODS, R_FLOOR, auto_weights
+
+    model = load_model(ROOT / "models/fr3_momentum.npz")
+    r, du = auto_weights(model, 1e4, model.dt)
+    g = np.abs(np.diag((model.C @ model.A @ model.B)[:7])) / model.dt ** 2
+    bandwidth = (1e4 * g * g / r) ** 0.25
+    cap = 2 * np.pi / (BANDWIDTH_PERIODS * model.dt)
+    assert np.all(bandwidth <= cap * (1 + 1e-9))
+    assert r[0] == R_FLOOR and r[6] > 100 * R_FLOOR  # the shoulder keeps the floor; the light wrist is capped
+    np.testing.assert_allclose(du, 10 * r)

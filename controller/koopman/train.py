@@ -53,11 +53,15 @@ class TrainConfig:
     # change, i.e. errors measured against how much a coordinate moves in one step (normalised to mean 1).
     # At 200 Hz q moves ~0.5 % of its std per step: under "state" a q prediction that just holds q costs
     # almost nothing, so the encoder never learns the M(q)^-1 p features the q rows need.
-    loss_weight: str = "state"
-    lr_min: float | None = None  # cosine decay of the learning rate from lr to lr_min over `epochs` (None: constant)
+    # The defaults are the settings that work on a new arm as they are (the FR3's, found by hand; issue 11
+    # measured them on serial_5r, the panda and the kinova): delta weighting, cosine decay, least squares
+    # before training and the gain prior. The original paper-style loss is loss_weight "state", lr_min
+    # None, lstsq "none", gain_prior "none" (the committed 3R models and bench/prediction.py use it).
+    loss_weight: str = "delta"
+    lr_min: float | None = 1e-5  # cosine decay of the learning rate from lr to lr_min over `epochs` (None: constant)
     # least squares for A (and B for NLK/NBK) given the encoder, one-step in the lifted space (EDMD):
     # "init" before the first epoch, "final" after training (kept only if validation improves), or both
-    lstsq: str = "none"
+    lstsq: str = "init"
     # "mean-inertia": after training, the input-to-motion gain block is set to dt * E[M(q)^-1] over the
     # training states (momentum: A's q <- p block, q+ = q + dt M^-1 p; NLK: B's dq rows,
     # dq+ = dq + dt M^-1 u; not for NBK); a following lstsq "final" refits the other entries around it.
@@ -65,8 +69,12 @@ class TrainConfig:
     # cond M ~ 2e4, joint 7 ~ 1e-4 kg m^2) p7 and u7 are mostly coupling terms that cancel, and the
     # prediction-optimal constant gain is attenuated ~100x; an MPC with that gain over-drives the wrist.
     # Holding the block fixed *during* training does not help: the rest of A learns to cancel its effect
-    # within a few steps. "none": everything learned (the original models).
-    gain_prior: str = "none"
+    # within a few steps. "none": everything learned (the original models). "auto": mean-inertia where it
+    # applies (momentum, NLK), none for NBK.
+    gain_prior: str = "auto"
+
+    def prior_for(self, kind: str) -> str:
+        return ("none" if kind == "nbk" else "mean-inertia") if self.gain_prior == "auto" else self.gain_prior
 
 
 @dataclass
@@ -273,9 +281,9 @@ def _check_options(kind: str, cfg: TrainConfig, passive: bool, train: Dataset, v
         raise ValueError("training and validation data come from different robots or rates")
     if cfg.loss_weight not in ("state", "delta"):
         raise ValueError(f"loss_weight {cfg.loss_weight!r}: expected 'state' or 'delta'")
-    if cfg.gain_prior not in ("none", "mean-inertia"):
-        raise ValueError(f"gain_prior {cfg.gain_prior!r}: expected 'none' or 'mean-inertia'")
-    if cfg.gain_prior == "mean-inertia" and kind == "nbk":
+    if cfg.gain_prior not in ("none", "mean-inertia", "auto"):
+        raise ValueError(f"gain_prior {cfg.gain_prior!r}: expected 'none', 'mean-inertia' or 'auto'")
+    if cfg.prior_for(kind) == "mean-inertia" and kind == "nbk":
         raise ValueError("gain_prior mean-inertia is for the momentum and NLK models")
     if cfg.lstsq not in ("none", "init", "final", "both"):
         raise ValueError(f"lstsq {cfg.lstsq!r}: expected none, init, final or both")
@@ -397,7 +405,7 @@ def train_model(
     rng = np.random.default_rng(cfg.seed)
     f = _setup(kind, train, val, cfg)
     net, n = f.net, f.n
-    prior = (_mean_inverse_inertia_gain(train, cfg), n // 2) if cfg.gain_prior == "mean-inertia" else None
+    prior = (_mean_inverse_inertia_gain(train, cfg), n // 2) if cfg.prior_for(kind) == "mean-inertia" else None
     if cfg.lstsq in ("init", "both"):
         _lstsq_fit(net, f.xs_n, f.us_n, passive)
 

@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from harness.contract.errors import NOT_MADE, PASSED, CollectError, HilError, ModelError
+from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, CollectError, HilError, ModelError
 
 
 def _say(s: str) -> None:
@@ -31,16 +31,21 @@ def _cmd_collect(args: argparse.Namespace) -> int:
     return PASSED
 
 
+def _optional_float(text: str) -> float | str:
+    return "none" if text.lower() == "none" else float(text)
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     try:
+        from controller.koopman.fitness import format_fitness
         from controller.koopman.train import TrainConfig, train_from_folder
     except ImportError as exc:
         print(f"error: training needs torch ({exc}); install it with: pip install -e '.[train]'", file=sys.stderr)
         return NOT_MADE
-    cfg = TrainConfig(epochs=args.epochs, lifted=args.lifted, hidden=args.hidden, horizon=args.horizon,
-                      lr=args.lr, seed=args.seed, patience=args.patience, threads=args.threads,
-                      loss_weight=args.loss_weight, lr_min=args.lr_min, lstsq=args.lstsq, gain_prior=args.gain_prior,
-                      **({"batch": args.batch} if args.batch is not None else {}))
+    given = {k: getattr(args, k) for k in ("epochs", "lifted", "hidden", "horizon", "lr", "patience", "threads",
+                                           "batch", "loss_weight", "lr_min", "lstsq", "gain_prior")}
+    cfg = TrainConfig(seed=args.seed, **{k: (None if v == "none" and k == "lr_min" else v)
+                                         for k, v in given.items() if v is not None})
     try:
         res = train_from_folder(args.data, args.model, args.out, cfg, passive=args.passive,
                                 val_fraction=args.val_fraction, test_fraction=args.test_fraction, say=_say)
@@ -50,7 +55,55 @@ def _cmd_train(args: argparse.Namespace) -> int:
         raise ModelError(str(exc)) from None
     print(f"{args.model}: best validation loss {res.best_val:.4g} at epoch {res.best_epoch}, "
           f"{res.params} parameters, {res.seconds:.1f} s -> {args.out}")
-    return PASSED
+    if args.no_fitness or args.passive:  # a passive model has no input gain to judge
+        return PASSED
+    fitness = model_fitness(res.model, args.data, args.out, say=_say)
+    print(format_fitness(fitness))
+    return PASSED if fitness.fit else CHECK_FAILED
+
+
+def model_fitness(model, data: Path, model_path: Path, say=lambda s: None):
+    """The fitness report of a trained model (controller.koopman.fitness) on its held-out runs, with a short
+    closed-loop run; written beside the model as MODEL.fitness.json, the run under MODEL.fitness/."""
+    import json
+
+    import yaml
+
+    from controller.koopman.dataset import load_folder
+    from controller.koopman.fitness import CLOSED_LOOP_RMSE_M, assess, judge_closed_loop
+    from harness.model.dynamics import pin_robot
+    from harness.model.robots import load_robot
+    from harness.run.runner import run_scenario
+
+    ds = load_folder(data)
+    test = set(model.meta.get("test_trajectories", []))
+    held_out = ds.subset([i for i, t in enumerate(ds.trajectories) if t.name in test])
+    say(f"fitness: {len(held_out.trajectories)} held-out trajectories, then a short closed-loop run")
+    fitness = assess(model, held_out, pin_robot(load_robot(ds.robot)))
+    report = Path(model_path).with_suffix(".fitness.json")
+    if model.bilinear:  # no closed loop to run
+        report.write_text(json.dumps(fitness.as_dict(), indent=2) + "\n")
+        return fitness
+    folder = Path(model_path).with_suffix(".fitness")
+    folder.mkdir(parents=True, exist_ok=True)
+    scenario = {
+        "name": "fitness", "description": f"closed-loop fitness of {Path(model_path).name}, default settings",
+        "robot": ds.robot, "duration_s": 5.0, "control_rate_hz": round(1.0 / model.dt, 9),
+        "controller": {"kind": "koopman_mpc", "model": str(Path(model_path).resolve())},
+        "path": {"kind": "hypotrochoid", "c": 0.03, "period_s": 10.0, "plane": "xy"},
+        "checks": {"ee_rmse_max_m": CLOSED_LOOP_RMSE_M},
+    }
+    path = folder / "fitness.yaml"
+    path.write_text(yaml.safe_dump(scenario, sort_keys=False))
+    try:
+        run = run_scenario(path, out=folder / "runs")
+    except HilError as exc:
+        fitness.closed_loop = {"error": str(exc)}
+    else:
+        failed = [c.name for c in run.checks if not c.passed and c.name != "ee_rmse"] + run.problems
+        judge_closed_loop(fitness, float(run.metrics.get("ee_rmse_m", float("nan"))), failed, str(run.run_dir))
+    report.write_text(json.dumps(fitness.as_dict(), indent=2) + "\n")
+    return fitness
 
 
 def add_koopman_commands(sub) -> None:
@@ -58,7 +111,8 @@ def add_koopman_commands(sub) -> None:
                        description="Run K excitation scenarios (actuated: random smooth torques around a PD pull; "
                        "passive: zero torque from random states) through plant and controller processes and keep "
                        "their MCAP logs under OUT.")
-    c.add_argument("--robot", required=True)
+    c.add_argument("--robot", required=True, help="a built-in arm (serial_3r .. serial_7r, fr3) or a .urdf, .xml "
+                   "(MJCF) or .yaml (robot mapping) file")
     c.add_argument("--trajectories", type=int, required=True, metavar="K")
     c.add_argument("--kind", choices=["actuated", "passive"], default="actuated")
     c.add_argument("--jobs", type=int, default=1, metavar="J", help="runs in parallel (default 1)")
@@ -80,26 +134,29 @@ def add_koopman_commands(sub) -> None:
     t.add_argument("--model", choices=["momentum", "nlk", "nbk"], required=True)
     t.add_argument("--passive", action="store_true", help="momentum only: learn A from passive data, z+ = A z")
     t.add_argument("--out", type=Path, required=True, metavar="MODEL")
-    t.add_argument("--epochs", type=int, default=200)
-    t.add_argument("--lifted", type=int, default=32, help="encoder outputs P (lifted size N = n + P)")
-    t.add_argument("--hidden", type=int, default=64)
-    t.add_argument("--horizon", type=int, default=10, help="rollout steps in the loss")
-    t.add_argument("--lr", type=float, default=1e-3)
-    t.add_argument("--patience", type=int, default=20, help="epochs without validation gain before stopping")
+    # defaults: TrainConfig's (controller.koopman.train), shown in --help; an option left out is not passed
+    t.add_argument("--epochs", type=int, help="default 200")
+    t.add_argument("--lifted", type=int, help="encoder outputs P (lifted size N = n + P; default 32)")
+    t.add_argument("--hidden", type=int, help="default 64")
+    t.add_argument("--horizon", type=int, help="rollout steps in the loss (default 10)")
+    t.add_argument("--lr", type=float, help="default 1e-3")
+    t.add_argument("--patience", type=int, help="epochs without validation gain before stopping (default 20)")
     t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
-    t.add_argument("--batch", type=int, default=None, help="windows per Adam step (default: TrainConfig's, 64)")
-    t.add_argument("--loss-weight", choices=["state", "delta"], default="state",
-                   help="state errors divided by each coordinate's std (state, default) or, in addition, "
-                   "weighted by std/std-of-per-step-change squared (delta: fits q well at high rates)")
-    t.add_argument("--lr-min", type=float, default=None,
-                   help="cosine-decay the learning rate to this over --epochs (default: constant)")
-    t.add_argument("--lstsq", choices=["none", "init", "final", "both"], default="none",
-                   help="least-squares (EDMD) A given the encoder: before training, after it (kept if "
-                   "validation improves), or both")
-    t.add_argument("--gain-prior", choices=["none", "mean-inertia"], default="none",
+    t.add_argument("--threads", type=int, help="torch threads (default 1)")
+    t.add_argument("--batch", type=int, help="windows per Adam step (default 64)")
+    t.add_argument("--loss-weight", choices=["state", "delta"],
+                   help="state errors divided by each coordinate's std (state) or, in addition, weighted by "
+                   "std/std-of-per-step-change squared (delta, default: fits q well at high rates)")
+    t.add_argument("--lr-min", type=_optional_float, metavar="LR|none",
+                   help="cosine-decay the learning rate to this over --epochs (default 1e-5; none: constant)")
+    t.add_argument("--lstsq", choices=["none", "init", "final", "both"],
+                   help="least-squares (EDMD) A given the encoder: before training (init, default), after it "
+                   "(kept if validation improves), both, or none")
+    t.add_argument("--gain-prior", choices=["auto", "none", "mean-inertia"],
                    help="fix the input-to-motion gain (momentum: A's q<-p block; NLK: B's dq rows) to "
-                   "dt * mean M(q)^-1 over the training states instead of learning it (default none)")
+                   "dt * mean M(q)^-1 over the training states instead of learning it (auto, default: "
+                   "mean-inertia for momentum and NLK, none for NBK)")
+    t.add_argument("--no-fitness", action="store_true", help="skip the fitness report (and its closed-loop run)")
     t.add_argument("--val-fraction", type=float, default=0.15)
     t.add_argument("--test-fraction", type=float, default=0.15)
     t.set_defaults(fn=_cmd_train)

@@ -76,6 +76,11 @@ def nonlinear_effects(pr: PinRobot, q: np.ndarray, dq: np.ndarray) -> np.ndarray
     return pin.nonLinearEffects(pr.model, pr.data, q, dq).copy()
 
 
+def inverse_dynamics(pr: PinRobot, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> np.ndarray:
+    """The joint torques that give accelerations ddq at (q, dq): RNEA."""
+    return pin.rnea(pr.model, pr.data, q, dq, ddq).copy()
+
+
 def forward_dynamics(pr: PinRobot, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """Joint accelerations from the articulated-body algorithm."""
     return pin.aba(pr.model, pr.data, q, dq, tau).copy()

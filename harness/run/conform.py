@@ -21,6 +21,7 @@ from typing import Callable
 import yaml
 
 from harness.contract.errors import RunError
+from harness.contract.robot_file import anchor_robot, robot_label
 from harness.evaluate.checks import Check
 from harness.run.runner import RunResult, run_scenario
 
@@ -43,9 +44,11 @@ def conform(command: str, *, robot: str = "serial_3r", clock: str = "lockstep", 
             out: str | Path = "runs", timeout_s: float = 60.0, say: Callable[[str], None] = lambda s: None) -> Conformance:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    scenario = out / f"conform_{robot}_{clock}.yaml"
+    label = robot_label(robot)
+    robot = str(anchor_robot(robot, Path.cwd()))  # the scenario is written elsewhere: a file by its full path
+    scenario = out / f"conform_{label}_{clock}.yaml"
     scenario.write_text(yaml.safe_dump({
-        "name": f"conform_{robot}_{clock}", "robot": robot, "clock": clock, "duration_s": duration_s,
+        "name": f"conform_{label}_{clock}", "robot": robot, "clock": clock, "duration_s": duration_s,
         "watchdog_ms": 200, "controller": {"kind": "external", "external_timeout_s": timeout_s},
         "path": {"kind": "hypotrochoid", "c": 0.03, "period_s": duration_s},
         "checks": {"allow_error_events": False},

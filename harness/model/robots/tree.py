@@ -279,8 +279,10 @@ def write_mjcf(tree: Tree, arm: Arm) -> str:
     if eb is None:
         raise RobotError(f"{tree.source}: the end effector {arm.ee_frame!r} does not move with any chosen joint")
     _draw(elements[id(eb)], eb.link.name, epose[:3, 3])
-    mjcf.site(elements[id(eb)], arm.ee_frame, _tidy(epose[:3, 3]))
-    return mjcf.finish(root, arm.limits, arm.q_home, arm.ee_frame, tau_rate_max=arm.tau_rate_max)
+    # a site may not share its name with a body: pinocchio would then hold two frames of that name
+    site = arm.ee_frame if arm.ee_frame not in {b.link.name for b in bodies} else f"{arm.ee_frame}_ee"
+    mjcf.site(elements[id(eb)], site, _tidy(epose[:3, 3]))
+    return mjcf.finish(root, arm.limits, arm.q_home, site, tau_rate_max=arm.tau_rate_max)
 
 
 def _draw(parent: ET.Element, name: str, to: np.ndarray) -> None:

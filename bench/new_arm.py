@@ -1,0 +1,142 @@
+"""A new arm through the learning pipeline with nothing but defaults: collect, train, track.
+
+    .venv/bin/python bench/new_arm.py [--arms panda ur5 kinova] [--trajectories 60] [--out bench/out/new_arm]
+
+Each arm is a URDF of the public example-robot-data package (the panda with its two fingers locked, the
+UR5 with its gripper welded on, the Kinova Jaco 2 with its fixed fingers), used exactly as the README's
+"Using your own arm" says: the same commands a user types, no option besides the arm and the folders.
+
+    hil collect --robot ARM.urdf --trajectories K --jobs 2 --out DATA
+    hil train --data DATA --model momentum --out MODEL        (prints the fitness report)
+    hil run SCENARIO    controller {kind: koopman_mpc, model: MODEL}, a 10 s hypotrochoid (c 0.03 m) around
+                        the home pose, without disturbance (d0) and with 10 Nm on every joint from 2 s (d2)
+
+Prints one table (collect and train wall time, the fitness verdict, EE RMSE d0/d2) and writes it to
+bench/new_arm.md with each run's plot under OUT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+HIL = [sys.executable, "-m", "harness.cli.main"]
+ERD = Path(str(importlib.metadata.distribution("example-robot-data").locate_file(
+    "cmeel.prefix/share/example-robot-data/robots")))
+ARMS = {
+    "panda": ERD / "panda_description/urdf/panda.urdf",
+    "ur5": ERD / "ur_description/urdf/ur5_gripper.urdf",
+    "kinova": ERD / "kinova_description/robots/kinova.urdf",
+}
+TARGET_M = 0.010  # the issue's bar: 10 mm under a 10 Nm joint torque
+
+
+def hil(*args: str, cwd: Path) -> tuple[float, subprocess.CompletedProcess]:
+    t0 = time.monotonic()
+    p = subprocess.run([*HIL, *args], cwd=cwd, capture_output=True, text=True)
+    return time.monotonic() - t0, p
+
+
+def scenario(folder: Path, arm: str, urdf: str, model: str, disturbed: bool) -> Path:
+    data = {
+        "name": f"{arm}_{'d2' if disturbed else 'd0'}", "robot": urdf, "duration_s": 10.0,
+        "controller": {"kind": "koopman_mpc", "model": model},
+        "path": {"kind": "hypotrochoid", "c": 0.03, "period_s": 10.0, "plane": "xy"},
+    }
+    if disturbed:
+        data["disturbances"] = [{"kind": "joint_torque", "torque": 10.0, "onset_s": 2.0}]
+    path = folder / f"{data['name']}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def one_arm(arm: str, trajectories: int, out: Path) -> dict:
+    folder = out / arm
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    urdf = folder / ARMS[arm].name
+    urdf.write_text(ARMS[arm].read_text())
+    row: dict = {"arm": arm, "urdf": str(ARMS[arm].relative_to(ERD))}
+    t, p = hil("collect", "--robot", urdf.name, "--trajectories", str(trajectories), "--jobs", "2", "--out", "data",
+               cwd=folder)
+    if p.returncode != 0:
+        return {**row, "error": f"collect: {p.stderr.strip()[-300:]}"}
+    row["collect_s"] = t
+    t, p = hil("train", "--data", "data", "--model", "momentum", "--out", "model.npz", cwd=folder)
+    if p.returncode not in (0, 1):
+        return {**row, "error": f"train: {p.stderr.strip()[-300:]}"}
+    row["train_s"] = t
+    fitness = json.loads((folder / "model.fitness.json").read_text())
+    row["fit"] = fitness["fit"]
+    row["reasons"] = fitness["reasons"]
+    row["gain_ratio"] = [round(g, 2) for g in fitness["gain_ratio"]]
+    row["fitness_rmse_m"] = (fitness.get("closed_loop") or {}).get("ee_rmse_m")
+    for disturbed in (False, True):
+        key = "d2" if disturbed else "d0"
+        sc = scenario(folder, arm, urdf.name, "model.npz", disturbed)
+        _t, p = hil("run", sc.name, "--out", "runs", cwd=folder)
+        m = re.search(r"ee RMSE\s+([0-9.]+) mm", p.stdout)
+        row[f"{key}_rmse_m"] = float(m.group(1)) / 1e3 if m else None
+        plot = next((folder / "runs").glob(f"{sc.stem}-*/run.png"), None)
+        if plot is not None:
+            shutil.copy(plot, out / f"{arm}_{key}.png")
+    return row
+
+
+def table(rows: list[dict], trajectories: int) -> str:
+    lines = [f"# A new arm with default settings ({trajectories} trajectories)", "",
+             "`bench/new_arm.py`: `hil collect`, `hil train`, `hil run` with nothing but the arm and the folders "
+             "(see its docstring). EE RMSE of a 10 s hypotrochoid (c 0.03 m) around the home pose; d2: 10 Nm on "
+             f"every joint from 2 s. The issue's bar: {TARGET_M * 1e3:g} mm under d2.", "",
+             "| arm | URDF | collect (s) | train + fitness (s) | fitness | gain ratio per joint | EE RMSE d0 (mm) | "
+             "EE RMSE d2 (mm) | d2 <= 10 mm |",
+             "|---|---|---|---|---|---|---|---|---|"]
+
+    def mm(v):
+        return "-" if v is None else f"{v * 1e3:.2f}"
+
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['arm']} | {r['urdf']} | error: {r['error']} |")
+            continue
+        ok = r["d2_rmse_m"] is not None and r["d2_rmse_m"] <= TARGET_M
+        lines.append(f"| {r['arm']} | {r['urdf']} | {r['collect_s']:.0f} | {r['train_s']:.0f} | "
+                     f"{'FIT' if r['fit'] else 'UNFIT'} | {r['gain_ratio']} | {mm(r['d0_rmse_m'])} | "
+                     f"{mm(r['d2_rmse_m'])} | {'yes' if ok else 'no'} |")
+    unfit = [r for r in rows if not r.get("fit", True)]
+    if unfit:
+        lines += ["", "What the fitness report said of the arms it called unfit:", ""]
+        lines += [f"- {r['arm']}: {reason}" for r in unfit for reason in r["reasons"]]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--arms", nargs="+", choices=list(ARMS), default=list(ARMS))
+    ap.add_argument("--trajectories", type=int, default=60)
+    ap.add_argument("--out", type=Path, default=ROOT / "bench" / "out" / "new_arm")
+    ap.add_argument("--md", type=Path, default=ROOT / "bench" / "new_arm.md")
+    args = ap.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for arm in args.arms:
+        print(f"{arm}: collect, train, run ...", flush=True)
+        rows.append(one_arm(arm, args.trajectories, args.out.resolve()))
+        print(json.dumps(rows[-1]), flush=True)
+    text = table(rows, args.trajectories)
+    print(text)
+    args.md.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
