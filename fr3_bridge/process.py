@@ -238,7 +238,7 @@ class Bridge:
         import pylibfranka as pf
 
         sc = self.sc
-        m = _Motion(q_start, sc.substeps, sc.n_steps * sc.substeps, int(sc.watchdog_ms * 1e6),
+        m = _Motion(q_start, sc.substeps, sc.n_steps * sc.substeps, int(sc.watchdog_limit_ms * 1e6),
                     int(sc.lockstep_timeout_s * 1e9))
         last_pc: float | None = None
         g = np.zeros(self.robot.nq)

@@ -135,7 +135,7 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
     sc = plant.scenario
     sub = sc.substeps
     dt_ns = sc.control_period_ns // sub
-    watchdog_ns = int(sc.watchdog_ms * 1e6)
+    watchdog_ns = int(sc.watchdog_limit_ms * 1e6)
     t0 = time.time_ns()
     outbox: list[tuple[int, int, wire.JointState]] = []  # (due, seq, message): states in flight
     hold_until: int | None = None

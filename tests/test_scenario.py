@@ -123,3 +123,13 @@ def test_a_controller_file_is_relative_to_the_scenario_and_must_exist(tmp_path):
     p.write_text(yaml.safe_dump({**BASE, "controller": {"kind": "koopman_mpc", "model": "gone.npz"}}))
     with pytest.raises(ScenarioError, match="field controller.model: no file at"):
         load_scenario(p)
+
+
+def test_the_default_watchdog_is_a_number_of_control_periods_never_under_the_floor():
+    from harness.contract.scenario import WATCHDOG_MIN_MS, WATCHDOG_PERIODS
+
+    for rate, want in ((100, 50.0), (200, 25.0), (1000, 20.0)):
+        sc = parse_scenario(yaml.safe_dump({**BASE, "control_rate_hz": rate}))
+        assert sc.watchdog_ms is None and sc.watchdog_limit_ms == want
+        assert want == max(WATCHDOG_PERIODS * 1e3 / rate, WATCHDOG_MIN_MS)
+    assert parse_scenario(yaml.safe_dump({**BASE, "watchdog_ms": 7})).watchdog_limit_ms == 7

@@ -124,6 +124,10 @@ class RobotFacts(Protocol):
 RobotOf = Callable[[RobotSpec], RobotFacts]  # a robot by name or file; ValueError (saying why) when unusable
 
 
+WATCHDOG_PERIODS = 5  # the default watchdog, in control periods: 50 ms at 100 Hz, 25 ms at 200 Hz
+WATCHDOG_MIN_MS = 20.0  # and never less than this
+
+
 class Scenario(Strict):
     """One run. Validation context (``parse_scenario`` sets it): ``robots``, a ``RobotOf`` that checks the
     robot name and the fields sized by the robot; ``resolve_controller`` False keeps the controller
@@ -143,7 +147,8 @@ class Scenario(Strict):
     path: PathSpec
     disturbances: list[DisturbanceSpec] = []
     jitter: Jitter = Jitter()
-    watchdog_ms: float = Field(20.0, gt=0, description="realtime: no fresh command for this long stops the arm")
+    watchdog_ms: float | None = Field(None, gt=0, description="realtime: no fresh command for this long stops the arm; "
+                                      "default: WATCHDOG_PERIODS control periods, never under WATCHDOG_MIN_MS")
     lockstep_timeout_s: float = Field(10.0, gt=0, description="lockstep: wall time to wait for a command before declaring the controller dead")
     checks: Checks = Checks()
     initial: InitialState | None = None
@@ -180,6 +185,15 @@ class Scenario(Strict):
         if robots is not None:
             _check_sized_by_robot(self, robots(self.robot))
         return self
+
+    @property
+    def watchdog_limit_ms(self) -> float:
+        """The watchdog in force: the scenario's, else a number of control periods (one dropped state and a
+        few ms of latency must not trip it: at 100 Hz the old fixed 20 ms was two periods), never under the
+        FR3's own tolerance for a silent controller (the bridge keeps writing at 1 kHz regardless)."""
+        if self.watchdog_ms is not None:
+            return self.watchdog_ms
+        return max(WATCHDOG_PERIODS * 1e3 / self.control_rate_hz, WATCHDOG_MIN_MS)
 
     @property
     def robot_label(self) -> str:

@@ -20,7 +20,7 @@ Rules and their limits:
   when a realtime run ends) (value: the count of what is missing);
 - ``answered_once``: no state was answered by more than one command (value: the states answered twice or more);
 - ``latency``: each applied command's state->torque latency within ``latency_deadline_ms``
-  (default: the scenario's ``watchdog_ms``, the deadline the realtime watchdog enforces) (value: max, ms);
+  (default: the scenario's watchdog, ``Scenario.watchdog_limit_ms``, the deadline the realtime watchdog enforces) (value: max, ms);
 - ``observer_settling``: after each disturbance onset the estimate's disturbance stays within
   ``settle_tol_rel`` (floor ``settle_tol_abs``) of its target from ``settle_time_s`` on: the final
   value for a constant disturbance (joint_torque), else its ``settle_window_s`` moving average
@@ -106,7 +106,7 @@ class Rules(Strict):
     torque_margin_nm: float = Field(0.0, ge=0)
     tau_rate_max_nm_s: float | None = Field(None, gt=0, description="overrides/supplies the robot's torque-rate limit")
     joint_limit_margin_rad: float = Field(0.0, ge=0)
-    latency_deadline_ms: float | None = Field(None, gt=0, description="default: the scenario's watchdog_ms")
+    latency_deadline_ms: float | None = Field(None, gt=0, description="default: the scenario's watchdog (watchdog_limit_ms)")
     settle_time_s: float = Field(1.0, gt=0)
     settle_tol_rel: float = Field(0.1, gt=0)
     settle_tol_abs: float = Field(0.5, ge=0, description="Nm; floor of the settling band")
@@ -308,7 +308,7 @@ def _answered_once(c: _Ctx) -> Check:
 
 
 def _latency(c: _Ctx) -> Check:
-    deadline = c.rules.latency_deadline_ms or c.scenario.watchdog_ms
+    deadline = c.rules.latency_deadline_ms or c.scenario.watchdog_limit_ms
     ap = applied_commands(c.log)
     if not len(ap.command_seq):
         return Check("latency", FAIL, "no applied-command reports in the log", None, deadline, "ms")

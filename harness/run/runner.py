@@ -375,7 +375,7 @@ def supervise(run: Launched, *, say: Say = lambda s: None, interrupt: threading.
         budget = budget_s(sc)
         deadline = time.monotonic() + budget
         # a dead process gets this long for the plant to notice on its own (watchdog, lockstep timeout)
-        grace = (sc.watchdog_ms / 1e3 + 1.0) if sc.clock == "realtime" else sc.lockstep_timeout_s + 1.0
+        grace = (sc.watchdog_limit_ms / 1e3 + 1.0) if sc.clock == "realtime" else sc.lockstep_timeout_s + 1.0
         died_at: float | None = None
         while watch.plant_end is None and time.monotonic() < deadline:
             watch.wait(lambda: watch.plant_end is not None, 0.05)
