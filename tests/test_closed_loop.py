@@ -160,9 +160,9 @@ def test_killed_controller_trips_the_watchdog_and_leaves_no_process(tmp_path):
 
 
 def test_torque_beyond_the_limits_is_clamped_and_reported(tmp_path):
-    # the controller fights a 60 Nm torque on joint 1 with a 50 Nm motor
+    # the controller fights a 60 Nm torque on joint 1 with a 50 Nm motor: infeasible on purpose
     sc = write_scenario(tmp_path, duration_s=1.0, disturbances=[{"kind": "joint_torque", "torque": [60, 0, 0], "onset_s": 0.2}],
-                        checks={})
+                        checks={}, allow_infeasible=True)
     r = run_scenario(sc, out=tmp_path)
     log = read_log(r.log_path)
     assert any(e.kind == "torque_clamped" for _t, _s, e in log.events)

@@ -152,6 +152,9 @@ class Scenario(Strict):
     lockstep_timeout_s: float = Field(10.0, gt=0, description="lockstep: wall time to wait for a command before declaring the controller dead")
     checks: Checks = Checks()
     initial: InitialState | None = None
+    allow_infeasible: bool = Field(False, description="run even when the reference needs more torque (or torque "
+                                   "rate) than the arm has, after faults and loads (harness.model.feasibility): a "
+                                   "warning instead of an error")
 
     @field_validator("controller", mode="before")
     @classmethod

@@ -40,6 +40,7 @@ from harness.log.provenance import provenance
 from harness.log.reader import read_log
 from harness.log.recorder import Recorder
 from harness.log.seal import seal_log, sha256
+from harness.model.feasibility import shortfalls
 from harness.model.reference import compute_reference
 from harness.model.robots import Robot, load_robot
 from harness.present.plot import plot_run
@@ -112,6 +113,14 @@ def prepare(path: str | Path, *, plant: str | None = None, clock: str | None = N
         raise ScenarioError(f"{path}: field controller: {exc}") from None
     say(f"solving the reference ({scenario.path.kind}, {scenario.n_steps} steps) ...")
     ref = compute_reference(scenario)  # an unreachable path fails here, before any process starts
+    short = shortfalls(scenario, load_robot(scenario.robot), ref)
+    if short:
+        lines = "\n".join(f"  {s.describe()}" for s in short)
+        if not scenario.allow_infeasible:
+            raise ScenarioError(f"{path}: infeasible: the reference needs more than the arm has after the "
+                                f"scenario's disturbances (no controller could track it):\n{lines}\n"
+                                "(allow_infeasible: true runs it anyway)")
+        say(f"warning: infeasible scenario, run anyway (allow_infeasible):\n{lines}")
     attachments = [("scenario.yaml", text.encode(), "application/yaml"),
                    ("reference.npz", reference_bytes(ref), "application/x-npz")]
     for name in scenario.controller.file_fields:  # e.g. a learned model: audit recomputes with these bytes

@@ -1,0 +1,97 @@
+"""Can the arm do what a scenario asks? Inverse dynamics along the reference, against the torque limits.
+
+Checked before any process starts (harness.run.runner.prepare), so that a scenario no controller could
+meet is reported as the scenario's fault, not the controller's.
+
+At every control instant the arm must produce tau = RNEA(q_ref, dq_ref, ddq_ref) to follow the reference.
+The plant (plant_sim.physics) applies (1 + G) clamp(u, tau_max) + d, with G the sum of the active actuator
+faults' gains and d the active joint torques plus J(q)^T F for end-effector forces. So the command the
+reference needs is u = (tau - d) / (1 + G), and it must stay within tau_max; where the robot has a
+torque-rate limit, u's change per control period must stay within it too (except across the instants a
+disturbance switches on or off: a step in the load is a step, whatever the controller does). J is taken at
+the reference pose, so the figures are the need of a perfect tracker.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from harness.contract.reference import JointReference
+from harness.contract.scenario import ActuatorFault, EndEffectorForce, JointTorque, Scenario
+from harness.model.dynamics import ee_jacobian, inverse_dynamics, pin_robot
+from harness.model.robots import Robot
+
+RTOL = 1e-6  # a need equal to the limit is feasible
+
+
+@dataclass(frozen=True)
+class Shortfall:
+    """The first instant a joint needs more than it has, and for how long in all."""
+
+    joint: str
+    what: str  # "torque" or "torque rate"
+    t_s: float
+    need: float  # Nm (or Nm/s)
+    limit: float
+    why: str  # what sets the limit there ("tau_max 50 Nm x (1 - 0.6), actuator fault")
+    seconds: float  # total time over the limit
+
+    def describe(self) -> str:
+        unit = "Nm" if self.what == "torque" else "Nm/s"
+        return (f"joint {self.joint} needs {abs(self.need):.4g} {unit} of {self.what} at t = {self.t_s:.2f} s, "
+                f"its limit there is {self.limit:.4g} {unit} ({self.why}); over it for {self.seconds:.2f} s in all")
+
+
+def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(u, gain, switching): the command the reference needs at each instant (T, nq), the actuator gain
+    1 + G in force (T,), and whether any disturbance switched on or off since the previous instant (T,)."""
+    pr = pin_robot(robot)
+    n = len(ref.t)
+    tau = np.array([inverse_dynamics(pr, ref.q[k], ref.dq[k], ref.ddq[k]) for k in range(n)])
+    ext = np.zeros_like(tau)
+    gain = np.ones(n)
+    active_sets = np.zeros((n, len(scenario.disturbances)), dtype=bool)
+    for i, d in enumerate(scenario.disturbances):
+        on = (ref.t >= d.onset_s - 1e-12) & (True if d.end_s is None else ref.t < d.end_s)
+        active_sets[:, i] = on
+        if isinstance(d, ActuatorFault):
+            gain[on] += d.gain
+        elif isinstance(d, JointTorque):
+            ext[on] += np.broadcast_to(np.asarray(d.torque, float), (robot.nq,))
+        elif isinstance(d, EndEffectorForce):
+            force = np.asarray(d.force, float)
+            for k in np.flatnonzero(on):
+                ext[k] += force @ ee_jacobian(pr, ref.q[k])
+    switching = np.r_[False, np.any(active_sets[1:] != active_sets[:-1], axis=1)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (tau - ext) / gain[:, None]
+    u[gain <= 0] = np.where(np.abs(tau - ext)[gain <= 0] > 0, np.inf, 0.0)
+    return u, gain, switching
+
+
+def shortfalls(scenario: Scenario, robot: Robot, ref: JointReference) -> list[Shortfall]:
+    """Every joint that needs more torque (or torque rate) than it has, first instant first."""
+    u, gain, switching = needed_commands(scenario, robot, ref)
+    dt = 1.0 / scenario.control_rate_hz
+    out = []
+    tau_max = np.asarray(robot.tau_max)
+    over = np.abs(u) > tau_max * (1 + RTOL)
+    for j in np.flatnonzero(over.any(axis=0)):
+        k = int(np.argmax(over[:, j]))
+        g = gain[k]
+        why = f"tau_max {tau_max[j]:g} Nm" + ("" if g == 1.0 else f" x {g:.3g}, the actuator gain after faults")
+        need = float(u[k, j] * g) if np.isfinite(u[k, j]) else float("inf")
+        out.append(Shortfall(robot.joint_names[j], "torque", float(ref.t[k]), need, float(tau_max[j] * g), why,
+                             float(over[:, j].sum() * dt)))
+    if robot.tau_rate_max is not None and len(u) > 1:
+        rate = np.abs(np.diff(u, axis=0)) / dt
+        rate[switching[1:]] = 0.0
+        fast = rate > robot.tau_rate_max * (1 + RTOL)
+        for j in np.flatnonzero(fast.any(axis=0)):
+            k = int(np.argmax(fast[:, j]))
+            out.append(Shortfall(robot.joint_names[j], "torque rate", float(ref.t[k + 1]), float(rate[k, j]),
+                                 float(robot.tau_rate_max), "the robot's torque-rate limit",
+                                 float(fast[:, j].sum() * dt)))
+    return sorted(out, key=lambda s: s.t_s)

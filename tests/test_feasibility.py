@@ -1,0 +1,86 @@
+"""Scenarios no controller could meet are refused before any process starts (harness.model.feasibility)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import yaml
+
+from harness.contract.scenario import parse_scenario
+from harness.model.feasibility import needed_commands, shortfalls
+from harness.model.reference import compute_reference
+from harness.model.robots import load_robot, mujoco_model
+from harness.run.runner import run_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+BASE = yaml.safe_load((ROOT / "scenarios/computed_torque.yaml").read_text())
+THREE = [  # the paper's three disturbances at once, on the 3R arm
+    {"kind": "actuator_fault", "gain": -0.6, "onset_s": 2},
+    {"kind": "joint_torque", "torque": 10, "onset_s": 4},
+    {"kind": "ee_force", "force": [20, 20, 20], "onset_s": 6},
+]
+
+
+def test_the_three_disturbance_scenario_exits_2_before_any_process_starts(tmp_path):
+    sc = tmp_path / "three.yaml"
+    sc.write_text(yaml.safe_dump({**BASE, "name": "three", "disturbances": THREE}))
+    out = tmp_path / "runs"
+    p = subprocess.run([sys.executable, "-m", "harness.cli.main", "run", str(sc), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert "infeasible" in p.stderr and "joint joint1 needs" in p.stderr and "at t = 6.00 s" in p.stderr, p.stderr
+    assert "tau_max 50 Nm x 0.4" in p.stderr
+    assert not out.exists() or not any(out.iterdir())  # nothing made: no run folder, no log
+
+
+def test_the_need_is_mujocos_inverse_dynamics_less_the_loads_over_the_actuator_gain():
+    # an independent engine: MuJoCo's mj_inverse at the reference states, the loads applied by hand
+    sc = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 3.0, "disturbances": [
+        {"kind": "actuator_fault", "gain": -0.3, "onset_s": 1.0},
+        {"kind": "joint_torque", "torque": [2.0, -1.0, 0.5], "onset_s": 2.0},
+        {"kind": "ee_force", "force": [0.0, 0.0, -5.0], "onset_s": 2.5}]}), robots=load_robot)
+    robot = load_robot(sc.robot)
+    ref = compute_reference(sc)
+    u, gain, switching = needed_commands(sc, robot, ref)
+    m = mujoco_model(robot)
+    d = mujoco.MjData(m)
+    site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, robot.ee_frame)
+    jac = np.zeros((3, m.nv))
+    for k in range(0, len(ref.t), 7):
+        t = ref.t[k]
+        d.qpos[:], d.qvel[:], d.qacc[:] = ref.q[k], ref.dq[k], ref.ddq[k]
+        mujoco.mj_inverse(m, d)
+        load = np.zeros(3)
+        if t >= 2.0:
+            load += [2.0, -1.0, 0.5]
+        if t >= 2.5:
+            mujoco.mj_jacSite(m, d, jac, None, site)
+            load += np.array([0.0, 0.0, -5.0]) @ jac
+        g = 0.7 if t >= 1.0 else 1.0
+        np.testing.assert_allclose(u[k], (d.qfrc_inverse - load) / g, rtol=1e-6, atol=1e-6)
+        assert gain[k] == g
+    assert np.flatnonzero(switching).tolist() == [100, 200, 250]
+
+
+def test_allow_infeasible_runs_it_with_a_warning(tmp_path):
+    data = {**BASE, "name": "weak", "duration_s": 1.0, "allow_infeasible": True,
+            "disturbances": [{"kind": "joint_torque", "torque": [60.0, 0.0, 0.0], "onset_s": 0.5}]}  # over 50 Nm
+    sc = tmp_path / "weak.yaml"
+    sc.write_text(yaml.safe_dump(data))
+    said = []
+    r = run_scenario(sc, out=tmp_path / "runs", say=said.append)
+    assert r.outcome == "finished"
+    assert any(s.startswith("warning: infeasible scenario") and "at t = 0.50 s" in s for s in said), said
+
+
+def test_a_too_fast_reference_is_refused_on_the_torque_rate():
+    sc = parse_scenario(yaml.safe_dump({**BASE, "robot": "fr3", "duration_s": 2.0,
+                                        "path": {"kind": "joint_sine", "amp": 0.08, "freq_hz": 4.0}}),
+                        robots=load_robot)
+    found = shortfalls(sc, load_robot("fr3"), compute_reference(sc))  # within the velocity limits, not the rate
+    assert found and {s.what for s in found} == {"torque rate"}
+    assert all(s.limit == 1000.0 and s.need > 1000.0 for s in found)
