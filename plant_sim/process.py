@@ -26,6 +26,7 @@ from harness.transport.endpoint import Command, PlantEndpoint
 from harness.transport.node import Node, parse_node_command
 from plant_sim.jitter import JitterModel
 from plant_sim.physics import ArmPhysics
+from plant_sim.sensors import SensorModel
 
 HOLD_DAMPING = 5.0  # Nm s/rad on every joint while holding after a watchdog trip
 HOLD_S = 0.2  # how long the damped hold is simulated before the run ends
@@ -46,6 +47,7 @@ class Plant:
         self.robot = load_robot(scenario.robot)
         self.physics = ArmPhysics(self.robot, scenario.physics_rate_hz, scenario.disturbances)
         self.jitter = JitterModel(scenario.jitter, scenario.seed)
+        self.sensors = SensorModel(scenario.disturbances, self.robot.nq, scenario.seed)
         self.endpoint = PlantEndpoint(node, self.robot.nq)
         self.counters = self.endpoint.counters
         self.command = np.zeros(self.robot.nq)
@@ -56,7 +58,10 @@ class Plant:
 
     def state_message(self, stamp_ns: int) -> wire.JointState:
         p = self.physics
-        return wire.JointState(stamp_ns, self.names, p.q.copy(), p.dq.copy(), p.applied.copy())
+        if not self.sensors.faults:
+            return wire.JointState(stamp_ns, self.names, p.q.copy(), p.dq.copy(), p.applied.copy())
+        q, dq = self.sensors.measure(round(p.time * 1e9) / 1e9, p.q, p.dq)  # the ns clock: no 1.4999999 s
+        return wire.JointState(stamp_ns, self.names, q, dq, p.applied.copy())
 
     def accept(self, sample, arrival_ns: int) -> int | None:
         """Vet a command sample and schedule it; returns the state seq it answers (None if that is unknown)."""

@@ -63,7 +63,59 @@ class EndEffectorForce(_Disturbance):
     force: tuple[float, float, float] = (20.0, 20.0, 20.0)
 
 
-DisturbanceSpec = Annotated[Union[ActuatorFault, JointTorque, EndEffectorForce], Field(discriminator="kind")]
+# sensor faults: what the plant publishes, not what the arm does (plant_sim.sensors; docs/faults.md). A value
+# is one for every joint or one per joint. Active ones apply in the order of the scenario's list.
+PerJoint = float | list[float]
+
+
+class SensorNoise(_Disturbance):
+    """Zero-mean Gaussian noise added to each measured q (std ``q_std``, rad) and dq (``dq_std``, rad/s)."""
+
+    kind: Literal["sensor_noise"] = "sensor_noise"
+    q_std: PerJoint = Field(0.0, description="rad")
+    dq_std: PerJoint = Field(0.0, description="rad/s")
+
+    @model_validator(mode="after")
+    def _non_negative(self):
+        if any(v < 0 for v in np.atleast_1d(self.q_std)) or any(v < 0 for v in np.atleast_1d(self.dq_std)):
+            raise ValueError("a standard deviation must be >= 0")
+        return self
+
+
+class SensorBias(_Disturbance):
+    """A constant offset on the measured q (rad) and dq (rad/s)."""
+
+    kind: Literal["sensor_bias"] = "sensor_bias"
+    q: PerJoint = Field(0.0, description="rad")
+    dq: PerJoint = Field(0.0, description="rad/s")
+
+
+class SensorDrift(_Disturbance):
+    """An offset growing linearly from the onset: q_rate (rad/s) x (t - onset_s), likewise dq_rate (rad/s^2)."""
+
+    kind: Literal["sensor_drift"] = "sensor_drift"
+    q_rate: PerJoint = Field(0.0, description="rad/s")
+    dq_rate: PerJoint = Field(0.0, description="rad/s^2")
+
+
+class SensorStuck(_Disturbance):
+    """The listed joints' measured q and dq freeze at their values at the onset."""
+
+    kind: Literal["sensor_stuck"] = "sensor_stuck"
+    joints: list[int] = Field(..., min_length=1, description="joint indices, 0-based")
+
+
+class EncoderQuantization(_Disturbance):
+    """The measured q is rounded to the encoder's resolution, 2 pi / counts_per_rev (dq is not)."""
+
+    kind: Literal["encoder_quantization"] = "encoder_quantization"
+    counts_per_rev: int = Field(..., ge=2, description="counts per revolution of the joint")
+
+
+SENSOR_FAULTS = (SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization)
+
+DisturbanceSpec = Annotated[Union[ActuatorFault, JointTorque, EndEffectorForce, SensorNoise, SensorBias, SensorDrift,
+                                  SensorStuck, EncoderQuantization], Field(discriminator="kind")]
 
 
 # ---------------------------------------------------------------- jitter
@@ -217,8 +269,12 @@ class Scenario(Strict):
 
 def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
     for i, d in enumerate(sc.disturbances):
-        if isinstance(d, JointTorque) and isinstance(d.torque, list) and len(d.torque) != r.nq:
-            raise ValueError(f"disturbances.{i}.torque has {len(d.torque)} values; robot {sc.robot_label} has {r.nq} joints")
+        for name in ("torque", "q_std", "dq_std", "q", "dq", "q_rate", "dq_rate"):
+            v = getattr(d, name, None)
+            if isinstance(v, list) and len(v) != r.nq:
+                raise ValueError(f"disturbances.{i}.{name} has {len(v)} values; robot {sc.robot_label} has {r.nq} joints")
+        if isinstance(d, SensorStuck) and any(not 0 <= j < r.nq for j in d.joints):
+            raise ValueError(f"disturbances.{i}.joints {d.joints}: robot {sc.robot_label} has joints 0..{r.nq - 1}")
     if sc.initial is None:
         return
     for name, v in (("q", sc.initial.q), ("dq", sc.initial.dq)):
