@@ -11,7 +11,14 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from harness.contract.scenario import ActuatorFault, DisturbanceSpec, EndEffectorForce, JointTorque
+from harness.contract.scenario import (
+    ActuatorFault,
+    DeadJoint,
+    DisturbanceSpec,
+    EndEffectorForce,
+    JointTorque,
+    TorqueLimit,
+)
 from harness.model.robots import Robot, mujoco_model
 
 
@@ -34,11 +41,10 @@ class ArmPhysics:
         self.disturbances = list(disturbances)
         self._started = [False] * len(self.disturbances)
         # the vector each disturbance needs, made once
-        self._vectors = [
-            np.broadcast_to(np.asarray(d.torque, float), (robot.nq,)).copy() if isinstance(d, JointTorque)
-            else np.asarray(d.force, float) if isinstance(d, EndEffectorForce) else None
-            for d in self.disturbances
-        ]
+        self._vectors = [_vector(d, robot.nq) for d in self.disturbances]
+        self._limit = np.zeros(robot.nq)
+        self._gain = np.ones(robot.nq)
+        self._live = np.ones(robot.nq)
         self._tmp = np.zeros(robot.nq)
         self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, robot.ee_frame)
         if self._site < 0:
@@ -76,21 +82,21 @@ class ArmPhysics:
         mujoco.mj_forward(self.model, d)
         return d.qfrc_bias[: self.nq].copy()
 
-    def clamp(self, command: np.ndarray, out: np.ndarray) -> bool:
-        np.clip(command, -self.robot.tau_max, self.robot.tau_max, out=out)
+    def clamp(self, command: np.ndarray, out: np.ndarray, limit: np.ndarray | None = None) -> bool:
+        limit = self.robot.tau_max if limit is None else limit
+        np.clip(command, -limit, limit, out=out)
         return bool(np.any(out != command))
 
     def step(self, command: np.ndarray) -> StepReport:
-        """Advance one physics step holding ``command`` (full joint torque, gravity included)."""
+        """Advance one physics step holding ``command`` (full joint torque, gravity included).
+
+        The arm gets (1 + G) clamp(u, limit) on its live joints, plus the loads: G the active actuator gains,
+        limit the robot's torque limits lowered by active torque_limit faults (docs/faults.md)."""
         t = self.data.time
         onsets: list[str] = []
-        if self.hold_damping is not None:
-            # damped hold after a watchdog trip: gravity compensation plus joint damping
-            self._tau[:] = self.data.qfrc_bias[: self.nq] - self.hold_damping * self.dq
-            clamped = self.clamp(self._tau, self._tau)
-        else:
-            clamped = self.clamp(command, self._tau)
-        self.applied[:] = self._tau
+        self._limit[:] = self.robot.tau_max
+        self._gain[:] = 1.0
+        self._live[:] = 1.0
         self._ext[:] = 0.0
         for i, d in enumerate(self.disturbances):
             active = t >= d.onset_s - 1e-12 and (d.end_s is None or t < d.end_s)
@@ -100,8 +106,11 @@ class ArmPhysics:
             if not active:
                 continue
             if isinstance(d, ActuatorFault):
-                np.multiply(self._tau, d.gain, out=self._tmp)
-                self.applied += self._tmp
+                self._gain += self._vectors[i]
+            elif isinstance(d, TorqueLimit):
+                np.minimum(self._limit, self._vectors[i], out=self._limit)
+            elif isinstance(d, DeadJoint):
+                self._live[self._vectors[i]] = 0.0
             elif isinstance(d, JointTorque):
                 self._ext += self._vectors[i]
             elif isinstance(d, EndEffectorForce):
@@ -109,7 +118,30 @@ class ArmPhysics:
                 mujoco.mj_jacSite(self.model, self.data, self._jac, None, self._site)
                 np.dot(self._vectors[i], self._jac[:, : self.nq], out=self._tmp)
                 self._ext += self._tmp
+        if self.hold_damping is not None:
+            # damped hold after a watchdog trip: gravity compensation plus joint damping
+            self._tau[:] = self.data.qfrc_bias[: self.nq] - self.hold_damping * self.dq
+            clamped = self.clamp(self._tau, self._tau, self._limit)
+        else:
+            clamped = self.clamp(command, self._tau, self._limit)
+        np.multiply(self._tau, self._gain, out=self.applied)
+        self.applied *= self._live
         self.data.ctrl[: self.nq] = self.applied
         self.data.qfrc_applied[: self.nq] = self._ext
         mujoco.mj_step(self.model, self.data)
         return StepReport(clamped, onsets)
+
+
+def _vector(d: DisturbanceSpec, nq: int) -> np.ndarray | None:
+    """The array a disturbance needs in the loop, made once (the loop allocates nothing)."""
+    if isinstance(d, ActuatorFault):
+        return np.broadcast_to(np.asarray(d.gain, float), (nq,)).copy()
+    if isinstance(d, TorqueLimit):
+        return np.broadcast_to(np.asarray(d.tau_max, float), (nq,)).copy()
+    if isinstance(d, DeadJoint):
+        return np.asarray(d.joints, dtype=int)
+    if isinstance(d, JointTorque):
+        return np.broadcast_to(np.asarray(d.torque, float), (nq,)).copy()
+    if isinstance(d, EndEffectorForce):
+        return np.asarray(d.force, float)
+    return None

@@ -45,7 +45,8 @@ def test_the_need_is_mujocos_inverse_dynamics_less_the_loads_over_the_actuator_g
         {"kind": "ee_force", "force": [0.0, 0.0, -5.0], "onset_s": 2.5}]}), robots=load_robot)
     robot = load_robot(sc.robot)
     ref = compute_reference(sc)
-    u, gain, switching = needed_commands(sc, robot, ref)
+    needs = needed_commands(sc, robot, ref)
+    u, gain, switching = needs.command, needs.gain, needs.switching
     m = mujoco_model(robot)
     d = mujoco.MjData(m)
     site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, robot.ee_frame)
@@ -62,7 +63,7 @@ def test_the_need_is_mujocos_inverse_dynamics_less_the_loads_over_the_actuator_g
             load += np.array([0.0, 0.0, -5.0]) @ jac
         g = 0.7 if t >= 1.0 else 1.0
         np.testing.assert_allclose(u[k], (d.qfrc_inverse - load) / g, rtol=1e-6, atol=1e-6)
-        assert gain[k] == g
+        assert np.all(gain[k] == g)
     assert np.flatnonzero(switching).tolist() == [100, 200, 250]
 
 
@@ -84,3 +85,12 @@ def test_a_too_fast_reference_is_refused_on_the_torque_rate():
     found = shortfalls(sc, load_robot("fr3"), compute_reference(sc))  # within the velocity limits, not the rate
     assert found and {s.what for s in found} == {"torque rate"}
     assert all(s.limit == 1000.0 and s.need > 1000.0 for s in found)
+
+
+def test_a_dead_motor_or_a_lowered_limit_is_named_as_the_reason():
+    sc = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0, "disturbances": [
+        {"kind": "dead_joint", "joints": [1], "onset_s": 1.0},
+        {"kind": "torque_limit", "tau_max": [0.01, 50.0, 50.0], "onset_s": 0.5}]}), robots=load_robot)
+    found = {s.joint: s for s in shortfalls(sc, load_robot("serial_3r"), compute_reference(sc))}
+    assert "a dead motor" in found["joint2"].why and found["joint2"].limit == 0.0 and found["joint2"].t_s == 1.0
+    assert "lowered by a fault" in found["joint1"].why and found["joint1"].limit == 0.01

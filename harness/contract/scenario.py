@@ -43,10 +43,38 @@ class _Disturbance(Strict):
 
 
 class ActuatorFault(_Disturbance):
-    """d1: the actuators deliver (1 + gain) u; the paper uses gain = -0.6."""
+    """d1: the actuators deliver (1 + gain) u; one gain for every joint or one per joint; the paper uses -0.6."""
 
     kind: Literal["actuator_fault"] = "actuator_fault"
-    gain: float = Field(-0.6, ge=-1.0, le=1.0)
+    gain: float | list[float] = -0.6
+
+    @field_validator("gain")
+    @classmethod
+    def _gains(cls, v):
+        if any(not -1.0 <= g <= 1.0 for g in np.atleast_1d(v)):
+            raise ValueError("gain must be within [-1, 1] (-1: no torque at all)")
+        return v
+
+
+class TorqueLimit(_Disturbance):
+    """The actuators' torque limits drop to ``tau_max`` (Nm, per joint) where that is below the robot's."""
+
+    kind: Literal["torque_limit"] = "torque_limit"
+    tau_max: float | list[float] = Field(..., description="Nm")
+
+    @field_validator("tau_max")
+    @classmethod
+    def _positive(cls, v):
+        if any(x < 0 for x in np.atleast_1d(v)):
+            raise ValueError("tau_max must be >= 0")
+        return v
+
+
+class DeadJoint(_Disturbance):
+    """The listed joints' motors produce no torque: the joints swing free under gravity and the loads."""
+
+    kind: Literal["dead_joint"] = "dead_joint"
+    joints: list[int] = Field(..., min_length=1, description="joint indices, 0-based")
 
 
 class JointTorque(_Disturbance):
@@ -75,11 +103,12 @@ class SensorNoise(_Disturbance):
     q_std: PerJoint = Field(0.0, description="rad")
     dq_std: PerJoint = Field(0.0, description="rad/s")
 
-    @model_validator(mode="after")
-    def _non_negative(self):
-        if any(v < 0 for v in np.atleast_1d(self.q_std)) or any(v < 0 for v in np.atleast_1d(self.dq_std)):
+    @field_validator("q_std", "dq_std")
+    @classmethod
+    def _non_negative(cls, v):
+        if any(x < 0 for x in np.atleast_1d(v)):
             raise ValueError("a standard deviation must be >= 0")
-        return self
+        return v
 
 
 class SensorBias(_Disturbance):
@@ -114,8 +143,8 @@ class EncoderQuantization(_Disturbance):
 
 SENSOR_FAULTS = (SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization)
 
-DisturbanceSpec = Annotated[Union[ActuatorFault, JointTorque, EndEffectorForce, SensorNoise, SensorBias, SensorDrift,
-                                  SensorStuck, EncoderQuantization], Field(discriminator="kind")]
+DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, JointTorque, EndEffectorForce, SensorNoise,
+                                  SensorBias, SensorDrift, SensorStuck, EncoderQuantization], Field(discriminator="kind")]
 
 
 # ---------------------------------------------------------------- jitter
@@ -269,11 +298,11 @@ class Scenario(Strict):
 
 def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
     for i, d in enumerate(sc.disturbances):
-        for name in ("torque", "q_std", "dq_std", "q", "dq", "q_rate", "dq_rate"):
+        for name in ("gain", "tau_max", "torque", "q_std", "dq_std", "q", "dq", "q_rate", "dq_rate"):
             v = getattr(d, name, None)
             if isinstance(v, list) and len(v) != r.nq:
                 raise ValueError(f"disturbances.{i}.{name} has {len(v)} values; robot {sc.robot_label} has {r.nq} joints")
-        if isinstance(d, SensorStuck) and any(not 0 <= j < r.nq for j in d.joints):
+        if isinstance(d, (SensorStuck, DeadJoint)) and any(not 0 <= j < r.nq for j in d.joints):
             raise ValueError(f"disturbances.{i}.joints {d.joints}: robot {sc.robot_label} has joints 0..{r.nq - 1}")
     if sc.initial is None:
         return

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from harness.contract.reference import JointReference
-from harness.contract.scenario import ActuatorFault, EndEffectorForce, JointTorque, Scenario
+from harness.contract.scenario import ActuatorFault, DeadJoint, EndEffectorForce, JointTorque, Scenario, TorqueLimit
 from harness.model.dynamics import ee_jacobian, inverse_dynamics, pin_robot
 from harness.model.robots import Robot
 
@@ -44,20 +44,35 @@ class Shortfall:
                 f"its limit there is {self.limit:.4g} {unit} ({self.why}); over it for {self.seconds:.2f} s in all")
 
 
-def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(u, gain, switching): the command the reference needs at each instant (T, nq), the actuator gain
-    1 + G in force (T,), and whether any disturbance switched on or off since the previous instant (T,)."""
+@dataclass(frozen=True)
+class Needs:
+    """Along the reference, at each control instant."""
+
+    torque: np.ndarray  # (T, nq) what the arm must receive from its motors: RNEA less the loads, Nm
+    gain: np.ndarray  # (T, nq) the actuator gain 1 + G in force; 0 on a dead joint
+    limit: np.ndarray  # (T, nq) the torque limit in force, Nm
+    command: np.ndarray  # (T, nq) the command that gives that torque, torque / gain (inf where none can)
+    switching: np.ndarray  # (T,) whether a disturbance switched on or off since the previous instant
+
+
+def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Needs:
     pr = pin_robot(robot)
     n = len(ref.t)
     tau = np.array([inverse_dynamics(pr, ref.q[k], ref.dq[k], ref.ddq[k]) for k in range(n)])
     ext = np.zeros_like(tau)
-    gain = np.ones(n)
+    gain = np.ones((n, robot.nq))
+    live = np.ones((n, robot.nq))
+    limit = np.tile(np.asarray(robot.tau_max, float), (n, 1))
     active_sets = np.zeros((n, len(scenario.disturbances)), dtype=bool)
     for i, d in enumerate(scenario.disturbances):
         on = (ref.t >= d.onset_s - 1e-12) & (True if d.end_s is None else ref.t < d.end_s)
         active_sets[:, i] = on
         if isinstance(d, ActuatorFault):
-            gain[on] += d.gain
+            gain[on] += np.asarray(d.gain, float)
+        elif isinstance(d, TorqueLimit):
+            limit[on] = np.minimum(limit[on], np.asarray(d.tau_max, float))
+        elif isinstance(d, DeadJoint):
+            live[np.ix_(on, d.joints)] = 0.0
         elif isinstance(d, JointTorque):
             ext[on] += np.broadcast_to(np.asarray(d.torque, float), (robot.nq,))
         elif isinstance(d, EndEffectorForce):
@@ -65,25 +80,29 @@ def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> tu
             for k in np.flatnonzero(on):
                 ext[k] += force @ ee_jacobian(pr, ref.q[k])
     switching = np.r_[False, np.any(active_sets[1:] != active_sets[:-1], axis=1)]
+    gain = gain * live
+    need = tau - ext
     with np.errstate(divide="ignore", invalid="ignore"):
-        u = (tau - ext) / gain[:, None]
-    u[gain <= 0] = np.where(np.abs(tau - ext)[gain <= 0] > 0, np.inf, 0.0)
-    return u, gain, switching
+        u = need / gain
+    stuck = gain <= 0  # no torque there: feasible only if none is needed
+    u[stuck] = np.where(np.abs(need[stuck]) > 1e-9, np.inf, 0.0)
+    return Needs(need, gain, limit, u, switching)
 
 
 def shortfalls(scenario: Scenario, robot: Robot, ref: JointReference) -> list[Shortfall]:
     """Every joint that needs more torque (or torque rate) than it has, first instant first."""
-    u, gain, switching = needed_commands(scenario, robot, ref)
+    needs = needed_commands(scenario, robot, ref)
+    u, gain, limit, switching = needs.command, needs.gain, needs.limit, needs.switching
     dt = 1.0 / scenario.control_rate_hz
     out = []
-    tau_max = np.asarray(robot.tau_max)
-    over = np.abs(u) > tau_max * (1 + RTOL)
+    over = np.abs(u) > limit * (1 + RTOL)
     for j in np.flatnonzero(over.any(axis=0)):
         k = int(np.argmax(over[:, j]))
-        g = gain[k]
-        why = f"tau_max {tau_max[j]:g} Nm" + ("" if g == 1.0 else f" x {g:.3g}, the actuator gain after faults")
-        need = float(u[k, j] * g) if np.isfinite(u[k, j]) else float("inf")
-        out.append(Shortfall(robot.joint_names[j], "torque", float(ref.t[k]), need, float(tau_max[j] * g), why,
+        g, lim = gain[k, j], limit[k, j]
+        why = f"tau_max {lim:g} Nm" + ("" if lim == robot.tau_max[j] else ", lowered by a fault")
+        why += "" if g == 1.0 else (f" x {g:.3g}, the actuator gain after faults" if g > 0 else ": a dead motor")
+        need = float(abs(needs.torque[k, j]))
+        out.append(Shortfall(robot.joint_names[j], "torque", float(ref.t[k]), need, float(lim * max(g, 0.0)), why,
                              float(over[:, j].sum() * dt)))
     if robot.tau_rate_max is not None and len(u) > 1:
         rate = np.abs(np.diff(u, axis=0)) / dt
