@@ -16,10 +16,13 @@ from harness.contract.scenario import (
     DeadJoint,
     DisturbanceSpec,
     EndEffectorForce,
+    JointDamping,
     JointTorque,
+    Payload,
     TorqueLimit,
 )
 from harness.model.robots import Robot, mujoco_model
+from harness.model.robots.tree import combine_inertias, matrix_quat, quat_matrix
 
 
 @dataclass
@@ -49,6 +52,14 @@ class ArmPhysics:
         self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, robot.ee_frame)
         if self._site < 0:
             raise ValueError(f"robot {robot.name}: no site {robot.ee_frame!r} in its MuJoCo model")
+        # faults that change the arm itself (a payload, joint friction): the model's own numbers, as loaded
+        self._changes = [i for i, d in enumerate(self.disturbances) if isinstance(d, (Payload, JointDamping))]
+        self._changed: tuple[int, ...] = ()
+        self._ee_body = int(self.model.site_bodyid[self._site])
+        b = self._ee_body
+        self._body0 = (float(self.model.body_mass[b]), self.model.body_ipos[b].copy(),
+                       self.model.body_iquat[b].copy(), self.model.body_inertia[b].copy())
+        self._damping0 = self.model.dof_damping[: self.nq].copy()
         # preallocated: the 1 kHz loop allocates nothing
         self._tau = np.zeros(self.nq)
         self._jac = np.zeros((3, self.model.nv))
@@ -87,6 +98,33 @@ class ArmPhysics:
         np.clip(command, -limit, limit, out=out)
         return bool(np.any(out != command))
 
+    def apply_arm_faults(self, t: float) -> None:
+        """Put the active payloads and joint damping on the model (from its loaded numbers) when they change."""
+        active = tuple(i for i in self._changes if t >= self.disturbances[i].onset_s - 1e-12
+                       and (self.disturbances[i].end_s is None or t < self.disturbances[i].end_s))
+        if active == self._changed:
+            return
+        self._changed = active
+        m, b = self.model, self._ee_body
+        mass, com, iquat, moments = self._body0
+        r = quat_matrix(iquat)
+        inertia = r @ np.diag(moments) @ r.T
+        m.dof_damping[: self.nq] = self._damping0
+        site_r, site_p = quat_matrix(m.site_quat[self._site]), m.site_pos[self._site]
+        for i in active:
+            d = self.disturbances[i]
+            if isinstance(d, Payload):  # its frame: the end-effector site's, on the site's body
+                mass, com, inertia = combine_inertias(mass, com, inertia, d.mass, site_p + site_r @ np.asarray(d.com),
+                                                      site_r @ np.diag(d.inertia) @ site_r.T)
+            else:
+                m.dof_damping[: self.nq] += self._vectors[i]
+        moments, axes = np.linalg.eigh((inertia + inertia.T) / 2)
+        if np.linalg.det(axes) < 0:
+            axes[:, 0] = -axes[:, 0]
+        m.body_mass[b], m.body_ipos[b] = mass, com
+        m.body_inertia[b], m.body_iquat[b] = np.maximum(moments, 0.0), matrix_quat(axes)
+        mujoco.mj_setConst(m, mujoco.MjData(m))  # scratch data: mj_setConst works at qpos0 and would reset ours
+
     def step(self, command: np.ndarray) -> StepReport:
         """Advance one physics step holding ``command`` (full joint torque, gravity included).
 
@@ -94,6 +132,8 @@ class ArmPhysics:
         limit the robot's torque limits lowered by active torque_limit faults (docs/faults.md)."""
         t = self.data.time
         onsets: list[str] = []
+        if self._changes:
+            self.apply_arm_faults(t)
         self._limit[:] = self.robot.tau_max
         self._gain[:] = 1.0
         self._live[:] = 1.0
@@ -144,4 +184,6 @@ def _vector(d: DisturbanceSpec, nq: int) -> np.ndarray | None:
         return np.broadcast_to(np.asarray(d.torque, float), (nq,)).copy()
     if isinstance(d, EndEffectorForce):
         return np.asarray(d.force, float)
+    if isinstance(d, JointDamping):
+        return np.broadcast_to(np.asarray(d.damping, float), (nq,)).copy()
     return None

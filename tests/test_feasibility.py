@@ -94,3 +94,27 @@ def test_a_dead_motor_or_a_lowered_limit_is_named_as_the_reason():
     found = {s.joint: s for s in shortfalls(sc, load_robot("serial_3r"), compute_reference(sc))}
     assert "a dead motor" in found["joint2"].why and found["joint2"].limit == 0.0 and found["joint2"].t_s == 1.0
     assert "lowered by a fault" in found["joint1"].why and found["joint1"].limit == 0.01
+
+
+def test_a_payload_and_joint_friction_add_what_mujoco_says_they_need():
+    from plant_sim.physics import ArmPhysics
+
+    payload = {"kind": "payload", "mass": 2.0, "com": [0.0, 0.0, 0.05], "onset_s": 1.0}
+    sc = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0, "disturbances": [payload]}), robots=load_robot)
+    robot = load_robot(sc.robot)
+    ref = compute_reference(sc)
+    needs = needed_commands(sc, robot, ref)
+    arm = ArmPhysics(robot, sc.physics_rate_hz, sc.disturbances)  # MuJoCo, with the payload put on at 1 s
+    for k in (50, 150, 190):
+        arm.apply_arm_faults(ref.t[k])
+        d = arm.data
+        d.qpos[:], d.qvel[:], d.qacc[:] = ref.q[k], ref.dq[k], ref.ddq[k]
+        mujoco.mj_inverse(arm.model, d)
+        np.testing.assert_allclose(needs.torque[k], d.qfrc_inverse, rtol=1e-6, atol=1e-6)
+    assert np.max(np.abs(needs.torque[150] - needed_commands(
+        parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0}), robots=load_robot), robot, ref).torque[150])) > 0.1
+    damped = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0, "disturbances": [
+        {"kind": "joint_damping", "damping": [1.0, 2.0, 3.0]}]}), robots=load_robot)
+    plain = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0}), robots=load_robot)
+    np.testing.assert_allclose(needed_commands(damped, robot, ref).torque - needed_commands(plain, robot, ref).torque,
+                               ref.dq * [1.0, 2.0, 3.0], atol=1e-12)

@@ -31,6 +31,13 @@ from harness.contract.strict import Strict
 # ---------------------------------------------------------------- disturbances
 
 
+def _within(v, lo: float, hi: float, what: str):
+    """A per-joint field's check: every value in [lo, hi]."""
+    if any(not lo <= x <= hi for x in np.atleast_1d(v)):
+        raise ValueError(f"{what} must be {'>= ' + format(lo, 'g') if hi == np.inf else f'within [{lo:g}, {hi:g}]'}")
+    return v
+
+
 class _Disturbance(Strict):
     onset_s: float = Field(0.0, ge=0, description="time the disturbance starts acting")
     end_s: float | None = Field(None, gt=0, description="time it stops (default: never)")
@@ -48,12 +55,7 @@ class ActuatorFault(_Disturbance):
     kind: Literal["actuator_fault"] = "actuator_fault"
     gain: float | list[float] = -0.6
 
-    @field_validator("gain")
-    @classmethod
-    def _gains(cls, v):
-        if any(not -1.0 <= g <= 1.0 for g in np.atleast_1d(v)):
-            raise ValueError("gain must be within [-1, 1] (-1: no torque at all)")
-        return v
+    _gain = field_validator("gain")(lambda v: _within(v, -1.0, 1.0, "gain (-1: no torque at all)"))
 
 
 class TorqueLimit(_Disturbance):
@@ -62,12 +64,7 @@ class TorqueLimit(_Disturbance):
     kind: Literal["torque_limit"] = "torque_limit"
     tau_max: float | list[float] = Field(..., description="Nm")
 
-    @field_validator("tau_max")
-    @classmethod
-    def _positive(cls, v):
-        if any(x < 0 for x in np.atleast_1d(v)):
-            raise ValueError("tau_max must be >= 0")
-        return v
+    _tau_max = field_validator("tau_max")(lambda v: _within(v, 0.0, np.inf, "tau_max"))
 
 
 class DeadJoint(_Disturbance):
@@ -91,6 +88,28 @@ class EndEffectorForce(_Disturbance):
     force: tuple[float, float, float] = (20.0, 20.0, 20.0)
 
 
+class Payload(_Disturbance):
+    """A rigid payload fixed to the end effector from the onset (and taken off at ``end_s``)."""
+
+    kind: Literal["payload"] = "payload"
+    mass: float = Field(..., gt=0, description="kg")
+    com: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="its centre of mass, m, in the "
+                                            "end-effector frame")
+    inertia: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="principal moments about its COM, "
+                                                "kg m^2, along the end-effector frame's axes (0: a point mass)")
+
+    _inertia = field_validator("inertia")(lambda v: _within(v, 0.0, np.inf, "a moment of inertia"))
+
+
+class JointDamping(_Disturbance):
+    """Viscous friction in the joints from the onset: a torque -damping dq (Nm s/rad, per joint)."""
+
+    kind: Literal["joint_damping"] = "joint_damping"
+    damping: float | list[float] = Field(..., description="Nm s/rad")
+
+    _damping = field_validator("damping")(lambda v: _within(v, 0.0, np.inf, "damping"))
+
+
 # sensor faults: what the plant publishes, not what the arm does (plant_sim.sensors; docs/faults.md). A value
 # is one for every joint or one per joint. Active ones apply in the order of the scenario's list.
 PerJoint = float | list[float]
@@ -103,12 +122,7 @@ class SensorNoise(_Disturbance):
     q_std: PerJoint = Field(0.0, description="rad")
     dq_std: PerJoint = Field(0.0, description="rad/s")
 
-    @field_validator("q_std", "dq_std")
-    @classmethod
-    def _non_negative(cls, v):
-        if any(x < 0 for x in np.atleast_1d(v)):
-            raise ValueError("a standard deviation must be >= 0")
-        return v
+    _std = field_validator("q_std", "dq_std")(lambda v: _within(v, 0.0, np.inf, "a standard deviation"))
 
 
 class SensorBias(_Disturbance):
@@ -143,8 +157,9 @@ class EncoderQuantization(_Disturbance):
 
 SENSOR_FAULTS = (SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization)
 
-DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, JointTorque, EndEffectorForce, SensorNoise,
-                                  SensorBias, SensorDrift, SensorStuck, EncoderQuantization], Field(discriminator="kind")]
+DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, JointTorque, EndEffectorForce, Payload,
+                                  JointDamping, SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization],
+                            Field(discriminator="kind")]
 
 
 # ---------------------------------------------------------------- jitter
@@ -298,7 +313,7 @@ class Scenario(Strict):
 
 def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
     for i, d in enumerate(sc.disturbances):
-        for name in ("gain", "tau_max", "torque", "q_std", "dq_std", "q", "dq", "q_rate", "dq_rate"):
+        for name in ("gain", "tau_max", "torque", "damping", "q_std", "dq_std", "q", "dq", "q_rate", "dq_rate"):
             v = getattr(d, name, None)
             if isinstance(v, list) and len(v) != r.nq:
                 raise ValueError(f"disturbances.{i}.{name} has {len(v)} values; robot {sc.robot_label} has {r.nq} joints")

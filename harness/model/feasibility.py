@@ -3,10 +3,12 @@
 Checked before any process starts (harness.run.runner.prepare), so that a scenario no controller could
 meet is reported as the scenario's fault, not the controller's.
 
-At every control instant the arm must produce tau = RNEA(q_ref, dq_ref, ddq_ref) to follow the reference.
-The plant (plant_sim.physics) applies (1 + G) clamp(u, tau_max) + d, with G the sum of the active actuator
-faults' gains and d the active joint torques plus J(q)^T F for end-effector forces. So the command the
-reference needs is u = (tau - d) / (1 + G), and it must stay within tau_max; where the robot has a
+At every control instant the arm must produce tau = RNEA(q_ref, dq_ref, ddq_ref) to follow the reference
+(with the payloads in force on the arm, plus damping x dq_ref for joint friction). The plant (plant_sim.
+physics, docs/faults.md) applies live (1 + G) clamp(u, limit) + d, with G the active actuator gains, live 0
+on a dead joint, limit tau_max lowered by torque_limit faults, and d the active joint torques plus J(q)^T F
+for end-effector forces. So the command the reference needs is u = (tau - d) / (live (1 + G)), and it must
+stay within the limit; where the robot has a
 torque-rate limit, u's change per control period must stay within it too (except across the instants a
 disturbance switches on or off: a step in the load is a step, whatever the controller does). J is taken at
 the reference pose, so the figures are the need of a perfect tracker.
@@ -17,10 +19,20 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from harness.contract.reference import JointReference
-from harness.contract.scenario import ActuatorFault, DeadJoint, EndEffectorForce, JointTorque, Scenario, TorqueLimit
-from harness.model.dynamics import ee_jacobian, inverse_dynamics, pin_robot
+from harness.contract.scenario import (
+    ActuatorFault,
+    DeadJoint,
+    EndEffectorForce,
+    JointDamping,
+    JointTorque,
+    Payload,
+    Scenario,
+    TorqueLimit,
+)
+from harness.model.dynamics import PinRobot, ee_jacobian, inverse_dynamics, pin_robot
 from harness.model.robots import Robot
 
 RTOL = 1e-6  # a need equal to the limit is feasible
@@ -58,7 +70,14 @@ class Needs:
 def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Needs:
     pr = pin_robot(robot)
     n = len(ref.t)
-    tau = np.array([inverse_dynamics(pr, ref.q[k], ref.dq[k], ref.ddq[k]) for k in range(n)])
+    tau = np.zeros((n, robot.nq))
+    loads = [(i, d) for i, d in enumerate(scenario.disturbances) if isinstance(d, Payload)]
+    models: dict[tuple[int, ...], PinRobot] = {}
+    for k in range(n):  # with the payloads on the arm at that instant
+        on = tuple(i for i, d in loads if _active(d, ref.t[k]))
+        if on not in models:
+            models[on] = _with_payloads(pr, [scenario.disturbances[i] for i in on])
+        tau[k] = inverse_dynamics(models[on], ref.q[k], ref.dq[k], ref.ddq[k])
     ext = np.zeros_like(tau)
     gain = np.ones((n, robot.nq))
     live = np.ones((n, robot.nq))
@@ -69,6 +88,8 @@ def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Ne
         active_sets[:, i] = on
         if isinstance(d, ActuatorFault):
             gain[on] += np.asarray(d.gain, float)
+        elif isinstance(d, JointDamping):
+            tau[on] += np.asarray(d.damping, float) * ref.dq[on]
         elif isinstance(d, TorqueLimit):
             limit[on] = np.minimum(limit[on], np.asarray(d.tau_max, float))
         elif isinstance(d, DeadJoint):
@@ -87,6 +108,22 @@ def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Ne
     stuck = gain <= 0  # no torque there: feasible only if none is needed
     u[stuck] = np.where(np.abs(need[stuck]) > 1e-9, np.inf, 0.0)
     return Needs(need, gain, limit, u, switching)
+
+
+def _active(d, t: float) -> bool:
+    return t >= d.onset_s - 1e-12 and (d.end_s is None or t < d.end_s)
+
+
+def _with_payloads(pr: PinRobot, payloads: list) -> PinRobot:
+    """The arm carrying ``payloads`` at the end-effector frame (a copy of pinocchio's model)."""
+    if not payloads:
+        return pr
+    model = pin.Model(pr.model)
+    frame = model.frames[pr.ee_frame_id]
+    for p in payloads:
+        body = pin.Inertia(p.mass, np.asarray(p.com, float), np.diag(p.inertia))
+        model.inertias[frame.parentJoint] = model.inertias[frame.parentJoint] + frame.placement.act(body)
+    return PinRobot(model, model.createData(), pr.ee_frame_id, pr.robot)
 
 
 def shortfalls(scenario: Scenario, robot: Robot, ref: JointReference) -> list[Shortfall]:

@@ -224,12 +224,15 @@ def weld(tree: Tree, joints: Sequence[str]) -> tuple[list[Body], dict[str, tuple
 
 def _add_mass(b: Body, lk: Link, pose: np.ndarray) -> None:
     r, p = pose[:3, :3], pose[:3, 3]
-    com = r @ lk.com + p
-    inertia = r @ lk.inertia @ r.T
-    total = b.mass + lk.mass
-    new_com = (b.mass * b.com + lk.mass * com) / total
-    b.inertia = _shift(b.inertia, b.mass, b.com - new_com) + _shift(inertia, lk.mass, com - new_com)
-    b.mass, b.com = total, new_com
+    b.mass, b.com, b.inertia = combine_inertias(b.mass, b.com, b.inertia, lk.mass, r @ lk.com + p, r @ lk.inertia @ r.T)
+
+
+def combine_inertias(m1: float, c1: np.ndarray, i1: np.ndarray, m2: float, c2: np.ndarray, i2: np.ndarray
+                     ) -> tuple[float, np.ndarray, np.ndarray]:
+    """Two rigid bodies welded together, all in one frame: (mass, COM, inertia about the new COM)."""
+    total = m1 + m2
+    com = (m1 * np.asarray(c1) + m2 * np.asarray(c2)) / total
+    return total, com, _shift(i1, m1, c1 - com) + _shift(i2, m2, c2 - com)
 
 
 def _shift(inertia: np.ndarray, mass: float, d: np.ndarray) -> np.ndarray:

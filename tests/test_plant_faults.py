@@ -1,0 +1,68 @@
+"""Faults that change the arm itself: a payload at the end effector, viscous joint friction.
+
+Checked on plant_sim's physics (MuJoCo) against pinocchio with the same change made to its own model:
+the acceleration of one physics step from a given state.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import yaml
+
+from harness.contract.scenario import parse_scenario
+from harness.model.dynamics import pin_robot
+from harness.model.robots import load_robot
+from plant_sim.physics import ArmPhysics
+
+BASE = {"name": "p", "robot": "serial_3r", "controller": {"kind": "zero_torque"}, "path": {"kind": "hold"}}
+Q, DQ = np.array([0.3, 0.8, -0.6]), np.array([0.4, -0.7, 1.1])
+
+
+def first_step_acceleration(faults: list[dict], q=Q, dq=DQ, steps_before: int = 0) -> np.ndarray:
+    sc = parse_scenario(yaml.safe_dump({**BASE, "disturbances": faults}), robots=load_robot)
+    arm = ArmPhysics(load_robot("serial_3r"), sc.physics_rate_hz, sc.disturbances)
+    arm.reset(q, dq)
+    v0 = arm.dq.copy()
+    arm.step(np.zeros(3))
+    return (arm.dq - v0) / arm.dt  # Euler: the step's acceleration
+
+
+def test_a_payload_moves_like_pinocchios_arm_with_the_same_body_added():
+    payload = {"kind": "payload", "mass": 0.5, "com": [0.02, 0.0, 0.01], "inertia": [1e-3, 2e-3, 3e-3]}
+    got = first_step_acceleration([payload])
+    robot = load_robot("serial_3r")
+    pr = pin_robot(robot)
+    model = pin.Model(pr.model)  # a copy: the body goes on the joint that carries the end effector
+    frame = model.frames[pr.ee_frame_id]
+    body = pin.Inertia(0.5, np.array([0.02, 0.0, 0.01]), np.diag([1e-3, 2e-3, 3e-3]))
+    model.inertias[frame.parentJoint] = model.inertias[frame.parentJoint] + frame.placement.act(body)
+    want = pin.aba(model, model.createData(), Q, DQ, np.zeros(3))
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+    assert np.max(np.abs(got - first_step_acceleration([]))) > 0.1  # and it does change the motion
+
+
+def test_joint_damping_is_a_viscous_torque_integrated_as_mujocos_euler_does():
+    b = np.array([0.05, 0.02, 0.01])
+    got = first_step_acceleration([{"kind": "joint_damping", "damping": b.tolist()}])
+    pr = pin_robot(load_robot("serial_3r"))
+    m = pin.crba(pr.model, pr.data, Q)
+    m = np.triu(m) + np.triu(m, 1).T
+    h = pin.nonLinearEffects(pr.model, pr.data, Q, DQ)
+    dt = 1e-3
+    # MuJoCo's Euler integrator takes joint damping implicitly: (M + dt B) a = -h - B dq
+    want = np.linalg.solve(m + dt * np.diag(b), -h - b * DQ)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-6)
+
+
+def test_a_payload_comes_off_at_its_end():
+    sc = parse_scenario(yaml.safe_dump({**BASE, "disturbances": [
+        {"kind": "payload", "mass": 1.0, "onset_s": 0.0, "end_s": 0.005}]}), robots=load_robot)
+    arm = ArmPhysics(load_robot("serial_3r"), sc.physics_rate_hz, sc.disturbances)
+    mass0 = float(arm.model.body_mass[arm._ee_body])
+    arm.reset(Q, np.zeros(3))
+    arm.step(np.zeros(3))
+    assert arm.model.body_mass[arm._ee_body] == mass0 + 1.0
+    for _ in range(6):
+        arm.step(np.zeros(3))
+    assert arm.model.body_mass[arm._ee_body] == mass0
