@@ -99,25 +99,31 @@ class ArmPhysics:
         return bool(np.any(out != command))
 
     def apply_arm_faults(self, t: float) -> None:
-        """Put the active payloads and joint damping on the model (from its loaded numbers) when they change."""
-        active = tuple(i for i in self._changes if t >= self.disturbances[i].onset_s - 1e-12
-                       and (self.disturbances[i].end_s is None or t < self.disturbances[i].end_s))
+        """Put the active payloads and joint damping on the model, from its loaded numbers.
+
+        Damping follows its profile every step; the payloads change the model's constants (mj_setConst),
+        so only when the set of them in force changes."""
+        m = self.model
+        m.dof_damping[: self.nq] = self._damping0
+        for i in self._changes:
+            d = self.disturbances[i]
+            if isinstance(d, JointDamping) and d.active(t):
+                np.multiply(self._vectors[i], d.strength(t), out=self._tmp)
+                m.dof_damping[: self.nq] += self._tmp
+        active = tuple(i for i in self._changes if isinstance(self.disturbances[i], Payload)
+                       and self.disturbances[i].active(t))
         if active == self._changed:
             return
         self._changed = active
-        m, b = self.model, self._ee_body
+        b = self._ee_body
         mass, com, iquat, moments = self._body0
         r = quat_matrix(iquat)
         inertia = r @ np.diag(moments) @ r.T
-        m.dof_damping[: self.nq] = self._damping0
         site_r, site_p = quat_matrix(m.site_quat[self._site]), m.site_pos[self._site]
-        for i in active:
+        for i in active:  # its frame: the end-effector site's, on the site's body
             d = self.disturbances[i]
-            if isinstance(d, Payload):  # its frame: the end-effector site's, on the site's body
-                mass, com, inertia = combine_inertias(mass, com, inertia, d.mass, site_p + site_r @ np.asarray(d.com),
-                                                      site_r @ np.diag(d.inertia) @ site_r.T)
-            else:
-                m.dof_damping[: self.nq] += self._vectors[i]
+            mass, com, inertia = combine_inertias(mass, com, inertia, d.mass, site_p + site_r @ np.asarray(d.com),
+                                                  site_r @ np.diag(d.inertia) @ site_r.T)
         moments, axes = np.linalg.eigh((inertia + inertia.T) / 2)
         if np.linalg.det(axes) < 0:
             axes[:, 0] = -axes[:, 0]
@@ -139,24 +145,27 @@ class ArmPhysics:
         self._live[:] = 1.0
         self._ext[:] = 0.0
         for i, d in enumerate(self.disturbances):
-            active = t >= d.onset_s - 1e-12 and (d.end_s is None or t < d.end_s)
+            active = d.active(t)
             if active and not self._started[i]:
                 self._started[i] = True
                 onsets.append(d.kind)
             if not active:
                 continue
             if isinstance(d, ActuatorFault):
-                self._gain += self._vectors[i]
+                np.multiply(self._vectors[i], d.strength(t), out=self._tmp)
+                self._gain += self._tmp
             elif isinstance(d, TorqueLimit):
                 np.minimum(self._limit, self._vectors[i], out=self._limit)
             elif isinstance(d, DeadJoint):
                 self._live[self._vectors[i]] = 0.0
             elif isinstance(d, JointTorque):
-                self._ext += self._vectors[i]
+                np.multiply(self._vectors[i], d.strength(t), out=self._tmp)
+                self._ext += self._tmp
             elif isinstance(d, EndEffectorForce):
                 # J^T F: the force acts at the end-effector point, in the world frame
                 mujoco.mj_jacSite(self.model, self.data, self._jac, None, self._site)
                 np.dot(self._vectors[i], self._jac[:, : self.nq], out=self._tmp)
+                self._tmp *= d.strength(t)
                 self._ext += self._tmp
         if self.hold_damping is not None:
             # damped hold after a watchdog trip: gravity compensation plus joint damping

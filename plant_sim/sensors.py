@@ -35,18 +35,19 @@ class SensorModel:
         """The measured (q, dq) at plant time ``t_s`` of the true ones (fresh arrays)."""
         q, dq = q.copy(), dq.copy()
         for i, f in enumerate(self.faults):
-            if not (t_s >= f.onset_s - 1e-12 and (f.end_s is None or t_s < f.end_s)):
+            if not f.active(t_s):
                 self._frozen.pop(i, None)
                 continue
+            s = f.strength(t_s)  # the profile's factor (1 for a constant one)
             if isinstance(f, SensorNoise):
-                q += self._rng.standard_normal(self.nq) * np.asarray(f.q_std, float)
-                dq += self._rng.standard_normal(self.nq) * np.asarray(f.dq_std, float)
+                q += self._rng.standard_normal(self.nq) * np.asarray(f.q_std, float) * s
+                dq += self._rng.standard_normal(self.nq) * np.asarray(f.dq_std, float) * s
             elif isinstance(f, SensorBias):
-                q += np.asarray(f.q, float)
-                dq += np.asarray(f.dq, float)
+                q += np.asarray(f.q, float) * s
+                dq += np.asarray(f.dq, float) * s
             elif isinstance(f, SensorDrift):
-                q += np.asarray(f.q_rate, float) * (t_s - f.onset_s)
-                dq += np.asarray(f.dq_rate, float) * (t_s - f.onset_s)
+                q += np.asarray(f.q_rate, float) * (t_s - f.onset_s) * s
+                dq += np.asarray(f.dq_rate, float) * (t_s - f.onset_s) * s
             elif isinstance(f, SensorStuck):
                 held = self._frozen.setdefault(i, (q[f.joints].copy(), dq[f.joints].copy()))
                 q[f.joints], dq[f.joints] = held

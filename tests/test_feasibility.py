@@ -118,3 +118,15 @@ def test_a_payload_and_joint_friction_add_what_mujoco_says_they_need():
     plain = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0}), robots=load_robot)
     np.testing.assert_allclose(needed_commands(damped, robot, ref).torque - needed_commands(plain, robot, ref).torque,
                                ref.dq * [1.0, 2.0, 3.0], atol=1e-12)
+
+
+def test_a_load_with_a_profile_is_needed_as_its_profile_says():
+    sine = {"kind": "sine", "period_s": 0.5}
+    sc = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0, "disturbances": [
+        {"kind": "joint_torque", "torque": [4.0, -2.0, 1.0], "onset_s": 0.5, "profile": sine}]}), robots=load_robot)
+    plain = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0}), robots=load_robot)
+    robot = load_robot(sc.robot)
+    ref = compute_reference(sc)
+    diff = needed_commands(plain, robot, ref).command - needed_commands(sc, robot, ref).command
+    s = np.where(ref.t >= 0.5 - 1e-9, np.sin(2 * np.pi * (ref.t - 0.5) / 0.5), 0.0)
+    np.testing.assert_allclose(diff, s[:, None] * [4.0, -2.0, 1.0], atol=1e-9)

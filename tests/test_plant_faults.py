@@ -1,4 +1,4 @@
-"""Faults that change the arm itself: a payload at the end effector, viscous joint friction.
+"""Faults that change the arm itself (a payload, viscous joint friction) and the time profiles of loads.
 
 Checked on plant_sim's physics (MuJoCo) against pinocchio with the same change made to its own model:
 the acceleration of one physics step from a given state.
@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+import pytest
 import yaml
 
+from harness.contract.errors import ScenarioError
 from harness.contract.scenario import parse_scenario
-from harness.model.dynamics import pin_robot
+from harness.model.dynamics import ee_jacobian, forward_dynamics, pin_robot
 from harness.model.robots import load_robot
 from plant_sim.physics import ArmPhysics
 
@@ -66,3 +68,36 @@ def test_a_payload_comes_off_at_its_end():
     for _ in range(6):
         arm.step(np.zeros(3))
     assert arm.model.body_mass[arm._ee_body] == mass0
+
+
+@pytest.mark.parametrize("profile, strength", [
+    ({"kind": "constant"}, lambda tau: 1.0),
+    ({"kind": "ramp", "rise_s": 0.4}, lambda tau: min(1.0, tau / 0.4)),
+    ({"kind": "sine", "period_s": 0.3, "phase_rad": 0.5}, lambda tau: np.sin(2 * np.pi * tau / 0.3 + 0.5)),
+    ({"kind": "impulse", "width_s": 0.05}, lambda tau: 1.0 if tau < 0.05 else 0.0),
+    ({"kind": "piecewise", "points": [[0.0, 0.0], [0.1, 2.0], [0.3, -1.0]]},
+     lambda tau: float(np.interp(tau, [0.0, 0.1, 0.3], [0.0, 2.0, -1.0]))),
+])
+def test_a_profile_scales_a_disturbance_over_time(profile, strength):
+    torque = np.array([1.5, -2.0, 0.7])
+    force = np.array([3.0, 0.0, -4.0])
+    sc = parse_scenario(yaml.safe_dump({**BASE, "disturbances": [
+        {"kind": "joint_torque", "torque": torque.tolist(), "onset_s": 0.2, "profile": profile},
+        {"kind": "ee_force", "force": force.tolist(), "onset_s": 0.2, "profile": profile}]}), robots=load_robot)
+    robot = load_robot("serial_3r")
+    pr = pin_robot(robot)
+    for t in (0.1, 0.2, 0.23, 0.26, 0.41, 0.9):
+        arm = ArmPhysics(robot, sc.physics_rate_hz, sc.disturbances)
+        arm.reset(Q, DQ)
+        arm.data.time = t
+        v0 = arm.dq.copy()
+        arm.step(np.zeros(3))
+        s = strength(t - 0.2) if t >= 0.2 else 0.0
+        load = s * (torque + force @ ee_jacobian(pr, Q))
+        np.testing.assert_allclose((arm.dq - v0) / arm.dt, forward_dynamics(pr, Q, DQ, load), rtol=1e-6, atol=1e-6)
+
+
+def test_on_off_faults_take_no_profile():
+    with pytest.raises(ScenarioError, match="only the constant profile"):
+        parse_scenario(yaml.safe_dump({**BASE, "disturbances": [
+            {"kind": "dead_joint", "joints": [0], "profile": {"kind": "ramp", "rise_s": 1.0}}]}), robots=load_robot)

@@ -75,3 +75,11 @@ def test_sensor_fault_fields_are_checked_against_the_robot():
                            ({"kind": "sensor_noise", "q_std": -1.0}, ">= 0")):
         with pytest.raises(ScenarioError, match=message):
             parse_scenario(yaml.safe_dump({**BASE, "disturbances": [fault]}), robots=load_robot)
+
+
+def test_a_ramped_bias_grows_as_its_profile_says(tmp_path, clean):
+    t, q0, _dq0, _e = clean
+    _t, q, _dq, _ = states(tmp_path, "ramp", [{"kind": "sensor_bias", "q": 0.02, "onset_s": 0.5,
+                                               "profile": {"kind": "ramp", "rise_s": 1.0}}])
+    want = np.where(t >= 0.5 - 1e-9, 0.02 * np.minimum(1.0, (t - 0.5) / 1.0), 0.0)
+    np.testing.assert_allclose(q - q0, np.repeat(want[:, None], 3, axis=1), atol=1e-12)

@@ -16,7 +16,7 @@ The controller section is validated by the registered kind's own config
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any, Callable, Literal, Protocol, Union
+from typing import Annotated, Any, Callable, ClassVar, Literal, Protocol, Union
 
 import numpy as np
 import yaml
@@ -38,19 +38,95 @@ def _within(v, lo: float, hi: float, what: str):
     return v
 
 
+class Constant(Strict):
+    """Full strength for as long as the disturbance acts."""
+
+    kind: Literal["constant"] = "constant"
+
+    def value(self, tau: float) -> float:
+        return 1.0
+
+
+class Ramp(Strict):
+    """From 0 at the onset to full strength after ``rise_s``, then held."""
+
+    kind: Literal["ramp"] = "ramp"
+    rise_s: float = Field(..., gt=0)
+
+    def value(self, tau: float) -> float:
+        return min(1.0, tau / self.rise_s)
+
+
+class Sine(Strict):
+    """sin(2 pi tau / period_s + phase): full strength each way, tau the time since the onset."""
+
+    kind: Literal["sine"] = "sine"
+    period_s: float = Field(..., gt=0)
+    phase_rad: float = 0.0
+
+    def value(self, tau: float) -> float:
+        return float(np.sin(2 * np.pi * tau / self.period_s + self.phase_rad))
+
+
+class Impulse(Strict):
+    """Full strength for ``width_s`` after the onset, nothing after."""
+
+    kind: Literal["impulse"] = "impulse"
+    width_s: float = Field(..., gt=0)
+
+    def value(self, tau: float) -> float:
+        return 1.0 if tau < self.width_s else 0.0
+
+
+class Piecewise(Strict):
+    """Straight lines through ``points`` [[tau, strength], ...] (tau from the onset, increasing), held after."""
+
+    kind: Literal["piecewise"] = "piecewise"
+    points: list[tuple[float, float]] = Field(..., min_length=1)
+
+    @field_validator("points")
+    @classmethod
+    def _increasing(cls, v):
+        if any(b[0] <= a[0] for a, b in zip(v, v[1:])) or v[0][0] < 0:
+            raise ValueError("the points' times must start at >= 0 and increase")
+        return v
+
+    def value(self, tau: float) -> float:
+        ts, vs = zip(*self.points)
+        return float(np.interp(tau, ts, vs))
+
+
+Profile = Annotated[Union[Constant, Ramp, Sine, Impulse, Piecewise], Field(discriminator="kind")]
+
+
 class _Disturbance(Strict):
     onset_s: float = Field(0.0, ge=0, description="time the disturbance starts acting")
     end_s: float | None = Field(None, gt=0, description="time it stops (default: never)")
+    profile: Profile = Field(Constant(), description="its strength over time (docs/faults.md): constant, ramp, "
+                             "sine, impulse or piecewise")
+    SCALABLE: ClassVar[bool] = False  # whether a strength other than full means anything for this kind
 
     @model_validator(mode="after")
     def _window(self):
         if self.end_s is not None and self.end_s <= self.onset_s:
             raise ValueError(f"end_s ({self.end_s}) must be after onset_s ({self.onset_s})")
+        if not self.SCALABLE and not isinstance(self.profile, Constant):
+            raise ValueError(f"a {getattr(self, 'kind', 'disturbance')} is on or off: only the constant profile")
         return self
+
+    def active(self, t: float) -> bool:
+        """Whether it acts at plant time ``t`` (the ns clock's rounding tolerated at the onset)."""
+        return t >= self.onset_s - 1e-12 and (self.end_s is None or t < self.end_s)
+
+    def strength(self, t: float) -> float:
+        """The factor its magnitude is scaled by at ``t``: 0 outside its window, the profile's value inside."""
+        return self.profile.value(t - self.onset_s) if self.active(t) else 0.0
 
 
 class ActuatorFault(_Disturbance):
     """d1: the actuators deliver (1 + gain) u; one gain for every joint or one per joint; the paper uses -0.6."""
+
+    SCALABLE: ClassVar[bool] = True
 
     kind: Literal["actuator_fault"] = "actuator_fault"
     gain: float | list[float] = -0.6
@@ -77,12 +153,16 @@ class DeadJoint(_Disturbance):
 class JointTorque(_Disturbance):
     """d2: a constant torque on every joint (one value, or one per joint); the paper uses 10 Nm."""
 
+    SCALABLE: ClassVar[bool] = True
+
     kind: Literal["joint_torque"] = "joint_torque"
     torque: float | list[float] = 10.0
 
 
 class EndEffectorForce(_Disturbance):
     """d3: a constant force at the end effector in the world frame; the paper uses [20, 20, 20] N."""
+
+    SCALABLE: ClassVar[bool] = True
 
     kind: Literal["ee_force"] = "ee_force"
     force: tuple[float, float, float] = (20.0, 20.0, 20.0)
@@ -104,6 +184,8 @@ class Payload(_Disturbance):
 class JointDamping(_Disturbance):
     """Viscous friction in the joints from the onset: a torque -damping dq (Nm s/rad, per joint)."""
 
+    SCALABLE: ClassVar[bool] = True
+
     kind: Literal["joint_damping"] = "joint_damping"
     damping: float | list[float] = Field(..., description="Nm s/rad")
 
@@ -118,6 +200,8 @@ PerJoint = float | list[float]
 class SensorNoise(_Disturbance):
     """Zero-mean Gaussian noise added to each measured q (std ``q_std``, rad) and dq (``dq_std``, rad/s)."""
 
+    SCALABLE: ClassVar[bool] = True
+
     kind: Literal["sensor_noise"] = "sensor_noise"
     q_std: PerJoint = Field(0.0, description="rad")
     dq_std: PerJoint = Field(0.0, description="rad/s")
@@ -128,6 +212,8 @@ class SensorNoise(_Disturbance):
 class SensorBias(_Disturbance):
     """A constant offset on the measured q (rad) and dq (rad/s)."""
 
+    SCALABLE: ClassVar[bool] = True
+
     kind: Literal["sensor_bias"] = "sensor_bias"
     q: PerJoint = Field(0.0, description="rad")
     dq: PerJoint = Field(0.0, description="rad/s")
@@ -135,6 +221,8 @@ class SensorBias(_Disturbance):
 
 class SensorDrift(_Disturbance):
     """An offset growing linearly from the onset: q_rate (rad/s) x (t - onset_s), likewise dq_rate (rad/s^2)."""
+
+    SCALABLE: ClassVar[bool] = True
 
     kind: Literal["sensor_drift"] = "sensor_drift"
     q_rate: PerJoint = Field(0.0, description="rad/s")

@@ -74,7 +74,7 @@ def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Ne
     loads = [(i, d) for i, d in enumerate(scenario.disturbances) if isinstance(d, Payload)]
     models: dict[tuple[int, ...], PinRobot] = {}
     for k in range(n):  # with the payloads on the arm at that instant
-        on = tuple(i for i, d in loads if _active(d, ref.t[k]))
+        on = tuple(i for i, d in loads if d.active(ref.t[k]))
         if on not in models:
             models[on] = _with_payloads(pr, [scenario.disturbances[i] for i in on])
         tau[k] = inverse_dynamics(models[on], ref.q[k], ref.dq[k], ref.ddq[k])
@@ -84,22 +84,23 @@ def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Ne
     limit = np.tile(np.asarray(robot.tau_max, float), (n, 1))
     active_sets = np.zeros((n, len(scenario.disturbances)), dtype=bool)
     for i, d in enumerate(scenario.disturbances):
-        on = (ref.t >= d.onset_s - 1e-12) & (True if d.end_s is None else ref.t < d.end_s)
+        on = np.array([d.active(t) for t in ref.t])
+        scale = np.array([d.strength(t) for t in ref.t])[:, None]  # the profile's factor
         active_sets[:, i] = on
         if isinstance(d, ActuatorFault):
-            gain[on] += np.asarray(d.gain, float)
+            gain += scale * np.asarray(d.gain, float)
         elif isinstance(d, JointDamping):
-            tau[on] += np.asarray(d.damping, float) * ref.dq[on]
+            tau += scale * np.asarray(d.damping, float) * ref.dq
         elif isinstance(d, TorqueLimit):
             limit[on] = np.minimum(limit[on], np.asarray(d.tau_max, float))
         elif isinstance(d, DeadJoint):
             live[np.ix_(on, d.joints)] = 0.0
         elif isinstance(d, JointTorque):
-            ext[on] += np.broadcast_to(np.asarray(d.torque, float), (robot.nq,))
+            ext += scale * np.asarray(d.torque, float)
         elif isinstance(d, EndEffectorForce):
             force = np.asarray(d.force, float)
             for k in np.flatnonzero(on):
-                ext[k] += force @ ee_jacobian(pr, ref.q[k])
+                ext[k] += scale[k, 0] * (force @ ee_jacobian(pr, ref.q[k]))
     switching = np.r_[False, np.any(active_sets[1:] != active_sets[:-1], axis=1)]
     gain = gain * live
     need = tau - ext
@@ -108,10 +109,6 @@ def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Ne
     stuck = gain <= 0  # no torque there: feasible only if none is needed
     u[stuck] = np.where(np.abs(need[stuck]) > 1e-9, np.inf, 0.0)
     return Needs(need, gain, limit, u, switching)
-
-
-def _active(d, t: float) -> bool:
-    return t >= d.onset_s - 1e-12 and (d.end_s is None or t < d.end_s)
 
 
 def _with_payloads(pr: PinRobot, payloads: list) -> PinRobot:
