@@ -1,4 +1,4 @@
-"""Seeded timing jitter: latencies and drops, drawn the same way in both clocks.
+"""Seeded timing jitter: latencies, drops, losses in bursts and partitions, drawn the same way in both clocks.
 
 One generator per stream (state latency, command latency, drops) so that a
 change in how often one is drawn does not shift the others; the same scenario
@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from harness.contract.scenario import Jitter, Latency
+from harness.contract.scenario import BurstLoss, Jitter, Latency
+
+BURST_STREAMS = (5, 6)  # children 5 and 6 of the scenario seed (0..3: these, 4: sensor noise)
 
 
 class LatencySampler:
@@ -37,9 +39,35 @@ class JitterModel:
         self._command_drop = spec.command_drop_probability
         self._state_rng = np.random.default_rng(streams[2])
         self._command_rng = np.random.default_rng(streams[3])
+        burst = np.random.SeedSequence(seed).spawn(max(BURST_STREAMS) + 1)
+        self._state_burst = (None if spec.state_burst_loss is None
+                             else GilbertElliott(spec.state_burst_loss, np.random.default_rng(burst[BURST_STREAMS[0]])))
+        self._command_burst = (None if spec.command_burst_loss is None
+                               else GilbertElliott(spec.command_burst_loss, np.random.default_rng(burst[BURST_STREAMS[1]])))
+        self._partitions = list(spec.partitions)
 
-    def drop_state(self) -> bool:
-        return self._state_drop > 0 and self._state_rng.random() < self._state_drop
+    def drop_state(self, t_s: float) -> bool:
+        """Whether the state sampled at run time ``t_s`` is lost: a partition, a burst, or at random."""
+        burst = self._state_burst is not None and self._state_burst.lost()
+        random = self._state_drop > 0 and self._state_rng.random() < self._state_drop
+        return self.partitioned(t_s) or burst or random
 
-    def drop_command(self) -> bool:
-        return self._command_drop > 0 and self._command_rng.random() < self._command_drop
+    def drop_command(self, t_s: float) -> bool:
+        burst = self._command_burst is not None and self._command_burst.lost()
+        random = self._command_drop > 0 and self._command_rng.random() < self._command_drop
+        return self.partitioned(t_s) or burst or random
+
+    def partitioned(self, t_s: float) -> bool:
+        return any(p.onset_s - 1e-12 <= t_s < p.onset_s + p.duration_s - 1e-12 for p in self._partitions)
+
+
+class GilbertElliott:
+    """The two-state loss chain of harness.contract.scenario.BurstLoss; starts good; one step per message."""
+
+    def __init__(self, spec: BurstLoss, rng: np.random.Generator) -> None:
+        self.spec, self._rng, self.bad = spec, rng, False
+
+    def lost(self) -> bool:
+        u_switch, u_loss = self._rng.random(2)  # two draws per message, whatever the state: a fixed stream
+        self.bad = (u_switch >= self.spec.p_leave_bad) if self.bad else (u_switch < self.spec.p_enter_bad)
+        return u_loss < (self.spec.loss_in_bad if self.bad else self.spec.loss_in_good)

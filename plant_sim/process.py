@@ -68,7 +68,7 @@ class Plant:
         cmd, state_seq = self.endpoint.receive(sample, arrival_ns)
         if cmd is None:
             return state_seq
-        if self.jitter.drop_command():
+        if self.jitter.drop_command(round(self.physics.time * 1e9) / 1e9):
             self.counters.commands_dropped += 1
             return state_seq
         self.pending.append(Pending(arrival_ns + self.jitter.command_latency.sample_ns(), cmd))
@@ -113,7 +113,7 @@ def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
         t_k = k * period
         if plant.node.stopped.is_set():
             return vocab.ABORTED
-        if plant.jitter.drop_state():
+        if plant.jitter.drop_state(k / sc.control_rate_hz):
             plant.counters.states_dropped += 1
         else:
             arrival = t_k + plant.jitter.state_latency.sample_ns()
@@ -161,7 +161,7 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
         t_sim = t0 + i * dt_ns
         if i % sub == 0:
             k = i // sub
-            if plant.jitter.drop_state():
+            if plant.jitter.drop_state(k / sc.control_rate_hz):
                 plant.counters.states_dropped += 1
             else:
                 outbox.append((t_sim + plant.jitter.state_latency.sample_ns(), k, plant.state_message(t_sim)))

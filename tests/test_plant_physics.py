@@ -64,6 +64,6 @@ def test_jitter_is_seeded_and_has_the_configured_distribution():
     lb = np.array([b.state_latency.sample_ns() for _ in range(4000)]) / 1e6
     assert np.array_equal(la, lb)
     assert la.min() >= 2.0 and la.max() <= 6.0 and abs(la.mean() - 4.0) < 0.1
-    drops = np.mean([a.drop_state() for _ in range(4000)])
+    drops = np.mean([a.drop_state(0.0) for _ in range(4000)])
     assert abs(drops - 0.1) < 0.02
     assert JitterModel(spec, 8).state_latency.sample_ns() != JitterModel(spec, 7).state_latency.sample_ns()

@@ -261,11 +261,33 @@ class Latency(Strict):
     distribution: Literal["uniform", "exponential"] = "uniform"
 
 
+class BurstLoss(Strict):
+    """Gilbert-Elliott loss: a link that is good or bad, switching at each message; losses come in bursts.
+
+    From good it turns bad with ``p_enter_bad``, from bad good with ``p_leave_bad`` (a burst lasts
+    1 / p_leave_bad messages on average); a message is lost with ``loss_in_bad`` (``loss_in_good``)."""
+
+    p_enter_bad: float = Field(..., gt=0, le=1)
+    p_leave_bad: float = Field(..., gt=0, le=1)
+    loss_in_bad: float = Field(1.0, ge=0, le=1)
+    loss_in_good: float = Field(0.0, ge=0, le=1)
+
+
+class Partition(Strict):
+    """Nothing crosses the link for ``duration_s`` from ``onset_s``: every state and command is lost."""
+
+    onset_s: float = Field(..., ge=0)
+    duration_s: float = Field(..., gt=0)
+
+
 class Jitter(Strict):
     state_latency: Latency = Latency()
     command_latency: Latency = Latency()
     state_drop_probability: float = Field(0.0, ge=0, lt=1)
     command_drop_probability: float = Field(0.0, ge=0, lt=1)
+    state_burst_loss: BurstLoss | None = None
+    command_burst_loss: BurstLoss | None = None
+    partitions: list[Partition] = []
 
 
 # ---------------------------------------------------------------- checks

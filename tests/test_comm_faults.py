@@ -1,0 +1,60 @@
+"""Communication faults: a partition of the link, and losses in bursts (Gilbert-Elliott)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from harness.contract import vocabulary as vocab
+from harness.contract.scenario import BurstLoss
+from harness.log.reader import read_log
+from harness.run.runner import run_scenario
+from plant_sim.jitter import GilbertElliott
+
+ROOT = Path(__file__).resolve().parent.parent
+BASE = yaml.safe_load((ROOT / "scenarios/computed_torque.yaml").read_text())
+
+
+def run(tmp_path, name: str, **fields):
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump({**BASE, "name": name, "checks": {}, **fields}))
+    return run_scenario(p, out=tmp_path / "runs")
+
+
+def test_a_partition_loses_exactly_the_states_inside_it(tmp_path):
+    r = run(tmp_path, "part", duration_s=1.5, jitter={"partitions": [{"onset_s": 0.5, "duration_s": 0.3}]})
+    assert r.outcome == vocab.FINISHED, r.problems
+    seqs = set(read_log(r.log_path).states.seq.tolist())
+    assert seqs == set(range(150)) - set(range(50, 80))  # 0.5 s <= t < 0.8 s at 100 Hz
+
+
+def test_a_partition_longer_than_the_watchdog_stops_the_arm_in_realtime(tmp_path):
+    r = run(tmp_path, "cut", duration_s=2.0, clock="realtime",
+            jitter={"partitions": [{"onset_s": 0.5, "duration_s": 1.0}]})  # the default watchdog: 50 ms
+    log = read_log(r.log_path)
+    trips = [e for _t, _s, e in log.events if e.kind == vocab.WATCHDOG]
+    assert r.outcome == vocab.ABORTED and trips, (r.outcome, [e.kind for _t, _s, e in log.events])
+    t0 = log.states.stamp_ns[0]
+    assert 0.5 <= (trips[0].stamp_ns - t0) / 1e9 < 0.7
+
+
+def test_burst_loss_has_the_chains_loss_rate_and_burst_length():
+    spec = BurstLoss(p_enter_bad=0.02, p_leave_bad=0.25)
+    chain = GilbertElliott(spec, np.random.default_rng(7))
+    lost = np.array([chain.lost() for _ in range(200_000)])
+    # stationary: bad with p_enter / (p_enter + p_leave), a burst 1 / p_leave messages long
+    assert abs(lost.mean() - 0.02 / 0.27) < 0.004
+    edges = np.flatnonzero(np.diff(np.r_[0, lost.astype(int), 0]))
+    bursts = edges[1::2] - edges[::2]
+    assert abs(bursts.mean() - 1 / 0.25) < 0.15
+
+
+def test_a_run_with_burst_loss_logs_bursts_of_missing_states(tmp_path):
+    r = run(tmp_path, "burst", duration_s=4.0, jitter={"state_burst_loss": {"p_enter_bad": 0.05, "p_leave_bad": 0.3}})
+    assert r.outcome == vocab.FINISHED, r.problems
+    seqs = read_log(r.log_path).states.seq
+    missing = np.setdiff1d(np.arange(400), seqs)
+    runs = np.split(missing, np.flatnonzero(np.diff(missing) != 1) + 1)
+    assert len(missing) > 20 and max(len(x) for x in runs) >= 3  # losses come several in a row
