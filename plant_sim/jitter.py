@@ -12,29 +12,35 @@ import numpy as np
 from harness.contract.scenario import BurstLoss, Jitter, Latency
 
 BURST_STREAMS = (5, 6)  # children 5 and 6 of the scenario seed (0..3: these, 4: sensor noise)
+SPIKE_STREAMS = (7, 8)  # latency spikes of states and commands
 
 
 class LatencySampler:
-    def __init__(self, spec: Latency, rng: np.random.Generator) -> None:
+    def __init__(self, spec: Latency, rng: np.random.Generator, spike_rng: np.random.Generator) -> None:
         self._const_ns = int(round(spec.constant_ms * 1e6))
         self._rand_ms = spec.random_ms
         self._exp = spec.distribution == "exponential"
         self._rng = rng
+        self._spike_p, self._spike_ns = spec.spike_probability, int(round(spec.spike_ms * 1e6))
+        self._spike_rng = spike_rng  # its own stream: spikes shift no latency draw of a run without them
 
     def sample_ns(self) -> int:
+        spike = self._spike_ns if self._spike_p > 0 and self._spike_rng.random() < self._spike_p else 0
         if self._rand_ms <= 0:
-            return self._const_ns
+            return self._const_ns + spike
         r = self._rng.exponential(self._rand_ms) if self._exp else self._rng.uniform(0.0, self._rand_ms)
-        return self._const_ns + int(round(r * 1e6))
+        return self._const_ns + int(round(r * 1e6)) + spike
 
 
 class JitterModel:
     """What the network does to each state and command of a run."""
 
     def __init__(self, spec: Jitter, seed: int) -> None:
-        streams = np.random.SeedSequence(seed).spawn(4)
-        self.state_latency = LatencySampler(spec.state_latency, np.random.default_rng(streams[0]))
-        self.command_latency = LatencySampler(spec.command_latency, np.random.default_rng(streams[1]))
+        streams = np.random.SeedSequence(seed).spawn(max(SPIKE_STREAMS) + 1)
+        self.state_latency = LatencySampler(spec.state_latency, np.random.default_rng(streams[0]),
+                                            np.random.default_rng(streams[SPIKE_STREAMS[0]]))
+        self.command_latency = LatencySampler(spec.command_latency, np.random.default_rng(streams[1]),
+                                              np.random.default_rng(streams[SPIKE_STREAMS[1]]))
         self._state_drop = spec.state_drop_probability
         self._command_drop = spec.command_drop_probability
         self._state_rng = np.random.default_rng(streams[2])

@@ -58,3 +58,17 @@ def test_a_run_with_burst_loss_logs_bursts_of_missing_states(tmp_path):
     missing = np.setdiff1d(np.arange(400), seqs)
     runs = np.split(missing, np.flatnonzero(np.diff(missing) != 1) + 1)
     assert len(missing) > 20 and max(len(x) for x in runs) >= 3  # losses come several in a row
+
+
+def test_latency_spikes_come_with_their_probability_and_leave_the_other_draws_alone():
+    from harness.contract.scenario import Jitter
+    from plant_sim.jitter import JitterModel
+
+    spiky = JitterModel(Jitter(command_latency={"constant_ms": 1.0, "random_ms": 2.0, "spike_probability": 0.1,
+                                                "spike_ms": 20.0}), seed=3)
+    calm = JitterModel(Jitter(command_latency={"constant_ms": 1.0, "random_ms": 2.0}), seed=3)
+    a = np.array([spiky.command_latency.sample_ns() for _ in range(20_000)]) / 1e6
+    b = np.array([calm.command_latency.sample_ns() for _ in range(20_000)]) / 1e6
+    spikes = a - b
+    assert set(np.round(spikes, 9)) == {0.0, 20.0}  # the same uniform draws, a spike added or not
+    assert abs((spikes > 0).mean() - 0.1) < 0.01

@@ -254,11 +254,14 @@ DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, JointTo
 
 
 class Latency(Strict):
-    """A latency of ``constant_ms`` plus a random part: uniform on [0, random_ms] or exponential with that mean."""
+    """A latency of ``constant_ms`` plus a random part: uniform on [0, random_ms] or exponential with that mean;
+    plus, with probability ``spike_probability`` per message, a spike of ``spike_ms`` more."""
 
     constant_ms: float = Field(0.0, ge=0)
     random_ms: float = Field(0.0, ge=0)
     distribution: Literal["uniform", "exponential"] = "uniform"
+    spike_probability: float = Field(0.0, ge=0, le=1)
+    spike_ms: float = Field(0.0, ge=0)
 
 
 class BurstLoss(Strict):
