@@ -82,8 +82,9 @@ def auto_weights(model: KoopmanModel, q_weight: float, dt: float) -> tuple[np.nd
     a shoulder's) ten times the shoulder's bandwidth, past the loop's Nyquist rate, where any error in the
     learned gain becomes full-limit chatter. So r_j = max(R_FLOOR, q_weight g_j^2 / w^4), w = 2 pi /
     (BANDWIDTH_PERIODS dt): a quarter of the control rate (157 rad/s at 100 Hz) caps every joint, and the
-    heavy joints keep R_FLOOR. Measured (bench/new_arm.py's arms, 10 s hypotrochoid): a cap at 1/20 of the
-    rate made the panda sluggish (36 mm), no cap let the UR5 and the panda under load diverge (1 m).
+    heavy joints keep R_FLOOR. Measured (bench/new_arm.py's arms, 10 s hypotrochoid): one bandwidth of 1/20
+    of the rate for every joint (no floor) made the panda sluggish (36 mm); no cap (R_FLOOR everywhere) let
+    the UR5 and the panda under 10 Nm diverge (about 1 m).
     """
     nq = model.m
     g = np.abs(np.diag((model.C @ model.A @ model.B)[:nq])) / (dt * dt)
@@ -146,6 +147,7 @@ class KoopmanMpcController:
         if spec.r_weight == "auto":  # the reference's inverse dynamics, padded like x_ref
             tau = np.array([inverse_dynamics(pr, q, v, a) for q, v, a in zip(ref.q, ref.dq, ref.ddq)])
             self._tau_pad = np.vstack([tau, np.repeat(tau[-1:], S, axis=0)])
+            self._u_ref = np.zeros((S, nq))  # the step's torque reference, reused: the step allocates no array
         self._e = np.zeros(self.model.N)
         self._A_x = np.ascontiguousarray(self.model.C @ self.model.A)
         self._B_x = np.ascontiguousarray(self.model.C @ self.model.B)
@@ -183,8 +185,8 @@ class KoopmanMpcController:
         if self._tau_pad is not None:
             u_ref = self._tau_pad[k:k + self.S]
             if self.geso is not None:  # what the estimated disturbance already supplies, the input need not
-                u_ref = u_ref - (self.geso.d_hat[n // 2:] if self.momentum
-                                 else mass_matrix(self.pr, q) @ self.geso.d_hat[n // 2:])
+                supplied = self.geso.d_hat[n // 2:] if self.momentum else mass_matrix(self.pr, q) @ self.geso.d_hat[n // 2:]
+                u_ref = np.subtract(u_ref, supplied, out=self._u_ref[: len(u_ref)])
         res = self.mpc.solve(z_plan, self._e, self._pad[k + 1:k + 1 + self.S], self._u_prev, u_ref)
         self.mpc_last = res
         u = res.plan[0]

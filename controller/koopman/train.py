@@ -86,6 +86,7 @@ class TrainResult:
     seconds: float = 0.0
     params: int = 0
     net: "KoopmanNet | None" = None  # the trained torch module (best epoch), for tests and inspection
+    test: Dataset | None = None  # the held-out trajectories (train_from_folder): the fitness report's data
 
 
 class KoopmanNet(nn.Module):
@@ -452,4 +453,5 @@ def train_from_folder(data: str | Path, kind: str, out: str | Path, cfg: TrainCo
                                   "test_trajectories": [ds.trajectories[i].name for i in split.test]})
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     save_model(res.model, out)
+    res.test = ds.subset(split.test)
     return res

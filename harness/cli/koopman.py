@@ -57,29 +57,25 @@ def _cmd_train(args: argparse.Namespace) -> int:
           f"{res.params} parameters, {res.seconds:.1f} s -> {args.out}")
     if args.no_fitness or args.passive:  # a passive model has no input gain to judge
         return PASSED
-    fitness = model_fitness(res.model, args.data, args.out, say=_say)
+    fitness = model_fitness(res.model, res.test, args.out, say=_say)
     print(format_fitness(fitness))
     return PASSED if fitness.fit else CHECK_FAILED
 
 
-def model_fitness(model, data: Path, model_path: Path, say=lambda s: None):
-    """The fitness report of a trained model (controller.koopman.fitness) on its held-out runs, with a short
-    closed-loop run; written beside the model as MODEL.fitness.json, the run under MODEL.fitness/."""
+def model_fitness(model, held_out, model_path: Path, say=lambda s: None):
+    """The fitness report of a trained model (controller.koopman.fitness) on its held-out runs (a Dataset),
+    with a short closed-loop run; written beside the model as MODEL.fitness.json, the run under MODEL.fitness/."""
     import json
 
     import yaml
 
-    from controller.koopman.dataset import load_folder
     from controller.koopman.fitness import CLOSED_LOOP_RMSE_M, assess, judge_closed_loop
     from harness.model.dynamics import pin_robot
     from harness.model.robots import load_robot
     from harness.run.runner import run_scenario
 
-    ds = load_folder(data)
-    test = set(model.meta.get("test_trajectories", []))
-    held_out = ds.subset([i for i, t in enumerate(ds.trajectories) if t.name in test])
     say(f"fitness: {len(held_out.trajectories)} held-out trajectories, then a short closed-loop run")
-    fitness = assess(model, held_out, pin_robot(load_robot(ds.robot)))
+    fitness = assess(model, held_out, pin_robot(load_robot(held_out.robot)))
     report = Path(model_path).with_suffix(".fitness.json")
     if model.bilinear:  # no closed loop to run
         report.write_text(json.dumps(fitness.as_dict(), indent=2) + "\n")
@@ -88,7 +84,7 @@ def model_fitness(model, data: Path, model_path: Path, say=lambda s: None):
     folder.mkdir(parents=True, exist_ok=True)
     scenario = {
         "name": "fitness", "description": f"closed-loop fitness of {Path(model_path).name}, default settings",
-        "robot": ds.robot, "duration_s": 5.0, "control_rate_hz": round(1.0 / model.dt, 9),
+        "robot": held_out.robot, "duration_s": 5.0, "control_rate_hz": round(1.0 / model.dt, 9),
         "controller": {"kind": "koopman_mpc", "model": str(Path(model_path).resolve())},
         "path": {"kind": "hypotrochoid", "c": 0.03, "period_s": 10.0, "plane": "xy"},
         "checks": {"ee_rmse_max_m": CLOSED_LOOP_RMSE_M},

@@ -63,7 +63,7 @@ def robot_label(spec: RobotSpec | dict) -> str:
     if isinstance(spec, RobotFile):
         return spec.label
     if isinstance(spec, dict):
-        return str(spec.get("name") or Path(str(spec.get("file", "robot"))).stem)
+        return robot_file(spec).label
     return Path(spec).stem if is_robot_path(spec) else spec
 
 
