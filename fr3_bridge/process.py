@@ -7,7 +7,8 @@ of one torque-control motion:
   move   quintic from wherever the arm is to the reference's first pose
   hold   PD hold there while the bridge says ready and waits for the runner's start
   run    newest valid command in force (zero-order hold), states at the control rate
-  stop   damped stop (end of run, watchdog, runner's stop, hard joint limit), then
+  stop   damped stop (end of run, watchdog, runner's stop, hard joint limit, a failed
+         terminate_on_failure criterion), then
          ``motion_finished`` so libfranka ends the motion cleanly
 
 Mirrors plant_sim's realtime clock: state k is sampled at run cycle k*sub
@@ -41,6 +42,7 @@ from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import NOT_MADE
 from harness.model.dynamics import gravity, pin_robot
+from harness.model.monitor import CriterionMonitor
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
 from harness.transport.endpoint import PlantEndpoint
@@ -78,6 +80,7 @@ class Bridge:
         self.node, self.sc, self.ref, self.args = node, scenario, ref, args
         self.robot = load_robot(ROBOT)
         self.pin = pin_robot(self.robot)
+        self.monitor = CriterionMonitor(scenario, self.robot, ref)
         self.names = self.robot.joint_names
         self.guard = TorqueGuard(self.robot.tau_max, self.robot.tau_rate_max or 1000.0,
                                  self.robot.q_min, self.robot.q_max)
@@ -195,6 +198,11 @@ class Bridge:
             self.node.publish(wire.STATE, wire.JointState(now, self.names, q.copy(), dq.copy(), tau_now,
                                                           frame_id=f"robot_time_ns={int(round(t_robot * 1e9))}"),
                               seq=k)
+            why = self.monitor.observe(k, q, dq, tau_now)
+            if why is not None:  # a terminate_on_failure criterion failed on this state: the motion stops
+                self.event(vocab.CRITERION_FAILED, vocab.ERROR, why, now)
+                m.stop("criterion failed", vocab.ABORTED, t_robot)
+                return fci
         silent_since = self.last_fresh_ns if self.last_fresh_ns is not None else m.t_run0
         limit = m.watchdog_ns if self.last_fresh_ns is not None else m.first_grace_ns
         if now - silent_since > limit:

@@ -19,7 +19,9 @@ import numpy as np
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import NOT_MADE
+from harness.contract.reference import JointReference
 from harness.contract.scenario import Scenario
+from harness.model.monitor import CriterionMonitor
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
 from harness.transport.endpoint import Command, PlantEndpoint
@@ -28,7 +30,7 @@ from plant_sim.jitter import JitterModel
 from plant_sim.physics import ArmPhysics
 from plant_sim.sensors import SensorModel
 
-HOLD_DAMPING = 5.0  # Nm s/rad on every joint while holding after a watchdog trip
+HOLD_DAMPING = 5.0  # Nm s/rad on every joint while holding after a watchdog trip or a failed criterion
 HOLD_S = 0.2  # how long the damped hold is simulated before the run ends
 
 
@@ -41,7 +43,7 @@ class Pending:
 class Plant:
     """Physics plus the bookkeeping both clocks share: pending commands, events, status."""
 
-    def __init__(self, node: Node, scenario: Scenario) -> None:
+    def __init__(self, node: Node, scenario: Scenario, reference: JointReference) -> None:
         self.node = node
         self.scenario = scenario
         self.robot = load_robot(scenario.robot)
@@ -55,6 +57,9 @@ class Plant:
         self.last_applied_ns: int | None = None  # when the newest command took effect (the watchdog's clock)
         self._clamping = False
         self.names = self.robot.joint_names
+        self.monitor = CriterionMonitor(scenario, self.robot, reference)
+        self.holding = False  # stopped: the damped hold of stop_arm
+        self.stop_why: str | None = None  # a terminate_on_failure criterion failed on a sent state: stop the arm
 
     def state_message(self, stamp_ns: int) -> wire.JointState:
         p = self.physics
@@ -76,7 +81,7 @@ class Plant:
 
     def activate_due(self, now_ns: int) -> None:
         """Put in force the newest command whose time has come; older ones are superseded."""
-        if not self.pending:
+        if not self.pending or self.holding:
             return
         due = [p for p in self.pending if p.apply_at_ns <= now_ns]
         if not due:
@@ -91,10 +96,26 @@ class Plant:
         self.endpoint.sent_state(seq)  # first: the answer may be back before publish returns
         self.node.publish(wire.STATE, msg, seq=seq)
 
+    def judge(self, msg: wire.JointState, k: int) -> None:
+        """The live criteria on state ``k`` as measured (harness.model.monitor); sets ``stop_why``."""
+        if self.stop_why is None:
+            self.stop_why = self.monitor.observe(k, msg.position, msg.velocity, msg.effort)
+
+    def stop_arm(self, now_ns: int, kind: str, detail: str) -> None:
+        """Damped hold from now on: a watchdog trip or a failed criterion (the run then ends, aborted)."""
+        self.node.event(kind, now_ns, vocab.ERROR, detail)
+        self.physics.hold_damping = np.full(self.robot.nq, HOLD_DAMPING)
+        # the controller's last torque would keep pushing: the arm holds itself against gravity instead, and
+        # no command still on its way takes effect (they stay counted as pending at the end)
+        self.command[:] = self.physics.gravity()
+        self.holding = True
+
     def physics_step(self, now_ns: int) -> None:
+        t_run = round(self.physics.time * 1e9) / 1e9  # the step's start, when its onsets happen
         report = self.physics.step(self.command)
         for kind in report.onsets:
             self.node.event(vocab.DISTURBANCE_ONSET, now_ns, vocab.INFO, kind)
+            self.monitor.onset(t_run, kind)
         if report.clamped:
             self.counters.clamped_steps += 1
             if not self._clamping:  # the start of a clamping spell; throttled: a run at the limit must not flood the log
@@ -117,7 +138,9 @@ def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
             plant.counters.states_dropped += 1
         else:
             arrival = t_k + plant.jitter.state_latency.sample_ns()
-            plant.send_state(plant.state_message(t_k), k)
+            msg = plant.state_message(t_k)
+            plant.send_state(msg, k)
+            plant.judge(msg, k)
             deadline = time.monotonic() + sc.lockstep_timeout_s
             while True:
                 try:
@@ -129,6 +152,11 @@ def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
                 # the controller computes in zero plant time: its answer arrives with the state's latency
                 if plant.accept(sample, arrival) == k:
                     break
+        if plant.stop_why is not None:
+            plant.stop_arm(t_k, vocab.CRITERION_FAILED, plant.stop_why)
+            for j in range(round(HOLD_S * sc.physics_rate_hz)):  # the stop itself, with no controller
+                plant.physics_step(t_k + j * dt_ns)
+            return vocab.ABORTED
         for j in range(sub):
             now = t_k + j * dt_ns
             plant.activate_due(now)
@@ -164,7 +192,9 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
             if plant.jitter.drop_state(k / sc.control_rate_hz):
                 plant.counters.states_dropped += 1
             else:
-                outbox.append((t_sim + plant.jitter.state_latency.sample_ns(), k, plant.state_message(t_sim)))
+                msg = plant.state_message(t_sim)
+                outbox.append((t_sim + plant.jitter.state_latency.sample_ns(), k, msg))
+                plant.judge(msg, k)
         if outbox:
             for item in [o for o in outbox if o[0] <= now]:
                 plant.send_state(item[2], item[1])
@@ -177,10 +207,13 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
             silent_since = last if last is not None else t0
             limit = watchdog_ns if last is not None else int(sc.lockstep_timeout_s * 1e9)
             if now - silent_since > limit:
-                plant.node.event(vocab.WATCHDOG, now, vocab.ERROR,
-                                 f"no fresh command for {(now - silent_since) / 1e6:.1f} ms (limit {limit / 1e6:.0f} ms): damped hold, run ends")
-                plant.physics.hold_damping = np.full(plant.robot.nq, HOLD_DAMPING)
+                plant.stop_arm(now, vocab.WATCHDOG, f"no fresh command for {(now - silent_since) / 1e6:.1f} ms "
+                               f"(limit {limit / 1e6:.0f} ms): damped hold, run ends")
                 plant.counters.extra["watchdog_silence_ms"] = (now - silent_since) / 1e6
+                hold_until = now + int(HOLD_S * 1e9)
+                outcome = vocab.ABORTED
+            elif plant.stop_why is not None:
+                plant.stop_arm(now, vocab.CRITERION_FAILED, plant.stop_why)
                 hold_until = now + int(HOLD_S * 1e9)
                 outcome = vocab.ABORTED
         elif now >= hold_until:
@@ -200,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
     node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port),
                 key=args.run_key)
     try:
-        plant = Plant(node, scenario)
+        plant = Plant(node, scenario, ref)
         if scenario.initial is not None:
             # a given start state (e.g. passive data from random states) overrides the reference's first sample
             q0 = scenario.initial.q

@@ -51,15 +51,22 @@ def test_suite_reports_a_failed_check_a_regression_and_a_run_that_could_not_be_m
     assert cli.returncode == 1, cli.stdout + cli.stderr
     assert "[4/4]" in cli.stderr  # live progress: done/total
 
-    cases = {tc.get("name"): tc for tc in ET.parse(out / "junit.xml").getroot().iter("testcase")}
-    assert set(cases) == {"ok", "tight", "reg", "far"}
-    assert cases["ok"].find("failure") is None and cases["ok"].find("error") is None
-    f = cases["tight"].find("failure")
-    assert f is not None and f.get("type") == "CheckFailure" and "ee_rmse " in f.text
-    r = cases["reg"].find("failure")
+    # one testsuite per scenario, one testcase per check or criterion with its expected and actual values
+    suites = {ts.get("name"): ts for ts in ET.parse(out / "junit.xml").getroot().iter("testsuite")}
+    assert set(suites) == {"ok", "tight", "reg", "far"}
+    cases = {n: {tc.get("name"): tc for tc in ts.iter("testcase")} for n, ts in suites.items()}
+    assert not [tc for tc in cases["ok"].values() if tc.find("failure") is not None or tc.find("error") is not None]
+    assert {"commands_finite", "sequence", "ee_rmse", "expectation"} <= set(cases["ok"])
+    f = cases["tight"]["ee_rmse"].find("failure")
+    assert f is not None and f.get("type") == "CriterionFailure" and "ee_rmse " in f.text
+    props = {p.get("name"): p.get("value") for p in cases["tight"]["ee_rmse"].iter("property")}
+    assert props["expected"] == "<= 1e-09 m" and props["actual"].endswith(" m") and props["grade"] == "failure"
+    assert [n for n, tc in cases["tight"].items() if tc.find("failure") is not None] == ["ee_rmse", "expectation"]
+    r = cases["reg"]["baseline"].find("failure")
     assert r is not None and r.get("type") == "Regression" and "regression: ee_rmse_m:" in r.text
-    e = cases["far"].find("error")
+    e = cases["far"]["run"].find("error")
     assert e is not None and "reach" in e.text  # the worker's stderr
+    assert suites["far"].get("errors") == "1" and suites["tight"].get("failures") == "2"
 
     page = (out / "index.html").read_text()
     summary = json.loads((out / "summary.json").read_text())

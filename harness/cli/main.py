@@ -36,6 +36,7 @@ EPILOG = """examples:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from harness.contract.scenario import declared_expectation
     from harness.present.summary import format_summary
     from harness.run.runner import run_scenario
     from harness.run.signals import stop_on_signals
@@ -47,10 +48,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                   robot_ip=args.robot_ip, interrupt=stop.event, sign_key=args.sign_key)
         except Interrupted as exc:
             raise Interrupted(str(exc), stop.signum or signal.SIGINT) from None
+        except HilError as exc:
+            if declared_expectation(args.scenario) != "error":
+                raise
+            print(f"PASS  refused, as the scenario expects (expect: error): {exc}")
+            return PASSED
     print(format_summary(result))
     if result.outcome == vocab.INTERRUPTED:
         return stop.exit_status
-    return PASSED if result.passed else CHECK_FAILED
+    if result.passed:
+        return PASSED
+    return NOT_MADE if result.verdict == "error" else CHECK_FAILED
 
 
 def _cmd_info(args: argparse.Namespace) -> int:

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, LogError, SuiteError
-from harness.evaluate.checks import ERROR
+from harness.evaluate.verdict import ERROR
 
 
 def _cmd_suite(args: argparse.Namespace) -> int:
@@ -39,7 +39,8 @@ def _cmd_suite(args: argparse.Namespace) -> int:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
-    from harness.evaluate.checks import FAIL, PASS, SKIP, check_log, load_rules, scenario_of
+    from harness.evaluate.checks import check_log, load_rules, scenario_of
+    from harness.evaluate.verdict import FAIL, PASS, SKIP
     from harness.log.reader import read_log
 
     rules = load_rules(args.rules)

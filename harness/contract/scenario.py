@@ -23,6 +23,7 @@ import yaml
 from pydantic import Field, SerializeAsAny, ValidationError, ValidationInfo, field_validator, model_validator
 
 from harness.contract.controllers import DEFAULT_KIND, ControllerConfig, registration, validate_controller
+from harness.contract.criteria import Criterion
 from harness.contract.errors import ScenarioError
 from harness.contract.paths import PathSpec
 from harness.contract.robot_file import RobotFile, RobotSpec, anchor_robot, robot_label
@@ -360,6 +361,12 @@ class Scenario(Strict):
                                       "default: WATCHDOG_PERIODS control periods, never under WATCHDOG_MIN_MS")
     lockstep_timeout_s: float = Field(10.0, gt=0, description="lockstep: wall time to wait for a command before declaring the controller dead")
     checks: Checks = Checks()
+    criteria: list[Criterion] = Field([], description="expectations judged one by one, each SUCCESS, ACCEPTABLE or "
+                                      "FAILURE (harness.contract.criteria)")
+    expect: Literal["success", "failure", "error"] = Field(
+        "success", description="what the run must come to: success (SUCCESS or ACCEPTABLE), failure (a criterion or "
+        "check fails: a scenario that must fail, e.g. a partition that must trip the watchdog) or error (the harness "
+        "must refuse to make it, e.g. an infeasible reference)")
     initial: InitialState | None = None
     allow_infeasible: bool = Field(False, description="run even when the reference needs more torque (or torque "
                                    "rate) than the arm has, after faults and loads (harness.model.feasibility): a "
@@ -393,6 +400,14 @@ class Scenario(Strict):
             raise ValueError(
                 f"physics_rate_hz ({self.physics_rate_hz}) must be a whole multiple of control_rate_hz ({self.control_rate_hz})"
             )
+        labels = [c.label for c in self.criteria]
+        twice = sorted({x for x in labels if labels.count(x) > 1})
+        if twice:
+            raise ValueError(f"criteria: {', '.join(twice)} named twice; give each a name")
+        for i, c in enumerate(self.criteria):
+            if isinstance(c.window.after, int) and not 0 <= c.window.after < len(self.disturbances):
+                raise ValueError(f"criteria.{i}.window.after: disturbance {c.window.after} does not exist "
+                                 f"(the scenario has {len(self.disturbances)})")
         robots = (info.context or {}).get("robots")
         if robots is not None:
             _check_sized_by_robot(self, robots(self.robot))
@@ -513,3 +528,14 @@ def anchor_files(data: dict, folder: Path, controller: bool = True) -> dict:
     fixed = {k: str((folder / v).resolve()) for k, v in ctrl.items()
              if k in names and isinstance(v, str) and not Path(v).is_absolute()}
     return {**data, "controller": {**ctrl, **fixed}} if fixed else data
+
+
+def declared_expectation(path: str | Path) -> str:
+    """The ``expect`` a scenario file declares, read without validating it: a scenario that must be refused
+    (``expect: error``) is usually one that does not validate or cannot be prepared."""
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError):
+        return "success"
+    v = data.get("expect") if isinstance(data, dict) else None
+    return v if v in ("success", "failure", "error") else "success"

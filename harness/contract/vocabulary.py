@@ -28,6 +28,7 @@ ABORTED = "aborted"  # plant: ended early, detail = FinalStatus JSON (or the rea
 STOP = "stop"  # runner -> all
 ENDED = (FINISHED, ABORTED)
 INTERRUPTED = "interrupted"  # a run's outcome (never a plant state): stopped by a signal to the runner
+REFUSED = "refused"  # a suite job the harness refused to make, as its scenario expects (expect: error)
 
 # ---------------------------------------------------------------- severities (Event.severity)
 
@@ -45,6 +46,7 @@ COMMAND_REJECTED = "command_rejected"  # authentic but unusable (stale state, wr
 COMMAND_UNAUTHENTICATED = "command_unauthenticated"  # not signed with the run key: not the run's controller
 CONTROLLER_TIMEOUT = "controller_timeout"  # lockstep: no answer within lockstep_timeout_s
 WATCHDOG = "watchdog"  # realtime: no fresh command within watchdog_ms
+CRITERION_FAILED = "criterion_failed"  # a terminate_on_failure criterion failed: arm stopped; detail "<name>: ..."
 # fr3_bridge only
 START_MOVE = "start_move"
 START_POSE_REACHED = "start_pose_reached"

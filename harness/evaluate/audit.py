@@ -46,8 +46,9 @@ from harness.contract.controllers import file_attachment_name
 from harness.contract.errors import LogError, ScenarioError
 from harness.contract.reference import JointReference, read_reference
 from harness.contract.scenario import Scenario, anchor_files, parse_scenario
-from harness.evaluate.checks import FAIL, PASS, SKIP, Check, Verdict, check_log
+from harness.evaluate.checks import check_log
 from harness.evaluate.metrics import compute_metrics
+from harness.evaluate.verdict import FAIL, PASS, SKIP, Check, Verdict
 from harness.log import signing
 from harness.log.reader import RunLog, read_log
 from harness.log.recover import recover

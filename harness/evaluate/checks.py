@@ -41,9 +41,9 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable, Literal
+from typing import Callable, Iterable
 
 import numpy as np
 import yaml
@@ -55,49 +55,13 @@ from harness.contract.errors import ConfigError
 from harness.contract.scenario import Checks, Scenario
 from harness.contract.strict import Strict
 from harness.contract.vocabulary import FinalStatus
+from harness.evaluate.criteria import judge_criteria
 from harness.evaluate.metrics import Metrics, applied_commands, compute_metrics, ee_errors
+from harness.evaluate.verdict import FAIL, PASS, SKIP, Check
 from harness.log.reader import RunLog, read_log
 from harness.model.robots import Robot, load_robot
 
-Verdict = Literal["pass", "fail", "skip", "error"]  # error: could not be made (a suite job, an audit step)
-PASS: Verdict = "pass"
-FAIL: Verdict = "fail"
-SKIP: Verdict = "skip"
-ERROR: Verdict = "error"
 _U32 = 1 << 32
-
-
-@dataclass
-class Check:
-    """One judged property. ``passed`` is true for pass and skip: a skipped rule judged nothing."""
-
-    name: str
-    verdict: Verdict
-    detail: str
-    value: float | int | None = None
-    limit: float | int | None = None
-    unit: str = ""
-    at_s: float | None = None  # run time of the first failure
-    where: str | None = None  # what failed first (a seq, an onset)
-
-    @property
-    def passed(self) -> bool:
-        return self.verdict in (PASS, SKIP)
-
-    def line(self) -> str:
-        head = f"{self.verdict.upper():4}  {self.name:18}"
-        if self.verdict == FAIL and self.at_s is not None:
-            return f"{head} first at t={self.at_s:.3f} s, {self.where}: {self.detail}"
-        return f"{head} {self.detail}"
-
-    def as_dict(self) -> dict:
-        """JSON-ready (NaN and inf as None), with ``passed`` and the printed ``message``."""
-        d = {k: _json_number(v) for k, v in asdict(self).items()}
-        return {**d, "passed": self.passed, "message": self.line()}
-
-
-def _json_number(v):
-    return None if isinstance(v, float) and not math.isfinite(v) else v
 
 
 class Rules(Strict):
@@ -534,7 +498,7 @@ def check_log(log: RunLog, rules: Rules | None = None, *, scenario: Scenario | N
             out.append(fn(ctx))
         except Exception as exc:  # a rule that cannot evaluate this log must say so, not hide the others
             out.append(Check(name, FAIL, f"could not evaluate: {type(exc).__name__}: {exc}"))
-    for chk in limit_checks(metrics, scenario.checks, log.events):
+    for chk in limit_checks(metrics, scenario.checks, log.events) + judge_criteria(log, scenario, robot, t0):
         out.append(Check(chk.name, SKIP, "skipped by the rules") if chk.name in rules.skip else chk)
     return out
 

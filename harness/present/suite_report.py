@@ -11,7 +11,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from harness.evaluate.checks import ERROR, FAIL
+from harness.evaluate.verdict import ERROR, FAIL, SKIP
 
 if TYPE_CHECKING:  # type names only: present never imports run (harness/__init__.py)
     from harness.run.executor import JobResult, SuiteResult
@@ -50,6 +50,13 @@ def _verdict(r: JobResult) -> tuple[str, str]:
     return "PASS", "pass"
 
 
+def _grade(r: JobResult) -> str:
+    """The run's own verdict beside the job's: FAILURE, expected."""
+    if not r.run_verdict:
+        return ""
+    return html.escape(r.run_verdict.upper() + ("" if r.expect == "success" else f", expected {r.expect}"))
+
+
 CSS = """
 body{font-family:system-ui,sans-serif;margin:1.5em;color:#222}
 h1{font-size:1.4em;margin-bottom:.2em} .sub{color:#555;margin-bottom:1em}
@@ -66,7 +73,7 @@ img{border:1px solid #ddd} .links a{margin-right:.5em} .worse{color:#7a1010}
 def _row(r: JobResult, out: Path) -> str:
     label, cls = _verdict(r)
     cells = [f"<td><b>{html.escape(r.id)}</b><br><small>{html.escape(r.outcome or '')}"
-             f" {r.wall_s:.1f} s</small></td>", f'<td class="v">{label}</td>']
+             f" {r.wall_s:.1f} s</small></td>", f'<td class="v">{label}<br><small>{_grade(r)}</small></td>']
     cells += [f'<td class="num">{_metric(r, k, s, f)}</td>' for k, _t, s, f in COLUMNS]
     notes = []
     for c in r.failed_checks:
@@ -121,26 +128,77 @@ def write_html(res: SuiteResult) -> Path:
     return p
 
 
+def _shown(c: dict) -> str:
+    v = c.get("value")
+    return "no data" if v is None else f"{v:.6g} {c.get('unit') or ''}".strip()
+
+
+def _properties(parent: ET.Element, pairs: dict) -> None:
+    props = ET.SubElement(parent, "properties")
+    for k, v in pairs.items():
+        ET.SubElement(props, "property", name=k, value=str(v))
+
+
+def _job_suite(root: ET.Element, res: SuiteResult, r: JobResult) -> None:
+    """One testsuite per scenario: a testcase per check and criterion (expected and actual values as
+    properties), one for the scenario's expectation, one for the baseline when compared."""
+    ts = ET.SubElement(root, "testsuite", name=r.id, time=f"{r.wall_s:.3f}", timestamp=res.started_at)
+    _properties(ts, {"verdict": r.run_verdict, "expect": r.expect, "outcome": r.outcome, "log": r.log_path or "",
+                     "scenario": r.scenario_path})
+    cls = f"suite.{res.name}.{r.id}"
+    counts = {"tests": 0, "failures": 0, "errors": 0, "skipped": 0}
+
+    def case(name: str) -> ET.Element:
+        counts["tests"] += 1
+        return ET.SubElement(ts, "testcase", classname=cls, name=name, time="0")
+
+    if r.verdict == ERROR:
+        e = ET.SubElement(case("run"), "error", message=(r.error.splitlines() or ["could not run"])[0][:200],
+                          type="HarnessError")
+        e.text = "\n".join([r.error, *r.problems]).strip()
+        counts["errors"] += 1
+    # a scenario that must fail fails its criteria on purpose: its expectation is the test, not each of them
+    must_fail = r.expect == "failure"
+    for c in r.checks:
+        tc = case(c["name"])
+        _properties(tc, {"expected": c.get("expected") or (f"<= {c['limit']:g} {c.get('unit') or ''}".strip()
+                                                          if c.get("limit") is not None else ""),
+                         "actual": _shown(c), "grade": c.get("grade") or "skip", "optional": c.get("optional", False)})
+        if c["verdict"] == SKIP:
+            ET.SubElement(tc, "skipped", message=c["message"][:200])
+            counts["skipped"] += 1
+        elif c["verdict"] == FAIL and not c.get("optional") and not must_fail:
+            ET.SubElement(tc, "failure", message=c["message"][:200], type="CriterionFailure").text = c["message"]
+            counts["failures"] += 1
+        else:
+            ET.SubElement(tc, "system-out").text = c["message"]
+    if r.verdict != ERROR:
+        tc = case("expectation")
+        _properties(tc, {"expected": r.expect, "actual": r.run_verdict})
+        if r.verdict == FAIL:
+            why = [f"expected {r.expect}, the run came to {r.run_verdict}", *(f"problem: {p}" for p in r.problems)]
+            ET.SubElement(tc, "failure", message=why[0][:200], type="ExpectationFailure").text = "\n".join(why)
+            counts["failures"] += 1
+    if r.baseline == "compared":
+        tc = case("baseline")
+        if r.regressions:
+            text = [f"regression: {g['text']}" for g in r.regressions]
+            ET.SubElement(tc, "failure", message=text[0][:200], type="Regression").text = "\n".join(text)
+            counts["failures"] += 1
+    out = ET.SubElement(ts, "system-out")
+    out.text = "\n".join([f"log: {r.log_path}", *(f"{k} = {v}" for k, v in sorted(r.metrics.items()))])
+    for k, v in counts.items():
+        ts.set(k, str(v))
+
+
 def write_junit(res: SuiteResult) -> Path:
-    c = res.counts()
-    ts = ET.Element("testsuite", name=res.name, tests=str(c["total"]), failures=str(c["total"] - c["passed"] - c["errors"]),
-                    errors=str(c["errors"]), time=f"{res.wall_s:.3f}", timestamp=res.started_at)
+    root = ET.Element("testsuites", name=res.name, time=f"{res.wall_s:.3f}")
     for r in res.results:
-        tc = ET.SubElement(ts, "testcase", classname=f"suite.{res.name}", name=r.id, time=f"{r.wall_s:.3f}")
-        if r.verdict == ERROR:
-            e = ET.SubElement(tc, "error", message=(r.error.splitlines() or ["could not run"])[0][:200], type="RunError")
-            e.text = r.error
-            continue
-        bad = [f"check: {ch['message']}" for ch in r.failed_checks] + [f"problem: {p}" for p in r.problems]
-        bad += [f"regression: {g['text']}" for g in r.regressions]
-        if bad:
-            kind = "CheckFailure" if r.verdict == FAIL else "Regression"
-            f = ET.SubElement(tc, "failure", message=bad[0][:200], type=kind)
-            f.text = "\n".join(bad)
-        out = ET.SubElement(tc, "system-out")
-        out.text = "\n".join([f"log: {r.log_path}", *(f"{k} = {v}" for k, v in sorted(r.metrics.items()))])
+        _job_suite(root, res, r)
+    for k in ("tests", "failures", "errors", "skipped"):
+        root.set(k, str(sum(int(ts.get(k, 0)) for ts in root)))
     p = res.out / "junit.xml"
-    ET.ElementTree(ts).write(p, encoding="utf-8", xml_declaration=True)
+    ET.ElementTree(root).write(p, encoding="utf-8", xml_declaration=True)
     return p
 
 

@@ -13,9 +13,11 @@ def format_summary(r: RunResult) -> str:
     m = r.metrics
     sc = r.scenario
     verdict = "PASS" if r.passed else "FAIL"
+    expect = "" if sc.expect == "success" else f", expected {sc.expect}"
     lines = [
         f"{verdict}  {sc.name}  ({sc.robot_label}, {sc.plant} plant, {sc.clock}, {sc.duration_s:g} s at {sc.control_rate_hz:g} Hz, "
         f"seed {sc.seed}, controller {sc.controller.kind})",
+        f"  verdict          {r.verdict.upper()}{expect}",
         f"  outcome          {r.outcome}",
         f"  ee RMSE          {m.get('ee_rmse_m', float('nan')) * 1e3:8.3f} mm",
         f"  ee max error     {m.get('ee_max_err_m', float('nan')) * 1e3:8.3f} mm",

@@ -22,7 +22,7 @@ import yaml
 
 from harness.contract.errors import RunError
 from harness.contract.robot_file import anchor_robot, robot_label
-from harness.evaluate.checks import Check
+from harness.evaluate.verdict import Check
 from harness.run.runner import RunResult, run_scenario
 
 RULES = ("commands_finite", "torque_limits", "sequence", "answered_once", "complete", "latency", "refused")

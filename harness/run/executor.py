@@ -21,8 +21,9 @@ from pathlib import Path
 from typing import Callable
 
 from harness.contract import vocabulary as vocab
+from harness.contract.scenario import declared_expectation
 from harness.evaluate.baseline import Baseline, compare, load_baseline, tolerances_from, write_baseline
-from harness.evaluate.checks import ERROR, FAIL, PASS, Verdict
+from harness.evaluate.verdict import ERROR, FAIL, PASS, Verdict
 from harness.present.suite_report import write_reports
 from harness.run.processes import tail
 from harness.run.suite import Job, load_suite
@@ -47,6 +48,8 @@ class JobResult:
     error: str = ""  # why the job could not run (stderr tail, exit code)
     regressions: list[dict] = field(default_factory=list)
     baseline: str = "none"  # compared | new (no baseline entry) | none (no baseline given)
+    run_verdict: str = ""  # success | acceptable | failure | error (harness.evaluate.verdict.RunVerdict)
+    expect: str = "success"  # what the scenario expects the run to come to
 
     @property
     def failed_checks(self) -> list[dict]:
@@ -118,8 +121,12 @@ class Workers:
 def run_job(job: Job, out: Path, workers: Workers | None = None) -> JobResult:
     workers = workers or Workers()
     t0 = time.monotonic()
-    base = JobResult(job.id, ERROR, 0.0, str(job.scenario_path), dict(job.overrides))
+    base = JobResult(job.id, ERROR, 0.0, str(job.scenario_path), dict(job.overrides), run_verdict=ERROR,
+                     expect=declared_expectation(job.scenario_path))
     if job.error:
+        if base.expect == ERROR:  # refused before it could run, as the scenario asks
+            base.verdict, base.outcome, base.problems = PASS, vocab.REFUSED, [f"refused as expected: {job.error}"]
+            return base
         base.error = job.error
         return base
     jobs_dir = out / "jobs"
@@ -154,9 +161,11 @@ def run_job(job: Job, out: Path, workers: Workers | None = None) -> JobResult:
         base.error = "interrupted: the suite was stopped while this scenario ran (its log is sealed as interrupted)"
         base.run_dir, base.log_path, base.outcome = doc["run_dir"], doc["log_path"], doc["outcome"]
         return base
-    return JobResult(job.id, PASS if doc["passed"] else FAIL, base.wall_s, str(job.scenario_path), dict(job.overrides),
+    verdict = PASS if doc["passed"] else ERROR if doc["verdict"] == "error" else FAIL
+    return JobResult(job.id, verdict, base.wall_s, str(job.scenario_path), dict(job.overrides),
                      doc["outcome"], doc["run_dir"], doc["log_path"], doc["plot_path"], doc["metrics"], doc["checks"],
-                     doc["problems"])
+                     doc["problems"], doc.get("error", "") if verdict == ERROR else "", run_verdict=doc["verdict"],
+                     expect=doc["expect"])
 
 
 class Progress:

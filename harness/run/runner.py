@@ -30,11 +30,13 @@ from typing import Callable
 from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
 from harness.contract.controllers import ExternalController, file_attachment_name
+from harness.contract.criteria import FAILURE
 from harness.contract.errors import HilError, Interrupted, RunError, ScenarioError
 from harness.contract.reference import JointReference, reference_bytes
 from harness.contract.scenario import Scenario, load_scenario
-from harness.evaluate.checks import Check, check_log
+from harness.evaluate.checks import check_log
 from harness.evaluate.metrics import Metrics, compute_metrics, json_safe
+from harness.evaluate.verdict import Check, RunVerdict, meets, run_verdict
 from harness.log import signing
 from harness.log.provenance import provenance
 from harness.log.reader import read_log
@@ -69,8 +71,26 @@ class RunResult:
     plot_path: Path | None = None
 
     @property
+    def verdict(self) -> RunVerdict:
+        """error when the harness failed (harness_problems); else the checks' verdict (run_verdict), a
+        FAILURE at best when the run did not finish or the controller misbehaved."""
+        if harness_problems(self.problems):
+            return "error"
+        v = run_verdict(self.checks)
+        if self.outcome != vocab.FINISHED or self.problems:
+            return FAILURE
+        return v
+
+    @property
     def passed(self) -> bool:
-        return self.outcome == vocab.FINISHED and not self.problems and all(c.passed for c in self.checks)
+        """The run came to what its scenario expects (``expect``: success by default)."""
+        return meets(self.scenario.expect, self.verdict)
+
+
+def harness_problems(problems: list[str]) -> list[str]:
+    """The problems that are the harness's, not the controller's under test: everything but the controller
+    process crashing, hanging or misbehaving (those begin with its name)."""
+    return [p for p in problems if not p.startswith(vocab.CONTROLLER + " ")]
 
 
 # ------------------------------------------------------------------ prepare

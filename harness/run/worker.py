@@ -2,7 +2,8 @@
 
 A separate process per scenario, so a crash (exception, segfault, hang) costs
 that scenario only; the suite reads ``R.json`` and the captured stderr.
-Exit 0: the run was made (passed or not, see the JSON); 2: it could not be
+Exit 0: the run was made (passed or not, see the JSON), or refused as its scenario
+expects (``expect: error``: the JSON's outcome is ``refused``); 2: it could not be
 made (bad scenario, unreachable path, processes not ready: the message; a bug:
 its traceback), as harness.contract.errors maps them.
 """
@@ -16,7 +17,8 @@ import traceback
 from pathlib import Path
 
 from harness.contract import vocabulary as vocab
-from harness.contract.errors import HilError, exit_status
+from harness.contract.errors import HilError, Interrupted, exit_status
+from harness.contract.scenario import declared_expectation
 from harness.evaluate.metrics import json_safe
 from harness.run.runner import run_scenario
 from harness.run.signals import stop_on_signals
@@ -37,12 +39,17 @@ def main(argv: list[str] | None = None) -> int:
                              say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event)
     except HilError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        if declared_expectation(a.scenario) == "error" and not isinstance(exc, Interrupted):
+            a.result.write_text(json.dumps({"outcome": vocab.REFUSED, "passed": True, "verdict": "error", "expect": "error",
+                                            "error": str(exc), "run_dir": None, "log_path": None, "plot_path": None,
+                                            "metrics": {}, "checks": [], "problems": [f"refused as expected: {exc}"]}, indent=2))
+            return 0
         return exit_status(exc)
     except Exception as exc:
         traceback.print_exc()
         return exit_status(exc)
     doc = {
-        "outcome": r.outcome, "passed": r.passed, "run_dir": str(r.run_dir), "log_path": str(r.log_path),
+        "outcome": r.outcome, "passed": r.passed, "verdict": r.verdict, "expect": r.scenario.expect, "run_dir": str(r.run_dir), "log_path": str(r.log_path),
         "plot_path": str(r.plot_path) if r.plot_path else None,
         "metrics": json_safe(r.metrics),
         "checks": [c.as_dict() for c in r.checks],

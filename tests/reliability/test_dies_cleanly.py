@@ -138,7 +138,8 @@ def test_a_hung_plant_in_lockstep_is_noticed_within_the_lockstep_timeout(tmp_pat
     t0 = time.monotonic()
     out, err = p.communicate(timeout=60)
     assert time.monotonic() - t0 < 2.0 + 1.0 + 5.0 + 5.0  # silence rule, the stop's grace, scoring
-    assert p.returncode == 1 and "nothing on the wire" in out and "hung" in out
+    # a hung plant is the harness failing, not the controller under test: exit 2, verdict ERROR
+    assert p.returncode == 2 and "nothing on the wire" in out and "hung" in out and "verdict          ERROR" in out
     assert _gone_within(ns, 2.0)
 
 
