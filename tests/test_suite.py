@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -111,3 +112,75 @@ def test_baseline_tolerances_are_relative_for_errors_and_absolute_for_counts():
     assert compare("s", {"ee_rmse_m": 0.001, "drops": 0}, b, tol) == []  # better is not a regression
     assert [g.metric for g in compare("s", {"ee_rmse_m": None, "drops": 2}, b, tol)] == ["ee_rmse_m"]  # lost data is
     assert compare("new", {"ee_rmse_m": 1.0}, b, tol) is None
+
+
+def _cases(junit: Path, job_id: str) -> list[ET.Element]:
+    """The testcases of a job: one per job today, or one per criterion named after it."""
+    return [tc for tc in ET.parse(junit).getroot().iter("testcase")
+            if job_id in {tc.get("name"), tc.get("classname")} or (tc.get("name") or "").startswith(job_id + ".")
+            or (tc.get("classname") or "").endswith("." + job_id)]
+
+
+def test_sweep_expands_a_product_of_ranges_lists_and_seeded_samples(tmp_path):
+    base = _scenario(tmp_path, "sw")
+    vary = {"jitter.command_latency.constant_ms": {"start": 0, "stop": 0.3, "step": 0.1, "as": "lat"},  # 0.3 = 3 steps
+            "controller.kp": [100, 400],
+            "seed": {"random": {"low": 0, "high": 99}, "samples": 3, "seed": 7}}
+    suite = _suite(tmp_path, "sw", [{"sweep": {"base": base, "vary": vary, "set": {"duration_s": 0.5}}}])
+    s = load_suite(suite, tmp_path / "out")
+    assert len(s.jobs) == 4 * 2 * 3 and all(j.error is None for j in s.jobs)
+    lats = [0, 0.1, 0.2, 0.3]
+    assert s.jobs[0].id.startswith("sw-lat_0-kp_100-seed_") and s.jobs[-1].id.startswith("sw-lat_0.3-kp_400-seed_")
+    seeds = sorted({int(j.id.rsplit("_", 1)[1]) for j in s.jobs})
+    assert len(seeds) == 3 and all(0 <= x <= 99 for x in seeds)
+    for j in s.jobs:
+        v = yaml.safe_load(j.scenario_path.read_text())
+        assert v["name"] == j.id and v["duration_s"] == 0.5
+        assert f"lat_{v['jitter']['command_latency']['constant_ms']:g}" in j.id
+        assert v["jitter"]["command_latency"]["constant_ms"] in lats  # 0.3 exactly, not 0.30000000000000004
+        assert f"kp_{v['controller']['kp']}" in j.id and v["controller"]["kd"] == 40  # the rest of the mapping kept
+        assert j.id.endswith(f"seed_{v['seed']}")
+    again = load_suite(suite, tmp_path / "out-again")
+    assert [j.id for j in again.jobs] == [j.id for j in s.jobs]  # the same draws every time
+    reseeded = _suite(tmp_path, "sw2", [{"sweep": {"base": base, "vary": {
+        "seed": {"random": {"low": 0, "high": 99}, "samples": 3, "seed": 8}}}}])
+    assert sorted(int(j.id.rsplit("_", 1)[1]) for j in load_suite(reseeded, tmp_path / "o").jobs) != seeds
+
+    choices = _suite(tmp_path, "ch", [{"sweep": {"base": base, "vary": {
+        "controller.kind": {"random": {"choices": ["computed_torque", "koopman_mpc"]}, "samples": 6, "as": "ctl"},
+        "jitter.state_latency.constant_ms": {"random": {"low": 0.0, "high": 2.5}, "samples": 2}}}}])
+    jobs = load_suite(choices, tmp_path / "ch-out").jobs
+    assert len(jobs) == 4  # a value drawn twice runs once
+    koop = [j for j in jobs if "-ctl_koopman_mpc-" in j.id]
+    assert len(koop) == 2 and all("controller.model" in j.error for j in koop)  # a point that does not validate
+    assert all(j.error is None for j in jobs if j not in koop)
+    assert all(0 <= yaml.safe_load(j.scenario_path.read_text())["jitter"]["state_latency"]["constant_ms"] < 2.5
+               for j in jobs)
+
+    bad = _suite(tmp_path, "bad", [base, {"sweep": {"base": base, "vary": {"jitter.comand_latency.constant_ms": [1, 2]}}}])
+    cli = subprocess.run([sys.executable, "-m", "harness.cli.main", "suite", str(bad), "--out", str(tmp_path / "b")],
+                         capture_output=True, text=True, timeout=120)
+    assert cli.returncode == 2 and "Traceback" not in cli.stderr
+    assert f"{bad}: scenarios.1: sweep field 'jitter.comand_latency.constant_ms'" in cli.stderr
+    assert "jitter has no field 'comand_latency'" in cli.stderr
+    for vary, msg in [({"disturbances.0.gain": [1]}, "disturbances is a list of 0"),
+                      ({"seed": {"start": 3, "stop": 1, "step": 1}}, "never goes from 3 to 1"),
+                      ({"seed": {"start": 0, "stop": 1, "stp": 1}}, "step: Field required"),
+                      ({"seed": 3}, "a list, {values: [...]}"),
+                      ({"seed": list(range(40)), "controller.kp": list(range(40))}, "more than 1000")]:
+        with pytest.raises(SuiteError, match=re.escape(msg)):
+            load_suite(_suite(tmp_path, "b2", [{"sweep": {"base": base, "vary": vary}}]), tmp_path / "b2")
+
+
+def test_a_suite_with_a_sweep_runs_each_point_and_reports_it_in_junit(tmp_path):
+    base = _scenario(tmp_path, "ct")
+    # 40 ms of command latency at 100 Hz destabilises computed torque within 1 s (27 mm RMSE); -1 does not validate
+    suite = _suite(tmp_path, "lat", [{"sweep": {"base": base, "vary": {
+        "jitter.command_latency.constant_ms": {"values": [0, 40, -1], "as": "lat"}}}}])
+    res = run_suite(suite, jobs=2, out=tmp_path / "out")
+    junit = tmp_path / "out/junit.xml"
+    ok, bad, invalid = (_cases(junit, f"ct-lat_{v}") for v in ("0", "40", "-1"))
+    assert ok and all(tc.find("failure") is None and tc.find("error") is None for tc in ok)
+    assert bad and any(tc.find("failure") is not None for tc in bad)
+    assert invalid and any(tc.find("error") is not None and "constant_ms" in tc.find("error").text for tc in invalid)
+    assert not res.passed

@@ -17,11 +17,38 @@ A suite is YAML::
           set: {duration_s: 5}
     tolerances: {ee_rmse_m: {rel: 0.05}}  # regression tolerances over the defaults (harness.evaluate.baseline)
 
+      - sweep:                            # base x every value of every field (a cartesian product)
+          base: computed_torque.yaml
+          vary:                           # a dotted path into the scenario: a key, or a list's index
+            jitter.command_latency.constant_ms: {start: 0, stop: 5, step: 2.5, as: lat}   # 0, 2.5, 5
+            disturbances.0.mass: [0, 1, 2]                          # a list of values
+            controller.kind: {values: [computed_torque, koopman_mpc], as: ctl}
+            seed: {random: {low: 0, high: 99}, samples: 3, seed: 7} # 3 draws, the same every time
+            jitter.state_latency.constant_ms: {random: {choices: [1, 4]}, samples: 2, as: slat}
+          set: {duration_s: 2}            # and seed / clock / plant, as for a matrix
+
 A matrix variant is named ``<base name>-<path>-<disturbance>-<controller>``
-(axes left out keep the base's value and add nothing to the name). Variants and
-``set`` entries become scenario files under ``OUT/scenarios/``; every job's
-scenario is validated here, and one that does not validate becomes a job that
-fails with the reason, so one bad entry does not stop the suite.
+(axes left out keep the base's value and add nothing to the name). A sweep point
+is named ``<base name>-<label>_<value>-...`` in the order of ``vary``, e.g.
+``computed_torque-lat_2.5-mass_1``: the label is ``as:`` or the path's last key,
+the value is written with 6 significant digits (``e+`` as ``e``) and any
+character outside ``[A-Za-z0-9_.-]`` as ``_``; a value that is a mapping or a
+list is named by its index in the field's values.
+
+A sweep field takes a list, ``{values: [...]}``, a range ``{start, stop, step}``
+(stop included when it is a whole number of steps from start, within 1e-9 of a
+step; all three ints give ints) or seeded random samples ``{random: {low, high}
+| {choices: [...]}, samples: N, seed: S}`` (uniform in [low, high), or integers
+in [low, high] when both are ints; ``seed`` defaults to 0, so a suite draws the
+same points on every run). A value drawn twice runs once. The path must exist in
+the validated base scenario (defaults count: ``jitter.command_latency`` can be
+swept in a scenario that never mentions jitter); a missing one is a SuiteError
+naming the suite, the entry and the field. At most ``MAX_POINTS`` per sweep.
+
+Variants, sweep points and ``set`` entries become scenario files under
+``OUT/scenarios/``; every job's scenario is validated here, and one that does
+not validate becomes a job that fails with the reason, so one bad entry (or
+point) does not stop the suite.
 """
 
 from __future__ import annotations
@@ -29,10 +56,13 @@ from __future__ import annotations
 import copy
 import glob
 import itertools
+import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 from pydantic import Field, ValidationError
 
@@ -65,10 +95,53 @@ class MatrixEntry(Strict):
     matrix: Matrix
 
 
+NAME = r"^[A-Za-z0-9_.-]+$"
+MAX_POINTS = 1000  # a sweep bigger than this is a typo in a step, not a night's work
+RANGE_TOL = 1e-9  # of a step: stop is included when it is a whole number of steps from start within this
+
+
+class _Axis(Strict):
+    label: str | None = Field(None, alias="as", pattern=NAME)
+
+
+class Values(_Axis):
+    values: list[Any] = Field(..., min_length=1)
+
+
+class Range(_Axis):
+    start: int | float
+    stop: int | float
+    step: int | float
+
+
+class Uniform(Strict):
+    low: int | float
+    high: int | float
+
+
+class Choices(Strict):
+    choices: list[Any] = Field(..., min_length=1)
+
+
+class RandomSamples(_Axis):
+    random: Uniform | Choices
+    samples: int = Field(..., ge=1)
+    seed: int = Field(0, ge=0)
+
+
+class Sweep(_Overrides):
+    base: str
+    vary: dict[str, Any] = Field(..., min_length=1)
+
+
+class SweepEntry(Strict):
+    sweep: Sweep
+
+
 class SuiteSpec(Strict):
     name: str = Field(..., pattern=r"^[A-Za-z0-9_.-]+$")
     description: str = ""
-    scenarios: list[str | FileEntry | MatrixEntry] = Field(..., min_length=1)
+    scenarios: list[str | FileEntry | MatrixEntry | SweepEntry] = Field(..., min_length=1)
     tolerances: dict[str, dict[str, float]] = {}
 
 
@@ -149,6 +222,92 @@ def _read(path: Path, where: str) -> dict:
     return anchor_files(data, path.parent)
 
 
+# ---------------------------------------------------------------- fields by dotted path (sweeps, hil search)
+
+
+def _keys(path: str) -> list[str | int]:
+    return [int(k) if k.isdigit() else k for k in path.split(".")]
+
+
+def missing_field(fields: Any, path: str) -> str | None:
+    """Why ``path`` (``jitter.command_latency.constant_ms``, ``disturbances.0.mass``) names nothing in ``fields``
+    (a scenario's fields, defaults included: see ``scenario_fields``); None when it names a field."""
+    here = fields
+    keys = _keys(path)
+    for n, k in enumerate(keys):
+        at = ".".join(str(x) for x in keys[:n]) or "the scenario"
+        if isinstance(here, dict):
+            if str(k) not in here:
+                return f"{at} has no field {str(k)!r} (it has {', '.join(sorted(map(str, here)))})"
+            here = here[str(k)]
+        elif isinstance(here, list):
+            if not isinstance(k, int) or k >= len(here):
+                return f"{at} is a list of {len(here)}, and {k!r} is not an index in it"
+            here = here[k]
+        else:
+            return f"{at} is {here!r}, which has no fields (set it to a mapping first, with set:)"
+    return None
+
+
+def set_field(data: dict, path: str, value: Any) -> dict:
+    """A copy of scenario ``data`` with ``path`` set to ``value``; a mapping missing on the way is made empty (the
+    schema's defaults fill it), so check the path with ``missing_field`` first."""
+    out = copy.deepcopy(data)
+    here: Any = out
+    keys = _keys(path)
+    for k in keys[:-1]:
+        if isinstance(here, list):
+            here = here[int(k)]
+        else:
+            if not isinstance(here.get(str(k)), (dict, list)):
+                here[str(k)] = {}
+            here = here[str(k)]
+    last = keys[-1]
+    if isinstance(here, list):
+        here[int(last)] = copy.deepcopy(value)
+    else:
+        here[str(last)] = copy.deepcopy(value)
+    return out
+
+
+def scenario_fields(data: dict, source: Path) -> dict:
+    """Every field of scenario ``data`` once validated, defaults included; ``data`` itself if it does not validate
+    (its points will then say why, as error jobs)."""
+    try:
+        sc = parse_scenario(yaml.safe_dump(data, sort_keys=False), str(source), robots=load_robot, folder=source.parent)
+    except ScenarioError:
+        return data
+    return sc.model_dump(mode="python")
+
+
+def label_of(path: str) -> str:
+    """The name part of a swept field: its last key (``constant_ms``, ``mass``), not a list index."""
+    return next((k for k in reversed(_keys(path)) if isinstance(k, str)), path)
+
+
+def value_text(value: Any, index: int) -> str:
+    """A value as it appears in a scenario name: numbers with 6 significant digits, anything else that is not a
+    scalar by its ``index`` among the field's values; only characters of the name pattern."""
+    if isinstance(value, bool):
+        text = str(value).lower()
+    elif isinstance(value, (int, float)):
+        text = f"{value:.6g}".replace("e+", "e")
+    elif isinstance(value, str):
+        text = value
+    else:
+        text = str(index)
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", text) or "_"
+
+
+def point_name(base: str, parts: list[tuple[str, str]]) -> str:
+    return "-".join([base, *(f"{label}_{text}" for label, text in parts)])
+
+
+def read_scenario_data(path: Path, where: str) -> dict:
+    """A scenario file's fields, its relative files made absolute (so a copy written elsewhere still finds them)."""
+    return _read(path, where)
+
+
 def _file_jobs(e: FileEntry, root: Path, out: Path, where: str) -> list[Job]:
     files = _files(e.file, root, where)
     if e.id and len(files) > 1:
@@ -190,6 +349,95 @@ def _matrix_jobs(m: Matrix, root: Path, out: Path, where: str) -> list[Job]:
     return jobs
 
 
+def _distinct(values: list[Any]) -> list[Any]:
+    out, seen = [], set()
+    for v in values:
+        key = yaml.safe_dump(v)
+        if key not in seen:
+            seen.add(key)
+            out.append(v)
+    return out
+
+
+def axis_values(spec: Any, where: str) -> tuple[str | None, list[Any]]:
+    """A sweep field's label (``as:``) and values, from a list, ``{values}``, ``{start, stop, step}`` or
+    ``{random, samples, seed}``."""
+    if isinstance(spec, list):
+        spec = {"values": spec}
+    if not isinstance(spec, dict):
+        raise SuiteError(f"{where}: a list, {{values: [...]}}, {{start, stop, step}} or {{random: ..., samples: N}}, "
+                         f"not {spec!r}")
+    kind = Values if "values" in spec else RandomSamples if "random" in spec else Range
+    try:
+        ax = kind.model_validate(spec)
+    except ValidationError as exc:
+        raise SuiteError(f"{where}: " + "; ".join(
+            f"{'.'.join(str(x) for x in e['loc']) or kind.__name__.lower()}: {e['msg']}" for e in exc.errors())) from None
+    if isinstance(ax, Values):
+        values = list(ax.values)
+    elif isinstance(ax, Range):
+        if ax.step == 0:
+            raise SuiteError(f"{where}: step is 0")
+        span = (ax.stop - ax.start) / ax.step
+        if span < -RANGE_TOL:
+            raise SuiteError(f"{where}: a step of {ax.step} never goes from {ax.start} to {ax.stop}")
+        n = math.floor(span + RANGE_TOL) + 1
+        if n > MAX_POINTS:
+            raise SuiteError(f"{where}: {n} values, more than {MAX_POINTS}")
+        ints = all(isinstance(x, int) for x in (ax.start, ax.stop, ax.step))
+        # start + i*step, not a running sum: no drift; 12 digits drop the float noise (0.30000000000000004)
+        values = [ax.start + i * ax.step if ints else float(f"{ax.start + i * ax.step:.12g}") for i in range(n)]
+    else:
+        rng = np.random.default_rng(ax.seed)
+        r = ax.random
+        if isinstance(r, Choices):
+            values = [r.choices[int(i)] for i in rng.integers(0, len(r.choices), size=ax.samples)]
+        elif isinstance(r.low, int) and isinstance(r.high, int):
+            if r.high < r.low:
+                raise SuiteError(f"{where}: random high {r.high} is below low {r.low}")
+            values = [int(v) for v in rng.integers(r.low, r.high, size=ax.samples, endpoint=True)]
+        else:
+            if r.high < r.low:
+                raise SuiteError(f"{where}: random high {r.high} is below low {r.low}")
+            values = [float(v) for v in rng.uniform(r.low, r.high, size=ax.samples)]
+    return ax.label, _distinct(values)
+
+
+def _sweep_jobs(sw: Sweep, root: Path, out: Path, where: str) -> list[Job]:
+    base_files = _files(sw.base, root, where)
+    if len(base_files) != 1:
+        raise SuiteError(f"{where}: sweep base must be one file, {sw.base!r} matches {len(base_files)}")
+    base_file = base_files[0]
+    base = _merge(_read(base_file, where), sw.set)
+    fields = scenario_fields(base, base_file)
+    axes: list[tuple[str, str, list[Any]]] = []
+    for path_, spec in sw.vary.items():
+        why = missing_field(fields, path_)
+        if why:
+            raise SuiteError(f"{where}: sweep field {path_!r} is not a field of {base_file.name}: {why}")
+        label, values = axis_values(spec, f"{where}: sweep field {path_!r}")
+        axes.append((path_, label or label_of(path_), values))
+    labels = [label for _p, label, _v in axes]
+    for label in labels:
+        if labels.count(label) > 1:
+            raise SuiteError(f"{where}: two sweep fields are both labelled {label!r} in the names; give one an as: label")
+    size = math.prod(len(v) for _p, _l, v in axes)
+    if size > MAX_POINTS:
+        raise SuiteError(f"{where}: the sweep has {size} points, more than {MAX_POINTS}")
+    base_name = str(base.get("name", base_file.stem))
+    ov = _overrides(sw)
+    jobs = []
+    for combo in itertools.product(*[list(enumerate(v)) for _p, _l, v in axes]):
+        data = base
+        for (path_, _l, _v), (_i, value) in zip(axes, combo):
+            data = set_field(data, path_, value)
+        data = anchor_files(data, root)  # a swept or set controller's files are relative to the suite file
+        name = point_name(base_name, [(label, value_text(value, i)) for (_p, label, _v), (i, value) in zip(axes, combo)])
+        p = _write_variant(out, name, data)
+        jobs.append(_validated(Job(name + _suffix(ov), p, ov, source=where), {**data, "name": name}))
+    return jobs
+
+
 def load_suite(path: str | Path, out: str | Path) -> Suite:
     """Read and expand a suite; variant scenario files are written under ``out``."""
     path, out = Path(path), Path(out)
@@ -211,7 +459,12 @@ def load_suite(path: str | Path, out: str | Path) -> Suite:
         where = f"{path}: scenarios.{i}"
         if isinstance(e, str):
             e = FileEntry(file=e)
-        jobs += _matrix_jobs(e.matrix, root, out, where) if isinstance(e, MatrixEntry) else _file_jobs(e, root, out, where)
+        if isinstance(e, MatrixEntry):
+            jobs += _matrix_jobs(e.matrix, root, out, where)
+        elif isinstance(e, SweepEntry):
+            jobs += _sweep_jobs(e.sweep, root, out, where)
+        else:
+            jobs += _file_jobs(e, root, out, where)
     seen: dict[str, str] = {}
     for j in jobs:
         if j.id in seen:
