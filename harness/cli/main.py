@@ -27,6 +27,7 @@ EPILOG = """examples:
   hil info runs/default-20261212-101500/run.mcap
   hil recover broken.mcap fixed.mcap
   hil suite scenarios/nightly.yaml --jobs 2 --baseline scenarios/nightly.baseline.json
+  hil search scenarios/computed_torque.yaml --vary jitter.command_latency.constant_ms=0:60 --budget 16
   hil check runs/default-20261212-101500/run.mcap --rules rules.yaml
   hil replay runs/default-20261212-101500/run.mcap --speed 2 --port 7450
   hil audit runs/default-20261212-101500/run.mcap

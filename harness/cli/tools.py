@@ -1,4 +1,4 @@
-"""The ``hil`` subcommands for many runs and old logs: suite, check, replay, audit."""
+"""The ``hil`` subcommands for many runs and old logs: suite, search, check, replay, audit."""
 
 from __future__ import annotations
 
@@ -36,6 +36,38 @@ def _cmd_suite(args: argparse.Namespace) -> int:
         print(f"  interrupted: {len(res.results)} scenario(s) reported, {res.not_run} not run")
         return stop.exit_status
     return PASSED if res.passed else CHECK_FAILED
+
+
+def _cmd_search(args: argparse.Namespace) -> int:
+    import shlex
+
+    from harness.run.search import search
+    from harness.run.signals import stop_on_signals
+
+    command = "hil search " + shlex.join([str(args.scenario), *[f"--vary={v}" for v in args.vary],
+                                          f"--budget={args.budget}", f"--seed={args.seed}"])
+    with stop_on_signals() as stop:
+        res = search(args.scenario, args.vary, budget=args.budget, out=args.out, seed=args.seed,
+                     say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event, command=command)
+    n = len(res.points)
+    errors = sum(p.verdict == "error" for p in res.points)
+    tail = f" ({errors} point(s) did not validate)" if errors else ""
+    if res.worst is None:
+        print(f"PASS  search {Path(res.scenario).name}: no failing scenario in {n} run(s) within "
+              f"{'; '.join(v.text for v in res.varies)}, {res.wall_s:.0f} s{tail}")
+    else:
+        first = res.first_failure
+        print(f"FAIL  search {Path(res.scenario).name}: smallest failing point "
+              f"{' '.join(f'{k}={v}' for k, v in res.worst.values.items())} (first failing found: "
+              f"{' '.join(f'{k}={v}' for k, v in first.values.items()) if first else '-'}), {n} run(s), "
+              f"{res.wall_s:.0f} s{tail}")
+        print(f"  {res.worst.why}")
+        print(f"  scenario: {res.worst_path}")
+    print(f"  every point: {res.out / 'search.json'}")
+    if res.interrupted:
+        print(f"  interrupted after {n} run(s)")
+        return stop.exit_status
+    return CHECK_FAILED if res.worst is not None else PASSED
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
@@ -122,6 +154,30 @@ def add_commands(sub) -> None:
     s.add_argument("--baseline", type=Path, help="baseline JSON to compare the metrics with")
     s.add_argument("--update-baseline", action="store_true", help="write this run's metrics to --baseline instead of comparing")
     s.set_defaults(fn=_cmd_suite)
+
+    h = sub.add_parser(
+        "search", help="look for a failing scenario within bounds on its fields (hypothesis), shrunk to the smallest",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Hypothesis picks points within the --vary bounds; each is a real run of SCENARIO with those "
+        "fields set (OUT/NNN-NAME/). A failing one is shrunk toward the simplest values (floats toward 0 or the bound "
+        "nearest it, whole numbers first; ints likewise; choices toward the first), and the smallest failing "
+        "scenario is written to OUT/NAME-worst.yaml, which hil run accepts and which fails. Exits 1 when a failing "
+        "scenario was found, 0 when none was within the budget, 2 on bad input.",
+        epilog="RANGE:\n"
+        "  LOW:HIGH   floats in [LOW, HIGH]; integers when both ends are integers (seed=0:100)\n"
+        "  A,B,...    one of these values, each read as YAML (computed_torque,koopman_mpc)\n"
+        "FIELD is a dotted path into the scenario, defaults included (disturbances.0.gain: list index 0).\n\n"
+        "example:\n"
+        "  hil search scenarios/computed_torque.yaml --vary jitter.command_latency.constant_ms=0:60 --budget 16\n"
+        "  hil search scenarios/ct_d1.yaml --vary disturbances.0.gain=-0.9:0 --vary seed=0:100 --budget 30")
+    h.add_argument("scenario", type=Path, help="scenario YAML file")
+    h.add_argument("--vary", action="append", required=True, metavar="FIELD=RANGE",
+                   help="a field and its bounds (repeat for several); RANGE is LOW:HIGH or A,B,...")
+    h.add_argument("--budget", type=int, default=20, help="runs at most, generation and shrinking together (default 20)")
+    h.add_argument("--out", type=Path, help="output folder (default runs/search-NAME-STAMP)")
+    h.add_argument("--seed", type=int, default=0, help="hypothesis's random seed: the same seed asks for the same "
+                   "points (the scenario's own seed is a field to --vary)")
+    h.set_defaults(fn=_cmd_search)
 
     c = sub.add_parser("check", help="check a log's properties (limits, sequence, latency, settling, RMSE)",
                        description="Properties checked from the log alone; each prints PASS/FAIL/SKIP with where it first "

@@ -67,6 +67,10 @@ class SuiteError(HilError, ValueError):
     """A suite file that cannot be used; the message names the file and the entry."""
 
 
+class SearchError(HilError, ValueError):
+    """A ``hil search`` request that cannot be searched: the message names the flag and why."""
+
+
 class CollectError(HilError, RuntimeError):
     """A data folder that cannot be (re)used, or a collection run that could not be made."""
 
