@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from pathlib import Path
 
-from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, LogError, SuiteError
+from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, Interrupted, LogError, SuiteError
 from harness.evaluate.checks import ERROR
 
 
@@ -47,8 +48,11 @@ def _cmd_search(args: argparse.Namespace) -> int:
     command = "hil search " + shlex.join([str(args.scenario), *[f"--vary={v}" for v in args.vary],
                                           f"--budget={args.budget}", f"--seed={args.seed}"])
     with stop_on_signals() as stop:
-        res = search(args.scenario, args.vary, budget=args.budget, out=args.out, seed=args.seed,
-                     say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event, command=command)
+        try:
+            res = search(args.scenario, args.vary, budget=args.budget, out=args.out, seed=args.seed,
+                         say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event, command=command)
+        except Interrupted as exc:  # the signal's own exit status, as hil run gives
+            raise Interrupted(str(exc), stop.signum or signal.SIGINT) from None
     n = len(res.points)
     errors = sum(p.verdict == "error" for p in res.points)
     tail = f" ({errors} point(s) did not validate)" if errors else ""

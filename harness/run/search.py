@@ -38,7 +38,7 @@ import yaml
 from pydantic import Field
 
 from harness.contract import vocabulary as vocab
-from harness.contract.errors import HilError, ScenarioError, SearchError
+from harness.contract.errors import HilError, Interrupted, ScenarioError, SearchError
 from harness.contract.strict import Strict
 from harness.evaluate.metrics import json_safe
 from harness.run.runner import RunResult, run_scenario
@@ -214,7 +214,10 @@ class _Evaluator:
         except ScenarioError as exc:  # the point is not a scenario (or not a feasible one): a harness error, no finding
             return Point(n, dict(values), name, ERROR, str(path), why=str(exc).splitlines()[-1].strip(),
                          wall_s=time.monotonic() - t0)
-        except HilError as exc:  # a run that could not be made, or a signal before it started: stop searching
+        except Interrupted:  # a signal between two runs: stop, and report what was found so far
+            self.interrupted = True
+            return None
+        except HilError as exc:  # a run that could not be made: stop searching, and say why
             self.stopped = exc
             return None
         if res.outcome == vocab.INTERRUPTED:
@@ -230,7 +233,8 @@ def _header(res: SearchResult, worst: Point, command: str) -> str:
     first = res.first_failure
     lines = [
         f"Found by hil search on {_dt.datetime.now().isoformat(timespec='seconds')}: the smallest failing point",
-        f"hypothesis shrank to, in {len(res.points)} run(s) of a budget of {res.budget} (hypothesis seed {res.seed}),",
+        ("seen before a signal stopped the search" if res.interrupted else "hypothesis shrank to")
+        + f", in {len(res.points)} run(s) of a budget of {res.budget} (hypothesis seed {res.seed}),",
         f"varying {'; '.join(v.text for v in res.varies)} in {res.scenario}.",
         f"Point: {_describe(worst.values)}; first failing point found: {_describe(first.values) if first else '-'}.",
         f"It failed: {worst.why}",
