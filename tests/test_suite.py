@@ -184,3 +184,10 @@ def test_a_suite_with_a_sweep_runs_each_point_and_reports_it_in_junit(tmp_path):
     assert bad and any(tc.find("failure") is not None for tc in bad)
     assert invalid and any(tc.find("error") is not None and "constant_ms" in tc.find("error").text for tc in invalid)
     assert not res.passed
+
+
+def test_the_shipped_sweep_suite_expands_to_valid_points(tmp_path):
+    jobs = load_suite(ROOT / "scenarios/sweeps.yaml", tmp_path).jobs
+    assert [j.id for j in jobs] == [f"computed_torque-lat_{lat}-kg_{kg}" for lat in ("0", "2.5", "5")
+                                    for kg in ("0.5", "1", "2")]
+    assert all(j.error is None and j.duration_s == 4 for j in jobs)
