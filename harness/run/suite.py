@@ -15,22 +15,22 @@ A suite is YAML::
           disturbances: {d0: [], d1: [{kind: actuator_fault, gain: -0.6, onset_s: 2}]}
           controllers: {ct: {kind: computed_torque}}
           set: {duration_s: 5}
-    tolerances: {ee_rmse_m: {rel: 0.05}}  # regression tolerances over the defaults (harness.evaluate.baseline)
-
       - sweep:                            # base x every value of every field (a cartesian product)
           base: computed_torque.yaml
+          set: {duration_s: 2, disturbances: [{kind: payload, mass: 0.5, onset_s: 1}]}  # applied before vary
           vary:                           # a dotted path into the scenario: a key, or a list's index
             jitter.command_latency.constant_ms: {start: 0, stop: 5, step: 2.5, as: lat}   # 0, 2.5, 5
-            disturbances.0.mass: [0, 1, 2]                          # a list of values
-            controller.kind: {values: [computed_torque, koopman_mpc], as: ctl}
+            disturbances.0.mass: [0.5, 1, 2]                        # a list of values
+            controller.kp: {values: [200, 400], as: kp}
             seed: {random: {low: 0, high: 99}, samples: 3, seed: 7} # 3 draws, the same every time
             jitter.state_latency.constant_ms: {random: {choices: [1, 4]}, samples: 2, as: slat}
-          set: {duration_s: 2}            # and seed / clock / plant, as for a matrix
+          # and seed / clock / plant overrides for run_scenario, as for a matrix
+    tolerances: {ee_rmse_m: {rel: 0.05}}  # regression tolerances over the defaults (harness.evaluate.baseline)
 
 A matrix variant is named ``<base name>-<path>-<disturbance>-<controller>``
 (axes left out keep the base's value and add nothing to the name). A sweep point
 is named ``<base name>-<label>_<value>-...`` in the order of ``vary``, e.g.
-``computed_torque-lat_2.5-mass_1``: the label is ``as:`` or the path's last key,
+``computed_torque-lat_2.5-mass_1-kp_400-seed_94-slat_4``: the label is ``as:`` or the path's last key,
 the value is written with 6 significant digits (``e+`` as ``e``) and any
 character outside ``[A-Za-z0-9_.-]`` as ``_``; a value that is a mapping or a
 list is named by its index in the field's values.
