@@ -32,7 +32,7 @@ import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Literal
 
 import yaml
 from pydantic import Field
@@ -65,7 +65,7 @@ class Vary(Strict):
     """One ``--vary FIELD=RANGE``: a float or int interval, or a choice."""
 
     field: str = Field(..., min_length=1)
-    kind: str = Field(..., pattern="^(float|int|choice)$")
+    kind: Literal["float", "int", "choice"]
     low: float | int | None = None
     high: float | int | None = None
     choices: list[Any] = []
