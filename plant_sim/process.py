@@ -47,7 +47,7 @@ class Plant:
         self.robot = load_robot(scenario.robot)
         self.physics = ArmPhysics(self.robot, scenario.physics_rate_hz, scenario.disturbances)
         self.jitter = JitterModel(scenario.jitter, scenario.seed)
-        self.sensors = SensorModel(scenario.disturbances, self.robot.nq, scenario.seed)
+        self.sensors = SensorModel(scenario.disturbances, self.robot.nq, scenario.seed, scenario.physics_rate_hz)
         self.endpoint = PlantEndpoint(node, self.robot.nq)
         self.counters = self.endpoint.counters
         self.command = np.zeros(self.robot.nq)
@@ -92,6 +92,8 @@ class Plant:
         self.node.publish(wire.STATE, msg, seq=seq)
 
     def physics_step(self, now_ns: int) -> None:
+        if self.sensors.delayed:
+            self.sensors.record(self.physics.q, self.physics.dq)
         report = self.physics.step(self.command)
         for kind in report.onsets:
             self.node.event(vocab.DISTURBANCE_ONSET, now_ns, vocab.INFO, kind)

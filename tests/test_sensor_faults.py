@@ -83,3 +83,23 @@ def test_a_ramped_bias_grows_as_its_profile_says(tmp_path, clean):
                                                "profile": {"kind": "ramp", "rise_s": 1.0}}])
     want = np.where(t >= 0.5 - 1e-9, 0.02 * np.minimum(1.0, (t - 0.5) / 1.0), 0.0)
     np.testing.assert_allclose(q - q0, np.repeat(want[:, None], 3, axis=1), atol=1e-12)
+
+
+def test_a_delayed_sensor_reports_the_true_state_of_delay_s_ago(tmp_path, clean):
+    t, q0, dq0, eff0 = clean
+    _t, q, dq, eff = states(tmp_path, "delay", [{"kind": "sensor_delay", "delay_s": 0.03, "onset_s": 0.5,
+                                                 "end_s": 1.5}])
+    np.testing.assert_array_equal(eff, eff0)
+    lag = 3  # 30 ms at 100 Hz: the clean run logged the very states the delayed one reports
+    on = (t >= 0.5 - 1e-9) & (t < 1.5 - 1e-9)
+    k = np.flatnonzero(on)
+    np.testing.assert_array_equal(q[k], q0[k - lag])
+    np.testing.assert_array_equal(dq[k], dq0[k - lag])
+    np.testing.assert_array_equal(q[~on], q0[~on])
+    assert np.max(np.abs(q[k] - q0[k])) > 1e-3  # and the arm moved enough for the lag to show
+
+
+def test_a_delay_under_one_physics_step_is_refused():
+    with pytest.raises(ScenarioError, match="under one physics step"):
+        parse_scenario(yaml.safe_dump({**BASE, "disturbances": [{"kind": "sensor_delay", "delay_s": 1e-4}]}),
+                       robots=load_robot)

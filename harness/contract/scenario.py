@@ -243,10 +243,19 @@ class EncoderQuantization(_Disturbance):
     counts_per_rev: int = Field(..., ge=2, description="counts per revolution of the joint")
 
 
-SENSOR_FAULTS = (SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization)
+class SensorDelay(_Disturbance):
+    """The measured q and dq are the arm's true ones of ``delay_s`` ago (a slow bus, a filter's lag), taken
+    from the plant's physics steps: the delay is rounded to whole steps, and must be at least one."""
+
+    kind: Literal["sensor_delay"] = "sensor_delay"
+    delay_s: float = Field(..., gt=0, le=1.0, description="s, rounded to whole physics steps (at most 1 s)")
+
+
+SENSOR_FAULTS = (SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization, SensorDelay)
 
 DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, JointTorque, EndEffectorForce, Payload,
-                                  JointDamping, SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization],
+                                  JointDamping, SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization,
+                                  SensorDelay],
                             Field(discriminator="kind")]
 
 
@@ -393,6 +402,10 @@ class Scenario(Strict):
             raise ValueError(
                 f"physics_rate_hz ({self.physics_rate_hz}) must be a whole multiple of control_rate_hz ({self.control_rate_hz})"
             )
+        for i, d in enumerate(self.disturbances):
+            if isinstance(d, SensorDelay) and round(d.delay_s * self.physics_rate_hz) < 1:
+                raise ValueError(f"disturbances.{i}.delay_s ({d.delay_s} s) is under one physics step "
+                                 f"(1 / physics_rate_hz = {1 / self.physics_rate_hz:g} s)")
         robots = (info.context or {}).get("robots")
         if robots is not None:
             _check_sized_by_robot(self, robots(self.robot))
