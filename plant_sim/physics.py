@@ -13,6 +13,7 @@ import numpy as np
 
 from harness.contract.scenario import (
     ActuatorFault,
+    CoulombFriction,
     DeadJoint,
     DisturbanceSpec,
     EndEffectorForce,
@@ -20,6 +21,7 @@ from harness.contract.scenario import (
     JointTorque,
     Payload,
     TorqueLimit,
+    TorqueRipple,
 )
 from harness.model.robots import Robot, mujoco_model
 from harness.model.robots.tree import combine_inertias, matrix_quat, quat_matrix
@@ -53,17 +55,26 @@ class ArmPhysics:
         if self._site < 0:
             raise ValueError(f"robot {robot.name}: no site {robot.ee_frame!r} in its MuJoCo model")
         # faults that change the arm itself (a payload, joint friction): the model's own numbers, as loaded
-        self._changes = [i for i, d in enumerate(self.disturbances) if isinstance(d, (Payload, JointDamping))]
+        self._changes = [i for i, d in enumerate(self.disturbances)
+                         if isinstance(d, (Payload, JointDamping, CoulombFriction))]
         self._changed: tuple[int, ...] = ()
         self._ee_body = int(self.model.site_bodyid[self._site])
         b = self._ee_body
         self._body0 = (float(self.model.body_mass[b]), self.model.body_ipos[b].copy(),
                        self.model.body_iquat[b].copy(), self.model.body_inertia[b].copy())
         self._damping0 = self.model.dof_damping[: self.nq].copy()
+        self._frictionloss0 = self.model.dof_frictionloss[: self.nq].copy()
+        if any(isinstance(d, CoulombFriction) for d in self.disturbances):
+            # frictionloss is a soft constraint: at rest it lets a joint creep under a load below the friction.
+            # MuJoCo's stiffest stable setting (time constant 2 dt) and a 0.99 impedance make the creep ~1e-3
+            # rad/s, a stick; while sliding the force is exactly the friction whatever these are
+            self.model.dof_solref[: self.nq, 0] = 2 * self.dt
+            self.model.dof_solimp[: self.nq, :2] = 0.99
         # preallocated: the 1 kHz loop allocates nothing
         self._tau = np.zeros(self.nq)
         self._jac = np.zeros((3, self.model.nv))
         self._ext = np.zeros(self.nq)
+        self._ripple = np.zeros(self.nq)
         self.applied = np.zeros(self.nq)  # actuator torque actually produced (after clamp and fault)
         self.hold_damping: np.ndarray | None = None
 
@@ -99,17 +110,22 @@ class ArmPhysics:
         return bool(np.any(out != command))
 
     def apply_arm_faults(self, t: float) -> None:
-        """Put the active payloads and joint damping on the model, from its loaded numbers.
+        """Put the active payloads, joint damping and dry friction on the model, from its loaded numbers.
 
-        Damping follows its profile every step; the payloads change the model's constants (mj_setConst),
-        so only when the set of them in force changes."""
+        Damping and friction follow their profiles every step (a friction below zero is none: it cannot
+        push); the payloads change the model's constants (mj_setConst), so only when the set of them in
+        force changes."""
         m = self.model
         m.dof_damping[: self.nq] = self._damping0
+        m.dof_frictionloss[: self.nq] = self._frictionloss0
         for i in self._changes:
             d = self.disturbances[i]
             if isinstance(d, JointDamping) and d.active(t):
                 np.multiply(self._vectors[i], d.strength(t), out=self._tmp)
                 m.dof_damping[: self.nq] += self._tmp
+            elif isinstance(d, CoulombFriction) and d.active(t):
+                np.multiply(self._vectors[i], max(d.strength(t), 0.0), out=self._tmp)
+                m.dof_frictionloss[: self.nq] += self._tmp
         active = tuple(i for i in self._changes if isinstance(self.disturbances[i], Payload)
                        and self.disturbances[i].active(t))
         if active == self._changed:
@@ -134,8 +150,9 @@ class ArmPhysics:
     def step(self, command: np.ndarray) -> StepReport:
         """Advance one physics step holding ``command`` (full joint torque, gravity included).
 
-        The arm gets (1 + G) clamp(u, limit) on its live joints, plus the loads: G the active actuator gains,
-        limit the robot's torque limits lowered by active torque_limit faults (docs/faults.md)."""
+        The arm gets (1 + G) clamp(u, limit) on its live joints plus the motors' ripple r(q), and the loads:
+        G the active actuator gains, limit the robot's torque limits lowered by active torque_limit faults
+        (docs/faults.md)."""
         t = self.data.time
         onsets: list[str] = []
         if self._changes:
@@ -144,6 +161,7 @@ class ArmPhysics:
         self._gain[:] = 1.0
         self._live[:] = 1.0
         self._ext[:] = 0.0
+        self._ripple[:] = 0.0
         for i, d in enumerate(self.disturbances):
             active = d.active(t)
             if active and not self._started[i]:
@@ -158,6 +176,14 @@ class ArmPhysics:
                 np.minimum(self._limit, self._vectors[i], out=self._limit)
             elif isinstance(d, DeadJoint):
                 self._live[self._vectors[i]] = 0.0
+            elif isinstance(d, TorqueRipple):
+                amplitude, cycles, phase = self._vectors[i]
+                np.multiply(cycles, self.q, out=self._tmp)
+                self._tmp += phase
+                np.sin(self._tmp, out=self._tmp)
+                self._tmp *= amplitude
+                self._tmp *= d.strength(t)
+                self._ripple += self._tmp
             elif isinstance(d, JointTorque):
                 np.multiply(self._vectors[i], d.strength(t), out=self._tmp)
                 self._ext += self._tmp
@@ -175,6 +201,7 @@ class ArmPhysics:
             clamped = self.clamp(command, self._tau, self._limit)
         np.multiply(self._tau, self._gain, out=self.applied)
         self.applied *= self._live
+        self.applied += self._ripple
         self.data.ctrl[: self.nq] = self.applied
         self.data.qfrc_applied[: self.nq] = self._ext
         mujoco.mj_step(self.model, self.data)
@@ -189,8 +216,11 @@ def _vector(d: DisturbanceSpec, nq: int) -> np.ndarray | None:
         return np.broadcast_to(np.asarray(d.tau_max, float), (nq,)).copy()
     if isinstance(d, DeadJoint):
         return np.asarray(d.joints, dtype=int)
-    if isinstance(d, JointTorque):
+    if isinstance(d, (JointTorque, CoulombFriction)):
         return np.broadcast_to(np.asarray(d.torque, float), (nq,)).copy()
+    if isinstance(d, TorqueRipple):  # rows: amplitude, cycles per revolution, phase
+        return np.array([np.broadcast_to(np.asarray(v, float), (nq,)) for v in (d.amplitude, d.cycles_per_rev,
+                                                                               d.phase_rad)])
     if isinstance(d, EndEffectorForce):
         return np.asarray(d.force, float)
     if isinstance(d, JointDamping):

@@ -13,7 +13,7 @@ import yaml
 
 from harness.contract.errors import ScenarioError
 from harness.contract.scenario import parse_scenario
-from harness.model.dynamics import ee_jacobian, forward_dynamics, pin_robot
+from harness.model.dynamics import ee_jacobian, forward_dynamics, gravity, pin_robot
 from harness.model.robots import load_robot
 from plant_sim.physics import ArmPhysics
 
@@ -101,3 +101,49 @@ def test_on_off_faults_take_no_profile():
     with pytest.raises(ScenarioError, match="only the constant profile"):
         parse_scenario(yaml.safe_dump({**BASE, "disturbances": [
             {"kind": "dead_joint", "joints": [0], "profile": {"kind": "ramp", "rise_s": 1.0}}]}), robots=load_robot)
+
+
+def coulomb_run(tmp_path, name: str, q0: list[float], friction: list[float], duration_s: float,
+                dq0: list[float] | None = None):
+    from harness.log.reader import read_log
+    from harness.run.runner import run_scenario
+
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump({**BASE, "name": name, "duration_s": duration_s, "initial": {"q": q0, "dq": dq0},
+                                 "checks": {}, "allow_infeasible": True,
+                                 "disturbances": [{"kind": "coulomb_friction", "torque": friction}]}))
+    r = run_scenario(p, out=tmp_path / "runs")
+    assert r.outcome == "finished", r.problems
+    return read_log(r.log_path).states
+
+
+def test_coulomb_friction_while_sliding_is_its_torque_against_the_motion(tmp_path):
+    f = np.array([0.5, 0.3, 0.2])
+    got = first_step_acceleration([{"kind": "coulomb_friction", "torque": f.tolist()}])
+    pr = pin_robot(load_robot("serial_3r"))
+    np.testing.assert_allclose(got, forward_dynamics(pr, Q, DQ, -f * np.sign(DQ)), rtol=1e-9, atol=1e-9)
+    # in the log: the zero-torque arm falling through the friction, stepped again by semi-implicit Euler on
+    # pinocchio's dynamics from each logged state, lands on the next one while no joint turns round
+    s = coulomb_run(tmp_path, "slide", Q.tolist(), [0.05, 0.5, 0.2], 1.0, [1.0, -0.7, 1.1])
+    checked = 0
+    for k in range(len(s.seq) - 1):
+        q, dq = s.q[k].copy(), s.dq[k].copy()
+        if np.min(np.abs(dq)) < 0.05:
+            continue
+        sign = np.sign(dq)
+        for _ in range(10):
+            dq += 1e-3 * forward_dynamics(pr, q, dq, -np.array([0.05, 0.5, 0.2]) * sign)
+            q += 1e-3 * dq
+        if np.all(np.sign(dq) == sign):
+            np.testing.assert_allclose(np.r_[q, dq], np.r_[s.q[k + 1], s.dq[k + 1]], atol=1e-9)
+            checked += 1
+    assert checked > 30
+
+
+def test_coulomb_friction_holds_a_joint_at_rest_against_a_smaller_load(tmp_path):
+    q0 = np.array([0.3, 0.8, -0.6])
+    g = gravity(pin_robot(load_robot("serial_3r")), q0)  # the load at rest under zero torque
+    s = coulomb_run(tmp_path, "stick", q0.tolist(), (np.abs(g) * 1.5 + 0.05).tolist(), 1.0)
+    assert np.max(np.abs(s.q - q0)) < 2e-3  # a creep of ~1e-3 rad/s (docs/faults.md), where it would fall
+    weak = coulomb_run(tmp_path, "fall", q0.tolist(), (np.abs(g) * 0.5).tolist(), 0.3)
+    assert np.max(np.abs(weak.q - q0)) > 0.05

@@ -30,6 +30,8 @@ from harness.contract.strict import Strict
 
 # ---------------------------------------------------------------- disturbances
 
+PerJoint = float | list[float]  # one value for every joint, or one per joint
+
 
 def _within(v, lo: float, hi: float, what: str):
     """A per-joint field's check: every value in [lo, hi]."""
@@ -150,6 +152,34 @@ class DeadJoint(_Disturbance):
     joints: list[int] = Field(..., min_length=1, description="joint indices, 0-based")
 
 
+class TorqueRipple(_Disturbance):
+    """Cogging: each motor adds amplitude sin(cycles_per_rev q + phase_rad), periodic in its joint's angle q,
+    to whatever it delivers (also when commanded nothing, and on a dead joint: it is magnetic)."""
+
+    SCALABLE: ClassVar[bool] = True
+
+    kind: Literal["torque_ripple"] = "torque_ripple"
+    amplitude: PerJoint = Field(..., description="Nm, per joint")
+    cycles_per_rev: int | list[int] = Field(..., description="ripple periods per revolution of the joint, per joint")
+    phase_rad: PerJoint = Field(0.0, description="rad of ripple phase at q = 0, per joint")
+
+    _amplitude = field_validator("amplitude")(lambda v: _within(v, 0.0, np.inf, "amplitude"))
+    _cycles = field_validator("cycles_per_rev")(lambda v: _within(v, 1, np.inf, "cycles_per_rev"))
+
+
+class CoulombFriction(_Disturbance):
+    """Dry friction in the joints from the onset: a torque up to ``torque`` (Nm, per joint) against the motion,
+    exactly that while a joint slides; at rest it holds the joint against any smaller load (MuJoCo's
+    joint frictionloss, a soft constraint)."""
+
+    SCALABLE: ClassVar[bool] = True
+
+    kind: Literal["coulomb_friction"] = "coulomb_friction"
+    torque: PerJoint = Field(..., description="Nm, per joint: the friction torque while sliding")
+
+    _torque = field_validator("torque")(lambda v: _within(v, 0.0, np.inf, "a friction torque"))
+
+
 class JointTorque(_Disturbance):
     """d2: a constant torque on every joint (one value, or one per joint); the paper uses 10 Nm."""
 
@@ -192,9 +222,8 @@ class JointDamping(_Disturbance):
     _damping = field_validator("damping")(lambda v: _within(v, 0.0, np.inf, "damping"))
 
 
-# sensor faults: what the plant publishes, not what the arm does (plant_sim.sensors; docs/faults.md). A value
-# is one for every joint or one per joint. Active ones apply in the order of the scenario's list.
-PerJoint = float | list[float]
+# sensor faults: what the plant publishes, not what the arm does (plant_sim.sensors; docs/faults.md). Active
+# ones apply in the order of the scenario's list.
 
 
 class SensorNoise(_Disturbance):
@@ -253,9 +282,9 @@ class SensorDelay(_Disturbance):
 
 SENSOR_FAULTS = (SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization, SensorDelay)
 
-DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, JointTorque, EndEffectorForce, Payload,
-                                  JointDamping, SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization,
-                                  SensorDelay],
+DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, TorqueRipple, JointTorque,
+                                  EndEffectorForce, Payload, JointDamping, CoulombFriction, SensorNoise, SensorBias,
+                                  SensorDrift, SensorStuck, EncoderQuantization, SensorDelay],
                             Field(discriminator="kind")]
 
 
@@ -439,7 +468,8 @@ class Scenario(Strict):
 
 def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
     for i, d in enumerate(sc.disturbances):
-        for name in ("gain", "tau_max", "torque", "damping", "q_std", "dq_std", "q", "dq", "q_rate", "dq_rate"):
+        for name in ("gain", "tau_max", "torque", "damping", "q_std", "dq_std", "q", "dq", "q_rate", "dq_rate",
+                     "amplitude", "cycles_per_rev", "phase_rad"):
             v = getattr(d, name, None)
             if isinstance(v, list) and len(v) != r.nq:
                 raise ValueError(f"disturbances.{i}.{name} has {len(v)} values; robot {sc.robot_label} has {r.nq} joints")

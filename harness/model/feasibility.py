@@ -4,10 +4,11 @@ Checked before any process starts (harness.run.runner.prepare), so that a scenar
 meet is reported as the scenario's fault, not the controller's.
 
 At every control instant the arm must produce tau = RNEA(q_ref, dq_ref, ddq_ref) to follow the reference
-(with the payloads in force on the arm, plus damping x dq_ref for joint friction). The plant (plant_sim.
+(with the payloads in force on the arm, plus damping x dq_ref for viscous and F sign(dq_ref) for dry joint
+friction: at rest none, since friction then holds the arm rather than loading it). The plant (plant_sim.
 physics, docs/faults.md) applies live (1 + G) clamp(u, limit) + d, with G the active actuator gains, live 0
-on a dead joint, limit tau_max lowered by torque_limit faults, and d the active joint torques plus J(q)^T F
-for end-effector forces. So the command the reference needs is u = (tau - d) / (live (1 + G)), and it must
+on a dead joint, limit tau_max lowered by torque_limit faults, and d the active joint torques, the motors'
+ripple at q_ref, plus J(q)^T F for end-effector forces. So the command the reference needs is u = (tau - d) / (live (1 + G)), and it must
 stay within the limit; where the robot has a
 torque-rate limit, u's change per control period must stay within it too (except across the instants a
 disturbance switches on or off: a step in the load is a step, whatever the controller does). J is taken at
@@ -24,6 +25,7 @@ import pinocchio as pin
 from harness.contract.reference import JointReference
 from harness.contract.scenario import (
     ActuatorFault,
+    CoulombFriction,
     DeadJoint,
     EndEffectorForce,
     JointDamping,
@@ -31,6 +33,7 @@ from harness.contract.scenario import (
     Payload,
     Scenario,
     TorqueLimit,
+    TorqueRipple,
 )
 from harness.model.dynamics import PinRobot, ee_jacobian, inverse_dynamics, pin_robot
 from harness.model.robots import Robot
@@ -91,6 +94,11 @@ def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Ne
             gain += scale * np.asarray(d.gain, float)
         elif isinstance(d, JointDamping):
             tau += scale * np.asarray(d.damping, float) * ref.dq
+        elif isinstance(d, CoulombFriction):
+            tau += np.maximum(scale, 0.0) * np.asarray(d.torque, float) * np.sign(ref.dq)
+        elif isinstance(d, TorqueRipple):
+            ext += scale * np.asarray(d.amplitude, float) * np.sin(np.asarray(d.cycles_per_rev, float) * ref.q
+                                                                  + np.asarray(d.phase_rad, float))
         elif isinstance(d, TorqueLimit):
             limit[on] = np.minimum(limit[on], np.asarray(d.tau_max, float))
         elif isinstance(d, DeadJoint):
