@@ -1,8 +1,13 @@
-"""Seeded timing jitter: latencies, drops, losses in bursts and partitions, drawn the same way in both clocks.
+"""Seeded timing jitter: latencies, drops, losses in bursts, partitions, duplicated and reordered commands,
+drawn the same way in both clocks.
 
-One generator per stream (state latency, command latency, drops) so that a
-change in how often one is drawn does not shift the others; the same scenario
-and seed then give the same jitter, message for message.
+One generator per stream so that a change in how often one is drawn does not shift the others; the same
+scenario and seed then give the same jitter, message for message. The streams are the children of
+``np.random.SeedSequence(seed).spawn``:
+
+0, 1  state and command latency          5, 6  burst loss of states and commands (Gilbert-Elliott)
+2, 3  state and command drops            7, 8  latency spikes of states and commands
+4     sensor noise (plant_sim.sensors)   9     duplicated commands, 10  reordered commands
 """
 
 from __future__ import annotations
@@ -13,6 +18,8 @@ from harness.contract.scenario import BurstLoss, Jitter, Latency
 
 BURST_STREAMS = (5, 6)  # children 5 and 6 of the scenario seed (0..3: these, 4: sensor noise)
 SPIKE_STREAMS = (7, 8)  # latency spikes of states and commands
+DUPLICATE_STREAM = 9  # one draw per command accepted, duplicated or not
+REORDER_STREAM = 10  # likewise
 
 
 class LatencySampler:
@@ -51,6 +58,24 @@ class JitterModel:
         self._command_burst = (None if spec.command_burst_loss is None
                                else GilbertElliott(spec.command_burst_loss, np.random.default_rng(burst[BURST_STREAMS[1]])))
         self._partitions = list(spec.partitions)
+        streams = np.random.SeedSequence(seed).spawn(REORDER_STREAM + 1)
+        self._duplication, self._reorder = spec.command_duplication, spec.command_reorder
+        self._duplicate_rng = np.random.default_rng(streams[DUPLICATE_STREAM])
+        self._reorder_rng = np.random.default_rng(streams[REORDER_STREAM])
+
+    def duplicate_lag_ns(self) -> int | None:
+        """For a command accepted: the lag of its copy after it, or None when it is not duplicated."""
+        d = self._duplication
+        if d is None or self._duplicate_rng.random() >= d.probability:
+            return None
+        return int(round(d.lag_ms * 1e6))
+
+    def reorder_delay_ns(self) -> int:
+        """For a command accepted: how long it is held back beyond its latency (0: not at all)."""
+        r = self._reorder
+        if r is None or self._reorder_rng.random() >= r.probability:
+            return 0
+        return int(round(r.delay_ms * 1e6))
 
     def drop_state(self, t_s: float) -> bool:
         """Whether the state sampled at run time ``t_s`` is lost: a partition, a burst, or at random."""

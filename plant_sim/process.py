@@ -50,6 +50,13 @@ class Plant:
         self.sensors = SensorModel(scenario.disturbances, self.robot.nq, scenario.seed, scenario.physics_rate_hz)
         self.endpoint = PlantEndpoint(node, self.robot.nq)
         self.counters = self.endpoint.counters
+        # what the link did to commands, and commands that came due too late to take effect (a newer one, or
+        # the same one, was in force): with reordering and duplication, the proof none rolled the arm back
+        self.counters.extra.update(commands_stale=0)
+        if scenario.jitter.command_duplication is not None:
+            self.counters.extra["commands_duplicated"] = 0
+        if scenario.jitter.command_reorder is not None:
+            self.counters.extra["commands_held_back"] = 0
         self.command = np.zeros(self.robot.nq)
         self.pending: list[Pending] = []
         self.last_applied_ns: int | None = None  # when the newest command took effect (the watchdog's clock)
@@ -71,11 +78,20 @@ class Plant:
         if self.jitter.drop_command(round(self.physics.time * 1e9) / 1e9):
             self.counters.commands_dropped += 1
             return state_seq
-        self.pending.append(Pending(arrival_ns + self.jitter.command_latency.sample_ns(), cmd))
+        due = arrival_ns + self.jitter.command_latency.sample_ns()
+        held = self.jitter.reorder_delay_ns()
+        if held:
+            self.counters.extra["commands_held_back"] += 1
+        self.pending.append(Pending(due + held, cmd))
+        lag = self.jitter.duplicate_lag_ns()
+        if lag is not None:
+            self.counters.extra["commands_duplicated"] += 1
+            self.pending.append(Pending(due + held + lag, cmd))
         return state_seq
 
     def activate_due(self, now_ns: int) -> None:
-        """Put in force the newest command whose time has come; older ones are superseded."""
+        """Put in force the newest command whose time has come; older ones are superseded, and so is it when
+        the command in force is newer or the same (a late or duplicated one): counted as stale."""
         if not self.pending:
             return
         due = [p for p in self.pending if p.apply_at_ns <= now_ns]
@@ -83,9 +99,11 @@ class Plant:
             return
         self.pending = [p for p in self.pending if p.apply_at_ns > now_ns]
         newest = max(due, key=lambda p: (p.command.state_seq, p.command.seq)).command
-        if self.endpoint.apply(newest, now_ns):
+        applied = self.endpoint.apply(newest, now_ns)
+        if applied:
             self.command[:] = newest.effort
             self.last_applied_ns = now_ns
+        self.counters.extra["commands_stale"] += len(due) - applied
 
     def send_state(self, msg: wire.JointState, seq: int) -> None:
         self.endpoint.sent_state(seq)  # first: the answer may be back before publish returns

@@ -1,4 +1,5 @@
-"""Communication faults: a partition of the link, and losses in bursts (Gilbert-Elliott)."""
+"""Communication faults: a partition of the link, losses in bursts (Gilbert-Elliott), latency spikes, and
+duplicated and reordered commands."""
 
 from __future__ import annotations
 
@@ -72,3 +73,36 @@ def test_latency_spikes_come_with_their_probability_and_leave_the_other_draws_al
     spikes = a - b
     assert set(np.round(spikes, 9)) == {0.0, 20.0}  # the same uniform draws, a spike added or not
     assert abs((spikes > 0).mean() - 0.1) < 0.01
+
+
+def test_duplicated_and_reordered_commands_never_roll_the_arm_back(tmp_path):
+    from harness.evaluate.checks import plant_final_status
+    from plant_sim.jitter import DUPLICATE_STREAM, REORDER_STREAM
+
+    link = {"command_duplication": {"probability": 0.3, "lag_ms": 3.0},
+            "command_reorder": {"probability": 0.2, "delay_ms": 25.0}}
+    r = run(tmp_path, "dup", duration_s=2.0, seed=5, jitter=link)
+    assert r.outcome == vocab.FINISHED, r.problems
+    log = read_log(r.log_path)
+    extra = plant_final_status(log).extra
+    # the counts are the link's own draws, one per command: the streams recomputed from the seed
+    streams = np.random.SeedSequence(5).spawn(REORDER_STREAM + 1)
+    n = len(log.commands.seq)
+    assert extra["commands_duplicated"] == np.sum(np.random.default_rng(streams[DUPLICATE_STREAM]).random(n) < 0.3)
+    assert extra["commands_held_back"] == np.sum(np.random.default_rng(streams[REORDER_STREAM]).random(n) < 0.2)
+    # without latency the rest come in order: every copy comes due after the same command took effect, and a
+    # held-back one after the next (10 ms later) did, unless that one was held back too
+    dup, held = extra["commands_duplicated"], extra["commands_held_back"]
+    assert dup < extra["commands_stale"] <= dup + held - plant_final_status(log).commands_pending
+    applied = [(st.applied_state_seq, st.applied_command_seq, st.applied_at_ns) for _t, _s, st in log.statuses
+               if st.node == vocab.PLANT and st.state == vocab.RUNNING]
+    keys = [a[:2] for a in applied]
+    assert all(b > a for a, b in zip(keys, keys[1:]))  # each took effect once, none after a newer one
+    # and the torque the arm got over each period is the command that report put in force, never an older one
+    effort = {seq: e for seq, e in zip(log.commands.seq.tolist(), log.commands.effort)}
+    at = np.array([a[2] for a in applied])
+    s = log.states
+    for k in range(1, len(s.seq)):
+        i = np.searchsorted(at, s.stamp_ns[k], side="left") - 1  # in force over the step before the state
+        if i >= 0:
+            np.testing.assert_allclose(s.effort[k], np.clip(effort[applied[i][1]], -50.0, 50.0), atol=1e-12)

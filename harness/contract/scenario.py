@@ -321,6 +321,24 @@ class Partition(Strict):
     duration_s: float = Field(..., gt=0)
 
 
+class CommandDuplication(Strict):
+    """Each command arrives twice with probability ``probability``, the copy ``lag_ms`` after the original (a
+    retransmission whose first delivery did get through). The plant applies a command once: a copy that
+    comes due after it took effect is refused as stale."""
+
+    probability: float = Field(..., gt=0, le=1, description="per command")
+    lag_ms: float = Field(0.0, ge=0, description="ms from the original's time to take effect to the copy's")
+
+
+class CommandReorder(Strict):
+    """With probability ``probability`` a command is held back ``delay_ms`` beyond its latency (another route, a
+    queue), so the commands after it overtake it. The plant never goes back to an older command: one that
+    comes due after a newer one took effect is refused as stale."""
+
+    probability: float = Field(..., gt=0, le=1, description="per command")
+    delay_ms: float = Field(..., gt=0, description="ms added to the held-back command's latency")
+
+
 class Jitter(Strict):
     state_latency: Latency = Latency()
     command_latency: Latency = Latency()
@@ -329,6 +347,8 @@ class Jitter(Strict):
     state_burst_loss: BurstLoss | None = None
     command_burst_loss: BurstLoss | None = None
     partitions: list[Partition] = []
+    command_duplication: CommandDuplication | None = None
+    command_reorder: CommandReorder | None = None
 
 
 # ---------------------------------------------------------------- checks

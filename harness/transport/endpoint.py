@@ -7,7 +7,8 @@ value per joint (``command_problem``). A forged one is counted in ``commands_una
 refusal in ``commands_rejected``; each is reported as an event (``command_unauthenticated``,
 ``command_rejected``; throttled by the node, so a flood cannot flood the log).
 Usable commands take effect in the order of the states they answer: one answering an older state than
-the command in force was overtaken and is dropped (``apply`` returns False). Since only states the plant
+the command in force was overtaken and is dropped (``apply`` returns False), and so is a second copy of
+the command in force (a duplicate on the link takes effect once). Since only states the plant
 sent count, no sequence number a sender picks can lock out the real controller. Each newly applied command is reported
 as ``Status(running, applied_command_seq, applied_state_seq, applied_at_ns)``, which is what the
 log's latency and drop metrics are computed from; the final ``Status(finished|aborted)`` carries the
@@ -104,9 +105,10 @@ class PlantEndpoint:
         self.event(vocab.COMMAND_REJECTED, vocab.WARN, why, now_ns, throttle=True)
 
     def apply(self, cmd: Command, now_ns: int) -> bool:
-        """Put ``cmd`` in force unless one answering a newer state already is; report it. True when it took effect."""
-        if (cmd.state_seq, cmd.seq) < self.applied:
-            return False  # arrived late, overtaken by a newer command already in force
+        """Put ``cmd`` in force unless one answering a newer state, or ``cmd`` itself, already is; report it. True
+        when it took effect."""
+        if (cmd.state_seq, cmd.seq) <= self.applied:
+            return False  # arrived late, overtaken by a newer command already in force, or a duplicate
         self.applied = (cmd.state_seq, cmd.seq)
         self.counters.commands_applied += 1
         self.node.status(vocab.RUNNING, now_ns, applied_command_seq=cmd.seq, applied_state_seq=cmd.state_seq,
