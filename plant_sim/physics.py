@@ -16,6 +16,7 @@ from harness.contract.scenario import (
     CoulombFriction,
     DeadJoint,
     DisturbanceSpec,
+    EeNear,
     EndEffectorForce,
     JointDamping,
     JointTorque,
@@ -45,6 +46,9 @@ class ArmPhysics:
         self.dt = self.model.opt.timestep
         self.disturbances = list(disturbances)
         self._started = [False] * len(self.disturbances)
+        # condition onsets: the time each fired (None: not yet), read by the sensors too (plant_sim.sensors)
+        self.fired: list[float | None] = [None] * len(self.disturbances)
+        self._watched = tuple(i for i, d in enumerate(self.disturbances) if d.onset_when is not None)
         # the vector each disturbance needs, made once
         self._vectors = [_vector(d, robot.nq) for d in self.disturbances]
         self._limit = np.zeros(robot.nq)
@@ -54,6 +58,12 @@ class ArmPhysics:
         self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, robot.ee_frame)
         if self._site < 0:
             raise ValueError(f"robot {robot.name}: no site {robot.ee_frame!r} in its MuJoCo model")
+        # the EE conditions' kinematics on data of their own: ours is mid-step, and its Jacobians must stay
+        # consistent with the positions mj_step computed
+        self._points = {i: np.asarray(self.disturbances[i].onset_when.point, float) for i in self._watched
+                        if isinstance(self.disturbances[i].onset_when, EeNear)}
+        self._kin = mujoco.MjData(self.model) if self._points else None
+        self._x3 = np.zeros(3)
         # faults that change the arm itself (a payload, joint friction): the model's own numbers, as loaded
         self._changes = [i for i, d in enumerate(self.disturbances)
                          if isinstance(d, (Payload, JointDamping, CoulombFriction))]
@@ -120,14 +130,15 @@ class ArmPhysics:
         m.dof_frictionloss[: self.nq] = self._frictionloss0
         for i in self._changes:
             d = self.disturbances[i]
-            if isinstance(d, JointDamping) and d.active(t):
-                np.multiply(self._vectors[i], d.strength(t), out=self._tmp)
+            fired = self.fired[i]
+            if isinstance(d, JointDamping) and d.active(t, fired):
+                np.multiply(self._vectors[i], d.strength(t, fired), out=self._tmp)
                 m.dof_damping[: self.nq] += self._tmp
-            elif isinstance(d, CoulombFriction) and d.active(t):
-                np.multiply(self._vectors[i], max(d.strength(t), 0.0), out=self._tmp)
+            elif isinstance(d, CoulombFriction) and d.active(t, fired):
+                np.multiply(self._vectors[i], max(d.strength(t, fired), 0.0), out=self._tmp)
                 m.dof_frictionloss[: self.nq] += self._tmp
         active = tuple(i for i in self._changes if isinstance(self.disturbances[i], Payload)
-                       and self.disturbances[i].active(t))
+                       and self.disturbances[i].active(t, self.fired[i]))
         if active == self._changed:
             return
         self._changed = active
@@ -147,6 +158,29 @@ class ArmPhysics:
         m.body_inertia[b], m.body_iquat[b] = np.maximum(moments, 0.0), matrix_quat(axes)
         mujoco.mj_setConst(m, mujoco.MjData(m))  # scratch data: mj_setConst works at qpos0 and would reset ours
 
+    def trigger(self) -> None:
+        """Fire the condition onsets that hold on the true state now, each once, watched from its onset_s."""
+        if not self._watched:
+            return
+        t = self.data.time
+        kin = False
+        for i in self._watched:
+            d = self.disturbances[i]
+            if self.fired[i] is not None or t < d.onset_s - 1e-12:
+                continue
+            c = d.onset_when
+            if isinstance(c, EeNear):
+                if not kin:
+                    self._kin.qpos[:] = self.data.qpos
+                    mujoco.mj_kinematics(self.model, self._kin)
+                    kin = True
+                np.subtract(self._kin.site_xpos[self._site], self._points[i], out=self._x3)
+                holds = float(np.dot(self._x3, self._x3)) <= c.within_m ** 2
+            else:
+                holds = abs(self.data.qvel[c.joint]) > c.above_rad_s
+            if holds:
+                self.fired[i] = t
+
     def step(self, command: np.ndarray) -> StepReport:
         """Advance one physics step holding ``command`` (full joint torque, gravity included).
 
@@ -155,6 +189,7 @@ class ArmPhysics:
         (docs/faults.md)."""
         t = self.data.time
         onsets: list[str] = []
+        self.trigger()
         if self._changes:
             self.apply_arm_faults(t)
         self._limit[:] = self.robot.tau_max
@@ -163,14 +198,15 @@ class ArmPhysics:
         self._ext[:] = 0.0
         self._ripple[:] = 0.0
         for i, d in enumerate(self.disturbances):
-            active = d.active(t)
+            fired = self.fired[i]
+            active = d.active(t, fired)
             if active and not self._started[i]:
                 self._started[i] = True
                 onsets.append(d.kind)
             if not active:
                 continue
             if isinstance(d, ActuatorFault):
-                np.multiply(self._vectors[i], d.strength(t), out=self._tmp)
+                np.multiply(self._vectors[i], d.strength(t, fired), out=self._tmp)
                 self._gain += self._tmp
             elif isinstance(d, TorqueLimit):
                 np.minimum(self._limit, self._vectors[i], out=self._limit)
@@ -182,16 +218,16 @@ class ArmPhysics:
                 self._tmp += phase
                 np.sin(self._tmp, out=self._tmp)
                 self._tmp *= amplitude
-                self._tmp *= d.strength(t)
+                self._tmp *= d.strength(t, fired)
                 self._ripple += self._tmp
             elif isinstance(d, JointTorque):
-                np.multiply(self._vectors[i], d.strength(t), out=self._tmp)
+                np.multiply(self._vectors[i], d.strength(t, fired), out=self._tmp)
                 self._ext += self._tmp
             elif isinstance(d, EndEffectorForce):
                 # J^T F: the force acts at the end-effector point, in the world frame
                 mujoco.mj_jacSite(self.model, self.data, self._jac, None, self._site)
                 np.dot(self._vectors[i], self._jac[:, : self.nq], out=self._tmp)
-                self._tmp *= d.strength(t)
+                self._tmp *= d.strength(t, fired)
                 self._ext += self._tmp
         if self.hold_damping is not None:
             # damped hold after a watchdog trip: gravity compensation plus joint damping

@@ -47,7 +47,8 @@ class Plant:
         self.robot = load_robot(scenario.robot)
         self.physics = ArmPhysics(self.robot, scenario.physics_rate_hz, scenario.disturbances)
         self.jitter = JitterModel(scenario.jitter, scenario.seed)
-        self.sensors = SensorModel(scenario.disturbances, self.robot.nq, scenario.seed, scenario.physics_rate_hz)
+        self.sensors = SensorModel(scenario.disturbances, self.robot.nq, scenario.seed, scenario.physics_rate_hz,
+                                   self.physics.fired)
         self.endpoint = PlantEndpoint(node, self.robot.nq)
         self.counters = self.endpoint.counters
         # what the link did to commands, and commands that came due too late to take effect (a newer one, or
@@ -65,6 +66,7 @@ class Plant:
 
     def state_message(self, stamp_ns: int) -> wire.JointState:
         p = self.physics
+        p.trigger()  # a condition that holds at this instant already changes what is measured at it
         if not self.sensors.faults:
             return wire.JointState(stamp_ns, self.names, p.q.copy(), p.dq.copy(), p.applied.copy())
         q, dq = self.sensors.measure(round(p.time * 1e9) / 1e9, p.q, p.dq)  # the ns clock: no 1.4999999 s

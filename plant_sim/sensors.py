@@ -31,14 +31,20 @@ NOISE_STREAM = 4  # child 0..3 of the scenario seed are the jitter's (plant_sim.
 
 class SensorModel:
     def __init__(self, disturbances: list[DisturbanceSpec], nq: int, seed: int,
-                 physics_rate_hz: float = 1000.0) -> None:
-        self.faults = [d for d in disturbances if isinstance(d, SENSOR_FAULTS)]
+                 physics_rate_hz: float = 1000.0, fired: list[float | None] | None = None) -> None:
+        """``fired``: when each of ``disturbances`` with a condition onset fired, kept up to date by the one who
+        watches the conditions (plant_sim.physics.ArmPhysics.fired); None when there are none."""
+        index = [i for i, d in enumerate(disturbances) if isinstance(d, SENSOR_FAULTS)]
+        self.faults = [disturbances[i] for i in index]
+        self._fired = fired if fired is not None else [None] * len(disturbances)
+        self._index = index
         self._rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(NOISE_STREAM + 1)[NOISE_STREAM])
         self._frozen: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # fault index -> (q, dq) at its onset
         self.nq = nq
         # delays in physics steps; active ones add up (two late links in series)
-        self._delays = [(f, round(f.delay_s * physics_rate_hz)) for f in self.faults if isinstance(f, SensorDelay)]
-        size = sum(n for _f, n in self._delays) + 1 if self._delays else 0
+        self._delays = [(i, round(f.delay_s * physics_rate_hz)) for i, f in enumerate(self.faults)
+                        if isinstance(f, SensorDelay)]
+        size = sum(n for _i, n in self._delays) + 1 if self._delays else 0
         self._past_q, self._past_dq = np.zeros((size, nq)), np.zeros((size, nq))
         self._recorded = 0  # physics steps recorded: the index of the next
 
@@ -56,7 +62,7 @@ class SensorModel:
 
     def measure(self, t_s: float, q: np.ndarray, dq: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The measured (q, dq) at plant time ``t_s`` of the true ones (fresh arrays)."""
-        lag = sum(n for f, n in self._delays if f.active(t_s))
+        lag = sum(n for i, n in self._delays if self.faults[i].active(t_s, self._fired[self._index[i]]))
         if lag and self._recorded:
             # the state now is step ``_recorded`` (not yet recorded: it is recorded before its step)
             k = max(self._recorded - lag, 0) % len(self._past_q)
@@ -64,10 +70,11 @@ class SensorModel:
         else:
             q, dq = q.copy(), dq.copy()
         for i, f in enumerate(self.faults):
-            if not f.active(t_s):
+            fired = self._fired[self._index[i]]
+            if not f.active(t_s, fired):
                 self._frozen.pop(i, None)
                 continue
-            s = f.strength(t_s)  # the profile's factor (1 for a constant one)
+            s = f.strength(t_s, fired)  # the profile's factor (1 for a constant one)
             if isinstance(f, SensorNoise):
                 q += self._rng.standard_normal(self.nq) * np.asarray(f.q_std, float) * s
                 dq += self._rng.standard_normal(self.nq) * np.asarray(f.dq_std, float) * s
@@ -75,8 +82,8 @@ class SensorModel:
                 q += np.asarray(f.q, float) * s
                 dq += np.asarray(f.dq, float) * s
             elif isinstance(f, SensorDrift):
-                q += np.asarray(f.q_rate, float) * (t_s - f.onset_s) * s
-                dq += np.asarray(f.dq_rate, float) * (t_s - f.onset_s) * s
+                q += np.asarray(f.q_rate, float) * (t_s - f.onset(fired)) * s
+                dq += np.asarray(f.dq_rate, float) * (t_s - f.onset(fired)) * s
             elif isinstance(f, SensorStuck):
                 held = self._frozen.setdefault(i, (q[f.joints].copy(), dq[f.joints].copy()))
                 q[f.joints], dq[f.joints] = held

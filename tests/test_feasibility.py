@@ -130,3 +130,19 @@ def test_a_load_with_a_profile_is_needed_as_its_profile_says():
     diff = needed_commands(plain, robot, ref).command - needed_commands(sc, robot, ref).command
     s = np.where(ref.t >= 0.5 - 1e-9, np.sin(2 * np.pi * (ref.t - 0.5) / 0.5), 0.0)
     np.testing.assert_allclose(diff, s[:, None] * [4.0, -2.0, 1.0], atol=1e-9)
+
+
+def test_a_condition_onset_is_needed_from_where_the_reference_meets_it():
+    plain = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0}), robots=load_robot)
+    robot = load_robot(plain.robot)
+    ref = compute_reference(plain)
+    v = 0.5 * np.abs(ref.dq[:, 1]).max()
+    for above, start in ((v, ref.t[np.argmax((np.abs(ref.dq[:, 1]) > v) & (ref.t >= 0.2 - 1e-9))]),
+                         (1e3, 0.2)):  # never met by the reference: counted from when it is watched
+        sc = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0, "disturbances": [
+            {"kind": "joint_torque", "torque": [4.0, -2.0, 1.0], "onset_s": 0.2, "duration_s": 0.5,
+             "onset_when": {"kind": "joint_speed", "joint": 1, "above_rad_s": float(above)}}]}), robots=load_robot)
+        diff = needed_commands(plain, robot, ref).command - needed_commands(sc, robot, ref).command
+        on = (ref.t >= start - 1e-9) & (ref.t < start + 0.5 - 1e-9)
+        assert 0.2 <= start < 1.5
+        np.testing.assert_allclose(diff, on[:, None] * [4.0, -2.0, 1.0], atol=1e-9)

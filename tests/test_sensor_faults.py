@@ -103,3 +103,59 @@ def test_a_delay_under_one_physics_step_is_refused():
     with pytest.raises(ScenarioError, match="under one physics step"):
         parse_scenario(yaml.safe_dump({**BASE, "disturbances": [{"kind": "sensor_delay", "delay_s": 1e-4}]}),
                        robots=load_robot)
+
+
+def test_condition_onsets_fire_when_the_true_state_first_meets_them(tmp_path, clean):
+    from harness.contract import vocabulary as vocab
+    from harness.model.dynamics import ee_position, pin_robot
+
+    t, q0, dq0, _e = clean  # the zero-torque arm falls the same whatever is measured: q0 is its true state
+    pr = pin_robot(load_robot("serial_3r"))
+    ee = np.array([ee_position(pr, q) for q in q0])
+    point, r = ee[80] + [0.004, 0.0, -0.003], 0.01
+    faults = [{"kind": "sensor_bias", "q": [0.01, 0.0, 0.0], "onset_s": 0.3,
+               "onset_when": {"kind": "ee_near", "point": point.tolist(), "within_m": r}},
+              {"kind": "sensor_drift", "q_rate": [0.0, 0.0, 0.05], "duration_s": 0.3,
+               "onset_when": {"kind": "joint_speed", "joint": 1, "above_rad_s": 1.0}}]
+    p = tmp_path / "when.yaml"
+    p.write_text(yaml.safe_dump({**BASE, "name": "when", "disturbances": faults}))
+    run = run_scenario(p, out=tmp_path / "runs")
+    assert run.outcome == "finished", run.problems
+    log = read_log(run.log_path)
+    s = log.states
+    t0 = s.stamp_ns[0]
+    onsets = {e.detail: (e.stamp_ns - t0) / 1e9 for _t, _s, e in log.events if e.kind == vocab.DISTURBANCE_ONSET}
+    near = np.linalg.norm(ee - point, axis=1) <= r
+    fast = np.abs(dq0[:, 1]) > 1.0
+    for kind, holds in (("sensor_bias", near), ("sensor_drift", fast)):
+        k = int(np.argmax(holds))
+        assert holds.any() and k > 0 and not holds[:k].any()
+        # it fired within the control period before the first logged state that meets it (the plant checks
+        # every physics step, the log has every tenth)
+        assert t[k] - 0.01 < onsets[kind] <= t[k] + 1e-9, (kind, onsets[kind], t[k])
+    on_bias, on_drift = onsets["sensor_bias"], onsets["sensor_drift"]
+    np.testing.assert_allclose(s.q[:, 0] - q0[:, 0], np.where(t >= on_bias - 1e-9, 0.01, 0.0), atol=1e-12)
+    drifting = (t >= on_drift - 1e-9) & (t < on_drift + 0.3 - 1e-9)
+    np.testing.assert_allclose(s.q[:, 2] - q0[:, 2], np.where(drifting, 0.05 * (t - on_drift), 0.0), atol=1e-12)
+    assert drifting.sum() == 30 and on_bias > 0.3
+
+
+def test_a_condition_onset_takes_a_duration_not_an_end():
+    for extra, message in (({"end_s": 1.0}, "end_s is for time onsets"), ({}, None)):
+        fault = {"kind": "sensor_bias", "q": 0.01, "onset_when": {"kind": "joint_speed", "joint": 0,
+                                                                  "above_rad_s": 1.0}, **extra}
+        text = yaml.safe_dump({**BASE, "disturbances": [fault]})
+        if message is None:
+            parse_scenario(text, robots=load_robot)
+        else:
+            with pytest.raises(ScenarioError, match=message):
+                parse_scenario(text, robots=load_robot)
+    for fault, message in (({"kind": "sensor_bias", "q": 0.01, "duration_s": 1.0}, "duration_s is for onset_when"),
+                           ({"kind": "sensor_bias", "q": 0.01, "onset_when": {"kind": "joint_speed", "joint": 3,
+                                                                              "above_rad_s": 1.0}},
+                            "onset_when.joint 3: robot serial_3r has joints 0..2"),
+                           ({"kind": "sensor_bias", "q": 0.01, "onset_when": {"kind": "ee_near", "point": [0, 0, 0],
+                                                                              "within_m": 0}},
+                            "disturbances.0.onset_when.within_m: Input should be greater than 0")):
+        with pytest.raises(ScenarioError, match=message):
+            parse_scenario(yaml.safe_dump({**BASE, "disturbances": [fault]}), robots=load_robot)

@@ -101,28 +101,67 @@ class Piecewise(Strict):
 Profile = Annotated[Union[Constant, Ramp, Sine, Impulse, Piecewise], Field(discriminator="kind")]
 
 
+class EeNear(Strict):
+    """The end effector passes within ``within_m`` of ``point``."""
+
+    kind: Literal["ee_near"] = "ee_near"
+    point: tuple[float, float, float] = Field(..., description="m, world frame")
+    within_m: float = Field(..., gt=0, description="m, the distance from the point that counts as passing it")
+
+
+class JointSpeed(Strict):
+    """A joint moves faster than ``above_rad_s``, either way."""
+
+    kind: Literal["joint_speed"] = "joint_speed"
+    joint: int = Field(..., ge=0, description="joint index, 0-based")
+    above_rad_s: float = Field(..., ge=0, description="rad/s, the speed |dq| must exceed")
+
+
+Condition = Annotated[Union[EeNear, JointSpeed], Field(discriminator="kind")]
+
+
 class _Disturbance(Strict):
-    onset_s: float = Field(0.0, ge=0, description="time the disturbance starts acting")
-    end_s: float | None = Field(None, gt=0, description="time it stops (default: never)")
+    onset_s: float = Field(0.0, ge=0, description="s, the time the disturbance starts acting; with onset_when, the "
+                           "time from which the condition is watched")
+    end_s: float | None = Field(None, gt=0, description="s, the time it stops (default: never); for time onsets")
+    onset_when: Condition | None = Field(None, description="start instead when this first holds on the arm's true "
+                                         "state (the plant checks each physics step): ee_near or joint_speed")
+    duration_s: float | None = Field(None, gt=0, description="s, with onset_when: how long it acts from the moment "
+                                     "the condition held (default: to the end of the run)")
     profile: Profile = Field(Constant(), description="its strength over time (docs/faults.md): constant, ramp, "
                              "sine, impulse or piecewise")
     SCALABLE: ClassVar[bool] = False  # whether a strength other than full means anything for this kind
 
     @model_validator(mode="after")
     def _window(self):
+        if self.onset_when is None and self.duration_s is not None:
+            raise ValueError("duration_s is for onset_when (a condition's start is not known in advance); a time "
+                             "onset ends at end_s")
+        if self.onset_when is not None and self.end_s is not None:
+            raise ValueError("end_s is for time onsets: with onset_when, say how long it acts with duration_s")
         if self.end_s is not None and self.end_s <= self.onset_s:
             raise ValueError(f"end_s ({self.end_s}) must be after onset_s ({self.onset_s})")
         if not self.SCALABLE and not isinstance(self.profile, Constant):
             raise ValueError(f"a {getattr(self, 'kind', 'disturbance')} is on or off: only the constant profile")
         return self
 
-    def active(self, t: float) -> bool:
-        """Whether it acts at plant time ``t`` (the ns clock's rounding tolerated at the onset)."""
-        return t >= self.onset_s - 1e-12 and (self.end_s is None or t < self.end_s)
+    def onset(self, fired_s: float | None = None) -> float | None:
+        """When it starts: onset_s; with onset_when, ``fired_s``, the time its condition first held (None: not
+        yet, so not acting). The spec is frozen: who watches the condition keeps that time."""
+        return self.onset_s if self.onset_when is None else fired_s
 
-    def strength(self, t: float) -> float:
-        """The factor its magnitude is scaled by at ``t``: 0 outside its window, the profile's value inside."""
-        return self.profile.value(t - self.onset_s) if self.active(t) else 0.0
+    def active(self, t: float, fired_s: float | None = None) -> bool:
+        """Whether it acts at plant time ``t`` (the ns clock's rounding tolerated at the onset)."""
+        start = self.onset(fired_s)
+        if start is None:
+            return False
+        end = self.end_s if self.onset_when is None else None if self.duration_s is None else start + self.duration_s
+        return t >= start - 1e-12 and (end is None or t < end)
+
+    def strength(self, t: float, fired_s: float | None = None) -> float:
+        """The factor its magnitude is scaled by at ``t``: 0 outside its window, the profile's value inside,
+        counted from the onset."""
+        return self.profile.value(t - self.onset(fired_s)) if self.active(t, fired_s) else 0.0
 
 
 class ActuatorFault(_Disturbance):
@@ -495,6 +534,9 @@ def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
                 raise ValueError(f"disturbances.{i}.{name} has {len(v)} values; robot {sc.robot_label} has {r.nq} joints")
         if isinstance(d, (SensorStuck, DeadJoint)) and any(not 0 <= j < r.nq for j in d.joints):
             raise ValueError(f"disturbances.{i}.joints {d.joints}: robot {sc.robot_label} has joints 0..{r.nq - 1}")
+        if isinstance(d.onset_when, JointSpeed) and d.onset_when.joint >= r.nq:
+            raise ValueError(f"disturbances.{i}.onset_when.joint {d.onset_when.joint}: robot {sc.robot_label} has "
+                             f"joints 0..{r.nq - 1}")
     if sc.initial is None:
         return
     for name, v in (("q", sc.initial.q), ("dq", sc.initial.dq)):
@@ -514,6 +556,8 @@ def _field_path(loc: tuple, data: dict) -> str:
     tags = {str(path.get("kind", ""))} if isinstance(path, dict) else set()
     if isinstance(dists, list):
         tags |= {str(d.get("kind", "")) for d in dists if isinstance(d, dict)}
+        tags |= {str(d["onset_when"].get("kind", "")) for d in dists
+                 if isinstance(d, dict) and isinstance(d.get("onset_when"), dict)}
     parts = [str(p) for i, p in enumerate(loc) if not (isinstance(p, str) and p in tags and i > 0)]
     return ".".join(parts) or "(top level)"
 

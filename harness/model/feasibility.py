@@ -13,6 +13,11 @@ stay within the limit; where the robot has a
 torque-rate limit, u's change per control period must stay within it too (except across the instants a
 disturbance switches on or off: a step in the load is a step, whatever the controller does). J is taken at
 the reference pose, so the figures are the need of a perfect tracker.
+
+A disturbance with a condition onset (``onset_when``) starts, here, at the first control instant from its
+onset_s at which the reference meets the condition: where a perfect tracker would set it off. If the
+reference never does, at onset_s itself, since an arm off the reference may still meet it (the
+conservative side: it is counted as acting).
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from harness.contract.scenario import (
     ActuatorFault,
     CoulombFriction,
     DeadJoint,
+    EeNear,
     EndEffectorForce,
     JointDamping,
     JointTorque,
@@ -35,7 +41,7 @@ from harness.contract.scenario import (
     TorqueLimit,
     TorqueRipple,
 )
-from harness.model.dynamics import PinRobot, ee_jacobian, inverse_dynamics, pin_robot
+from harness.model.dynamics import PinRobot, ee_jacobian, ee_position, inverse_dynamics, pin_robot
 from harness.model.robots import Robot
 
 RTOL = 1e-6  # a need equal to the limit is feasible
@@ -70,14 +76,37 @@ class Needs:
     switching: np.ndarray  # (T,) whether a disturbance switched on or off since the previous instant
 
 
+def condition_onsets(scenario: Scenario, robot: Robot, ref: JointReference) -> list[float | None]:
+    """When each disturbance with a condition onset starts along the reference (see above); None for the
+    others."""
+    pr = pin_robot(robot)
+    out: list[float | None] = []
+    ee: np.ndarray | None = None
+    for d in scenario.disturbances:
+        c = d.onset_when
+        if c is None:
+            out.append(None)
+            continue
+        if isinstance(c, EeNear):
+            if ee is None:
+                ee = np.array([ee_position(pr, q) for q in ref.q])
+            holds = np.linalg.norm(ee - np.asarray(c.point, float), axis=1) <= c.within_m
+        else:
+            holds = np.abs(ref.dq[:, c.joint]) > c.above_rad_s
+        holds &= ref.t >= d.onset_s - 1e-12
+        out.append(float(ref.t[np.argmax(holds)]) if holds.any() else d.onset_s)
+    return out
+
+
 def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Needs:
     pr = pin_robot(robot)
     n = len(ref.t)
     tau = np.zeros((n, robot.nq))
+    fired = condition_onsets(scenario, robot, ref)
     loads = [(i, d) for i, d in enumerate(scenario.disturbances) if isinstance(d, Payload)]
     models: dict[tuple[int, ...], PinRobot] = {}
     for k in range(n):  # with the payloads on the arm at that instant
-        on = tuple(i for i, d in loads if d.active(ref.t[k]))
+        on = tuple(i for i, d in loads if d.active(ref.t[k], fired[i]))
         if on not in models:
             models[on] = _with_payloads(pr, [scenario.disturbances[i] for i in on])
         tau[k] = inverse_dynamics(models[on], ref.q[k], ref.dq[k], ref.ddq[k])
@@ -87,8 +116,8 @@ def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Ne
     limit = np.tile(np.asarray(robot.tau_max, float), (n, 1))
     active_sets = np.zeros((n, len(scenario.disturbances)), dtype=bool)
     for i, d in enumerate(scenario.disturbances):
-        on = np.array([d.active(t) for t in ref.t])
-        scale = np.array([d.strength(t) for t in ref.t])[:, None]  # the profile's factor
+        on = np.array([d.active(t, fired[i]) for t in ref.t])
+        scale = np.array([d.strength(t, fired[i]) for t in ref.t])[:, None]  # the profile's factor
         active_sets[:, i] = on
         if isinstance(d, ActuatorFault):
             gain += scale * np.asarray(d.gain, float)
