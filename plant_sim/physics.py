@@ -1,7 +1,8 @@
 """The arm in MuJoCo: zero-order hold of the torque in force, limits, disturbances.
 
 Plain functions of the time and the command; no clock and no transport here, so
-lockstep and realtime share every line of the physics.
+lockstep and realtime share every line of the physics. The condition onsets are watched here, on the
+true state (``trigger``); the times they fired (``fired``) are read by the sensors as well.
 """
 
 from __future__ import annotations
@@ -244,7 +245,7 @@ class ArmPhysics:
         return StepReport(clamped, onsets)
 
 
-def _vector(d: DisturbanceSpec, nq: int) -> np.ndarray | None:
+def _vector(d: DisturbanceSpec, nq: int) -> np.ndarray | tuple[np.ndarray, ...] | None:
     """The array a disturbance needs in the loop, made once (the loop allocates nothing)."""
     if isinstance(d, ActuatorFault):
         return np.broadcast_to(np.asarray(d.gain, float), (nq,)).copy()
@@ -254,9 +255,9 @@ def _vector(d: DisturbanceSpec, nq: int) -> np.ndarray | None:
         return np.asarray(d.joints, dtype=int)
     if isinstance(d, (JointTorque, CoulombFriction)):
         return np.broadcast_to(np.asarray(d.torque, float), (nq,)).copy()
-    if isinstance(d, TorqueRipple):  # rows: amplitude, cycles per revolution, phase
-        return np.array([np.broadcast_to(np.asarray(v, float), (nq,)) for v in (d.amplitude, d.cycles_per_rev,
-                                                                               d.phase_rad)])
+    if isinstance(d, TorqueRipple):  # a tuple, not rows of an array: unpacking rows would make views each step
+        return tuple(np.broadcast_to(np.asarray(v, float), (nq,)).copy()
+                     for v in (d.amplitude, d.cycles_per_rev, d.phase_rad))
     if isinstance(d, EndEffectorForce):
         return np.asarray(d.force, float)
     if isinstance(d, JointDamping):

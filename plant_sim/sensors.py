@@ -26,7 +26,7 @@ from harness.contract.scenario import (
     SensorStuck,
 )
 
-NOISE_STREAM = 4  # child 0..3 of the scenario seed are the jitter's (plant_sim.jitter)
+NOISE_STREAM = 4  # a child of the scenario seed; plant_sim.jitter lists them all
 
 
 class SensorModel:
