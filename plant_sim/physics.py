@@ -7,6 +7,7 @@ true state (``trigger``); the times they fired (``fired``) are read by the senso
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -14,6 +15,7 @@ import numpy as np
 
 from harness.contract.scenario import (
     ActuatorFault,
+    Backlash,
     CoulombFriction,
     DeadJoint,
     DisturbanceSpec,
@@ -86,7 +88,12 @@ class ArmPhysics:
         self._jac = np.zeros((3, self.model.nv))
         self._ext = np.zeros(self.nq)
         self._ripple = np.zeros(self.nq)
-        self.applied = np.zeros(self.nq)  # actuator torque actually produced (after clamp and fault)
+        self.applied = np.zeros(self.nq)  # torque the motors put on the joints (after clamp, faults, backlash)
+        # backlash (at most one): per joint the gap's position (motor less link, at the joint), the motor's
+        # speed relative to the link, and the side its teeth touch (+1, -1; 0: in the gap)
+        self._backlash = next((i for i, d in enumerate(self.disturbances) if isinstance(d, Backlash)), None)
+        self._gap, self._slip, self._side = np.zeros(self.nq), np.zeros(self.nq), np.zeros(self.nq)
+        self._playing = False
         self.hold_damping: np.ndarray | None = None
 
     # -- state accessors in the domain's words
@@ -239,10 +246,41 @@ class ArmPhysics:
         np.multiply(self._tau, self._gain, out=self.applied)
         self.applied *= self._live
         self.applied += self._ripple
+        if self._backlash is not None:
+            self._transmit(t)
         self.data.ctrl[: self.nq] = self.applied
         self.data.qfrc_applied[: self.nq] = self._ext
         mujoco.mj_step(self.model, self.data)
         return StepReport(clamped, onsets)
+
+
+    def _transmit(self, t: float) -> None:
+        """The motors' torque through the backlash: zero while a motor crosses its gap (docs/faults.md)."""
+        i = self._backlash
+        d = self.disturbances[i]
+        if not d.active(t, self.fired[i]):
+            self._playing = False
+            return
+        width, inertia = self._vectors[i]
+        if not self._playing:  # at the onset the teeth touch on the side the motor pushes
+            self._playing = True
+            for j in range(self.nq):
+                self._side[j] = math.copysign(1.0, self.applied[j]) if self.applied[j] != 0.0 else 0.0
+                self._gap[j] = self._side[j] * width[j] / 2
+                self._slip[j] = 0.0
+        for j in range(self.nq):
+            u, half, side = float(self.applied[j]), width[j] / 2, self._side[j]
+            if half == 0.0 or side * u > 0.0:
+                continue  # no play, or pushed into the teeth it touches: the torque passes
+            # in the gap the motor's torque turns its rotor alone, against the link's motion (its acceleration
+            # of the last step: semi-implicit)
+            s = self._slip[j] + (u / inertia[j] - self.data.qacc[j]) * self.dt
+            g = self._gap[j] + s * self.dt
+            side = 0.0
+            if abs(g) >= half:  # the teeth meet: an inelastic contact, the motor at the link's speed
+                g, s, side = math.copysign(half, g), 0.0, math.copysign(1.0, g)
+            self._gap[j], self._slip[j], self._side[j] = g, s, side
+            self.applied[j] = 0.0
 
 
 def _vector(d: DisturbanceSpec, nq: int) -> np.ndarray | tuple[np.ndarray, ...] | None:
@@ -255,6 +293,8 @@ def _vector(d: DisturbanceSpec, nq: int) -> np.ndarray | tuple[np.ndarray, ...] 
         return np.asarray(d.joints, dtype=int)
     if isinstance(d, (JointTorque, CoulombFriction)):
         return np.broadcast_to(np.asarray(d.torque, float), (nq,)).copy()
+    if isinstance(d, Backlash):
+        return tuple(np.broadcast_to(np.asarray(v, float), (nq,)).copy() for v in (d.width_rad, d.motor_inertia))
     if isinstance(d, TorqueRipple):  # a tuple, not rows of an array: unpacking rows would make views each step
         return tuple(np.broadcast_to(np.asarray(v, float), (nq,)).copy()
                      for v in (d.amplitude, d.cycles_per_rev, d.phase_rad))

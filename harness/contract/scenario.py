@@ -219,6 +219,19 @@ class CoulombFriction(_Disturbance):
     _torque = field_validator("torque")(lambda v: _within(v, 0.0, np.inf, "a friction torque"))
 
 
+class Backlash(_Disturbance):
+    """Play in each transmission: the motor turns through a dead band of ``width_rad`` before its gear's teeth
+    meet the link's, and drives the link only while they touch and it pushes into them."""
+
+    kind: Literal["backlash"] = "backlash"
+    width_rad: PerJoint = Field(..., description="rad at the joint, the play end to end, per joint (0: none)")
+    motor_inertia: PerJoint = Field(0.01, description="kg m^2, the rotor's inertia reflected to the joint, per "
+                                    "joint: what the motor torque accelerates alone across the gap")
+
+    _width = field_validator("width_rad")(lambda v: _within(v, 0.0, 0.5, "width_rad"))
+    _inertia = field_validator("motor_inertia")(lambda v: _within(v, 1e-6, np.inf, "motor_inertia (kg m^2)"))
+
+
 class JointTorque(_Disturbance):
     """d2: a constant torque on every joint (one value, or one per joint); the paper uses 10 Nm."""
 
@@ -321,7 +334,7 @@ class SensorDelay(_Disturbance):
 
 SENSOR_FAULTS = (SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization, SensorDelay)
 
-DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, TorqueRipple, JointTorque,
+DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, TorqueRipple, Backlash, JointTorque,
                                   EndEffectorForce, Payload, JointDamping, CoulombFriction, SensorNoise, SensorBias,
                                   SensorDrift, SensorStuck, EncoderQuantization, SensorDelay],
                             Field(discriminator="kind")]
@@ -490,6 +503,8 @@ class Scenario(Strict):
             raise ValueError(
                 f"physics_rate_hz ({self.physics_rate_hz}) must be a whole multiple of control_rate_hz ({self.control_rate_hz})"
             )
+        if sum(isinstance(d, Backlash) for d in self.disturbances) > 1:
+            raise ValueError("more than one backlash: a transmission has one play; give its per-joint widths in one")
         for i, d in enumerate(self.disturbances):
             if isinstance(d, SensorDelay) and round(d.delay_s * self.physics_rate_hz) < 1:
                 raise ValueError(f"disturbances.{i}.delay_s ({d.delay_s} s) is under one physics step "
@@ -528,7 +543,7 @@ class Scenario(Strict):
 def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
     for i, d in enumerate(sc.disturbances):
         for name in ("gain", "tau_max", "torque", "damping", "q_std", "dq_std", "q", "dq", "q_rate", "dq_rate",
-                     "amplitude", "cycles_per_rev", "phase_rad"):
+                     "amplitude", "cycles_per_rev", "phase_rad", "width_rad", "motor_inertia"):
             v = getattr(d, name, None)
             if isinstance(v, list) and len(v) != r.nq:
                 raise ValueError(f"disturbances.{i}.{name} has {len(v)} values; robot {sc.robot_label} has {r.nq} joints")

@@ -12,7 +12,8 @@ ripple at q_ref, plus J(q)^T F for end-effector forces. So the command the refer
 stay within the limit; where the robot has a
 torque-rate limit, u's change per control period must stay within it too (except across the instants a
 disturbance switches on or off: a step in the load is a step, whatever the controller does). J is taken at
-the reference pose, so the figures are the need of a perfect tracker.
+the reference pose, so the figures are the need of a perfect tracker. Backlash is not counted: crossing its
+gap at a torque reversal costs time, not torque.
 
 A disturbance with a condition onset (``onset_when``) starts, here, at the first control instant from its
 onset_s at which the reference meets the condition: where a perfect tracker would set it off. If the
