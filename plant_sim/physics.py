@@ -192,7 +192,8 @@ class ArmPhysics:
     def step(self, command: np.ndarray) -> StepReport:
         """Advance one physics step holding ``command`` (full joint torque, gravity included).
 
-        The arm gets (1 + G) clamp(u, limit) on its live joints plus the motors' ripple r(q), and the loads:
+        The arm gets (1 + G) clamp(u, limit) on its live joints plus the motors' ripple r(q), through the
+        backlash (nothing while a motor crosses its gap), and the loads:
         G the active actuator gains, limit the robot's torque limits lowered by active torque_limit faults
         (docs/faults.md)."""
         t = self.data.time

@@ -3,7 +3,7 @@
 Both clocks share one model of the network: a state sampled at ``t`` reaches
 the controller at ``t + state latency``; a command takes effect at its arrival
 plus ``command latency``; states and commands are dropped with the scenario's
-probabilities. In lockstep those times are plant time and the plant waits for
+probabilities, and commands duplicated or held back (the newest due takes effect, never an older one). In lockstep those times are plant time and the plant waits for
 each answer; in realtime they are wall time and the plant never waits.
 """
 

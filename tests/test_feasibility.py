@@ -146,3 +146,16 @@ def test_a_condition_onset_is_needed_from_where_the_reference_meets_it():
         on = (ref.t >= start - 1e-9) & (ref.t < start + 0.5 - 1e-9)
         assert 0.2 <= start < 1.5
         np.testing.assert_allclose(diff, on[:, None] * [4.0, -2.0, 1.0], atol=1e-9)
+
+
+def test_dry_friction_and_ripple_are_needed_at_the_reference():
+    plain = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0}), robots=load_robot)
+    sc = parse_scenario(yaml.safe_dump({**BASE, "duration_s": 2.0, "disturbances": [
+        {"kind": "coulomb_friction", "torque": [0.5, 1.0, 0.2]},
+        {"kind": "torque_ripple", "amplitude": [0.3, 0.2, 0.1], "cycles_per_rev": 6, "phase_rad": 0.4}]}),
+        robots=load_robot)
+    robot = load_robot(sc.robot)
+    ref = compute_reference(sc)
+    diff = needed_commands(sc, robot, ref).command - needed_commands(plain, robot, ref).command
+    want = [0.5, 1.0, 0.2] * np.sign(ref.dq) - [0.3, 0.2, 0.1] * np.sin(6 * ref.q + 0.4)
+    np.testing.assert_allclose(diff, want, atol=1e-9)
