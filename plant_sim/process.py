@@ -3,7 +3,7 @@
 Both clocks share one model of the network: a state sampled at ``t`` reaches
 the controller at ``t + state latency``; a command takes effect at its arrival
 plus ``command latency``; states and commands are dropped with the scenario's
-probabilities. In lockstep those times are plant time and the plant waits for
+probabilities, and commands duplicated or held back (the newest due takes effect, never an older one). In lockstep those times are plant time and the plant waits for
 each answer; in realtime they are wall time and the plant never waits.
 """
 
@@ -49,9 +49,17 @@ class Plant:
         self.robot = load_robot(scenario.robot)
         self.physics = ArmPhysics(self.robot, scenario.physics_rate_hz, scenario.disturbances)
         self.jitter = JitterModel(scenario.jitter, scenario.seed)
-        self.sensors = SensorModel(scenario.disturbances, self.robot.nq, scenario.seed)
+        self.sensors = SensorModel(scenario.disturbances, self.robot.nq, scenario.seed, scenario.physics_rate_hz,
+                                   self.physics.fired)
         self.endpoint = PlantEndpoint(node, self.robot.nq)
         self.counters = self.endpoint.counters
+        # what the link did to commands, and commands that came due too late to take effect (a newer one, or
+        # the same one, was in force): with reordering and duplication, the proof none rolled the arm back
+        self.counters.extra.update(commands_stale=0)
+        if scenario.jitter.command_duplication is not None:
+            self.counters.extra["commands_duplicated"] = 0
+        if scenario.jitter.command_reorder is not None:
+            self.counters.extra["commands_held_back"] = 0
         self.command = np.zeros(self.robot.nq)
         self.pending: list[Pending] = []
         self.last_applied_ns: int | None = None  # when the newest command took effect (the watchdog's clock)
@@ -63,6 +71,7 @@ class Plant:
 
     def state_message(self, stamp_ns: int) -> wire.JointState:
         p = self.physics
+        p.trigger()  # a condition that holds at this instant already changes what is measured at it
         if not self.sensors.faults:
             return wire.JointState(stamp_ns, self.names, p.q.copy(), p.dq.copy(), p.applied.copy())
         q, dq = self.sensors.measure(round(p.time * 1e9) / 1e9, p.q, p.dq)  # the ns clock: no 1.4999999 s
@@ -76,11 +85,20 @@ class Plant:
         if self.jitter.drop_command(round(self.physics.time * 1e9) / 1e9):
             self.counters.commands_dropped += 1
             return state_seq
-        self.pending.append(Pending(arrival_ns + self.jitter.command_latency.sample_ns(), cmd))
+        due = arrival_ns + self.jitter.command_latency.sample_ns()
+        held = self.jitter.reorder_delay_ns()
+        if held:
+            self.counters.extra["commands_held_back"] += 1
+        self.pending.append(Pending(due + held, cmd))
+        lag = self.jitter.duplicate_lag_ns()
+        if lag is not None:
+            self.counters.extra["commands_duplicated"] += 1
+            self.pending.append(Pending(due + held + lag, cmd))
         return state_seq
 
     def activate_due(self, now_ns: int) -> None:
-        """Put in force the newest command whose time has come; older ones are superseded."""
+        """Put in force the newest command whose time has come; older ones are superseded, and so is it when
+        the command in force is newer or the same (a late or duplicated one): counted as stale."""
         if not self.pending or self.holding:
             return
         due = [p for p in self.pending if p.apply_at_ns <= now_ns]
@@ -88,9 +106,11 @@ class Plant:
             return
         self.pending = [p for p in self.pending if p.apply_at_ns > now_ns]
         newest = max(due, key=lambda p: (p.command.state_seq, p.command.seq)).command
-        if self.endpoint.apply(newest, now_ns):
+        applied = self.endpoint.apply(newest, now_ns)
+        if applied:
             self.command[:] = newest.effort
             self.last_applied_ns = now_ns
+        self.counters.extra["commands_stale"] += len(due) - applied
 
     def send_state(self, msg: wire.JointState, seq: int) -> None:
         self.endpoint.sent_state(seq)  # first: the answer may be back before publish returns
@@ -111,6 +131,8 @@ class Plant:
         self.holding = True
 
     def physics_step(self, now_ns: int) -> None:
+        if self.sensors.delayed:
+            self.sensors.record(self.physics.q, self.physics.dq)
         t_run = round(self.physics.time * 1e9) / 1e9  # the step's start, when its onsets happen
         report = self.physics.step(self.command)
         for kind in report.onsets:

@@ -31,6 +31,8 @@ from harness.contract.strict import Strict
 
 # ---------------------------------------------------------------- disturbances
 
+PerJoint = float | list[float]  # one value for every joint, or one per joint
+
 
 def _within(v, lo: float, hi: float, what: str):
     """A per-joint field's check: every value in [lo, hi]."""
@@ -100,28 +102,67 @@ class Piecewise(Strict):
 Profile = Annotated[Union[Constant, Ramp, Sine, Impulse, Piecewise], Field(discriminator="kind")]
 
 
+class EeNear(Strict):
+    """The end effector passes within ``within_m`` of ``point``."""
+
+    kind: Literal["ee_near"] = "ee_near"
+    point: tuple[float, float, float] = Field(..., description="m, world frame")
+    within_m: float = Field(..., gt=0, description="m, the distance from the point that counts as passing it")
+
+
+class JointSpeed(Strict):
+    """A joint moves faster than ``above_rad_s``, either way."""
+
+    kind: Literal["joint_speed"] = "joint_speed"
+    joint: int = Field(..., ge=0, description="joint index, 0-based")
+    above_rad_s: float = Field(..., ge=0, description="rad/s, the speed |dq| must exceed")
+
+
+Condition = Annotated[Union[EeNear, JointSpeed], Field(discriminator="kind")]
+
+
 class _Disturbance(Strict):
-    onset_s: float = Field(0.0, ge=0, description="time the disturbance starts acting")
-    end_s: float | None = Field(None, gt=0, description="time it stops (default: never)")
+    onset_s: float = Field(0.0, ge=0, description="s, the time the disturbance starts acting; with onset_when, the "
+                           "time from which the condition is watched")
+    end_s: float | None = Field(None, gt=0, description="s, the time it stops (default: never); for time onsets")
+    onset_when: Condition | None = Field(None, description="start instead when this first holds on the arm's true "
+                                         "state (the plant checks each physics step): ee_near or joint_speed")
+    duration_s: float | None = Field(None, gt=0, description="s, with onset_when: how long it acts from the moment "
+                                     "the condition held (default: to the end of the run)")
     profile: Profile = Field(Constant(), description="its strength over time (docs/faults.md): constant, ramp, "
                              "sine, impulse or piecewise")
     SCALABLE: ClassVar[bool] = False  # whether a strength other than full means anything for this kind
 
     @model_validator(mode="after")
     def _window(self):
+        if self.onset_when is None and self.duration_s is not None:
+            raise ValueError("duration_s is for onset_when (a condition's start is not known in advance); a time "
+                             "onset ends at end_s")
+        if self.onset_when is not None and self.end_s is not None:
+            raise ValueError("end_s is for time onsets: with onset_when, say how long it acts with duration_s")
         if self.end_s is not None and self.end_s <= self.onset_s:
             raise ValueError(f"end_s ({self.end_s}) must be after onset_s ({self.onset_s})")
         if not self.SCALABLE and not isinstance(self.profile, Constant):
             raise ValueError(f"a {getattr(self, 'kind', 'disturbance')} is on or off: only the constant profile")
         return self
 
-    def active(self, t: float) -> bool:
-        """Whether it acts at plant time ``t`` (the ns clock's rounding tolerated at the onset)."""
-        return t >= self.onset_s - 1e-12 and (self.end_s is None or t < self.end_s)
+    def onset(self, fired_s: float | None = None) -> float | None:
+        """When it starts: onset_s; with onset_when, ``fired_s``, the time its condition first held (None: not
+        yet, so not acting). The spec is frozen: who watches the condition keeps that time."""
+        return self.onset_s if self.onset_when is None else fired_s
 
-    def strength(self, t: float) -> float:
-        """The factor its magnitude is scaled by at ``t``: 0 outside its window, the profile's value inside."""
-        return self.profile.value(t - self.onset_s) if self.active(t) else 0.0
+    def active(self, t: float, fired_s: float | None = None) -> bool:
+        """Whether it acts at plant time ``t`` (the ns clock's rounding tolerated at the onset)."""
+        start = self.onset(fired_s)
+        if start is None:
+            return False
+        end = self.end_s if self.onset_when is None else None if self.duration_s is None else start + self.duration_s
+        return t >= start - 1e-12 and (end is None or t < end)
+
+    def strength(self, t: float, fired_s: float | None = None) -> float:
+        """The factor its magnitude is scaled by at ``t``: 0 outside its window, the profile's value inside,
+        counted from the onset."""
+        return self.profile.value(t - self.onset(fired_s)) if self.active(t, fired_s) else 0.0
 
 
 class ActuatorFault(_Disturbance):
@@ -149,6 +190,47 @@ class DeadJoint(_Disturbance):
 
     kind: Literal["dead_joint"] = "dead_joint"
     joints: list[int] = Field(..., min_length=1, description="joint indices, 0-based")
+
+
+class TorqueRipple(_Disturbance):
+    """Cogging: each motor adds amplitude sin(cycles_per_rev q + phase_rad), periodic in its joint's angle q,
+    to whatever it delivers (also when commanded nothing, and on a dead joint: it is magnetic)."""
+
+    SCALABLE: ClassVar[bool] = True
+
+    kind: Literal["torque_ripple"] = "torque_ripple"
+    amplitude: PerJoint = Field(..., description="Nm, per joint")
+    cycles_per_rev: int | list[int] = Field(..., description="ripple periods per revolution of the joint, per joint")
+    phase_rad: PerJoint = Field(0.0, description="rad of ripple phase at q = 0, per joint")
+
+    _amplitude = field_validator("amplitude")(lambda v: _within(v, 0.0, np.inf, "amplitude"))
+    _cycles = field_validator("cycles_per_rev")(lambda v: _within(v, 1, np.inf, "cycles_per_rev"))
+
+
+class CoulombFriction(_Disturbance):
+    """Dry friction in the joints from the onset: a torque up to ``torque`` (Nm, per joint) against the motion,
+    exactly that while a joint slides; at rest it holds the joint against any smaller load (MuJoCo's
+    joint frictionloss, a soft constraint)."""
+
+    SCALABLE: ClassVar[bool] = True
+
+    kind: Literal["coulomb_friction"] = "coulomb_friction"
+    torque: PerJoint = Field(..., description="Nm, per joint: the friction torque while sliding")
+
+    _torque = field_validator("torque")(lambda v: _within(v, 0.0, np.inf, "a friction torque"))
+
+
+class Backlash(_Disturbance):
+    """Play in each transmission: the motor turns through a dead band of ``width_rad`` before its gear's teeth
+    meet the link's, and drives the link only while they touch and it pushes into them."""
+
+    kind: Literal["backlash"] = "backlash"
+    width_rad: PerJoint = Field(..., description="rad at the joint, the play end to end, per joint (0: none)")
+    motor_inertia: PerJoint = Field(0.01, description="kg m^2, the rotor's inertia reflected to the joint, per "
+                                    "joint: what the motor torque accelerates alone across the gap")
+
+    _width = field_validator("width_rad")(lambda v: _within(v, 0.0, 0.5, "width_rad"))
+    _inertia = field_validator("motor_inertia")(lambda v: _within(v, 1e-6, np.inf, "motor_inertia (kg m^2)"))
 
 
 class JointTorque(_Disturbance):
@@ -193,9 +275,8 @@ class JointDamping(_Disturbance):
     _damping = field_validator("damping")(lambda v: _within(v, 0.0, np.inf, "damping"))
 
 
-# sensor faults: what the plant publishes, not what the arm does (plant_sim.sensors; docs/faults.md). A value
-# is one for every joint or one per joint. Active ones apply in the order of the scenario's list.
-PerJoint = float | list[float]
+# sensor faults: what the plant publishes, not what the arm does (plant_sim.sensors; docs/faults.md). Active
+# ones apply in the order of the scenario's list.
 
 
 class SensorNoise(_Disturbance):
@@ -244,10 +325,19 @@ class EncoderQuantization(_Disturbance):
     counts_per_rev: int = Field(..., ge=2, description="counts per revolution of the joint")
 
 
-SENSOR_FAULTS = (SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization)
+class SensorDelay(_Disturbance):
+    """The measured q and dq are the arm's true ones of ``delay_s`` ago (a slow bus, a filter's lag), taken
+    from the plant's physics steps: the delay is rounded to whole steps, and must be at least one."""
 
-DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, JointTorque, EndEffectorForce, Payload,
-                                  JointDamping, SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization],
+    kind: Literal["sensor_delay"] = "sensor_delay"
+    delay_s: float = Field(..., gt=0, le=1.0, description="s, rounded to whole physics steps (at most 1 s)")
+
+
+SENSOR_FAULTS = (SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization, SensorDelay)
+
+DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, TorqueRipple, Backlash, JointTorque,
+                                  EndEffectorForce, Payload, JointDamping, CoulombFriction, SensorNoise, SensorBias,
+                                  SensorDrift, SensorStuck, EncoderQuantization, SensorDelay],
                             Field(discriminator="kind")]
 
 
@@ -284,6 +374,24 @@ class Partition(Strict):
     duration_s: float = Field(..., gt=0)
 
 
+class CommandDuplication(Strict):
+    """Each command arrives twice with probability ``probability``, the copy ``lag_ms`` after the original (a
+    retransmission whose first delivery did get through). The plant applies a command once: a copy that
+    comes due after it took effect is refused as stale."""
+
+    probability: float = Field(..., gt=0, le=1, description="per command")
+    lag_ms: float = Field(0.0, ge=0, description="ms from the original's time to take effect to the copy's")
+
+
+class CommandReorder(Strict):
+    """With probability ``probability`` a command is held back ``delay_ms`` beyond its latency (another route, a
+    queue), so the commands after it overtake it. The plant never goes back to an older command: one that
+    comes due after a newer one took effect is refused as stale."""
+
+    probability: float = Field(..., gt=0, le=1, description="per command")
+    delay_ms: float = Field(..., gt=0, description="ms added to the held-back command's latency")
+
+
 class Jitter(Strict):
     state_latency: Latency = Latency()
     command_latency: Latency = Latency()
@@ -292,6 +400,8 @@ class Jitter(Strict):
     state_burst_loss: BurstLoss | None = None
     command_burst_loss: BurstLoss | None = None
     partitions: list[Partition] = []
+    command_duplication: CommandDuplication | None = None
+    command_reorder: CommandReorder | None = None
 
 
 # ---------------------------------------------------------------- checks
@@ -408,6 +518,12 @@ class Scenario(Strict):
             if isinstance(c.window.after, int) and not 0 <= c.window.after < len(self.disturbances):
                 raise ValueError(f"criteria.{i}.window.after: disturbance {c.window.after} does not exist "
                                  f"(the scenario has {len(self.disturbances)})")
+        if sum(isinstance(d, Backlash) for d in self.disturbances) > 1:
+            raise ValueError("more than one backlash: a transmission has one play; give its per-joint widths in one")
+        for i, d in enumerate(self.disturbances):
+            if isinstance(d, SensorDelay) and round(d.delay_s * self.physics_rate_hz) < 1:
+                raise ValueError(f"disturbances.{i}.delay_s ({d.delay_s} s) is under one physics step "
+                                 f"(1 / physics_rate_hz = {1 / self.physics_rate_hz:g} s)")
         robots = (info.context or {}).get("robots")
         if robots is not None:
             _check_sized_by_robot(self, robots(self.robot))
@@ -441,12 +557,16 @@ class Scenario(Strict):
 
 def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
     for i, d in enumerate(sc.disturbances):
-        for name in ("gain", "tau_max", "torque", "damping", "q_std", "dq_std", "q", "dq", "q_rate", "dq_rate"):
+        for name in ("gain", "tau_max", "torque", "damping", "q_std", "dq_std", "q", "dq", "q_rate", "dq_rate",
+                     "amplitude", "cycles_per_rev", "phase_rad", "width_rad", "motor_inertia"):
             v = getattr(d, name, None)
             if isinstance(v, list) and len(v) != r.nq:
                 raise ValueError(f"disturbances.{i}.{name} has {len(v)} values; robot {sc.robot_label} has {r.nq} joints")
         if isinstance(d, (SensorStuck, DeadJoint)) and any(not 0 <= j < r.nq for j in d.joints):
             raise ValueError(f"disturbances.{i}.joints {d.joints}: robot {sc.robot_label} has joints 0..{r.nq - 1}")
+        if isinstance(d.onset_when, JointSpeed) and d.onset_when.joint >= r.nq:
+            raise ValueError(f"disturbances.{i}.onset_when.joint {d.onset_when.joint}: robot {sc.robot_label} has "
+                             f"joints 0..{r.nq - 1}")
     if sc.initial is None:
         return
     for name, v in (("q", sc.initial.q), ("dq", sc.initial.dq)):
@@ -466,6 +586,8 @@ def _field_path(loc: tuple, data: dict) -> str:
     tags = {str(path.get("kind", ""))} if isinstance(path, dict) else set()
     if isinstance(dists, list):
         tags |= {str(d.get("kind", "")) for d in dists if isinstance(d, dict)}
+        tags |= {str(d["onset_when"].get("kind", "")) for d in dists
+                 if isinstance(d, dict) and isinstance(d.get("onset_when"), dict)}
     parts = [str(p) for i, p in enumerate(loc) if not (isinstance(p, str) and p in tags and i > 0)]
     return ".".join(parts) or "(top level)"
 
