@@ -53,9 +53,7 @@ class Plant:
                                    self.physics.fired)
         self.endpoint = PlantEndpoint(node, self.robot.nq)
         self.counters = self.endpoint.counters
-        # what the link did to commands, and commands that came due too late to take effect (a newer one, or
-        # the same one, was in force): with reordering and duplication, the proof none rolled the arm back
-        self.counters.extra.update(commands_stale=0)
+        # what the link did to commands (the endpoint counts those that came due too late: commands_stale)
         if scenario.jitter.command_duplication is not None:
             self.counters.extra["commands_duplicated"] = 0
         if scenario.jitter.command_reorder is not None:
@@ -106,11 +104,10 @@ class Plant:
             return
         self.pending = [p for p in self.pending if p.apply_at_ns > now_ns]
         newest = max(due, key=lambda p: (p.command.state_seq, p.command.seq)).command
-        applied = self.endpoint.apply(newest, now_ns)
-        if applied:
+        if self.endpoint.apply(newest, now_ns):  # counts itself stale when it is not newer than the one in force
             self.command[:] = newest.effort
             self.last_applied_ns = now_ns
-        self.counters.extra["commands_stale"] += len(due) - applied
+        self.counters.extra["commands_stale"] += len(due) - 1  # the older ones due with it, superseded
 
     def send_state(self, msg: wire.JointState, seq: int) -> None:
         self.endpoint.sent_state(seq)  # first: the answer may be back before publish returns

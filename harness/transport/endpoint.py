@@ -57,6 +57,9 @@ class PlantEndpoint:
         self.nq = nq
         self.echo = echo
         self.counters = FinalStatus()
+        # commands that came too late to take effect (a newer one, or the same one, was in force): with the
+        # link reordering or duplicating, the proof that none rolled the arm back; both plants count them
+        self.counters.extra["commands_stale"] = 0
         self.applied = (-1, -1)  # (state seq, command seq) of the command in force
         self._recent = collections.deque(maxlen=STATE_WINDOW)  # state seqs sent, newest last
         self._recent_set: set[int] = set()
@@ -108,6 +111,7 @@ class PlantEndpoint:
         """Put ``cmd`` in force unless one answering a newer state, or ``cmd`` itself, already is; report it. True
         when it took effect."""
         if (cmd.state_seq, cmd.seq) <= self.applied:
+            self.counters.extra["commands_stale"] += 1
             return False  # arrived late, overtaken by a newer command already in force, or a duplicate
         self.applied = (cmd.state_seq, cmd.seq)
         self.counters.commands_applied += 1
