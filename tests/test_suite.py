@@ -122,10 +122,9 @@ def test_baseline_tolerances_are_relative_for_errors_and_absolute_for_counts():
 
 
 def _cases(junit: Path, job_id: str) -> list[ET.Element]:
-    """The testcases of a job: one per job today, or one per criterion named after it."""
-    return [tc for tc in ET.parse(junit).getroot().iter("testcase")
-            if job_id in {tc.get("name"), tc.get("classname")} or (tc.get("name") or "").startswith(job_id + ".")
-            or (tc.get("classname") or "").endswith("." + job_id)]
+    """The testcases of a job: its testsuite's, one per check and criterion."""
+    return [tc for ts in ET.parse(junit).getroot().iter("testsuite") if ts.get("name") == job_id
+            for tc in ts.iter("testcase")]
 
 
 def test_sweep_expands_a_product_of_ranges_lists_and_seeded_samples(tmp_path):
@@ -179,18 +178,35 @@ def test_sweep_expands_a_product_of_ranges_lists_and_seeded_samples(tmp_path):
             load_suite(_suite(tmp_path, "b2", [{"sweep": {"base": base, "vary": vary}}]), tmp_path / "b2")
 
 
-def test_a_suite_with_a_sweep_runs_each_point_and_reports_it_in_junit(tmp_path):
-    base = _scenario(tmp_path, "ct")
+def test_a_suite_with_a_sweep_and_a_scenario_that_must_fail_has_a_testcase_per_criterion(tmp_path):
+    tracking = {"name": "tracking", "metric": "ee_error", "success": "<= 5 mm", "acceptable": "<= 10 mm"}
+    base = _scenario(tmp_path, "ct", checks={}, criteria=[tracking])
     # 40 ms of command latency at 100 Hz destabilises computed torque within 1 s (27 mm RMSE); -1 does not validate
-    suite = _suite(tmp_path, "lat", [{"sweep": {"base": base, "vary": {
-        "jitter.command_latency.constant_ms": {"values": [0, 40, -1], "as": "lat"}}}}])
+    suite = _suite(tmp_path, "lat", [
+        {"sweep": {"base": base, "vary": {"jitter.command_latency.constant_ms": {"values": [0, 40, -1], "as": "lat"}}}},
+        {"file": base, "id": "must_fail", "set": {"expect": "failure", "jitter": {"command_latency": {"constant_ms": 40}}}},
+    ])
     res = run_suite(suite, jobs=2, out=tmp_path / "out")
     junit = tmp_path / "out/junit.xml"
-    ok, bad, invalid = (_cases(junit, f"ct-lat_{v}") for v in ("0", "40", "-1"))
+    ok, bad, invalid, must_fail = (_cases(junit, n) for n in ("ct-lat_0", "ct-lat_40", "ct-lat_-1", "must_fail"))
     assert ok and all(tc.find("failure") is None and tc.find("error") is None for tc in ok)
-    assert bad and any(tc.find("failure") is not None for tc in bad)
+    for cases in (ok, bad, must_fail):  # one testcase per check and criterion, beside the expectation
+        assert {"tracking", "commands_finite", "sequence", "complete", "expectation"} <= {tc.get("name") for tc in cases}
+    track = {tc.get("name"): tc for tc in bad}["tracking"]
+    props = {p.get("name"): p.get("value") for p in track.iter("property")}
+    assert props["expected"] == "<= 5 mm (acceptable <= 10 mm)" and props["grade"] == "failure", props
+    assert float(props["actual"].split()[0]) > 0.01 and track.find("failure").get("type") == "CriterionFailure"
     assert invalid and any(tc.find("error") is not None and "constant_ms" in tc.find("error").text for tc in invalid)
+    # the same run, expected to fail: its failing criterion is reported, not a JUnit failure; the job passes
+    by_name = {tc.get("name"): tc for tc in must_fail}
+    assert by_name["tracking"].find("failure") is None and "FAILURE" in by_name["tracking"].find("system-out").text
+    assert by_name["expectation"].find("failure") is None
+    jobs = {r.id: r for r in res.results}
+    assert jobs["must_fail"].ok and jobs["must_fail"].run_verdict == "failure" and not jobs["ct-lat_40"].ok
     assert not res.passed
+    summary = json.loads((tmp_path / "out/summary.json").read_text())
+    crit = [c for s in summary["scenarios"] if s["id"] == "ct-lat_40" for c in s["checks"] if c["name"] == "tracking"]
+    assert crit[0]["expected"] == "<= 5 mm (acceptable <= 10 mm)" and crit[0]["grade"] == "failure"
 
 
 def test_the_shipped_sweep_suite_expands_to_valid_points(tmp_path):
