@@ -173,14 +173,28 @@ def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
                     break
         if plant.stop_why is not None:
             plant.stop_arm(t_k, vocab.CRITERION_FAILED, plant.stop_why)
-            for j in range(round(HOLD_S * sc.physics_rate_hz)):  # the stop itself, with no controller
-                plant.physics_step(t_k + j * dt_ns)
+            hold(plant, k)
             return vocab.ABORTED
         for j in range(sub):
             now = t_k + j * dt_ns
             plant.activate_due(now)
             plant.physics_step(now)
     return vocab.FINISHED
+
+
+def hold(plant: Plant, k: int) -> None:
+    """Lockstep: the stop after state ``k`` failed a criterion, HOLD_S of it, its states sent (the log shows
+    the arm stopping, as in realtime) and no answer awaited."""
+    sc = plant.scenario
+    dt_ns = sc.control_period_ns // sc.substeps
+    for m in range(k + 1, min(k + 1 + round(HOLD_S * sc.control_rate_hz), sc.n_steps)):
+        t_m = m * sc.control_period_ns
+        for j in range(sc.substeps):
+            plant.physics_step(t_m - sc.control_period_ns + j * dt_ns)
+        if plant.jitter.drop_state(m / sc.control_rate_hz):
+            plant.counters.states_dropped += 1
+        else:
+            plant.send_state(plant.state_message(t_m), m)
 
 
 def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:

@@ -39,9 +39,9 @@ def _scenario(**fields):
     return parse_scenario(yaml.safe_dump({**BASE, "name": "judged", **fields}), robots=load_robot)
 
 
-def _ee_error(log) -> tuple[np.ndarray, np.ndarray]:
+def ee_error(log, robot_name: str = "serial_3r") -> tuple[np.ndarray, np.ndarray]:
     """(run time, |FK(q) - ee_ref|) per state, by pinocchio on the robot's MJCF, paired by seq here."""
-    robot = load_robot("serial_3r")
+    robot = load_robot(robot_name)
     model = pin.buildModelFromMJCF(str(robot.model_path))
     data = model.createData()
     frame = model.getFrameId(robot.ee_frame)
@@ -65,7 +65,7 @@ def pushed(tmp_path_factory):
     r = run_scenario(_write(tmp, "pushed", disturbances=PUSH), out=tmp / "runs")
     assert r.outcome == vocab.FINISHED, r.problems
     log = read_log(r.log_path)
-    return log, *_ee_error(log)
+    return log, *ee_error(log)
 
 
 def _judge(log, **fields):
@@ -158,7 +158,7 @@ def test_a_max_that_fails_says_when_and_a_window_that_never_opens_is_skipped(pus
 def test_terminate_on_failure_stops_the_run_at_the_first_state_past_the_bound(tmp_path):
     hard = [{"kind": "joint_torque", "torque": 8.0, "onset_s": 1.0}]
     free = run_scenario(_write(tmp_path, "free", disturbances=hard), out=tmp_path / "runs")
-    t, e = _ee_error(read_log(free.log_path))
+    t, e = ee_error(read_log(free.log_path))
     bound_mm = 20.0
     crossing = int(np.flatnonzero(e > bound_mm / 1e3)[0])
     assert 100 <= crossing < 190  # after the push, well before the end: the stop has something to cut
@@ -168,13 +168,38 @@ def test_terminate_on_failure_stops_the_run_at_the_first_state_past_the_bound(tm
     log = read_log(cut.log_path)
     stops = [e for _t, _s, e in log.events if e.kind == vocab.CRITERION_FAILED]
     assert cut.outcome == vocab.ABORTED and len(stops) == 1 and stops[0].detail.startswith("stop: ee_error = ")
-    # the same states as the free run up to the one past the bound, and none after it
-    assert log.states.seq.tolist() == list(range(crossing + 1))
-    np.testing.assert_array_equal(log.states.q, read_log(free.log_path).states.q[: crossing + 1])
+    # the same states as the free run up to the one past the bound, then 0.2 s of the arm being stopped
+    assert log.states.seq.tolist() == list(range(crossing + 21))
+    np.testing.assert_array_equal(log.states.q[: crossing + 1], read_log(free.log_path).states.q[: crossing + 1])
     assert (stops[0].stamp_ns - log.states.stamp_ns[0]) / 1e9 == pytest.approx(t[crossing])
+    speed = np.abs(log.states.dq).max(axis=1)
+    assert speed[-1] < 0.5 * speed[crossing]  # held against gravity and damped: it slows down
+    assert not {c.name for c in cut.checks if c.verdict == "fail"} & {"sequence"}  # a stopped plant awaits no answer
     judged = {c.name: c for c in cut.checks}
     assert judged["stop"].grade == "failure" and judged["stop"].at_s == pytest.approx(t[crossing])
     assert cut.verdict == "failure" and not cut.passed
+
+
+def assert_stopped_at_the_first_state_past(log, bound_m: float, robot_name: str = "serial_3r") -> None:
+    """A realtime run stopped by a terminate_on_failure criterion on ee_error: the last state sent is the
+    first whose independent ee error is past the bound, and the criterion_failed event is at its time."""
+    t, e = ee_error(log, robot_name)
+    past = np.flatnonzero(e > bound_m)
+    stops = [ev for _t, _s, ev in log.events if ev.kind == vocab.CRITERION_FAILED]
+    assert len(past) and len(stops) == 1, (len(past), [ev.kind for _t, _s, ev in log.events])
+    i = int(past[0])
+    at = (stops[0].stamp_ns - log.states.stamp_ns[0]) / 1e9
+    assert 0 <= at - t[i] < 0.05, (at, t[i])  # at that state (judged as it was sampled), not later
+    assert t[-1] - t[i] <= 0.2 + 0.05  # then the stop, and the end
+
+
+def test_terminate_on_failure_stops_a_realtime_run_too(tmp_path):
+    hard = [{"kind": "joint_torque", "torque": 8.0, "onset_s": 0.5}]
+    crit = [{"metric": "ee_error", "reduce": "max", "success": "<= 20 mm", "terminate_on_failure": True}]
+    r = run_scenario(_write(tmp_path, "rt", clock="realtime", disturbances=hard, criteria=crit), out=tmp_path / "runs")
+    log = read_log(r.log_path)
+    assert r.outcome == vocab.ABORTED and len(log.states) < 190, (r.outcome, len(log.states))
+    assert_stopped_at_the_first_state_past(log, 0.020)
 
 
 def test_expect_failure_passes_a_run_that_fails_and_fails_one_that_does_not(tmp_path):

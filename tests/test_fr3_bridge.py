@@ -442,3 +442,19 @@ def test_unreachable_robot_is_a_clear_error_naming_the_ip_within_seconds(tmp_pat
 def test_plant_fr3_without_an_address_says_so(tmp_path):
     with pytest.raises(RunError, match="--robot-ip"):
         run_scenario(fr3_scenario(tmp_path), plant="fr3", out=tmp_path)
+
+
+def test_a_failed_terminate_on_failure_criterion_stops_the_arm_on_the_bridge(tmp_path, lenient_emulator):
+    from tests.test_criteria import assert_stopped_at_the_first_state_past
+
+    bound_mm = 2.0
+    crit = [{"name": "close", "metric": "ee_error", "reduce": "max", "success": f"<= {bound_mm} mm",
+             "terminate_on_failure": True}]
+    sc = fr3_scenario(tmp_path, duration_s=4.0, watchdog_ms=400, checks={}, criteria=crit)
+    r = run_scenario(sc, plant="fr3", robot_ip=lenient_emulator.ip, out=tmp_path / "fr3")
+    log = read_log(r.log_path)
+    assert r.outcome == vocab.ABORTED and r.verdict == "failure", (r.outcome, r.problems)
+    assert_stopped_at_the_first_state_past(log, bound_mm / 1e3, "fr3")
+    assert plant_summary(r.log_path)["stop_reason"] == "criterion failed"
+    done = [e for _t, _s, e in log.events if e.kind == vocab.MOTION_FINISHED]
+    assert done and "arm stopped" in done[0].detail  # the damped stop ran and ended the motion cleanly

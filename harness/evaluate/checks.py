@@ -239,7 +239,11 @@ def _sequence(c: _Ctx) -> Check:
             problems.append((c.t(before.max()) if len(before) else 0.0, f"{name} seq {g} missing",
                              f"{n} {name}(s) missing from the log"))
     answered = set((log.commands.state_seq % _U32).tolist())
-    unanswered = [i for i, s in enumerate(log.states.seq.tolist()) if s % _U32 not in answered]
+    # once the plant stopped the arm (watchdog, failed criterion) it takes no command: its states then need none
+    stops = [e.stamp_ns for _t, _s, e in log.events if e.kind in STOP_EVENTS]
+    stop_ns = min(stops) if stops else None
+    unanswered = [i for i, s in enumerate(log.states.seq.tolist()) if s % _U32 not in answered
+                  and (stop_ns is None or log.states.stamp_ns[i] <= stop_ns)]
     tail_ok = c.scenario.clock == "realtime"  # the run may end before the newest states are answered
     if unanswered and tail_ok:
         n = len(log.states)
@@ -400,6 +404,7 @@ def _refused(c: _Ctx) -> Check:
                  f"{first.source}/{first.kind}" if first else None)
 
 
+STOP_EVENTS = (vocab.WATCHDOG, vocab.CRITERION_FAILED)  # the plant stopped the arm and listens no more
 REFUSAL_EVENTS = (vocab.COMMAND_UNAUTHENTICATED, vocab.COMMAND_REJECTED, vocab.STATE_UNAUTHENTICATED,
                   vocab.STATE_REJECTED)
 
