@@ -50,8 +50,9 @@ class KoopmanMpcConfig(ControllerConfig):
     du_weight: float | Literal["auto"] = Field("auto", description="weight on the torque's change per step, 1/Nm^2 "
                                                "(0: the paper's cost), or auto")
     joint_limits: bool = Field(True, description="constrain the predicted joint positions to the robot's limits")
-    delay_ms: float = Field(0.0, ge=0, description="plan from the state predicted this far ahead with the input in "
-                            "force: the expected state->torque latency of a realtime loop (0 in lockstep)")
+    delay_ms: float | Literal["auto"] = Field("auto", description="plan from the state predicted this far ahead "
+                                              "with the input in force: the state->torque latency, ms; auto: as "
+                                              "measured during the run (controller.latency), 0 until measured")
     limit_stride: int = Field(5, ge=1, description="bound the predicted joint positions every this many steps")
     eps: float = Field(1e-6, gt=0, description="solver tolerance (absolute and relative)")
     max_iter: int = Field(50, ge=1)
@@ -92,6 +93,9 @@ def auto_weights(model: KoopmanModel, q_weight: float, dt: float) -> tuple[np.nd
     w = 2 * np.pi / (BANDWIDTH_PERIODS * dt)
     r = np.maximum(R_FLOOR, q_weight * g * g / w ** 4)
     return r, DU_OVER_R * r
+
+
+MAX_DELAY_STEPS = 10.0  # a latency of more than ten control periods is not one to plan through
 
 
 @dataclass
@@ -154,7 +158,9 @@ class KoopmanMpcController:
         self._x = np.zeros(n)
         self.info: StepInfo | None = None
         self._u_prev: np.ndarray | None = None
-        self._delay = spec.delay_ms / 1e3 / dt  # in model steps
+        # auto: the controller process sets plan_delay_s before each step from the measured latency
+        self.latency_aware = spec.delay_ms == "auto"
+        self.plan_delay_s = 0.0 if self.latency_aware else spec.delay_ms / 1e3
         self.events: list[tuple[str, str, str]] = []
 
     def state(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
@@ -177,10 +183,16 @@ class KoopmanMpcController:
             d_hat = self.geso.correct(x)
             self._e[:n] = d_hat * self.dt  # pinv(C) = [I; 0] for C = [I, 0]
         z_plan = z
-        if self._delay > 0 and self._u_prev is not None:
-            # the command takes effect delay_ms after the state was sampled; until then the old one acts:
-            # start the plan from the state then, a fraction of one model step along z+ = A z + B u + e
-            z_plan = z + self._delay * (self.model.A @ z + self.model.B @ self._u_prev + self._e - z)
+        delay = min(self.plan_delay_s / self.dt, MAX_DELAY_STEPS)  # in model steps
+        if delay > 0 and self._u_prev is not None:
+            # the command takes effect that long after the state was sampled; until then the old one acts:
+            # start the plan from the state then, along z+ = A z + B u + e (whole steps, then a fraction of one)
+            Bu = self.model.B @ self._u_prev + self._e
+            whole, frac = divmod(delay, 1.0)
+            for _ in range(int(whole)):
+                z_plan = self.model.A @ z_plan + Bu
+            if frac > 0:
+                z_plan = z_plan + frac * (self.model.A @ z_plan + Bu - z_plan)
         u_ref = None
         if self._tau_pad is not None:
             u_ref = self._tau_pad[k:k + self.S]

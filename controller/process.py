@@ -11,6 +11,7 @@ import threading
 import time
 
 from controller.factory import make_controller
+from controller.latency import LatencyMeter
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import NOT_MADE
@@ -19,19 +20,24 @@ from harness.model.robots import load_robot
 from harness.transport.node import Node, parse_node_command
 
 
-def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None
+def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None, plan_delay_s: float | None = None
             ) -> tuple[wire.TorqueCommand, wire.Reference, wire.Estimate | None]:
     """The answer to state number ``seq``: the command, the reference it tracked, the controller's internals.
 
     ``stamp_ns`` None stamps the command with the state's own stamp (lockstep:
     the controller computes in zero plant time), else with the given wall time.
+    ``plan_delay_s``: the measured latency, handed to a controller that plans for it (``latency_aware``
+    true: its ``plan_delay_s`` is set before the step); None leaves the controller's own.
     """
     k = min(seq, len(ref.t) - 1)  # state k is sampled at the k-th control instant in both clocks
+    if plan_delay_s is not None and getattr(ctrl, "latency_aware", False):
+        ctrl.plan_delay_s = plan_delay_s
     tau = ctrl.step(st.position, st.velocity, ref.q[k], ref.dq[k], ref.ddq[k], k=k)
     stamp = st.stamp_ns if stamp_ns is None else stamp_ns
     info = getattr(ctrl, "info", None)
     estimate = None if info is None else wire.Estimate(stamp, seq, info.disturbance, info.predicted_state,
-                                                       info.solve_time_s, info.solver_status)
+                                                       info.solve_time_s, info.solver_status,
+                                                       plan_delay_s=getattr(ctrl, "plan_delay_s", 0.0))
     return (wire.TorqueCommand(stamp, seq, tau),
             wire.Reference(st.stamp_ns, seq, ref.q[k], ref.dq[k], ref.ddq[k], ref.ee[k]), estimate)
 
@@ -68,7 +74,9 @@ def main(argv: list[str] | None = None) -> int:
         except wire.WireError as exc:
             node.event(vocab.STATE_REJECTED, time.time_ns(), vocab.WARN, str(exc), throttle=True)
             return
-        command, reference, estimate = respond(ctrl, ref, seq, st, None if lockstep else time.time_ns())
+        meter.answered(seq, st.stamp_ns)
+        command, reference, estimate = respond(ctrl, ref, seq, st, None if lockstep else time.time_ns(),
+                                               meter.estimate_s)
         node.publish(wire.COMMAND, command)
         node.publish(wire.REFERENCE, reference)
         if estimate is not None:
@@ -78,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
             kind, severity, detail = events.pop(0)
             node.event(kind, command.stamp_ns, severity, detail)
 
+    meter = LatencyMeter()
+    node.on_applied = lambda s: meter.applied(s.applied_state_seq, s.applied_at_ns)
     try:
         node.subscribe(wire.STATE, on_state)
         if not node.announce_and_wait(args.start_timeout):
@@ -91,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def recompute_commands(scenario, robot, ref):
-    """The controller as this process builds it, as an answer function for ``hil audit``: (seq, state) -> torque."""
+    """The controller as this process builds it, as an answer function for ``hil audit``:
+    (seq, state, plan delay the log says the step used) -> torque."""
     ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)
-    return lambda seq, st: respond(ctrl, ref, seq, st, None)[0].effort
+    return lambda seq, st, plan_delay_s=None: respond(ctrl, ref, seq, st, None, plan_delay_s)[0].effort

@@ -1,9 +1,10 @@
 # The FR3 hypotrochoid with the paper's controller in realtime: the same file runs on the MuJoCo plant
-# (--plant sim) and on an FR3 or franka-sim (--plant fr3 --robot-ip IP). delay_ms: the measured
-# state->torque latency (about 2 ms here, hil info); without it the wrist (joint 7) drifts to its limit.
+# (--plant sim) and on an FR3 or franka-sim (--plant fr3 --robot-ip IP). The controller plans for the
+# state->torque latency it measures (delay_ms: auto, the default): without that the wrist (joint 7)
+# drifts to its limit.
 name: fr3_hypotrochoid_koopman
 description: FR3, hypotrochoid, 200 Hz, realtime, momentum Koopman MPC with GESO,
-  2 ms delay compensation
+  measured-latency compensation
 robot: fr3
 plant: sim
 clock: realtime
@@ -30,7 +31,6 @@ controller:
   - 4
   - 8
   eps: 0.0001
-  delay_ms: 2.0
 path:
   kind: hypotrochoid
   c: 0.03

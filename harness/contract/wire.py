@@ -137,6 +137,7 @@ float64[] disturbance
 float64[] predicted_state
 float64 solve_time_s
 string solver_status
+float64 plan_delay_s
 """ + _HEADER_DEF,
     "hil_msgs/msg/Event": """# Something worth a line in the report: clamp, watchdog, disturbance onset, fallback.
 std_msgs/Header header
@@ -370,6 +371,7 @@ class Estimate:
     solve_time_s: float = 0.0
     solver_status: str = ""
     frame_id: str = ""
+    plan_delay_s: float = 0.0  # the state->torque latency the step planned for (a latency-aware controller)
 
     def encode(self) -> bytes:
         w = _Writer()
@@ -379,13 +381,17 @@ class Estimate:
         w.f64s(self.predicted_state)
         w.f64(self.solve_time_s)
         w.string(self.solver_status)
+        w.f64(self.plan_delay_s)
         return bytes(w.buf)
 
     @classmethod
     def decode(cls, data: bytes) -> "Estimate":
         r = _Reader(data)
         stamp, frame = r.header()
-        return cls(stamp, r.u32(), r.f64s(), r.f64s(), r.f64(), r.string(), frame)
+        est = cls(stamp, r.u32(), r.f64s(), r.f64s(), r.f64(), r.string(), frame)
+        if r.pos < len(r.data):  # logs from before plan_delay_s end at solver_status: 0 then
+            est.plan_delay_s = r.f64()
+        return est
 
 
 @dataclass

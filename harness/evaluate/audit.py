@@ -286,6 +286,8 @@ def _commands(report: AuditReport, log: RunLog, scenario: Scenario, ref: JointRe
             report.add("commands", SKIP, f"cannot rebuild controller {scenario.controller.kind}: {type(exc).__name__}: {exc}")
             return
     st_of = {s % _U32: i for i, s in enumerate(log.states.seq.tolist())}
+    # the latency each step planned for, as logged: a latency-aware controller measured it live
+    delay_of = dict(zip((log.estimates.state_seq % _U32).tolist(), log.estimates.plan_delay_s.tolist()))
     exact = scenario.clock == "lockstep"
     n, skipped, mismatched, worst, first = 0, 0, 0, 0.0, None
     s = log.states
@@ -297,7 +299,7 @@ def _commands(report: AuditReport, log: RunLog, scenario: Scenario, ref: JointRe
             continue
         st = wire.JointState(int(s.stamp_ns[si]), s.names, s.q[si], s.dq[si], s.effort[si])
         try:
-            tau = np.asarray(answer(k, st), dtype=np.float64)
+            tau = np.asarray(answer(k, st, delay_of.get(k % _U32)), dtype=np.float64)
         except Exception as exc:
             report.add("commands", FAIL, f"the controller raised on state {k}: {type(exc).__name__}: {exc}")
             return

@@ -100,6 +100,7 @@ class EstimateSeries:
     predicted_state: np.ndarray
     solve_time_s: np.ndarray
     solver_status: list[str]
+    plan_delay_s: np.ndarray  # the latency each step planned for (0 for a controller that does not)
 
     def __len__(self) -> int:
         return len(self.seq)
@@ -310,4 +311,5 @@ def _estimates(rows: list, path: Path) -> EstimateSeries:
         predicted_state=_rows([m.predicted_state for _, _, m in rows], path, "estimate predicted_state"),
         solve_time_s=np.asarray([m.solve_time_s for _, _, m in rows], dtype=float),
         solver_status=[m.solver_status for _, _, m in rows],
+        plan_delay_s=np.asarray([m.plan_delay_s for _, _, m in rows], dtype=float),
     )

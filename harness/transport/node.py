@@ -120,6 +120,8 @@ class Node:
         self.started = threading.Event()
         self.stopped = threading.Event()  # runner said stop, or the plant finished/aborted
         self.peer_states: dict[str, str] = {}
+        # the plant's report of each command it put in force (verified), for whoever measures the loop's latency
+        self.on_applied: Callable[[wire.Status], None] | None = None
         self._status_sub = self.session.declare_subscriber(wire.key(ns, wire.STATUS), self._on_status)
         if threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self._on_sigterm)  # the parent died, or someone asks: stop in order
@@ -205,6 +207,8 @@ class Node:
             return
         if self.verified(sample, payload) is None:
             return
+        if st.node == vocab.PLANT and st.state == vocab.RUNNING and self.on_applied is not None:
+            self.on_applied(st)
         if st.state in (vocab.READY, vocab.FINISHED, vocab.ABORTED, vocab.STOP, vocab.START):
             self.peer_states[st.node] = st.state
         if st.node == vocab.RUNNER and st.state == vocab.START:
