@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from harness.contract import vocabulary as vocab
 from harness.log.reader import read_log
 from harness.run.runner import run_scenario
@@ -34,3 +36,22 @@ def test_run_through_a_router_with_a_config_file(tmp_path):
     finally:
         router.kill()
         router.wait()
+
+
+def test_each_process_may_have_its_own_config_file(tmp_path, monkeypatch):
+    from harness.contract.errors import ConfigError
+    from harness.transport.session import ENV_CONFIG, node_configs
+
+    monkeypatch.delenv(ENV_CONFIG, raising=False)
+    assert node_configs(None) == {} and node_configs([]) == {}  # loopback peer links
+    every = {"runner": "a.json5", "plant": "a.json5", "controller": "a.json5"}
+    assert node_configs("a.json5") == every
+    assert node_configs(["a.json5", "plant=b.json5"]) == {**every, "plant": "b.json5"}  # a bare FILE: the others'
+    assert node_configs({"runner": "r", "plant": "p", "controller": "c"}) == {"runner": "r", "plant": "p",
+                                                                              "controller": "c"}
+    monkeypatch.setenv(ENV_CONFIG, "env.json5")
+    assert node_configs(None) == {n: "env.json5" for n in every}
+    for bad, why in [(["plant=b.json5"], "no file for runner, controller"), (["a", "b"], "two files"),
+                     (["plnat=b.json5"], "unknown node 'plnat'"), (["plant=a", "plant=b"], "plant is given twice")]:
+        with pytest.raises(ConfigError, match=why):
+            node_configs(bad)

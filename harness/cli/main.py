@@ -104,7 +104,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--clock", choices=["lockstep", "realtime"], help="override the scenario's clock")
     r.add_argument("--seed", type=int, help="override the scenario's seed")
     r.add_argument("--out", type=Path, default=Path("runs"), help="folder for run folders (default: runs)")
-    r.add_argument("--zenoh-config", help="zenoh config file for every process (default: $HIL_ZENOH_CONFIG, else loopback)")
+    r.add_argument("--zenoh-config", action="append", metavar="[NODE=]FILE",
+                   help="zenoh config file for every process (default: $HIL_ZENOH_CONFIG, else loopback), or "
+                   "NODE=FILE for one of runner, plant, controller (repeat it; a bare FILE is then the default for the "
+                   "nodes not named), e.g. one certificate each over mutual TLS: fr3_bridge/zenoh/")
     r.add_argument("--robot-ip", help="plant fr3: the FR3's (or franka-sim's) address, passed to python -m fr3_bridge")
     r.add_argument("--sign-key", type=Path, help="sign the sealed log with this Ed25519 key (hil keygen; default: "
                    "$HIL_SIGN_KEY, else unsigned)")

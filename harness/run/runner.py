@@ -48,7 +48,7 @@ from harness.model.robots import Robot, load_robot
 from harness.present.plot import plot_run
 from harness.run.processes import tail
 from harness.transport.node import verify_sample
-from harness.transport.session import config_file_in_use, free_port, open_session, read_config
+from harness.transport.session import ZenohConfigs, free_port, node_configs, open_session, read_config
 
 READY_TIMEOUT_S = 60.0
 EXIT_TIMEOUT_S = 5.0
@@ -107,13 +107,13 @@ class RunPlan:
     reference: JointReference
     plant_module: str
     plant_args: list[str]
-    zenoh_config: str | None
+    zenoh_configs: dict[str, str]  # node -> Zenoh configuration file; {} on loopback peer links
     attachments: list[tuple[str, bytes, str]]  # (name, bytes, media type): what audit re-derives the run from
     out: Path
 
 
 def prepare(path: str | Path, *, plant: str | None = None, clock: str | None = None, seed: int | None = None,
-            out: str | Path = "runs", zenoh_config: str | None = None, robot_ip: str | None = None,
+            out: str | Path = "runs", zenoh_config: ZenohConfigs = None, robot_ip: str | None = None,
             say: Say = lambda s: None) -> RunPlan:
     path = Path(path)
     scenario = load_scenario(path, {"plant": plant, "clock": clock, "seed": seed}, robots=load_robot)
@@ -123,9 +123,9 @@ def prepare(path: str | Path, *, plant: str | None = None, clock: str | None = N
         if not robot_ip:
             raise RunError("plant fr3 needs the robot's address: --robot-ip IP (e.g. 127.0.0.1 for `make fr3-emulator`)")
         plant_args = ["--robot-ip", robot_ip]  # the bridge drives the arm
-    zenoh_config = config_file_in_use(zenoh_config)
-    if zenoh_config:
-        read_config(zenoh_config)  # a missing or broken file is the user's error, before anything is made
+    zenoh_configs = node_configs(zenoh_config)
+    for file in set(zenoh_configs.values()):
+        read_config(file)  # a missing or broken file is the user's error, before anything is made
     text = path.read_text()
     try:  # e.g. a model file for another robot: refused here, not after the processes started
         scenario.controller.preflight(load_robot(scenario.robot), 1.0 / scenario.control_rate_hz)
@@ -151,7 +151,7 @@ def prepare(path: str | Path, *, plant: str | None = None, clock: str | None = N
             except OSError as exc:
                 raise ScenarioError(f"{path}: field controller.{name}: cannot read {value}: {exc.strerror}") from None
     check_free_space(Path(out), expected_log_bytes(scenario, sum(len(d) for _n, d, _mt in attachments)))
-    return RunPlan(path, text, scenario, load_robot(scenario.robot), ref, module, plant_args, zenoh_config,
+    return RunPlan(path, text, scenario, load_robot(scenario.robot), ref, module, plant_args, zenoh_configs,
                    attachments, Path(out))
 
 
@@ -293,7 +293,7 @@ def write_connect_file(run: "Launched", port: int, plant_port: int, scenario_cop
     """What an external controller needs to join the run (docs/wire.md), and the run key in a 0600 file beside
     it; the key file is removed when the run stops."""
     key_path = auth.write_key_file(run.key, run.run_dir / KEY_FILE)
-    zenoh_cfg = run.plan.zenoh_config
+    zenoh_cfg = run.plan.zenoh_configs.get(vocab.CONTROLLER)
     doc = {
         "wire_version": wire.WIRE_VERSION,
         "namespace": run.ns,
@@ -327,7 +327,8 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
 
     port = free_port()
     ns = f"hil/run_{uuid.uuid4().hex[:12]}"
-    session = open_session(port, hub=True, config_file=plan.zenoh_config)
+    configs = plan.zenoh_configs
+    session = open_session(port, hub=True, config_file=configs.get(vocab.RUNNER))
     key = auth.new_key()
     watch = Watch(key)
     status_sub = session.declare_subscriber(wire.key(ns, wire.STATUS), watch.on_status)
@@ -345,21 +346,27 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
 
     plant_port = free_port()
     common = ["--scenario", str(scenario_copy), "--reference", str(ref_path), "--ns", ns, "--port", str(port)]
-    if plan.zenoh_config:
-        common += ["--zenoh-config", plan.zenoh_config]
+
+    def zenoh_args(node: str) -> list[str]:
+        return ["--zenoh-config", configs[node]] if configs else []
+
     env = dict(os.environ)
     try:
-        where = plan.zenoh_config or f"tcp/127.0.0.1:{port} (plant: tcp/127.0.0.1:{plant_port})"
+        where = f"tcp/127.0.0.1:{port} (plant: tcp/127.0.0.1:{plant_port})"
+        if configs:
+            where = configs[vocab.RUNNER] if len(set(configs.values())) == 1 else ", ".join(
+                f"{n}={f}" for n, f in configs.items())
         say(f"starting plant ({plan.plant_module}) and controller ({sc.controller.kind}) on {ns} via {where} ...")
-        run.procs[vocab.PLANT] = _spawn(plan.plant_module, [*common, "--listen-port", str(plant_port), *plan.plant_args],
-                                        run.logs[vocab.PLANT], env, key)
+        plant_args = [*common, *zenoh_args(vocab.PLANT), "--listen-port", str(plant_port), *plan.plant_args]
+        run.procs[vocab.PLANT] = _spawn(plan.plant_module, plant_args, run.logs[vocab.PLANT], env, key)
         ready_s = READY_TIMEOUT_S
         if isinstance(sc.controller, ExternalController):
             connect = write_connect_file(run, port, plant_port, scenario_copy, ref_path)
             ready_s = sc.controller.external_timeout_s
             say(f"waiting up to {ready_s:g} s for an external controller to join: {connect}")
         else:
-            run.procs[vocab.CONTROLLER] = _spawn(CONTROLLER_MODULE, [*common, "--connect-port", str(plant_port)],
+            run.procs[vocab.CONTROLLER] = _spawn(CONTROLLER_MODULE, [*common, *zenoh_args(vocab.CONTROLLER),
+                                                                     "--connect-port", str(plant_port)],
                                                  run.logs[vocab.CONTROLLER], {**env, **(controller_env or {})}, key)
         ready_by = time.monotonic() + ready_s
         # a process that exits says nothing on the wire, so the exit is polled, not waited for
@@ -501,7 +508,7 @@ def run_scenario(
     clock: str | None = None,
     seed: int | None = None,
     out: str | Path = "runs",
-    zenoh_config: str | None = None,
+    zenoh_config: ZenohConfigs = None,
     say: Say = lambda s: None,
     controller_env: dict | None = None,
     robot_ip: str | None = None,

@@ -11,7 +11,10 @@ Two runs side by side never meet.
 
 A Zenoh configuration file (``--zenoh-config FILE`` or ``HIL_ZENOH_CONFIG``)
 replaces all of that, e.g. to point every process at a ``zenohd`` router on
-another machine (see ``config/zenoh/``).
+another machine (see ``config/zenoh/``). Each process may have its own
+(``--zenoh-config NODE=FILE``, ``node_configs``): over mutual TLS each presents
+its own certificate, and the router's access control tells them apart by it
+(``fr3_bridge/zenoh/``).
 """
 
 from __future__ import annotations
@@ -20,12 +23,16 @@ import json
 import os
 import socket
 from pathlib import Path
+from typing import Mapping, Sequence
 
 import zenoh
 
+from harness.contract import vocabulary as vocab
 from harness.contract.errors import ConfigError
 
 ENV_CONFIG = "HIL_ZENOH_CONFIG"
+CONFIG_NODES = (vocab.RUNNER, vocab.PLANT, vocab.CONTROLLER)  # each opens one session: the runner's holds the recorder
+ZenohConfigs = str | Path | Sequence[str | Path] | Mapping[str, str | Path] | None  # what node_configs reads
 
 
 def free_port() -> int:
@@ -50,6 +57,47 @@ def loopback_config(listen: list[int], connect: list[int]) -> dict:
 def config_file_in_use(config_file: str | Path | None) -> str | None:
     """The Zenoh configuration file a process will use: the one given, else $HIL_ZENOH_CONFIG, else none."""
     return str(config_file) if config_file else (os.environ.get(ENV_CONFIG) or None)
+
+
+def node_configs(spec: ZenohConfigs) -> dict[str, str]:
+    """The Zenoh configuration file of each of the run's sessions ({node: file} for every node of
+    ``CONFIG_NODES``), or {} when the run is on loopback peer links.
+
+    ``spec``: ``FILE`` (every process; $HIL_ZENOH_CONFIG when none is given), ``NODE=FILE`` entries (a bare
+    ``FILE`` among them is the default for the nodes not named), or a mapping {node: file}. Every node needs
+    a file once any has one: a process on loopback links would never meet the others on a router.
+    """
+    if isinstance(spec, Mapping):
+        entries = [f"{node}={file}" for node, file in spec.items()]
+    elif isinstance(spec, (str, Path)):
+        entries = [str(spec)]
+    else:
+        entries = [str(e) for e in spec or ()]
+    if not entries:
+        default = config_file_in_use(None)
+        entries = [default] if default else []
+    every: str | None = None
+    named: dict[str, str] = {}
+    for entry in entries:
+        node, sep, file = entry.partition("=")
+        if sep and node in CONFIG_NODES:
+            if node in named:
+                raise ConfigError(f"zenoh config: {node} is given twice ({named[node]}, {file})")
+            named[node] = file
+        elif sep and "/" not in node and "." not in node:  # looks like NODE=FILE with a mistyped node
+            raise ConfigError(f"zenoh config {entry}: unknown node {node!r}; nodes are {', '.join(CONFIG_NODES)}")
+        elif every is not None:
+            raise ConfigError(f"zenoh config: two files for every process ({every}, {entry}); name the node of "
+                              "one (NODE=FILE)")
+        else:
+            every = entry
+    if every is None and not named:
+        return {}
+    missing = [n for n in CONFIG_NODES if n not in named and every is None]
+    if missing:
+        raise ConfigError(f"zenoh config: no file for {', '.join(missing)} (give NODE=FILE for each of "
+                          f"{', '.join(CONFIG_NODES)}, or a FILE for the nodes not named)")
+    return {n: named.get(n, every) for n in CONFIG_NODES}
 
 
 def read_config(config_file: str | Path) -> zenoh.Config:
