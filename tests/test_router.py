@@ -2,40 +2,28 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import pytest
 
 from harness.contract import vocabulary as vocab
 from harness.log.reader import read_log
 from harness.run.runner import run_scenario
 from harness.transport.session import free_port
+from tests._zenoh_lab import router
 from tests.test_closed_loop import ROOT, write_scenario
-
-ROUTER = """
-import sys, time, zenoh
-conf = zenoh.Config.from_json5('{mode: "router", listen: {endpoints: ["tcp/127.0.0.1:%s"]}, scouting: {multicast: {enabled: false}}}')
-s = zenoh.open(conf)
-print("up", flush=True)
-time.sleep(120)
-"""
 
 
 def test_run_through_a_router_with_a_config_file(tmp_path):
     port = free_port()
-    router = subprocess.Popen([sys.executable, "-c", ROUTER % port], stdout=subprocess.PIPE, text=True)
-    try:
-        assert router.stdout.readline().strip() == "up"
+    router_conf = tmp_path / "router.json5"
+    router_conf.write_text('{mode: "router", listen: {endpoints: ["tcp/127.0.0.1:%d"]}, '
+                           'scouting: {multicast: {enabled: false}}}' % port)
+    with router(router_conf):
         conf = tmp_path / "client.json5"
         text = (ROOT / "config/zenoh/client.json5").read_text()
         conf.write_text(text.replace("tcp/127.0.0.1:7447", f"tcp/127.0.0.1:{port}"))
         r = run_scenario(write_scenario(tmp_path, duration_s=1.0), out=tmp_path, zenoh_config=str(conf))
         assert r.outcome == vocab.FINISHED and r.passed, r.problems
         assert len(read_log(r.log_path).states.seq) == 100
-    finally:
-        router.kill()
-        router.wait()
 
 
 def test_each_process_may_have_its_own_config_file(tmp_path, monkeypatch):
