@@ -1,13 +1,18 @@
-"""A Zenoh configuration file points every process at a router instead of the loopback peer links."""
+"""A Zenoh configuration file points every process at a router instead of the loopback peer links; each process
+may have its own."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
 
 import pytest
 
 from harness.contract import vocabulary as vocab
+from harness.contract.errors import ConfigError
 from harness.log.reader import read_log
 from harness.run.runner import run_scenario
-from harness.transport.session import free_port
+from harness.transport.session import ENV_CONFIG, free_port, node_configs
 from tests._zenoh_lab import router
 from tests.test_closed_loop import ROOT, write_scenario
 
@@ -27,9 +32,6 @@ def test_run_through_a_router_with_a_config_file(tmp_path):
 
 
 def test_each_process_may_have_its_own_config_file(tmp_path, monkeypatch):
-    from harness.contract.errors import ConfigError
-    from harness.transport.session import ENV_CONFIG, node_configs
-
     monkeypatch.delenv(ENV_CONFIG, raising=False)
     assert node_configs(None) == {} and node_configs([]) == {}  # loopback peer links
     every = {"runner": "a.json5", "plant": "a.json5", "controller": "a.json5"}
@@ -43,3 +45,17 @@ def test_each_process_may_have_its_own_config_file(tmp_path, monkeypatch):
                      (["plnat=b.json5"], "unknown node 'plnat'"), (["plant=a", "plant=b"], "plant is given twice")]:
         with pytest.raises(ConfigError, match=why):
             node_configs(bad)
+
+
+def test_hil_run_takes_a_config_per_node_and_names_what_is_wrong(tmp_path):
+    good = tmp_path / "good.json5"
+    good.write_text('{mode: "client"}')
+    scenario = write_scenario(tmp_path, duration_s=1.0)
+    for flags, why in [(["plant=" + str(good)], "no file for runner, controller"),
+                       (["runner=" + str(good), "plant=" + str(tmp_path / "missing.json5"), "controller=" + str(good)],
+                        "missing.json5: no such file")]:
+        args = [a for f in flags for a in ("--zenoh-config", f)]
+        r = subprocess.run([sys.executable, "-m", "harness.cli.main", "run", str(scenario), *args, "--out",
+                            str(tmp_path / "runs")], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2 and why in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert not (tmp_path / "runs").exists()

@@ -306,7 +306,8 @@ def write_connect_file(run: "Launched", port: int, plant_port: int, scenario_cop
         "control_rate_hz": run.plan.scenario.control_rate_hz,
         "clock": run.plan.scenario.clock,
         "command_line": (f"python -m controller --scenario SCENARIO --reference {ref_path.resolve()} --ns {run.ns} "
-                         f"--port {port} --connect-port {plant_port} --key-file {key_path.resolve()}"),
+                         f"--port {port} --connect-port {plant_port} --key-file {key_path.resolve()}"
+                         + (f" --zenoh-config {zenoh_cfg}" if zenoh_cfg else "")),
     }
     path = run.run_dir / CONNECT_FILE
     path.write_text(json.dumps(doc, indent=2) + "\n")
