@@ -95,7 +95,7 @@ def auto_weights(model: KoopmanModel, q_weight: float, dt: float) -> tuple[np.nd
     return r, DU_OVER_R * r
 
 
-MAX_DELAY_STEPS = 10.0  # a latency of more than ten control periods is not one to plan through
+MAX_DELAY_STEPS = 2.0  # beyond two control periods the loop is broken (the watchdog's business), not one to plan through
 
 
 @dataclass
