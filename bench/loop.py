@@ -4,7 +4,8 @@ Each figure stands beside the raw limit measured in the same run:
 - lockstep speed (simulated s per wall s) of a 3R and an FR3 scenario, beside raw
   MuJoCo stepping of the same model in one process;
 - realtime state->command latency p50/p99 (from the log), beside a raw Zenoh
-  ping-pong between two processes with the same session settings.
+  ping-pong between two processes with the same session settings, and the p50
+  split into its parts (``latency_parts``) beside what each part's raw limit is.
 
     .venv/bin/python bench/loop.py [--duration 10] [--pings 2000]
 """
@@ -52,9 +53,45 @@ def lockstep_speed(scenario: Path, out: Path) -> tuple[float, float]:
     return sim / wall, total
 
 
-def realtime_latency(scenario: Path, out: Path) -> tuple[float, float]:
+def realtime_latency(scenario: Path, out: Path) -> tuple[float, float, dict[str, float]]:
+    """(p50, p99, the p50 of each part, ms) of a realtime run's state->torque latency."""
     res = run_scenario(scenario, clock="realtime", out=out)
-    return res.metrics["latency_p50_ms"], res.metrics["latency_p99_ms"]
+    return res.metrics["latency_p50_ms"], res.metrics["latency_p99_ms"], latency_parts(read_log(res.log_path), res)
+
+
+def latency_parts(log, res) -> dict[str, float]:
+    """Where a realtime run's latency went, each part's median over the run, ms.
+
+    - ``to_controller``: the state's stamp (its sampling) to the controller taking it up (the command's
+      realtime stamp is taken then, before the step): the plant's publish, one way on Zenoh, the MAC check;
+    - ``step``: the controller's step on the logged states, timed here in one process;
+    - ``back``: the rest, to the torque in force: the command's encoding and MAC, one way back, and the wait
+      for the plant's next physics tick (the plant applies commands between ticks, so on average half a tick);
+    - ``tick``: half the physics period, the part of ``back`` the plant's fixed step makes inevitable."""
+    from controller.factory import make_controller
+    from controller.process import respond
+    from harness.contract import wire
+    from harness.evaluate.metrics import applied_commands
+    from harness.model.reference import compute_reference
+
+    sc = res.scenario
+    st_stamp = {int(s): int(t) for s, t in zip(log.states.seq, log.states.stamp_ns)}
+    cmd_stamp = {int(s): int(t) for s, t in zip(log.commands.state_seq, log.commands.stamp_ns)}
+    to_ctrl = [cmd_stamp[k] - st_stamp[k] for k in cmd_stamp if k in st_stamp]
+    ap = applied_commands(log)
+    back = [at - cmd_stamp[int(k)] for k, at in zip(ap.state_seq, ap.at_ns) if int(k) in cmd_stamp]
+    ref = compute_reference(sc)
+    ctrl = make_controller(sc.controller, load_robot(sc.robot), dt=1 / sc.control_rate_hz, seed=sc.seed, ref=ref)
+    steps = []
+    for i in range(len(log.states)):
+        msg = wire.JointState(int(log.states.stamp_ns[i]), log.states.names, log.states.q[i], log.states.dq[i],
+                              log.states.effort[i])
+        t0 = time.perf_counter_ns()
+        respond(ctrl, ref, int(log.states.seq[i]), msg, 0)
+        steps.append(time.perf_counter_ns() - t0)
+    step = float(np.median(steps)) / 1e6
+    return {"to_controller": float(np.median(to_ctrl)) / 1e6, "step": step,
+            "back": float(np.median(back)) / 1e6 - step, "tick": 0.5e3 / sc.physics_rate_hz}
 
 
 ECHO = """
@@ -121,12 +158,21 @@ def main() -> int:
             rows.append((f"lockstep {label} (sim s / wall s)", f"{speed:8.1f}", f"{raw:10.1f}", f"{speed / raw:8.4f}",
                          f"whole `hil run` {total:.1f} s"))
         rtt = zenoh_ping_pong(args.pings)
+        rtt50 = float(np.percentile(rtt, 50))
         for label, path in scen.items():
-            p50, p99 = realtime_latency(path, out)
-            rows.append((f"realtime {label} state->command p50 (ms)", f"{p50:8.3f}", f"{np.percentile(rtt, 50):10.3f}",
-                         f"{p50 / np.percentile(rtt, 50):8.2f}", "raw: Zenoh ping-pong RTT"))
+            p50, p99, parts = realtime_latency(path, out)
+            rows.append((f"realtime {label} state->command p50 (ms)", f"{p50:8.3f}", f"{rtt50:10.3f}",
+                         f"{p50 / rtt50:8.2f}", "raw: Zenoh ping-pong RTT"))
             rows.append((f"realtime {label} state->command p99 (ms)", f"{p99:8.3f}", f"{np.percentile(rtt, 99):10.3f}",
                          f"{p99 / np.percentile(rtt, 99):8.2f}", "raw: Zenoh ping-pong RTT"))
+            bound = rtt50 + parts["step"] + parts["tick"]
+            rows.append((f"realtime {label} p50 vs ping-pong + step + half a tick (ms)", f"{p50:8.3f}", f"{bound:10.3f}",
+                         f"{p50 / bound:8.2f}", f"step {parts['step']:.3f}, half tick {parts['tick']:.3f}"))
+            rows.append((f"realtime {label} state -> controller p50 (ms)", f"{parts['to_controller']:8.3f}",
+                         f"{rtt50 / 2:10.3f}", f"{parts['to_controller'] / (rtt50 / 2):8.2f}", "raw: half the RTT"))
+            rows.append((f"realtime {label} command -> in force p50 (ms)", f"{parts['back']:8.3f}",
+                         f"{rtt50 / 2 + parts['tick']:10.3f}", f"{parts['back'] / (rtt50 / 2 + parts['tick']):8.2f}",
+                         "raw: half the RTT + half a physics tick"))
     print("| measure | harness | raw limit | ratio | note |")
     print("|---|---|---|---|---|")
     for r in rows:

@@ -189,8 +189,9 @@ class ArmPhysics:
             if holds:
                 self.fired[i] = t
 
-    def step(self, command: np.ndarray) -> StepReport:
-        """Advance one physics step holding ``command`` (full joint torque, gravity included).
+    def step(self, command: np.ndarray, dt: float | None = None) -> StepReport:
+        """Advance one physics step holding ``command`` (full joint torque, gravity included); ``dt``: a
+        shorter step than the model's (the realtime plant splits a step where a command takes effect).
 
         The arm gets (1 + G) clamp(u, limit) on its live joints plus the motors' ripple r(q), through the
         backlash (nothing while a motor crosses its gap), and the loads:
@@ -251,7 +252,14 @@ class ArmPhysics:
             self._transmit(t)
         self.data.ctrl[: self.nq] = self.applied
         self.data.qfrc_applied[: self.nq] = self._ext
-        mujoco.mj_step(self.model, self.data)
+        if dt is None:
+            mujoco.mj_step(self.model, self.data)
+        else:
+            self.model.opt.timestep = dt
+            try:
+                mujoco.mj_step(self.model, self.data)
+            finally:
+                self.model.opt.timestep = self.dt
         return StepReport(clamped, onsets)
 
 
@@ -275,8 +283,9 @@ class ArmPhysics:
                 continue  # no play, or pushed into the teeth it touches: the torque passes
             # in the gap the motor's torque turns its rotor alone, against the link's motion (its acceleration
             # of the last step: semi-implicit)
-            s = self._slip[j] + (u / inertia[j] - self.data.qacc[j]) * self.dt
-            g = self._gap[j] + s * self.dt
+            h = self.model.opt.timestep  # this step's: a split step is shorter
+            s = self._slip[j] + (u / inertia[j] - self.data.qacc[j]) * h
+            g = self._gap[j] + s * h
             side = 0.0
             if abs(g) >= half:  # the teeth meet: an inelastic contact, the motor at the link's speed
                 g, s, side = math.copysign(half, g), 0.0, math.copysign(1.0, g)

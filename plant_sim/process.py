@@ -127,11 +127,13 @@ class Plant:
         self.command[:] = self.physics.gravity()
         self.holding = True
 
-    def physics_step(self, now_ns: int) -> None:
-        if self.sensors.delayed:
+    def physics_step(self, now_ns: int, dt_s: float | None = None, record: bool = True) -> None:
+        """One physics step (``dt_s``: a part of one); ``record``: its start is a physics tick, which the
+        delayed sensor's history counts in."""
+        if record and self.sensors.delayed:
             self.sensors.record(self.physics.q, self.physics.dq)
         t_run = round(self.physics.time * 1e9) / 1e9  # the step's start, when its onsets happen
-        report = self.physics.step(self.command)
+        report = self.physics.step(self.command, dt_s)
         for kind in report.onsets:
             self.node.event(vocab.DISTURBANCE_ONSET, now_ns, vocab.INFO, kind)
             self.monitor.onset(t_run, kind)
@@ -197,6 +199,27 @@ def hold(plant: Plant, k: int) -> None:
             plant.send_state(plant.state_message(t_m), m)
 
 
+MIN_SPLIT_NS = 1_000  # a command due this close to a tick's start takes effect at it
+
+
+def integrate(plant: Plant, start_ns: int, end_ns: int) -> None:
+    """The physics of [start, end), one tick, each command in force from the instant it is due.
+
+    Realtime: the tick is integrated once it has passed on the wall clock, so every command that arrived in
+    it is known; the step is split where one takes effect (not held to the next tick: the plant adds no
+    latency of its own, docs/faults.md)."""
+    plant.activate_due(start_ns)
+    t = start_ns
+    if plant.pending and not plant.holding:
+        for at in sorted(p.apply_at_ns for p in plant.pending if t + MIN_SPLIT_NS <= p.apply_at_ns < end_ns):
+            if at - t < MIN_SPLIT_NS:
+                continue
+            plant.physics_step(t, (at - t) / 1e9, record=t == start_ns)
+            t = at
+            plant.activate_due(t)
+    plant.physics_step(t, None if t == start_ns else (end_ns - t) / 1e9, record=t == start_ns)
+
+
 def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
     sc = plant.scenario
     sub = sc.substeps
@@ -207,7 +230,7 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
     hold_until: int | None = None
     outcome = vocab.FINISHED
     total = sc.n_steps * sub
-    i = 0
+    i = 0  # the tick whose start it is: ticks before it are integrated, the state at its start is sampled
     while i < total:
         now = time.time_ns()
         if plant.node.stopped.is_set() and hold_until is None:
@@ -220,6 +243,8 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
             if hold_until is None:
                 plant.accept(sample, arrived)
         t_sim = t0 + i * dt_ns
+        if i > 0:
+            integrate(plant, t_sim - dt_ns, t_sim)
         if i % sub == 0:
             k = i // sub
             if plant.jitter.drop_state(k / sc.control_rate_hz):
@@ -232,7 +257,6 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
             for item in [o for o in outbox if o[0] <= now]:
                 plant.send_state(item[2], item[1])
                 outbox.remove(item)
-        plant.activate_due(now)
         if hold_until is None:
             # counted from the last command that took effect, not the last that arrived: commands that are
             # dropped, refused or overtaken leave the arm as uncontrolled as no command at all
@@ -251,11 +275,12 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
                 outcome = vocab.ABORTED
         elif now >= hold_until:
             break
-        plant.physics_step(now)
         i += 1
         lag = t0 + i * dt_ns - time.time_ns()
         if lag > 0:
             time.sleep(lag / 1e9)
+    if i >= total:  # ran to the end: the last tick too, as many steps as lockstep takes
+        integrate(plant, t0 + (total - 1) * dt_ns, t0 + total * dt_ns)
     return outcome
 
 
