@@ -12,24 +12,33 @@ from harness.evaluate.verdict import ERROR
 
 
 def _cmd_suite(args: argparse.Namespace) -> int:
-    from harness.run.executor import run_suite
+    from harness.run.executor import parse_arms, run_suite
     from harness.run.signals import stop_on_signals
 
     if args.update_baseline and not args.baseline:
         raise SuiteError("--update-baseline needs --baseline FILE (the file to write)")
+    if args.resume and args.out:
+        raise SuiteError("--resume OUT writes into OUT: give it without --out")
+    if args.cluster and args.arm:
+        raise SuiteError("--arm is for local runs; on a cluster each worker names its arms (hil worker --arm)")
+    arms = parse_arms(args.arm)
     with stop_on_signals() as stop:
         res = run_suite(args.suite, jobs=args.jobs, out=args.out, baseline=args.baseline,
                         update_baseline=args.update_baseline, say=lambda s: print(s, file=sys.stderr, flush=True),
-                        interrupt=stop.event)
+                        interrupt=stop.event, cluster=args.cluster, arms=arms, resume=args.resume)
     c = res.counts()
     print(f"{'PASS' if res.passed else 'FAIL'}  suite {res.name}: {c['passed']}/{c['total']} passed, {c['failed']} failed checks, "
-          f"{c['regressed']} regressed, {c['errors']} could not run, {res.wall_s:.1f} s with {res.jobs} worker(s)")
+          f"{c['regressed']} regressed, {c['errors']} could not run, {res.wall_s:.1f} s with {res.jobs} worker(s)"
+          + (f" on {res.cluster}" if res.cluster else ""))
     for r in res.results:
         if r.ok:
             continue
         why = (r.error.splitlines() or ["?"])[0] if r.verdict == ERROR else "; ".join(
             [c["message"] for c in r.failed_checks] + [g["text"] for g in r.regressions] + r.problems[:1])
         print(f"  {r.verdict.upper():5} {r.id}: {why}")
+    for r in res.results:
+        if r.attempts > 1:
+            print(f"  RETRY {r.id}: {r.problems[-1] if r.problems else f'ran {r.attempts} times'}")
     if res.baseline_written:
         print(f"  baseline written: {res.baseline_written}")
     print(f"  report: {res.out / 'index.html'}  (junit.xml, summary.json next to it)")
@@ -37,6 +46,12 @@ def _cmd_suite(args: argparse.Namespace) -> int:
         print(f"  interrupted: {len(res.results)} scenario(s) reported, {res.not_run} not run")
         return stop.exit_status
     return PASSED if res.passed else CHECK_FAILED
+
+
+def _cmd_worker(args: argparse.Namespace) -> int:
+    from harness.run.cluster import run_worker
+
+    return run_worker(args.scheduler, args.arm, args.nthreads, args.name)
 
 
 def _cmd_search(args: argparse.Namespace) -> int:
@@ -158,7 +173,24 @@ def add_commands(sub) -> None:
     s.add_argument("--out", type=Path, help="output folder (default runs/suite-NAME-STAMP)")
     s.add_argument("--baseline", type=Path, help="baseline JSON to compare the metrics with")
     s.add_argument("--update-baseline", action="store_true", help="write this run's metrics to --baseline instead of comparing")
+    s.add_argument("--cluster", metavar="tcp://HOST:PORT", help="run the jobs on the workers of this Dask scheduler "
+                   "(dask scheduler; workers: hil worker) instead of --jobs local processes")
+    s.add_argument("--arm", action="append", metavar="NAME=ROBOT_IP", help="an arm this machine drives, for "
+                   "plant: fr3 scenarios (one at a time per arm; repeat for more arms); local runs only")
+    s.add_argument("--resume", type=Path, metavar="OUT", help="the output folder of an earlier run of this suite: "
+                   "run only the scenarios it did not finish (pass or fail), into it")
     s.set_defaults(fn=_cmd_suite)
+
+    w = sub.add_parser("worker", help="a Dask worker for hil suite --cluster, with the arms it owns",
+                       description="distributed's own worker (dask worker) in this process, one process with "
+                       "--nthreads scenario slots; each --arm NAME=ROBOT_IP becomes the resource arm-NAME, so plant: "
+                       "NAME scenarios run here, one at a time per arm, on that address. `dask worker ADDR "
+                       "--resources arm-fr3=1` with HIL_ARMS=fr3=IP in its environment is the same.")
+    w.add_argument("--scheduler", required=True, metavar="tcp://HOST:PORT", help="the Dask scheduler's address")
+    w.add_argument("--arm", action="append", metavar="NAME=ROBOT_IP", help="an arm this worker drives (repeatable)")
+    w.add_argument("--nthreads", type=int, default=1, help="scenarios run at once on this worker (default 1)")
+    w.add_argument("--name", help="the worker's name in reports (default: its address)")
+    w.set_defaults(fn=_cmd_worker)
 
     h = sub.add_parser(
         "search", help="look for a failing scenario within bounds on its fields (hypothesis), shrunk to the smallest",

@@ -70,6 +70,10 @@ class SuiteError(HilError, ValueError):
     """A suite file that cannot be used; the message names the file and the entry."""
 
 
+class ClusterError(HilError, RuntimeError):
+    """The Dask scheduler of ``hil suite --cluster`` cannot be reached, or went away during the suite."""
+
+
 class SearchError(HilError, ValueError):
     """A ``hil search`` request that cannot be searched: the message names the flag and why."""
 

@@ -8,23 +8,27 @@ the tail of its stderr; the other jobs go on.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import json
+import queue
 import signal
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Callable
 
 from harness.contract import vocabulary as vocab
+from harness.contract.errors import ClusterError, SuiteError
 from harness.contract.scenario import declared_expectation
 from harness.evaluate.baseline import Baseline, compare, load_baseline, tolerances_from, write_baseline
 from harness.evaluate.verdict import ERROR, FAIL, PASS, Verdict
-from harness.present.suite_report import write_reports
+from harness.present.suite_report import write_reports, write_summary
 from harness.run.processes import tail
 from harness.run.suite import Job, load_suite
 
@@ -50,6 +54,15 @@ class JobResult:
     baseline: str = "none"  # compared | new (no baseline entry) | none (no baseline given)
     run_verdict: str = ""  # success | acceptable | failure | error (harness.evaluate.verdict.RunVerdict)
     expect: str = "success"  # what the scenario expects the run to come to
+    attempts: int = 1  # times the job was started: 2 when a worker died running it and another ran it again
+    worker: str = ""  # where it ran: "local", or the name of the Dask worker
+    axes: dict = field(default_factory=dict)  # a matrix variant's labels by axis (Job.axes)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "JobResult":
+        """From ``asdict`` (summary.json, a Dask task's answer); keys this version does not know are left out."""
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
 
     @property
     def failed_checks(self) -> list[dict]:
@@ -72,10 +85,13 @@ class SuiteResult:
     started_at: str = ""
     interrupted: bool = False  # stopped by a signal: the results are what finished
     not_run: int = 0  # jobs the stop came before
+    cluster: str | None = None  # the Dask scheduler's address; None: local worker processes
+    lost: str = ""  # why the suite ended before every job finished (the scheduler went away)
+    resumed_from: str | None = None  # the output folder whose finished jobs this run kept (--resume)
 
     @property
     def passed(self) -> bool:
-        return not self.interrupted and all(r.ok for r in self.results)
+        return not self.interrupted and not self.lost and all(r.ok for r in self.results)
 
     def counts(self) -> dict[str, int]:
         return {"total": len(self.results), "passed": sum(r.ok for r in self.results),
@@ -118,11 +134,60 @@ class Workers:
                     p.send_signal(signum)
 
 
-def run_job(job: Job, out: Path, workers: Workers | None = None) -> JobResult:
+ARM_PLANTS = frozenset({"fr3"})  # plants that drive a real arm: one run at a time per arm
+
+
+def arm_of(job: Job) -> str | None:
+    """The kind of arm a job holds while it runs, or None (a simulation runs anywhere)."""
+    return job.plant if job.plant in ARM_PLANTS else None
+
+
+def parse_arms(specs: list[str] | None) -> dict[str, list[str]]:
+    """``["fr3=172.16.0.2", "fr3=172.16.0.3"]`` -> ``{"fr3": [both addresses]}``; a bad one is a SuiteError."""
+    arms: dict[str, list[str]] = {}
+    for spec in specs or []:
+        kind, eq, ip = spec.partition("=")
+        kind, ip = kind.strip(), ip.strip()
+        if not eq or kind not in ARM_PLANTS or not ip or any(c.isspace() or c in ",;=" for c in ip):
+            raise SuiteError(f"--arm {spec!r}: expected NAME=ROBOT_IP with NAME one of {', '.join(sorted(ARM_PLANTS))} "
+                             "(e.g. --arm fr3=172.16.0.2)")
+        arms.setdefault(kind, []).append(ip)
+    return arms
+
+
+class ArmPool:
+    """The arms one machine drives: a job takes an address for its run and gives it back, so each arm runs
+    one scenario at a time."""
+
+    def __init__(self, arms: dict[str, list[str]]) -> None:
+        self._free: dict[str, queue.Queue[str]] = {}
+        for kind, ips in arms.items():
+            q: queue.Queue[str] = queue.Queue()
+            for ip in ips:
+                q.put(ip)
+            self._free[kind] = q
+
+    def kinds(self) -> set[str]:
+        return set(self._free)
+
+    @contextlib.contextmanager
+    def take(self, kind: str | None) -> Iterator[str | None]:
+        if kind is None or kind not in self._free:
+            yield None
+            return
+        ip = self._free[kind].get()
+        try:
+            yield ip
+        finally:
+            self._free[kind].put(ip)
+
+
+def run_job(job: Job, out: Path, workers: Workers | None = None, robot_ip: str | None = None) -> JobResult:
+    """One job as ``python -m harness.run.worker`` in ``out`` (runs/, jobs/); ``robot_ip``: the arm it holds."""
     workers = workers or Workers()
     t0 = time.monotonic()
     base = JobResult(job.id, ERROR, 0.0, str(job.scenario_path), dict(job.overrides), run_verdict=ERROR,
-                     expect=declared_expectation(job.scenario_path))
+                     expect=declared_expectation(job.scenario_path), worker="local", axes=dict(job.axes))
     if job.error:
         if base.expect == ERROR:  # refused before it could run, as the scenario asks
             base.verdict, base.outcome, base.problems = PASS, vocab.REFUSED, [f"refused as expected: {job.error}"]
@@ -137,6 +202,8 @@ def run_job(job: Job, out: Path, workers: Workers | None = None) -> JobResult:
            "--result", str(result_path)]
     for k, v in job.overrides.items():
         cmd += [f"--{k}", str(v)]
+    if robot_ip:
+        cmd += ["--robot-ip", robot_ip]
     with open(log, "wb") as err:
         p = workers.start(cmd, err)
         if p is None:
@@ -165,7 +232,7 @@ def run_job(job: Job, out: Path, workers: Workers | None = None) -> JobResult:
     return JobResult(job.id, verdict, base.wall_s, str(job.scenario_path), dict(job.overrides),
                      doc["outcome"], doc["run_dir"], doc["log_path"], doc["plot_path"], doc["metrics"], doc["checks"],
                      doc["problems"], doc.get("error", "") if verdict == ERROR else "", run_verdict=doc["verdict"],
-                     expect=doc["expect"])
+                     expect=doc["expect"], worker="local", axes=dict(job.axes))
 
 
 class Progress:
@@ -241,59 +308,142 @@ def _relay_stop(interrupt: threading.Event, workers: Workers) -> None:
             return
 
 
+def finished_in(out: Path, suite_name: str) -> dict[str, JobResult]:
+    """The jobs a previous run of the suite finished in ``out`` (pass or fail; an error runs again), by id."""
+    p = out / "summary.json"
+    if not out.is_dir():
+        raise SuiteError(f"--resume {out}: no such folder")
+    try:
+        doc = json.loads(p.read_text())
+        scenarios = doc["scenarios"]
+        name = doc["suite"]
+    except OSError:
+        raise SuiteError(f"--resume {out}: no summary.json in it (not the output folder of a suite)") from None
+    except (ValueError, KeyError, TypeError):
+        raise SuiteError(f"--resume {out}: its summary.json is not a suite summary") from None
+    if name != suite_name:
+        raise SuiteError(f"--resume {out}: that folder is suite {name!r}'s, not {suite_name!r}'s")
+    done = [JobResult.from_dict(d) for d in scenarios]
+    return {r.id: r for r in done if r.verdict in (PASS, FAIL)}
+
+
+def _local_results(todo: list[Job], jobs: int, out: Path, workers: Workers,
+                   arms: ArmPool) -> Iterator[tuple[Job, JobResult]]:
+    def one(j: Job) -> JobResult:
+        with arms.take(arm_of(j)) as ip:
+            return run_job(j, out, workers, robot_ip=ip)
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = {pool.submit(one, j): j for j in todo}
+        for fut in as_completed(futures):
+            j = futures[fut]
+            try:
+                yield j, fut.result()
+            except Exception as exc:  # a bug in the suite runner itself: still report the job
+                yield j, JobResult(j.id, ERROR, 0.0, str(j.scenario_path), dict(j.overrides),
+                                   error=f"{type(exc).__name__}: {exc}", axes=dict(j.axes))
+
+
+def missing_arms(todo: list[Job], have: set[str], where: str, hint: str) -> None:
+    need: dict[str, list[str]] = {}
+    for j in todo:
+        kind = arm_of(j)
+        if kind and kind not in have and not j.error:
+            need.setdefault(kind, []).append(j.id)
+    if need:
+        parts = [f"{len(ids)} scenario(s) need an {kind} arm ({', '.join(ids)}) and {where} has none" for kind, ids in
+                 sorted(need.items())]
+        raise SuiteError("; ".join(parts) + f"; {hint}")
+
+
 def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None, baseline: str | Path | None = None,
               update_baseline: bool = False, say: Callable[[str], None] = lambda s: None,
-              live: bool | None = None, interrupt: threading.Event | None = None) -> SuiteResult:
-    """Every job of the suite, ``jobs`` at a time; the report for all that ran. ``interrupt`` (set on SIGINT or
-    SIGTERM) stops the workers in order, starts no more jobs, and reports what finished."""
+              live: bool | None = None, interrupt: threading.Event | None = None, cluster: str | None = None,
+              arms: dict[str, list[str]] | None = None, resume: str | Path | None = None) -> SuiteResult:
+    """Every job of the suite, ``jobs`` at a time here or on the Dask scheduler at ``cluster``; the report for
+    all that ran. ``interrupt`` (set on SIGINT or SIGTERM) stops the workers in order, starts no more jobs, and
+    reports what finished. ``arms``: the arms this machine drives, by kind (local runs only; a cluster's
+    workers bring their own). ``resume``: a previous output folder of this suite; only the jobs it did not
+    finish run, into it."""
     started = _dt.datetime.now()
     path = Path(path)
+    if resume is not None:
+        out = Path(resume)
+        if not out.is_dir():  # before load_suite writes variants into it
+            raise SuiteError(f"--resume {out}: no such folder")
     if out is None:
         out = Path("runs") / f"suite-{path.stem}-{started.strftime('%Y%m%d-%H%M%S')}"
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     suite = load_suite(path, out)
-    jobs = max(1, min(jobs, len(suite.jobs)))
+    kept = finished_in(out, suite.spec.name) if resume is not None else {}
+    kept = {k: r for k, r in kept.items() if k in {j.id for j in suite.jobs}}
+    todo = [j for j in suite.jobs if j.id not in kept]
     live = sys.stderr.isatty() if live is None else live
-    say(f"suite {suite.spec.name}: {len(suite.jobs)} scenario(s), {jobs} at a time, output {out}")
-    progress = Progress(len(suite.jobs), jobs, say, live)
-    t0 = time.monotonic()
-    by_id: dict[str, JobResult] = {}
     baseline_path = Path(baseline) if baseline else None
     compare_to = baseline_path if (baseline_path and not update_baseline) else None
     base_obj = load_baseline(compare_to) if compare_to else None  # a bad baseline file fails before any run
     tol = tolerances_from(suite.spec.tolerances, base_obj.tolerances) if base_obj else {}
     workers = Workers()
+    by_id: dict[str, JobResult] = dict(kept)
+    pool = ArmPool(arms or {})
+    engine = None
+    if cluster:
+        from harness.run.cluster import ClusterRun  # only here: a local suite imports and starts no Dask
+
+        engine = ClusterRun(cluster, out, say=say)  # an unreachable scheduler fails here, before anything runs
+        source = engine.results(todo, interrupt)  # needs an arm no worker has: fails on the first next()
+        slots = engine.nthreads
+    else:
+        missing_arms(todo, pool.kinds(), "this machine", "give each arm with --arm NAME=ROBOT_IP (or run the suite "
+                      "with --cluster on workers that own one)")
+        slots = max(1, min(jobs, len(todo)))
+        source = _local_results(todo, slots, out, workers, pool)
+    where = f"on {cluster} ({slots} worker thread(s))" if cluster else f"{slots} at a time"
+    again = f", {len(kept)} kept from {out}" if resume is not None else ""
+    say(f"suite {suite.spec.name}: {len(todo)} scenario(s){again}, {where}, output {out}")
+    progress = Progress(len(todo), slots, say, live)
+    t0 = time.monotonic()
     relay = threading.Thread(target=_relay_stop, args=(interrupt, workers), daemon=True) if interrupt else None
     if relay is not None:
         relay.start()
+
+    def result(lost: str = "") -> SuiteResult:
+        done = [by_id[j.id] for j in suite.jobs if j.id in by_id]
+        stopped = bool(interrupt is not None and interrupt.is_set())
+        return SuiteResult(suite.spec.name, out, done, time.monotonic() - t0, slots,
+                           str(baseline_path) if baseline_path else None,
+                           started_at=started.isoformat(timespec="seconds"), interrupted=stopped,
+                           not_run=len(suite.jobs) - len(done), cluster=cluster, lost=lost,
+                           resumed_from=str(out) if resume is not None else None)
+
     try:
-        with ThreadPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(run_job, j, out, workers): j for j in suite.jobs}
-            for fut in as_completed(futures):
-                j = futures[fut]
-                try:
-                    r = fut.result()
-                except Exception as exc:  # a bug in the suite runner itself: still report the job
-                    r = JobResult(j.id, ERROR, 0.0, str(j.scenario_path), dict(j.overrides), error=f"{type(exc).__name__}: {exc}")
-                if r.error.startswith("not run"):
-                    continue
-                if base_obj is not None:
-                    _attach_regressions(r, base_obj, tol)
-                by_id[r.id] = r
-                progress.finished(r)
+        for _j, r in source:
+            if r.error.startswith("not run"):
+                continue
+            if base_obj is not None:
+                _attach_regressions(r, base_obj, tol)
+            by_id[r.id] = r
+            progress.finished(r)
+            write_summary(result())  # what finished survives whatever ends the suite next
+    except ClusterError as exc:
+        progress.close()
+        res = result(lost=str(exc))
+        write_reports(res)
+        raise ClusterError(f"{exc}; {len(res.results)} of {len(suite.jobs)} scenario(s) finished, kept in {out} "
+                           f"(summary.json, index.html); run the rest with: hil suite {path} --resume {out}"
+                           + (f" --cluster {cluster}" if cluster else "")) from None
     finally:
         progress.close()
         workers.stopping.set()  # ends the relay
-    results = [by_id[j.id] for j in suite.jobs if j.id in by_id]
-    stopped = bool(interrupt is not None and interrupt.is_set())
-    res = SuiteResult(suite.spec.name, out, results, time.monotonic() - t0, jobs,
-                      str(baseline_path) if baseline_path else None, started_at=started.isoformat(timespec="seconds"),
-                      interrupted=stopped, not_run=len(suite.jobs) - len(results))
+        if engine is not None:
+            engine.close()
+    res = result()
+    stopped = res.interrupted
     if update_baseline and not stopped:
         if baseline_path is None:
             raise ValueError("--update-baseline needs --baseline FILE")
-        good = {r.id: r.metrics for r in results if r.verdict != ERROR}
+        good = {r.id: r.metrics for r in res.results if r.verdict != ERROR}
         keep = tolerances_from(suite.spec.tolerances,
                                load_baseline(baseline_path).tolerances if baseline_path.is_file() else None)
         write_baseline(baseline_path, suite.spec.name, good, keep)

@@ -91,6 +91,9 @@ class Matrix(_Overrides):
     controllers: dict[str, dict] | None = None
 
 
+AXIS_NAMES = {"path": "path", "disturbances": "disturbance", "controller": "controller"}  # scenario field -> axis
+
+
 class MatrixEntry(Strict):
     matrix: Matrix
 
@@ -154,6 +157,10 @@ class Job:
     clock: str = "lockstep"
     error: str | None = None  # the scenario does not validate: the job fails without running
     source: str = ""  # which suite entry made it
+    plant: str = "sim"  # the validated scenario's plant: an arm plant (fr3) needs a worker that owns such an arm
+    # a matrix variant's labels by axis (path, disturbance, controller): the report's matrix view reads these,
+    # not the name, which a label with a dash would make ambiguous
+    axes: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -198,7 +205,7 @@ def _validated(job: Job, data: dict | None) -> Job:
         else:
             sc = parse_scenario(yaml.safe_dump(data, sort_keys=False), str(job.scenario_path), job.overrides,
                                 robots=load_robot, folder=job.scenario_path.parent)
-        job.duration_s, job.clock = sc.duration_s, sc.clock
+        job.duration_s, job.clock, job.plant = sc.duration_s, sc.clock, sc.plant
     except ScenarioError as exc:
         job.error = str(exc)
     return job
@@ -345,7 +352,8 @@ def _matrix_jobs(m: Matrix, root: Path, out: Path, where: str) -> list[Job]:
         data = anchor_files(data, root)  # a matrix controller's files are relative to the suite file
         name = "-".join([str(base.get("name", base_files[0].stem)), *(label for label, _v in combo)])
         p = _write_variant(out, name, data)
-        jobs.append(_validated(Job(name + _suffix(ov), p, ov, source=where), {**data, "name": name}))
+        axes_of = {AXIS_NAMES[f]: label for (f, _ax), (label, _v) in zip(axes, combo)}
+        jobs.append(_validated(Job(name + _suffix(ov), p, ov, source=where, axes=axes_of), {**data, "name": name}))
     return jobs
 
 

@@ -22,6 +22,7 @@ from harness.contract.scenario import declared_expectation
 from harness.evaluate.metrics import json_safe
 from harness.run.runner import run_scenario
 from harness.run.signals import stop_on_signals
+from harness.transport.node import die_with_parent
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -32,10 +33,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int)
     p.add_argument("--clock")
     p.add_argument("--plant")
+    p.add_argument("--robot-ip", help="the arm's address, for plant fr3 (the suite's --arm, or the Dask worker's)")
     a = p.parse_args(argv)
     try:
         with stop_on_signals() as stop:  # SIGTERM from the suite: stop the run in order and report it
-            r = run_scenario(a.scenario, plant=a.plant, clock=a.clock, seed=a.seed, out=a.out,
+            # a Dask worker killed with SIGKILL sends no SIGTERM: the kernel does, so the run still stops in order
+            die_with_parent()
+            r = run_scenario(a.scenario, plant=a.plant, clock=a.clock, seed=a.seed, out=a.out, robot_ip=a.robot_ip,
                              say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event)
     except HilError as exc:
         print(f"error: {exc}", file=sys.stderr)
