@@ -22,10 +22,15 @@ def _cmd_suite(args: argparse.Namespace) -> int:
     if args.cluster and args.arm:
         raise SuiteError("--arm is for local runs; on a cluster each worker names its arms (hil worker --arm)")
     arms = parse_arms(args.arm)
+    cluster = None
+    if args.cluster:  # only then: a local suite imports and starts no Dask
+        from harness.run.cluster import ClusterRun
+
+        cluster = ClusterRun(args.cluster)  # an unreachable scheduler fails here, before anything is written
     with stop_on_signals() as stop:
         res = run_suite(args.suite, jobs=args.jobs, out=args.out, baseline=args.baseline,
                         update_baseline=args.update_baseline, say=lambda s: print(s, file=sys.stderr, flush=True),
-                        interrupt=stop.event, cluster=args.cluster, arms=arms, resume=args.resume)
+                        interrupt=stop.event, cluster=cluster, arms=arms, resume=args.resume)
     c = res.counts()
     print(f"{'PASS' if res.passed else 'FAIL'}  suite {res.name}: {c['passed']}/{c['total']} passed, {c['failed']} failed checks, "
           f"{c['regressed']} regressed, {c['errors']} could not run, {res.wall_s:.1f} s with {res.jobs} worker(s)"

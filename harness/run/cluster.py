@@ -38,7 +38,7 @@ import uuid
 from collections.abc import Iterator
 from dataclasses import asdict, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 from urllib.parse import urlparse
 
 import yaml
@@ -178,11 +178,11 @@ def unpack(answer: dict[str, Any], out: Path) -> JobResult:
 class ClusterRun:
     """A suite's connection to a Dask scheduler: submit jobs, yield their results as they finish."""
 
-    def __init__(self, address: str, out: Path, *, say: Callable[[str], None] = lambda s: None) -> None:
+    def __init__(self, address: str) -> None:
         check_reachable(address)
         from distributed import Client
 
-        self.address, self.out, self.say = address, out, say
+        self.address = address
         self.suite_id = uuid.uuid4().hex[:12]
         try:
             self.client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
@@ -215,7 +215,8 @@ class ClusterRun:
                 seen.setdefault(ev["job"], []).append(ev["worker"])
         return seen
 
-    def results(self, todo: list[Job], interrupt: threading.Event | None) -> Iterator[tuple[Job, JobResult]]:
+    def results(self, todo: list[Job], out: Path,
+                interrupt: threading.Event | None) -> Iterator[tuple[Job, JobResult]]:
         from distributed import Event, as_completed
         from distributed.client import FutureCancelledError
 
@@ -224,7 +225,7 @@ class ClusterRun:
         futures: dict[Any, Job] = {}
         for j in todo:
             if j.error:  # did not validate: nothing to run anywhere
-                yield j, run_job(j, self.out)
+                yield j, run_job(j, out)
                 continue
             kind = arm_of(j)
             # anchored: the files a scenario names are absolute paths, valid wherever the checkout is alike
@@ -264,7 +265,7 @@ class ClusterRun:
                                        f"{', '.join(starts) or 'no worker'})", attempts=max(1, len(starts)),
                                        worker=starts[-1] if starts else "", axes=dict(j.axes))
                     continue
-                r = unpack(answer, self.out)
+                r = unpack(answer, out)
                 starts = self._starts(j)
                 r.attempts = max(1, len(starts))
                 if r.attempts > 1:

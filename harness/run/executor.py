@@ -21,7 +21,7 @@ from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Protocol
 
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import ClusterError, SuiteError
@@ -308,6 +308,19 @@ def _relay_stop(interrupt: threading.Event, workers: Workers) -> None:
             return
 
 
+class Engine(Protocol):
+    """Where a suite's jobs run when not here: harness.run.cluster.ClusterRun (made by the CLI, so this module
+    never imports Dask)."""
+
+    address: str
+    nthreads: int
+
+    def results(self, todo: list[Job], out: Path,
+                interrupt: threading.Event | None) -> Iterator[tuple[Job, JobResult]]: ...
+
+    def close(self) -> None: ...
+
+
 def finished_in(out: Path, suite_name: str) -> dict[str, JobResult]:
     """The jobs a previous run of the suite finished in ``out`` (pass or fail; an error runs again), by id."""
     p = out / "summary.json"
@@ -358,9 +371,9 @@ def missing_arms(todo: list[Job], have: set[str], where: str, hint: str) -> None
 
 def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None, baseline: str | Path | None = None,
               update_baseline: bool = False, say: Callable[[str], None] = lambda s: None,
-              live: bool | None = None, interrupt: threading.Event | None = None, cluster: str | None = None,
+              live: bool | None = None, interrupt: threading.Event | None = None, cluster: Engine | None = None,
               arms: dict[str, list[str]] | None = None, resume: str | Path | None = None) -> SuiteResult:
-    """Every job of the suite, ``jobs`` at a time here or on the Dask scheduler at ``cluster``; the report for
+    """Every job of the suite, ``jobs`` at a time here or on ``cluster`` (a Dask scheduler's); the report for
     all that ran. ``interrupt`` (set on SIGINT or SIGTERM) stops the workers in order, starts no more jobs, and
     reports what finished. ``arms``: the arms this machine drives, by kind (local runs only; a cluster's
     workers bring their own). ``resume``: a previous output folder of this suite; only the jobs it did not
@@ -387,19 +400,16 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
     workers = Workers()
     by_id: dict[str, JobResult] = dict(kept)
     pool = ArmPool(arms or {})
-    engine = None
-    if cluster:
-        from harness.run.cluster import ClusterRun  # only here: a local suite imports and starts no Dask
-
-        engine = ClusterRun(cluster, out, say=say)  # an unreachable scheduler fails here, before anything runs
-        source = engine.results(todo, interrupt)  # needs an arm no worker has: fails on the first next()
-        slots = engine.nthreads
+    address = cluster.address if cluster is not None else None
+    if cluster is not None:
+        source = cluster.results(todo, out, interrupt)  # needs an arm no worker has: fails on the first next()
+        slots = cluster.nthreads
     else:
         missing_arms(todo, pool.kinds(), "this machine", "give each arm with --arm NAME=ROBOT_IP (or run the suite "
                       "with --cluster on workers that own one)")
         slots = max(1, min(jobs, len(todo)))
         source = _local_results(todo, slots, out, workers, pool)
-    where = f"on {cluster} ({slots} worker thread(s))" if cluster else f"{slots} at a time"
+    where = f"on {address} ({slots} worker thread(s))" if address else f"{slots} at a time"
     again = f", {len(kept)} kept from {out}" if resume is not None else ""
     say(f"suite {suite.spec.name}: {len(todo)} scenario(s){again}, {where}, output {out}")
     progress = Progress(len(todo), slots, say, live)
@@ -414,7 +424,7 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
         return SuiteResult(suite.spec.name, out, done, time.monotonic() - t0, slots,
                            str(baseline_path) if baseline_path else None,
                            started_at=started.isoformat(timespec="seconds"), interrupted=stopped,
-                           not_run=len(suite.jobs) - len(done), cluster=cluster, lost=lost,
+                           not_run=len(suite.jobs) - len(done), cluster=address, lost=lost,
                            resumed_from=str(out) if resume is not None else None)
 
     try:
@@ -432,12 +442,12 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
         write_reports(res)
         raise ClusterError(f"{exc}; {len(res.results)} of {len(suite.jobs)} scenario(s) finished, kept in {out} "
                            f"(summary.json, index.html); run the rest with: hil suite {path} --resume {out}"
-                           + (f" --cluster {cluster}" if cluster else "")) from None
+                           + (f" --cluster {address}" if address else "")) from None
     finally:
         progress.close()
         workers.stopping.set()  # ends the relay
-        if engine is not None:
-            engine.close()
+        if cluster is not None:
+            cluster.close()
     res = result()
     stopped = res.interrupted
     if update_baseline and not stopped:
