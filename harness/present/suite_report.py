@@ -67,13 +67,18 @@ tr.fail td.v{background:#f8d7d7;color:#7a1010;font-weight:600}
 tr.error td.v{background:#ffe9b3;color:#6b4b00;font-weight:600}
 ul{margin:0;padding-left:1.1em} pre{margin:0;max-width:38em;white-space:pre-wrap;font-size:.85em}
 img{border:1px solid #ddd} .links a{margin-right:.5em} .worse{color:#7a1010}
+.retry{background:#ffe9b3;color:#6b4b00;font-size:.8em;padding:0 4px;border-radius:3px}
 """
 
 
 def _row(r: JobResult, out: Path) -> str:
     label, cls = _verdict(r)
-    cells = [f"<td><b>{html.escape(r.id)}</b><br><small>{html.escape(r.outcome or '')}"
-             f" {r.wall_s:.1f} s</small></td>", f'<td class="v">{label}<br><small>{_grade(r)}</small></td>']
+    retry = (f' <span class="retry" title="a worker died while running it; run again on another">RETRIED: '
+             f'attempt {r.attempts}</span>' if r.attempts > 1 else "")
+    where = f" on {html.escape(r.worker)}" if r.worker and r.worker != "local" else ""
+    cells = [f'<td data-scenario="{html.escape(r.id)}"><b>{html.escape(r.id)}</b>{retry}<br><small>'
+             f"{html.escape(r.outcome or '')} {r.wall_s:.1f} s{where}</small></td>",
+             f'<td class="v">{label}<br><small>{_grade(r)}</small></td>']
     cells += [f'<td class="num">{_metric(r, k, s, f)}</td>' for k, _t, s, f in COLUMNS]
     notes = []
     for c in r.failed_checks:
@@ -114,6 +119,13 @@ def write_html(res: SuiteResult) -> Path:
     verdict = "INTERRUPTED" if res.interrupted else "PASSED" if res.passed else "FAILED"
     if res.interrupted:
         base += f"; stopped by a signal: {res.not_run} scenario(s) not run"
+    if res.lost:
+        verdict = "INCOMPLETE"
+        base += f"; {html.escape(res.lost)}: {res.not_run} scenario(s) not run (hil suite --resume {html.escape(str(res.out))})"
+    if res.cluster:
+        base += f"; on the Dask scheduler {html.escape(res.cluster)}"
+    if res.resumed_from:
+        base += "; resumed (kept what an earlier run finished)"
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>suite {html.escape(res.name)}: {verdict}</title>
 <style>{CSS}</style></head><body>
 <h1>suite {html.escape(res.name)}: {verdict}</h1>
@@ -144,7 +156,7 @@ def _job_suite(root: ET.Element, res: SuiteResult, r: JobResult) -> None:
     properties), one for the scenario's expectation, one for the baseline when compared."""
     ts = ET.SubElement(root, "testsuite", name=r.id, time=f"{r.wall_s:.3f}", timestamp=res.started_at)
     _properties(ts, {"verdict": r.run_verdict, "expect": r.expect, "outcome": r.outcome, "log": r.log_path or "",
-                     "scenario": r.scenario_path})
+                     "scenario": r.scenario_path, "attempts": r.attempts, "worker": r.worker})
     cls = f"suite.{res.name}.{r.id}"
     counts = {"tests": 0, "failures": 0, "errors": 0, "skipped": 0}
 
@@ -205,7 +217,8 @@ def write_junit(res: SuiteResult) -> Path:
 def write_summary(res: SuiteResult) -> Path:
     doc = {"suite": res.name, "passed": res.passed, "counts": res.counts(), "wall_s": res.wall_s, "jobs": res.jobs,
            "started_at": res.started_at, "baseline": res.baseline_path, "baseline_written": res.baseline_written,
-           "interrupted": res.interrupted, "not_run": res.not_run,
+           "interrupted": res.interrupted, "not_run": res.not_run, "cluster": res.cluster, "lost": res.lost,
+           "resumed_from": res.resumed_from,
            "scenarios": [asdict(r) for r in res.results]}
     p = res.out / "summary.json"
     p.write_text(json.dumps(doc, indent=2))

@@ -28,6 +28,7 @@ runs stop in order like local ones. The scheduler gone: ``ClusterError`` after t
 from __future__ import annotations
 
 import io
+import logging
 import os
 import shutil
 import socket
@@ -182,6 +183,8 @@ class ClusterRun:
         check_reachable(address)
         from distributed import Client
 
+        # a lost scheduler is reported once, as a ClusterError; distributed's own tracebacks would bury it
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
         self.address = address
         self.suite_id = uuid.uuid4().hex[:12]
         try:
