@@ -184,7 +184,8 @@ class ClusterRun:
         from distributed import Client
 
         # a lost scheduler is reported once, as a ClusterError; distributed's own tracebacks would bury it
-        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+        for name in ["distributed", *[n for n in logging.root.manager.loggerDict if n.startswith("distributed.")]]:
+            logging.getLogger(name).setLevel(logging.CRITICAL)  # dask's config gives some their own level
         self.address = address
         self.suite_id = uuid.uuid4().hex[:12]
         try:
