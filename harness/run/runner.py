@@ -258,12 +258,20 @@ def _run_dir(out: Path, name: str) -> Path:
     return d
 
 
+NETNS_ENV = "HIL_NETNS_"  # + the module, upper case: HIL_NETNS_CONTROLLER=NS runs the controller in netns NS
+
+
 def _spawn(module: str, args: list[str], log: Path, env: dict, key: bytes) -> subprocess.Popen:
-    """``python -m module args``, the run key on an inherited pipe (never on a command line or a disk)."""
+    """``python -m module args``, the run key on an inherited pipe (never on a command line or a disk).
+    ``$HIL_NETNS_<MODULE>`` (CONTROLLER, PLANT_SIM, FR3_BRIDGE) starts it under ``ip netns exec NS``: a
+    second host on one machine, for the multi-host test (tests/test_netns.py); ip execs in place, so the
+    pipe, the PID and the parent-death signal are the process's own."""
+    netns = os.environ.get(NETNS_ENV + module.upper(), "")
     f = open(log, "wb")
     fd = auth.key_pipe(key)
     try:
-        return subprocess.Popen([sys.executable, "-m", module, *args, "--key-fd", str(fd)], stdout=f,
+        return subprocess.Popen([*(["ip", "netns", "exec", netns] if netns else []), sys.executable, "-m", module,
+                                 *args, "--key-fd", str(fd)], stdout=f,
                                 stderr=subprocess.STDOUT, env=env, pass_fds=(fd,),
                                 start_new_session=True)  # a Ctrl-C in the terminal reaches the runner, which stops them in order
     finally:
