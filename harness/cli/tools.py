@@ -30,7 +30,7 @@ def _cmd_suite(args: argparse.Namespace) -> int:
     with stop_on_signals() as stop:
         res = run_suite(args.suite, jobs=args.jobs, out=args.out, baseline=args.baseline,
                         update_baseline=args.update_baseline, say=lambda s: print(s, file=sys.stderr, flush=True),
-                        interrupt=stop.event, cluster=cluster, arms=arms, resume=args.resume)
+                        interrupt=stop.event, cluster=cluster, arms=arms, resume=args.resume, history=args.history)
     c = res.counts()
     print(f"{'PASS' if res.passed else 'FAIL'}  suite {res.name}: {c['passed']}/{c['total']} passed, {c['failed']} failed checks, "
           f"{c['regressed']} regressed, {c['errors']} could not run, {res.wall_s:.1f} s with {res.jobs} worker(s)"
@@ -184,6 +184,8 @@ def add_commands(sub) -> None:
                    "plant: fr3 scenarios (one at a time per arm; repeat for more arms); local runs only")
     s.add_argument("--resume", type=Path, metavar="OUT", help="the output folder of an earlier run of this suite: "
                    "run only the scenarios it did not finish (pass or fail), into it")
+    s.add_argument("--history", type=Path, metavar="DIR", help="keep each night's summary in DIR; the report plots "
+                   "each scenario's key metrics over the last nights and marks where the baseline changed")
     s.set_defaults(fn=_cmd_suite)
 
     w = sub.add_parser("worker", help="a Dask worker for hil suite --cluster, with the arms it owns",

@@ -1,4 +1,11 @@
-"""A suite's reports: ``index.html`` for people, ``junit.xml`` for CI, ``summary.json`` for tools."""
+"""A suite's reports: ``index.html`` for people, ``junit.xml`` for CI, ``summary.json`` for tools.
+
+The page is the one a lab reads in the morning, in this order: what needs attention (errors, failures,
+regressions, retries), the matrix view (path x disturbance rows, a column per controller, each cell
+coloured by ``MATRIX_METRIC`` on one scale per matrix), each scenario's key metrics over the last nights
+(``--history``: inline SVG, nights that were not ok in red, a dashed line where the baseline changed), then
+every scenario, not-ok ones first.
+"""
 
 from __future__ import annotations
 
@@ -47,6 +54,8 @@ def _verdict(r: JobResult) -> tuple[str, str]:
         return ("FAIL + REGRESSED" if r.regressions else "FAIL"), "fail"
     if r.regressions:
         return "REGRESSED", "fail"
+    if r.expect == "failure":  # failed as it must: not a PASS to the eye (a 190 mm error is no success)
+        return "XFAIL", "xfail"
     return "PASS", "pass"
 
 
@@ -65,9 +74,14 @@ th{background:#f2f2f2;text-align:left} td.num{text-align:right;font-variant-nume
 tr.pass td.v{background:#d9f2d9;color:#145214;font-weight:600}
 tr.fail td.v{background:#f8d7d7;color:#7a1010;font-weight:600}
 tr.error td.v{background:#ffe9b3;color:#6b4b00;font-weight:600}
+tr.xfail td.v{background:#e6e6f5;color:#33336b;font-weight:600}
 ul{margin:0;padding-left:1.1em} pre{margin:0;max-width:38em;white-space:pre-wrap;font-size:.85em}
 img{border:1px solid #ddd} .links a{margin-right:.5em} .worse{color:#7a1010}
 .retry{background:#ffe9b3;color:#6b4b00;font-size:.8em;padding:0 4px;border-radius:3px}
+h2{font-size:1.1em;margin:1.2em 0 .4em} #attention li{margin:.15em 0} #attention .tag{font-weight:600}
+table.matrix td.cell{text-align:center;min-width:6em} table.matrix td.cell.bad{outline:2px solid #7a1010}
+table.matrix td.cell a{color:#222;text-decoration:none} .legend{font-size:.8em;color:#555}
+table.history td{padding:2px 6px} svg.spark{display:block}
 """
 
 
@@ -106,7 +120,154 @@ def _row(r: JobResult, out: Path) -> str:
         if rel:
             links.append(f'<a href="{html.escape(rel)}">{label_}</a>')
     cells.append(f'<td class="links">{" ".join(links)}</td>')
-    return f'<tr class="{cls}">' + "".join(cells) + "</tr>"
+    return f'<tr class="{cls}" id="row-{html.escape(r.id)}">' + "".join(cells) + "</tr>"
+
+
+def _rank(r: JobResult) -> int:
+    """Errors, failures, regressions and retries first: what a lab looks at before its coffee."""
+    if r.verdict == ERROR:
+        return 0
+    if r.verdict == FAIL:
+        return 1
+    if r.regressions:
+        return 2
+    return 3 if r.attempts > 1 else 4
+
+
+def _why(r: JobResult) -> str:
+    if r.verdict == ERROR:
+        return (r.error.splitlines() or ["could not run"])[-1]
+    reasons = [c["message"] for c in r.failed_checks] + [g["text"] for g in r.regressions] + r.problems[:1]
+    return reasons[0] if reasons else f"ran {r.attempts} times"
+
+
+def _attention(res: SuiteResult) -> str:
+    bad = sorted((r for r in res.results if not r.ok or r.attempts > 1), key=_rank)
+    if not bad:
+        return '<section id="attention"><h2>Needs attention</h2><p>nothing: every scenario passed</p></section>'
+    items = []
+    for r in bad:
+        label, cls = _verdict(r)
+        if r.ok:
+            label, cls = f"RETRIED ({r.attempts} attempts)", "retried"
+        items.append(f'<li class="{cls}" data-scenario="{html.escape(r.id)}"><span class="tag">{label}</span> '
+                     f"<b>{html.escape(r.id)}</b>: {html.escape(_why(r)[:240])}</li>")
+    return (f'<section id="attention"><h2>Needs attention ({len(bad)})</h2><ul>{"".join(items)}</ul>'
+            "</section>")
+
+
+MATRIX_METRIC = ("ee_rmse_m", "EE RMSE", 1e3, "mm")  # key, title, scale, unit: what the matrix cells show
+
+
+def _heat(t: float) -> str:
+    """Green (best of the matrix) through yellow to red (worst)."""
+    return f"hsl({120.0 * (1.0 - max(0.0, min(1.0, t))):.0f}, 70%, 78%)"
+
+
+def _finite(v) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+
+def _matrices(res: SuiteResult) -> str:
+    key, title, scale, unit = MATRIX_METRIC
+    groups: dict[str, list[JobResult]] = {}
+    for r in res.results:
+        if r.axes:
+            groups.setdefault(r.axes.get("base", ""), []).append(r)
+    parts = []
+    for base, rs in groups.items():
+        def labels(axis: str) -> list[str]:
+            return list(dict.fromkeys(r.axes.get(axis, "-") for r in rs))
+
+        paths, dists, ctrls = labels("path"), labels("disturbance"), labels("controller")
+        vals = [v for r in rs if (v := _finite(r.metrics.get(key))) is not None and v > 0]
+        lo, hi = (min(vals), max(vals)) if vals else (1.0, 1.0)
+        span = math.log(hi / lo) if hi > lo else 0.0  # log: errors span decades between controllers
+
+        cell = {(r.axes.get("path", "-"), r.axes.get("disturbance", "-"), r.axes.get("controller", "-")): r for r in rs}
+        rows = []
+        for p_ in paths:
+            for d in dists:
+                tds = [f"<th>{html.escape(p_)} / {html.escape(d)}</th>"]
+                for c in ctrls:
+                    r = cell.get((p_, d, c))
+                    if r is None:
+                        tds.append("<td>&ndash;</td>")
+                        continue
+                    v = _finite(r.metrics.get(key))
+                    t = (math.log(v / lo) / span if span else 0.0) if v and v > 0 else 1.0
+                    label, _cls = _verdict(r)
+                    shown = f"{v * scale:.3g} {unit}" if v is not None else "no data"
+                    tds.append(f'<td class="cell{"" if r.ok else " bad"}" style="background:{_heat(t)}" '
+                               f'data-scenario="{html.escape(r.id)}" data-value="{v if v is not None else ""}" '
+                               f'title="{html.escape(r.id)}"><a href="#row-{html.escape(r.id)}">{shown}<br>'
+                               f"<small>{label}</small></a></td>")
+                rows.append("<tr>" + "".join(tds) + "</tr>")
+        head = "<tr><th>path / disturbance</th>" + "".join(f"<th>{html.escape(c)}</th>" for c in ctrls) + "</tr>"
+        legend = (f'<div class="legend">colour: {title} on a log scale, green {lo * scale:.3g} {unit} to red '
+                  f"{hi * scale:.3g} {unit}; an outlined cell is not ok</div>" if vals else "")
+        parts.append(f'<h2>matrix {html.escape(base)}: {title} ({unit})</h2><table class="matrix" '
+                     f'data-base="{html.escape(base)}">{head}{"".join(rows)}</table>{legend}')
+    return f'<section id="matrix">{"".join(parts)}</section>' if parts else ""
+
+
+HISTORY_METRICS = [("ee_rmse_m", "EE RMSE", 1e3, "mm"), ("ee_max_err_m", "EE max", 1e3, "mm")]
+SPARK_W, SPARK_H, PAD = 240, 54, 6
+
+
+def _night_ok(s: dict) -> bool:
+    return s.get("verdict") == "pass" and not s.get("regressions")
+
+
+def _spark(nights: list[dict], sid: str, key: str, scale: float, unit: str) -> str:
+    """One metric of one scenario over the nights: a polyline, the not-ok nights in red, a dashed line
+    where the baseline changed; every point has its value as a tooltip."""
+    pts = []
+    for i, n in enumerate(nights):
+        s = next((x for x in n.get("scenarios", []) if x.get("id") == sid), None)
+        v = _finite((s or {}).get("metrics", {}).get(key))
+        if s is not None and v is not None:
+            pts.append((i, v * scale, _night_ok(s), str(n.get("started_at", ""))))
+    if not pts:
+        return "<td>&ndash;</td>"
+    lo, hi = min(p[1] for p in pts), max(p[1] for p in pts)
+    n = max(1, len(nights) - 1)
+
+    def x(i: float) -> float:
+        return PAD + (SPARK_W - 2 * PAD) * i / n
+
+    def y(v: float) -> float:
+        return SPARK_H - PAD - (SPARK_H - 2 * PAD) * ((v - lo) / (hi - lo) if hi > lo else 0.5)
+
+    marks = []
+    for i in range(1, len(nights)):
+        if nights[i].get("baseline_digest") != nights[i - 1].get("baseline_digest"):
+            xi = x(i - 0.5)
+            marks.append(f'<line class="baseline-change" x1="{xi:.1f}" x2="{xi:.1f}" y1="0" y2="{SPARK_H}" '
+                         f'stroke="#555" stroke-dasharray="3,2"><title>baseline changed before '
+                         f'{html.escape(str(nights[i].get("started_at", "")))}</title></line>')
+    line = " ".join(f"{x(i):.1f},{y(v):.1f}" for i, v, _ok, _t in pts)
+    dots = "".join(f'<circle class="night{"" if ok else " bad"}" cx="{x(i):.1f}" cy="{y(v):.1f}" r="{2.5 if ok else 3.5}" '
+                   f'fill="{"#2b6cb0" if ok else "#c53030"}"><title>{html.escape(t)}: {v:.4g} {unit}'
+                   f'{"" if ok else " (not ok)"}</title></circle>' for i, v, ok, t in pts)
+    return (f'<td><svg class="spark" data-metric="{key}" data-points="{len(pts)}" width="{SPARK_W}" '
+            f'height="{SPARK_H}" viewBox="0 0 {SPARK_W} {SPARK_H}" role="img">{"".join(marks)}'
+            f'<polyline points="{line}" fill="none" stroke="#2b6cb0" stroke-width="1.5"/>{dots}</svg>'
+            f"<small>{pts[-1][1]:.4g} {unit} (range {lo:.4g}..{hi:.4g})</small></td>")
+
+
+def _history(res: SuiteResult) -> str:
+    nights = res.history
+    if not nights:
+        return ""
+    changes = sum(nights[i].get("baseline_digest") != nights[i - 1].get("baseline_digest") for i in range(1, len(nights)))
+    head = "<tr><th>scenario</th>" + "".join(f"<th>{t} ({u})</th>" for _k, t, _s, u in HISTORY_METRICS) + "</tr>"
+    rows = [f'<tr data-scenario="{html.escape(r.id)}"><td>{html.escape(r.id)}</td>'
+            + "".join(_spark(nights, r.id, k, sc, u) for k, _t, sc, u in HISTORY_METRICS) + "</tr>"
+            for r in sorted(res.results, key=_rank)]
+    return (f'<section id="history"><h2>the last {len(nights)} night(s)</h2><div class="legend">oldest left, '
+            f"tonight right; red: not ok that night; dashed: the baseline changed ({changes} time(s))</div>"
+            f'<table class="history">{head}{"".join(rows)}</table></section>')
 
 
 def write_html(res: SuiteResult) -> Path:
@@ -131,8 +292,12 @@ def write_html(res: SuiteResult) -> Path:
 <h1>suite {html.escape(res.name)}: {verdict}</h1>
 <div class="sub">{c['passed']}/{c['total']} passed, {c['failed']} failed checks, {c['regressed']} regressed, {c['errors']} could not run;
 {res.wall_s:.0f} s wall time with {res.jobs} worker(s); started {html.escape(res.started_at)}; {base}</div>
-<table><tr>{head}</tr>
-{''.join(_row(r, res.out) for r in res.results)}
+{_attention(res)}
+{_matrices(res)}
+{_history(res)}
+<h2>every scenario</h2>
+<table id="scenarios"><tr>{head}</tr>
+{''.join(_row(r, res.out) for r in sorted(res.results, key=_rank))}
 </table></body></html>
 """
     p = res.out / "index.html"
@@ -218,7 +383,7 @@ def write_summary(res: SuiteResult) -> Path:
     doc = {"suite": res.name, "passed": res.passed, "counts": res.counts(), "wall_s": res.wall_s, "jobs": res.jobs,
            "started_at": res.started_at, "baseline": res.baseline_path, "baseline_written": res.baseline_written,
            "interrupted": res.interrupted, "not_run": res.not_run, "cluster": res.cluster, "lost": res.lost,
-           "resumed_from": res.resumed_from,
+           "resumed_from": res.resumed_from, "baseline_digest": res.baseline_digest,
            "scenarios": [asdict(r) for r in res.results]}
     p = res.out / "summary.json"
     p.write_text(json.dumps(doc, indent=2))

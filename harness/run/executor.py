@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import hashlib
 import json
 import queue
 import signal
@@ -28,6 +29,7 @@ from harness.contract.errors import ClusterError, SuiteError
 from harness.contract.scenario import declared_expectation
 from harness.evaluate.baseline import Baseline, compare, load_baseline, tolerances_from, write_baseline
 from harness.evaluate.verdict import ERROR, FAIL, PASS, Verdict
+from harness.present.history import history_folder, load_nights, record_night
 from harness.present.suite_report import write_reports, write_summary
 from harness.run.processes import tail
 from harness.run.suite import Job, load_suite
@@ -88,6 +90,8 @@ class SuiteResult:
     cluster: str | None = None  # the Dask scheduler's address; None: local worker processes
     lost: str = ""  # why the suite ended before every job finished (the scheduler went away)
     resumed_from: str | None = None  # the output folder whose finished jobs this run kept (--resume)
+    baseline_digest: str = ""  # of the baseline compared with (or written): the history marks where it changed
+    history: list[dict] = field(default_factory=list)  # the last nights' summaries, oldest first, tonight last
 
     @property
     def passed(self) -> bool:
@@ -267,7 +271,8 @@ class Progress:
             self.walls.append(r.wall_s)
             if not r.ok:
                 self.failed += 1
-            what = r.verdict.upper() + (" +REGRESSED" if r.regressions else "")
+            what = ("XFAIL" if r.verdict == PASS and r.expect == "failure" else r.verdict.upper()) + (
+                " +REGRESSED" if r.regressions else "") + (f" (attempt {r.attempts}, {r.worker})" if r.attempts > 1 else "")
             first = ""
             if r.verdict == ERROR:
                 first = " - " + r.error.splitlines()[-1][:120] if r.error else ""
@@ -372,14 +377,17 @@ def missing_arms(todo: list[Job], have: set[str], where: str, hint: str) -> None
 def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None, baseline: str | Path | None = None,
               update_baseline: bool = False, say: Callable[[str], None] = lambda s: None,
               live: bool | None = None, interrupt: threading.Event | None = None, cluster: Engine | None = None,
-              arms: dict[str, list[str]] | None = None, resume: str | Path | None = None) -> SuiteResult:
+              arms: dict[str, list[str]] | None = None, resume: str | Path | None = None,
+              history: str | Path | None = None) -> SuiteResult:
     """Every job of the suite, ``jobs`` at a time here or on ``cluster`` (a Dask scheduler's); the report for
     all that ran. ``interrupt`` (set on SIGINT or SIGTERM) stops the workers in order, starts no more jobs, and
     reports what finished. ``arms``: the arms this machine drives, by kind (local runs only; a cluster's
     workers bring their own). ``resume``: a previous output folder of this suite; only the jobs it did not
-    finish run, into it."""
+    finish run, into it. ``history``: a folder that keeps each complete night's summary; the report plots the
+    last nights from it."""
     started = _dt.datetime.now()
     path = Path(path)
+    nights_dir = history_folder(Path(history)) if history else None
     if resume is not None:
         out = Path(resume)
         if not out.is_dir():  # before load_suite writes variants into it
@@ -425,7 +433,8 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
                            str(baseline_path) if baseline_path else None,
                            started_at=started.isoformat(timespec="seconds"), interrupted=stopped,
                            not_run=len(suite.jobs) - len(done), cluster=address, lost=lost,
-                           resumed_from=str(out) if resume is not None else None)
+                           resumed_from=str(out) if resume is not None else None,
+                           baseline_digest=_digest(baseline_path))
 
     try:
         for _j, r in source:
@@ -458,5 +467,16 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
                                load_baseline(baseline_path).tolerances if baseline_path.is_file() else None)
         write_baseline(baseline_path, suite.spec.name, good, keep)
         res.baseline_written = str(baseline_path)
+        res.baseline_digest = _digest(baseline_path)
+    if nights_dir is not None and not stopped:
+        record_night(write_summary(res), nights_dir, suite.spec.name, res.started_at)
+        res.history = load_nights(nights_dir, suite.spec.name)
     write_reports(res)
     return res
+
+
+def _digest(p: Path | None) -> str:
+    try:
+        return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p else ""
+    except OSError:
+        return ""

@@ -158,7 +158,7 @@ class Job:
     error: str | None = None  # the scenario does not validate: the job fails without running
     source: str = ""  # which suite entry made it
     plant: str = "sim"  # the validated scenario's plant: an arm plant (fr3) needs a worker that owns such an arm
-    # a matrix variant's labels by axis (path, disturbance, controller): the report's matrix view reads these,
+    # a matrix variant's base name and labels by axis (path, disturbance, controller): the report's matrix view reads these,
     # not the name, which a label with a dash would make ambiguous
     axes: dict[str, str] = field(default_factory=dict)
 
@@ -352,7 +352,8 @@ def _matrix_jobs(m: Matrix, root: Path, out: Path, where: str) -> list[Job]:
         data = anchor_files(data, root)  # a matrix controller's files are relative to the suite file
         name = "-".join([str(base.get("name", base_files[0].stem)), *(label for label, _v in combo)])
         p = _write_variant(out, name, data)
-        axes_of = {AXIS_NAMES[f]: label for (f, _ax), (label, _v) in zip(axes, combo)}
+        axes_of = {"base": str(base.get("name", base_files[0].stem)),
+                   **{AXIS_NAMES[f]: label for (f, _ax), (label, _v) in zip(axes, combo)}}
         jobs.append(_validated(Job(name + _suffix(ov), p, ov, source=where, axes=axes_of), {**data, "name": name}))
     return jobs
 
