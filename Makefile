@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 EMU_VENV  := .venv-franka-sim
 EMU_STAMP := $(EMU_VENV)/.installed
 
-.PHONY: setup demo test bench bench-prediction models clean fr3-emulator-env fr3-emulator bench-bridge test-deep nightly
+.PHONY: setup demo test bench bench-prediction models clean fr3-emulator-env fr3-emulator bench-bridge test-deep nightly browser
 
 $(STAMP): pyproject.toml examples/plugin_controller/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -36,7 +36,11 @@ fr3-emulator: $(EMU_STAMP)
 demo: setup
 	$(VENV)/bin/hil run scenarios/default.yaml
 
-test: setup fr3-emulator-env
+# headless Chromium from the distribution, for the report's browser test (tests/test_report_browser.py)
+browser:
+	@command -v chromium >/dev/null || { apt-get update && apt-get install -y chromium; }
+
+test: setup fr3-emulator-env browser
 	$(PY) -m pytest -q
 
 # the property tests with many more generated scenarios (a few minutes per 25 runs)
@@ -45,7 +49,7 @@ test-deep: setup
 
 # the nightly suite against its committed baseline; report in runs/suite-nightly-*/index.html
 nightly: setup
-	$(VENV)/bin/hil suite scenarios/nightly.yaml --jobs 2 --baseline scenarios/nightly.baseline.json
+	$(VENV)/bin/hil suite scenarios/nightly.yaml --jobs 2 --baseline scenarios/nightly.baseline.json --history runs/nights
 
 bench: setup
 	$(PY) bench/loop.py

@@ -30,7 +30,10 @@ def history_folder(d: Path) -> Path:
 
 def record_night(summary: Path, d: Path, suite: str, started_at: str) -> Path:
     stamp = _dt.datetime.fromisoformat(started_at).strftime("%Y%m%d-%H%M%S") if started_at else "unknown"
-    dest = d / f"{suite}-{stamp}.json"
+    dest, n = d / f"{suite}-{stamp}.json", 1
+    while dest.exists():  # two suites started in the same second are two nights
+        n += 1
+        dest = d / f"{suite}-{stamp}-{n}.json"
     shutil.copyfile(summary, dest)
     return dest
 
