@@ -214,3 +214,32 @@ def test_the_shipped_sweep_suite_expands_to_valid_points(tmp_path):
     assert [j.id for j in jobs] == [f"computed_torque-lat_{lat}-kg_{kg}" for lat in ("0", "2.5", "5")
                                     for kg in ("0.5", "1", "2")]
     assert all(j.error is None and j.duration_s == 4 for j in jobs)
+
+
+def test_resume_runs_only_what_the_folder_did_not_finish(tmp_path):
+    names = [_scenario(tmp_path, n) for n in ("ra", "rb", "rc")]
+    suite = _suite(tmp_path, "res", names)
+    out = tmp_path / "out"
+    first = run_suite(suite, jobs=2, out=out)
+    assert first.passed
+    # as if the suite had been cut short: rc never reported, rb an error (errors run again)
+    doc = json.loads((out / "summary.json").read_text())
+    doc["scenarios"] = [s for s in doc["scenarios"] if s["id"] != "rc"]
+    next(s for s in doc["scenarios"] if s["id"] == "rb")["verdict"] = "error"
+    (out / "summary.json").write_text(json.dumps(doc))
+    before = {s["id"]: s["run_dir"] for s in doc["scenarios"]}
+    res = run_suite(suite, jobs=2, resume=out)
+    by_id = {r.id: r for r in res.results}
+    assert set(by_id) == {"ra", "rb", "rc"} and res.passed and res.resumed_from == str(out)
+    assert by_id["ra"].run_dir == before["ra"] and by_id["rb"].run_dir != before["rb"]
+    assert len(list((out / "runs").iterdir())) == 5  # 3 + the 2 run again
+    with pytest.raises(SuiteError, match="suite 'res'"):
+        run_suite(_suite(tmp_path, "other", names[:1]), resume=out)
+
+
+def test_an_fr3_scenario_without_an_arm_is_refused_before_anything_runs(tmp_path):
+    fr3 = {"file": str(ROOT / "scenarios/fr3_hypotrochoid.yaml"), "id": "needs-arm", "set": {"plant": "fr3"}}
+    suite = _suite(tmp_path, "arm", [_scenario(tmp_path, "sim1"), fr3])
+    with pytest.raises(SuiteError, match=r"1 scenario\(s\) need an fr3 arm \(needs-arm\).*--arm NAME=ROBOT_IP"):
+        run_suite(suite, jobs=2, out=tmp_path / "out")
+    assert not (tmp_path / "out" / "runs").exists()
