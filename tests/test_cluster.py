@@ -12,6 +12,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -255,3 +256,36 @@ def test_the_scheduler_gone_keeps_what_finished_and_resume_runs_the_rest(tmp_pat
     for i, d in kept.items():  # what had finished was not run again
         assert done[i]["run_dir"] == d["run_dir"] and done[i]["worker"] == "w1"
     assert {d["worker"] for i, d in done.items() if i not in kept} == {"w9"}
+
+
+def test_a_signal_stops_a_cluster_suite_in_order(tmp_path, cluster):
+    cluster.worker("w1")
+    base = yaml.safe_load((ROOT / "scenarios/computed_torque.yaml").read_text())
+    entries = []
+    for name, fields in (("quick", {"duration_s": 0.5}), ("slow", {"clock": "realtime", "duration_s": 40.0}),
+                         *((f"later{i}", {"duration_s": 0.5}) for i in range(3))):
+        (tmp_path / f"{name}.yaml").write_text(yaml.safe_dump({**base, "name": name, "watchdog_ms": 500, **fields}))
+        entries.append(f"{name}.yaml")
+    suite = tmp_path / "stop.suite.yaml"
+    suite.write_text(yaml.safe_dump({"name": "stopme", "scenarios": entries}))
+    out = tmp_path / "out"
+    p = subprocess.Popen([*HIL, "suite", str(suite), "--cluster", cluster.address, "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    # the worker is on this machine: its temporary run folder shows when the slow run is going
+    while time.monotonic() < deadline and not list(Path(tempfile.gettempdir()).glob("hil-job-*/runs/slow-*/run.mcap")):
+        time.sleep(0.2)
+    time.sleep(1.5)
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGTERM)
+    stdout, stderr = p.communicate(timeout=60)
+    assert time.monotonic() - t0 < 30  # not the 40 s scenario, nor the three after it
+    assert p.returncode == 143, stdout + stderr
+    summary = _summary(out)
+    by_id = {s["id"]: s for s in summary["scenarios"]}
+    assert summary["interrupted"] is True and by_id["quick"]["verdict"] == "pass"
+    assert by_id["slow"]["verdict"] == "error" and "interrupted" in by_id["slow"]["error"], by_id
+    # Dask need not start jobs in the suite's order: each later one either ran to its end or never started
+    later = [by_id[f"later{i}"] for i in range(3) if f"later{i}" in by_id]
+    assert all(d["verdict"] == "pass" for d in later), later
+    assert summary["not_run"] == 3 - len(later) and len(later) < 3

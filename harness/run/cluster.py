@@ -89,20 +89,6 @@ def _worker_arms() -> ArmPool:
         return _POOL
 
 
-def _watch_stop(name: str, workers: Workers, done: threading.Event) -> None:
-    from distributed import Event
-
-    ev = Event(name)
-    while not done.is_set():
-        try:
-            if ev.wait(1.0):
-                workers.stop_all()
-                return
-        except Exception:  # the scheduler is gone: the run goes on, its result has nowhere to go anyway
-            if done.wait(1.0):
-                return
-
-
 def _pack(root: Path) -> bytes:
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w:gz") as tar:
@@ -114,7 +100,7 @@ def _pack(root: Path) -> bytes:
 
 def run_task(job: Job, scenario_text: str, suite_id: str) -> dict[str, Any]:
     """One job on a Dask worker: the same ``run_job`` as a local suite, in a temporary folder sent back."""
-    from distributed import get_worker
+    from distributed import Event, get_worker
 
     w = get_worker()
     name = str(w.name) if w.name is not None else w.address
@@ -124,14 +110,31 @@ def run_task(job: Job, scenario_text: str, suite_id: str) -> dict[str, Any]:
         scenario = root / "scenarios" / job.scenario_path.name
         scenario.parent.mkdir()
         scenario.write_text(scenario_text)
-        workers, done = Workers(), threading.Event()
-        watcher = threading.Thread(target=_watch_stop, args=(f"hil-stop-{suite_id}", workers, done), daemon=True)
-        watcher.start()
-        try:
+        workers = Workers()
+        answer: dict[str, JobResult] = {}
+
+        def run() -> None:
             with _worker_arms().take(arm_of(job)) as ip:
-                r = run_job(replace(job, scenario_path=scenario), root, workers, robot_ip=ip)
-        finally:
-            done.set()
+                answer["r"] = run_job(replace(job, scenario_path=scenario), root, workers, robot_ip=ip)
+
+        # the suite's stop request, polled from this thread: a distributed Event works only in the task's own
+        # thread (its client is found from the thread's context), so the run goes to a thread instead
+        stop = Event(f"hil-stop-{suite_id}")
+        if stop.is_set():  # queued on this worker before the stop: not run, like a local job not yet started
+            workers.stopping.set()
+        runner = threading.Thread(target=run, daemon=True)
+        runner.start()
+        while runner.is_alive():
+            try:
+                if stop.wait(1.0):
+                    workers.stop_all()
+                    break
+            except Exception:  # the scheduler is gone: the run goes on, its result has nowhere to go anyway
+                runner.join(1.0)
+        runner.join()
+        if "r" not in answer:
+            raise RuntimeError(f"job {job.id}: run_job ended without a result")  # its traceback is on the worker
+        r = answer["r"]
         r.worker = name
         return {"result": asdict(r), "root": str(root), "files": _pack(root)}
 
@@ -270,6 +273,7 @@ class ClusterRun:
                                        worker=starts[-1] if starts else "", axes=dict(j.axes))
                     continue
                 r = unpack(answer, out)
+                r.scenario_path = str(j.scenario_path)  # the client's copy, not the worker's temporary one
                 starts = self._starts(j)
                 r.attempts = max(1, len(starts))
                 if r.attempts > 1:
