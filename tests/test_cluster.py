@@ -161,8 +161,11 @@ def test_the_fr3_scenario_runs_on_the_worker_that_owns_the_arm(tmp_path, cluster
         cluster.worker("arm-owner", f"fr3={emu.ip}")
         r = subprocess.run([*HIL, "suite", str(p), "--cluster", cluster.address, "--out", str(tmp_path / "out")],
                            capture_output=True, text=True, timeout=300)
+        # and without a cluster: this machine's --arm, the same ArmPool
+        here = run_suite(p, jobs=2, out=tmp_path / "here", arms={"fr3": [emu.ip]})
     finally:
         emu.stop()
+    assert {x.id: x.outcome for x in here.results} == {"in-sim": "finished", "on-the-arm": "finished"}
     assert r.returncode in (0, 1), r.stdout + r.stderr
     by_id = _by_id(tmp_path / "out")
     assert by_id["on-the-arm"]["worker"] == "arm-owner"
