@@ -13,6 +13,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -21,6 +22,8 @@ import pytest
 import yaml
 
 from fr3_bridge.emulator_process import Emulator
+from harness.contract.errors import ClusterError
+from harness.run.cluster import ClusterRun
 from harness.run.executor import run_suite
 from harness.transport.session import free_port
 
@@ -292,3 +295,25 @@ def test_a_signal_stops_a_cluster_suite_in_order(tmp_path, cluster):
     later = [by_id[f"later{i}"] for i in range(3) if f"later{i}" in by_id]
     assert all(d["verdict"] == "pass" for d in later), later
     assert summary["not_run"] == 3 - len(later) and len(later) < 3
+
+
+def test_a_suite_whose_last_worker_died_gives_up_and_keeps_what_finished(tmp_path, cluster):
+    w1 = cluster.worker("w1")
+    out = tmp_path / "out"
+
+    def kill_after_the_first() -> None:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if (out / "summary.json").is_file() and _summary(out)["scenarios"]:
+                os.kill(w1.pid, signal.SIGKILL)
+                return
+            time.sleep(0.2)
+
+    killer = threading.Thread(target=kill_after_the_first, daemon=True)
+    killer.start()
+    t0 = time.monotonic()
+    with pytest.raises(ClusterError, match=r"no worker has been connected .* for 3 s; 1 of 4 .* --resume"):
+        run_suite(_suite(tmp_path, "alone", 2.0), out=out, cluster=ClusterRun(cluster.address, no_workers_s=3.0))
+    assert time.monotonic() - t0 < 90
+    summary = _summary(out)
+    assert len(summary["scenarios"]) == 1 and summary["not_run"] == 3 and "no worker" in summary["lost"]

@@ -35,6 +35,7 @@ import socket
 import tarfile
 import tempfile
 import threading
+import time
 import uuid
 from collections.abc import Iterator
 from dataclasses import asdict, replace
@@ -52,6 +53,7 @@ from harness.run.suite import Job, read_scenario_data
 ENV_ARMS = "HIL_ARMS"
 ATTEMPT_TOPIC = "hil-job-start"
 CONNECT_TIMEOUT_S = 10.0
+NO_WORKERS_S = 120.0  # a suite whose scheduler has had no worker this long gives up (kept results, --resume)
 
 
 def arm_resource(kind: str) -> str:
@@ -182,14 +184,14 @@ def unpack(answer: dict[str, Any], out: Path) -> JobResult:
 class ClusterRun:
     """A suite's connection to a Dask scheduler: submit jobs, yield their results as they finish."""
 
-    def __init__(self, address: str) -> None:
+    def __init__(self, address: str, *, no_workers_s: float = NO_WORKERS_S) -> None:
         check_reachable(address)
         from distributed import Client
 
         # a lost scheduler is reported once, as a ClusterError; distributed's own tracebacks would bury it
         for name in ["distributed", *[n for n in logging.root.manager.loggerDict if n.startswith("distributed.")]]:
             logging.getLogger(name).setLevel(logging.CRITICAL)  # dask's config gives some their own level
-        self.address = address
+        self.address, self.no_workers_s = address, no_workers_s
         self.suite_id = uuid.uuid4().hex[:12]
         try:
             self.client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
@@ -241,18 +243,35 @@ class ClusterRun:
                                      resources={arm_resource(kind): 1} if kind else None, pure=False, retries=0)
             futures[fut] = j
         stopping = threading.Event()
+        lost: list[str] = []  # why the watch gave the suite up (no workers left), for the loop below
 
-        def relay() -> None:
-            while not stopping.is_set():
-                if interrupt is not None and interrupt.wait(0.2):
+        def watch() -> None:
+            """Relays a stop request to the tasks; gives up when the scheduler has had no worker for
+            ``no_workers_s`` (its tasks would wait for one forever)."""
+            alone_since: float | None = None
+            checked = 0.0
+            while not stopping.wait(0.2):
+                if interrupt is not None and interrupt.is_set():
                     stop.set()
                     running = {k for keys in self.client.processing().values() for k in keys}
                     self.client.cancel([f for f in futures if f.key not in running and not f.done()])
                     return
-                if interrupt is None:
+                now = time.monotonic()
+                if now - checked < 1.0:
+                    continue
+                checked = now
+                try:
+                    n = len(self.client.scheduler_info(n_workers=-1)["workers"])
+                except Exception:
+                    continue  # the scheduler itself is gone: the loop below hears of it
+                alone_since = None if n else (alone_since or now)
+                if alone_since is not None and now - alone_since >= self.no_workers_s:
+                    lost.append(f"no worker has been connected to the Dask scheduler at {self.address} for "
+                                f"{self.no_workers_s:.0f} s")
+                    self.client.cancel([f for f in futures if not f.done()])
                     return
 
-        watcher = threading.Thread(target=relay, daemon=True)
+        watcher = threading.Thread(target=watch, daemon=True)
         watcher.start()
         try:
             for fut in as_completed(list(futures), loop=self.client.loop):
@@ -260,6 +279,8 @@ class ClusterRun:
                 try:
                     answer = fut.result()
                 except FutureCancelledError:
+                    if lost:
+                        raise ClusterError(lost[0]) from None
                     if interrupt is not None and interrupt.is_set():
                         continue  # not run: the suite was stopped first
                     raise ClusterError(f"lost the Dask scheduler at {self.address}") from None
