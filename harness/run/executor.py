@@ -24,6 +24,8 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Callable, Protocol
 
+import yaml
+
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import ClusterError, SuiteError
 from harness.contract.scenario import declared_expectation
@@ -326,23 +328,29 @@ class Engine(Protocol):
     def close(self) -> None: ...
 
 
-def finished_in(out: Path, suite_name: str) -> dict[str, JobResult]:
-    """The jobs a previous run of the suite finished in ``out`` (pass or fail; an error runs again), by id."""
+def finished_in(out: Path) -> tuple[str, dict[str, JobResult]]:
+    """The suite's name and the jobs an earlier run of it finished in ``out`` (pass or fail; an error runs
+    again), by id."""
     p = out / "summary.json"
     if not out.is_dir():
         raise SuiteError(f"--resume {out}: no such folder")
     try:
         doc = json.loads(p.read_text())
-        scenarios = doc["scenarios"]
-        name = doc["suite"]
+        done = [JobResult.from_dict(d) for d in doc["scenarios"]]
+        name = str(doc["suite"])
     except OSError:
         raise SuiteError(f"--resume {out}: no summary.json in it (not the output folder of a suite)") from None
     except (ValueError, KeyError, TypeError):
         raise SuiteError(f"--resume {out}: its summary.json is not a suite summary") from None
-    if name != suite_name:
-        raise SuiteError(f"--resume {out}: that folder is suite {name!r}'s, not {suite_name!r}'s")
-    done = [JobResult.from_dict(d) for d in scenarios]
-    return {r.id: r for r in done if r.verdict in (PASS, FAIL)}
+    return name, {r.id: r for r in done if r.verdict in (PASS, FAIL)}
+
+
+def _suite_name(path: Path) -> str | None:
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError):
+        return None
+    return str(raw["name"]) if isinstance(raw, dict) and "name" in raw else None
 
 
 def _local_results(todo: list[Job], jobs: int, out: Path, workers: Workers,
@@ -388,16 +396,19 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
     started = _dt.datetime.now()
     path = Path(path)
     nights_dir = history_folder(Path(history)) if history else None
+    kept: dict[str, JobResult] = {}
     if resume is not None:
         out = Path(resume)
-        if not out.is_dir():  # before load_suite writes variants into it
-            raise SuiteError(f"--resume {out}: no such folder")
+        was, kept = finished_in(out)  # before load_suite writes variants into it
     if out is None:
         out = Path("runs") / f"suite-{path.stem}-{started.strftime('%Y%m%d-%H%M%S')}"
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if resume is not None:
+        name = _suite_name(path)  # None: unreadable, and load_suite says why before it writes anything
+        if name is not None and was != name:
+            raise SuiteError(f"--resume {out}: that folder holds suite {was!r}, not {name!r}")
     suite = load_suite(path, out)
-    kept = finished_in(out, suite.spec.name) if resume is not None else {}
     kept = {k: r for k, r in kept.items() if k in {j.id for j in suite.jobs}}
     todo = [j for j in suite.jobs if j.id not in kept]
     live = sys.stderr.isatty() if live is None else live

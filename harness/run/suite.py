@@ -28,7 +28,8 @@ A suite is YAML::
     tolerances: {ee_rmse_m: {rel: 0.05}}  # regression tolerances over the defaults (harness.evaluate.baseline)
 
 A matrix variant is named ``<base name>-<path>-<disturbance>-<controller>``
-(axes left out keep the base's value and add nothing to the name). A sweep point
+(axes left out keep the base's value and add nothing to the name); its ``Job.axes`` records the base
+name and each label, so the report's matrix view never parses names. A sweep point
 is named ``<base name>-<label>_<value>-...`` in the order of ``vary``, e.g.
 ``computed_torque-lat_2.5-mass_1-kp_400-seed_94-slat_4``: the label is ``as:`` or the path's last key,
 the value is written with 6 significant digits (``e+`` as ``e``) and any
