@@ -28,7 +28,8 @@ A suite is YAML::
     tolerances: {ee_rmse_m: {rel: 0.05}}  # regression tolerances over the defaults (harness.evaluate.baseline)
 
 A matrix variant is named ``<base name>-<path>-<disturbance>-<controller>``
-(axes left out keep the base's value and add nothing to the name). A sweep point
+(axes left out keep the base's value and add nothing to the name); its ``Job.axes`` records the base
+name and each label, so the report's matrix view never parses names. A sweep point
 is named ``<base name>-<label>_<value>-...`` in the order of ``vary``, e.g.
 ``computed_torque-lat_2.5-mass_1-kp_400-seed_94-slat_4``: the label is ``as:`` or the path's last key,
 the value is written with 6 significant digits (``e+`` as ``e``) and any
@@ -89,6 +90,9 @@ class Matrix(_Overrides):
     paths: dict[str, dict] | None = None
     disturbances: dict[str, list[dict]] | None = None
     controllers: dict[str, dict] | None = None
+
+
+AXIS_NAMES = {"path": "path", "disturbances": "disturbance", "controller": "controller"}  # scenario field -> axis
 
 
 class MatrixEntry(Strict):
@@ -154,6 +158,10 @@ class Job:
     clock: str = "lockstep"
     error: str | None = None  # the scenario does not validate: the job fails without running
     source: str = ""  # which suite entry made it
+    plant: str = "sim"  # the validated scenario's plant: an arm plant (fr3) needs a worker that owns such an arm
+    # a matrix variant's base name and labels by axis (path, disturbance, controller): the report's matrix view reads these,
+    # not the name, which a label with a dash would make ambiguous
+    axes: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -198,7 +206,7 @@ def _validated(job: Job, data: dict | None) -> Job:
         else:
             sc = parse_scenario(yaml.safe_dump(data, sort_keys=False), str(job.scenario_path), job.overrides,
                                 robots=load_robot, folder=job.scenario_path.parent)
-        job.duration_s, job.clock = sc.duration_s, sc.clock
+        job.duration_s, job.clock, job.plant = sc.duration_s, sc.clock, sc.plant
     except ScenarioError as exc:
         job.error = str(exc)
     return job
@@ -345,7 +353,9 @@ def _matrix_jobs(m: Matrix, root: Path, out: Path, where: str) -> list[Job]:
         data = anchor_files(data, root)  # a matrix controller's files are relative to the suite file
         name = "-".join([str(base.get("name", base_files[0].stem)), *(label for label, _v in combo)])
         p = _write_variant(out, name, data)
-        jobs.append(_validated(Job(name + _suffix(ov), p, ov, source=where), {**data, "name": name}))
+        axes_of = {"base": str(base.get("name", base_files[0].stem)),
+                   **{AXIS_NAMES[f]: label for (f, _ax), (label, _v) in zip(axes, combo)}}
+        jobs.append(_validated(Job(name + _suffix(ov), p, ov, source=where, axes=axes_of), {**data, "name": name}))
     return jobs
 
 
