@@ -27,6 +27,9 @@ RATE_SAFETY = 0.9  # use 90% of the rate limit: libfranka's own check sees filte
 
 @dataclass
 class GuardReport:
+    """What the guard did on its latest call. The guard owns one and refills it every call (the 1 kHz loop
+    allocates nothing): read it before the next call, copy what must outlive it."""
+
     clamped: bool = False
     rate_limited: bool = False
     guarded: list[int] = field(default_factory=list)  # joints inside the guard margin, pushed back
@@ -43,39 +46,63 @@ class TorqueGuard:
         self.q_min = np.asarray(q_min, float)
         self.q_max = np.asarray(q_max, float)
         self.last = np.zeros_like(self.tau_max)  # the torque written last cycle (the FCI starts at zero)
-        self._out = np.zeros_like(self.tau_max)
+        self.report = GuardReport()
+        n = self.tau_max.shape
+        self._neg_tau_max = -self.tau_max
+        self._wall_lo = self.q_min + GUARD_MARGIN_RAD
+        self._wall_hi = self.q_max - GUARD_MARGIN_RAD
+        self._hard_lo = self.q_min + HARD_MARGIN_RAD
+        self._hard_hi = self.q_max - HARD_MARGIN_RAD
+        self._tau, self._clipped, self._out = np.zeros(n), np.zeros(n), np.zeros(n)
+        self._lo_pen, self._hi_pen, self._lo, self._hi = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+        self._b1, self._b2 = np.zeros(n, bool), np.zeros(n, bool)
 
     def __call__(self, target: np.ndarray, q: np.ndarray, dq: np.ndarray,
                  robot_last: np.ndarray | None = None) -> tuple[np.ndarray, GuardReport]:
         """``robot_last``: the torque the robot reports in force (``tau_J_d``). When a write of ours
-        was lost or late, the robot's last torque is not ours, so the step is bounded against both."""
-        rep = GuardReport()
-        tau = np.array(target, dtype=float)
-        lo_pen = (self.q_min + GUARD_MARGIN_RAD) - q  # > 0: inside the lower margin
-        hi_pen = q - (self.q_max - GUARD_MARGIN_RAD)
-        for j in np.flatnonzero((lo_pen > 0) | (hi_pen > 0)):
-            if lo_pen[j] > 0:
-                push = GUARD_STIFFNESS * lo_pen[j] - GUARD_DAMPING * min(dq[j], 0.0)
-                if tau[j] < push:
-                    tau[j] = push  # no torque towards the limit beyond what the wall allows
-                    rep.guarded.append(int(j))
-            else:
-                push = -GUARD_STIFFNESS * hi_pen[j] - GUARD_DAMPING * max(dq[j], 0.0)
-                if tau[j] > push:
-                    tau[j] = push
-                    rep.guarded.append(int(j))
-        rep.at_hard_limit = np.flatnonzero((q < self.q_min + HARD_MARGIN_RAD) | (q > self.q_max - HARD_MARGIN_RAD)).tolist()
-        clipped = np.clip(tau, -self.tau_max, self.tau_max)
-        rep.clamped = bool(np.any(clipped != tau))
+        was lost or late, the robot's last torque is not ours, so the step is bounded against both.
+
+        Returns the guard's own output buffer and report, both overwritten by the next call."""
+        rep = self.report
+        rep.guarded.clear()
+        rep.at_hard_limit.clear()
+        tau, b1, b2 = self._tau, self._b1, self._b2
+        np.copyto(tau, target)
+        lo_pen = np.subtract(self._wall_lo, q, out=self._lo_pen)  # > 0: inside the lower margin
+        hi_pen = np.subtract(q, self._wall_hi, out=self._hi_pen)
+        # rare: only near a limit is the per-joint walk worth its cost (fmax: a NaN joint must not hide another)
+        if np.fmax.reduce(lo_pen) > 0 or np.fmax.reduce(hi_pen) > 0:
+            for j in range(tau.shape[0]):
+                if lo_pen[j] > 0:
+                    push = GUARD_STIFFNESS * lo_pen[j] - GUARD_DAMPING * min(dq[j], 0.0)
+                    if tau[j] < push:
+                        tau[j] = push  # no torque towards the limit beyond what the wall allows
+                        rep.guarded.append(j)
+                elif hi_pen[j] > 0:
+                    push = -GUARD_STIFFNESS * hi_pen[j] - GUARD_DAMPING * max(dq[j], 0.0)
+                    if tau[j] > push:
+                        tau[j] = push
+                        rep.guarded.append(j)
+        np.less(q, self._hard_lo, out=b1)
+        np.greater(q, self._hard_hi, out=b2)
+        np.logical_or(b1, b2, out=b1)
+        if b1.any():
+            rep.at_hard_limit.extend(np.flatnonzero(b1).tolist())
+        clipped = np.clip(tau, self._neg_tau_max, self.tau_max, out=self._clipped)
+        rep.clamped = bool(np.not_equal(clipped, tau, out=b1).any())
+        lo, hi = self._lo, self._hi
         if robot_last is None:
-            lo, hi = self.last - self.step_max, self.last + self.step_max
+            np.subtract(self.last, self.step_max, out=lo)
+            np.add(self.last, self.step_max, out=hi)
         else:
-            lo = np.maximum(self.last, robot_last) - self.step_max
-            hi = np.minimum(self.last, robot_last) + self.step_max
-            apart = lo > hi  # ours and the robot's more than two steps apart: stay with the robot's
-            lo = np.where(apart, robot_last, lo)
-            hi = np.where(apart, robot_last, hi)
-        np.clip(clipped, lo, hi, out=self._out)
-        rep.rate_limited = bool(np.any(self._out != clipped))
-        self.last[:] = self._out
-        return self._out.copy(), rep
+            np.maximum(self.last, robot_last, out=lo)
+            lo -= self.step_max
+            np.minimum(self.last, robot_last, out=hi)
+            hi += self.step_max
+            if np.greater(lo, hi, out=b1).any():  # ours and the robot's more than two steps apart: stay with the robot's
+                np.copyto(lo, robot_last, where=b1)
+                np.copyto(hi, robot_last, where=b1)
+        out = np.clip(clipped, lo, hi, out=self._out)
+        rep.rate_limited = bool(np.not_equal(out, clipped, out=b1).any())
+        self.last[:] = out
+        return out, rep

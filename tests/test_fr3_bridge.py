@@ -376,7 +376,62 @@ def test_the_guard_keeps_every_output_inside_torque_and_rate_limits(steps, q):
         assert np.all(np.abs(out) <= TAU_MAX)
         assert np.all(np.abs(out - before) <= 1.0 + 1e-9)  # 1000 Nm/s over one 1 ms cycle
         assert np.all(np.abs(out - robot_last) <= 1.0 + 1e-9)
-        robot_last = out
+        robot_last = out.copy()  # the guard's output buffer is its own: the next call overwrites it
+
+
+def _reference_guard(guard: TorqueGuard, target, q, dq, robot_last, last):
+    """The guard as first written (allocating freely): the allocation-free one must agree with it exactly."""
+    from fr3_bridge.safety import GUARD_DAMPING, GUARD_MARGIN_RAD, GUARD_STIFFNESS, HARD_MARGIN_RAD
+
+    guarded = []
+    tau = np.array(target, dtype=float)
+    lo_pen = (guard.q_min + GUARD_MARGIN_RAD) - q
+    hi_pen = q - (guard.q_max - GUARD_MARGIN_RAD)
+    for j in np.flatnonzero((lo_pen > 0) | (hi_pen > 0)):
+        if lo_pen[j] > 0:
+            push = GUARD_STIFFNESS * lo_pen[j] - GUARD_DAMPING * min(dq[j], 0.0)
+            if tau[j] < push:
+                tau[j] = push
+                guarded.append(int(j))
+        else:
+            push = -GUARD_STIFFNESS * hi_pen[j] - GUARD_DAMPING * max(dq[j], 0.0)
+            if tau[j] > push:
+                tau[j] = push
+                guarded.append(int(j))
+    hard = np.flatnonzero((q < guard.q_min + HARD_MARGIN_RAD) | (q > guard.q_max - HARD_MARGIN_RAD)).tolist()
+    clipped = np.clip(tau, -guard.tau_max, guard.tau_max)
+    clamped = bool(np.any(clipped != tau))
+    if robot_last is None:
+        lo, hi = last - guard.step_max, last + guard.step_max
+    else:
+        lo = np.maximum(last, robot_last) - guard.step_max
+        hi = np.minimum(last, robot_last) + guard.step_max
+        apart = lo > hi
+        lo = np.where(apart, robot_last, lo)
+        hi = np.where(apart, robot_last, hi)
+    out = np.clip(clipped, lo, hi)
+    return out, clamped, bool(np.any(out != clipped)), guarded, hard
+
+
+near_limit = hs.floats(-0.15, 0.15)  # offsets from a joint limit: inside, at and beyond the guard and hard margins
+
+
+@given(hs.lists(hs.tuples(hs.lists(finite, min_size=7, max_size=7), hs.lists(hs.floats(-3.0, 3.0), min_size=7, max_size=7),
+                          hs.lists(hs.tuples(hs.booleans(), near_limit, hs.floats(0.0, 1.0)), min_size=7, max_size=7),
+                          hs.one_of(hs.none(), hs.lists(finite, min_size=7, max_size=7))),
+                min_size=1, max_size=30))
+def test_the_guard_without_allocations_does_exactly_what_the_allocating_one_did(steps):
+    guard = TorqueGuard(FR3.tau_max, 1000.0, FR3.q_min, FR3.q_max)
+    for target, dq, where, robot_last in steps:
+        # each joint near its lower or upper limit, or anywhere in its range
+        q = np.array([(FR3.q_min[j] + off if low else FR3.q_max[j] - off) if frac < 0.7
+                      else FR3.q_min[j] + frac * (FR3.q_max[j] - FR3.q_min[j])
+                      for j, (low, off, frac) in enumerate(where)])
+        dq, rl = np.asarray(dq), None if robot_last is None else np.asarray(robot_last)
+        want = _reference_guard(guard, target, q, dq, rl, guard.last.copy())
+        out, rep = guard(np.asarray(target), q, dq, rl)
+        assert np.array_equal(out, want[0]) and np.array_equal(guard.last, want[0])
+        assert (rep.clamped, rep.rate_limited, rep.guarded, rep.at_hard_limit) == want[1:]
 
 
 @given(bad_vector)
