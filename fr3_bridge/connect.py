@@ -8,6 +8,7 @@ timeout, and only a robot that answers is handed to ``pylibfranka.Robot``.
 
 from __future__ import annotations
 
+import os
 import socket
 import time
 
@@ -43,3 +44,22 @@ def connect(ip: str, realtime: bool, timeout_s: float = 3.0):
         return pf.Robot(ip, cfg)
     except (pf.NetworkException, pf.RealtimeException, pf.FrankaException, RuntimeError) as exc:
         raise RobotUnreachable(f"robot {ip}: libfranka refused the connection: {exc}") from None
+
+
+def udp_fds() -> set[int]:
+    """This process's UDP socket descriptors: libfranka's state socket is the one ``connect`` adds."""
+    inodes: set[str] = set()
+    for table in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            inodes.update(line.split()[9] for line in open(table).read().splitlines()[1:])
+        except OSError:
+            continue
+    fds: set[int] = set()
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            link = os.readlink(f"/proc/self/fd/{fd}")
+        except OSError:
+            continue
+        if link.startswith("socket:[") and link[8:-1] in inodes:
+            fds.add(int(fd))
+    return fds

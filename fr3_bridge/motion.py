@@ -48,9 +48,21 @@ class StartMove:
                 and float(np.max(np.abs(dq))) < SETTLE_TOL_RADS)
 
 
-def hold_torque(q_hold: np.ndarray, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
-    return KP * (q_hold - q) - KD * dq
+def hold_torque(q_hold: np.ndarray, q: np.ndarray, dq: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``out``: written in place and returned, so that the 1 kHz loop allocates nothing."""
+    if out is None:
+        return KP * (q_hold - q) - KD * dq
+    np.subtract(q_hold, q, out=out)
+    out *= KP
+    out -= np.multiply(KD, dq, out=_scratch)
+    return out
 
 
-def stop_torque(dq: np.ndarray) -> np.ndarray:
-    return -STOP_DAMPING * dq
+def stop_torque(dq: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    if out is None:
+        return -STOP_DAMPING * dq
+    return np.multiply(_NEG_STOP_DAMPING, dq, out=out)
+
+
+_NEG_STOP_DAMPING = -STOP_DAMPING
+_scratch = np.zeros_like(KD)  # hold_torque's, used by the bridge's loop thread alone

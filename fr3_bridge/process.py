@@ -23,31 +23,34 @@ uses) before the safety guard and ``writeOnce``.
 from __future__ import annotations
 
 import argparse
-import collections
 import gc
 import queue
+import select
 import sys
 import threading
 import time
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 import zenoh
 
 from fr3_bridge import motion
-from fr3_bridge.connect import RobotUnreachable, connect
+from fr3_bridge.connect import RobotUnreachable, connect, udp_fds
+from fr3_bridge.outbox import Outbox
 from fr3_bridge.priority import raise_priority
 from fr3_bridge.safety import TorqueGuard
-from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
+from harness.contract import wire
 from harness.contract.errors import NOT_MADE
-from harness.model.dynamics import gravity, pin_robot
+from harness.model.dynamics import pin_robot
 from harness.model.monitor import CriterionMonitor
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
 from harness.transport.endpoint import PlantEndpoint
-from harness.transport.node import Node, parse_node_command
+from harness.transport.node import EVENT_GAP_NS, Node, parse_node_command
 
+STATE_WAIT_MS = 5  # no state this long: readOnce waits on (and libfranka raises its own timeout)
 STOP_MIN_S = 0.05
 STOP_MAX_S = 1.5
 ROBOT = "fr3"
@@ -82,77 +85,108 @@ class Bridge:
         self.pin = pin_robot(self.robot)
         self.monitor = CriterionMonitor(scenario, self.robot, ref)
         self.names = self.robot.joint_names
+        nq = self.robot.nq
         self.guard = TorqueGuard(self.robot.tau_max, self.robot.tau_rate_max or 1000.0,
                                  self.robot.q_min, self.robot.q_max)
-        self.commands: queue.SimpleQueue = node.subscribe(wire.COMMAND)
-        # the 1 kHz stream must never block the robot loop: drop, do not wait, when Zenoh's queue is full
-        self._raw_pub = node.session.declare_publisher(wire.key(node.ns, wire.STATE_RAW),
-                                                       congestion_control=zenoh.CongestionControl.DROP, express=True)
-        self._raw_seq = 0
-        self._raw_key = wire.key(node.ns, wire.STATE_RAW)
+        self.tau_max = np.asarray(self.robot.tau_max, float)
+        # the 1 kHz stream must never hold anything up: drop, do not wait, when Zenoh's queue is full
+        raw_pub = node.session.declare_publisher(wire.key(node.ns, wire.STATE_RAW),
+                                                 congestion_control=zenoh.CongestionControl.DROP, express=True)
         for ch in (wire.STATE, wire.EVENT, wire.STATUS):
-            node.publisher(ch)  # declared now: a first declaration inside the 1 kHz loop costs milliseconds
-        self.target = np.zeros(self.robot.nq)  # full torque (gravity included) of the command in force
+            node.publisher(ch)  # declared now: a first declaration on the way out costs milliseconds
+        self.outbox = Outbox(node, self.names, raw_pub)
+        # the plant side of the wire; its counters' extra holds the bridge's own (cycles, guard, stop reason)
+        self.endpoint = PlantEndpoint(node, nq, echo=True, defer=self._defer)
+        # Zenoh's thread verifies and decodes each command; the loop only judges and applies what is ready
+        self.commands: queue.SimpleQueue = queue.SimpleQueue()
+        node.subscribe(wire.COMMAND, lambda s: self.commands.put(self.endpoint.open(s)))
+        self._outbox_open = True
+        self.target = np.zeros(nq)  # full torque (gravity included) of the command in force
         self.have_command = False
         self.last_fresh_ns: int | None = None
-        # the plant side of the wire; its counters' extra holds the bridge's own (cycles, guard, stop reason)
-        self.endpoint = PlantEndpoint(node, self.robot.nq, echo=True)
         self.counters = self.endpoint.counters
         self.counters.commands_pending = 0
         self.x = self.counters.extra
         self.x.update(rate_limited_cycles=0, guard_cycles=0, cycles=0)
-        self._periods: list[float] = []
-        self._compute: list[float] = []
-        self._success: list[float] = []
-        # the last second of (phase, wait in readOnce, our compute, writeOnce), ms: told with a libfranka error
-        self.recent: collections.deque = collections.deque(maxlen=1000)
-        self._tau_d_prev: np.ndarray | None = None
+        self._last_event: dict[str, int] = {}
+        # the loop's working arrays, made once
+        self.g = np.zeros(nq)
+        self._fci = np.zeros(nq)  # the FCI torque (gravity excluded) a phase asks for
+        self._tmp = np.zeros(nq)
+        self._tau_d_prev = np.zeros(nq)
+        self._have_prev = False
         self._t_prev = 0.0
+        self.cmd = None  # the one pylibfranka.Torques the loop writes, refilled every cycle
+        self._periods = self._compute = self._success = np.zeros(0)
+        self._n_run = 0
+        # the last second of (wait in readOnce, our compute, writeOnce), s, and the phase: told with a libfranka error
+        self._recent = np.zeros((1000, 3))
+        self._recent_phase = [""] * 1000
+        self._n_recent = 0
         self.max_tau_d_ratio = 0.0  # max |tau_J_d| / limit as the robot reports it
         self.max_tau_d_rate = 0.0  # max |d tau_J_d| / 1 ms as the robot reports it, Nm/s
 
     # ---------------------------------------------------------------- wire
 
+    def _defer(self, fn, *args) -> None:
+        if self._outbox_open:
+            self.outbox.call(fn, *args)
+        else:  # after the loop (the final status): straight out
+            fn(*args)
+
     def event(self, kind: str, severity: str, detail: str, now: int | None = None, throttle: bool = False) -> None:
         self.endpoint.event(kind, severity, detail, now, throttle)
 
-    def publish_raw(self, st, now: int) -> None:
-        msg = wire.JointState(now, self.names, np.asarray(st.q), np.asarray(st.dq), np.asarray(st.tau_J_d),
-                              frame_id=f"robot_time_ns={int(round(st.time.to_sec() * 1e9))}")
-        payload = msg.encode()
-        self._raw_pub.put(payload, attachment=auth.signed_attachment(self.node.key, self._raw_key, self._raw_seq, payload))
-        self._raw_seq += 1
-
-    def accept(self, sample, now: int) -> None:
-        cmd, _state_seq = self.endpoint.receive(sample, now)
-        if cmd is not None and self.endpoint.apply(cmd, now):
-            self.target[:] = cmd.effort
-            self.have_command = True
-            self.last_fresh_ns = now
+    def due(self, kind: str, now: int) -> bool:
+        """Whether a throttled event of ``kind`` would go out now: asked before its text is made, so a cycle
+        whose event the throttle would drop formats nothing."""
+        if now - self._last_event.get(kind, -(10**18)) < EVENT_GAP_NS:
+            return False
+        self._last_event[kind] = now
+        return True
 
     def drain(self, now: int, take: bool, late: bool = False) -> None:
         """Empty the command queue, applying what arrived when ``take``; ``late``: commands that arrived after
         the run ended count as still pending (in flight), not as lost."""
-        while True:
-            try:
-                sample = self.commands.get_nowait()
-            except queue.Empty:
-                return
+        commands = self.commands
+        while not commands.empty():  # no get_nowait: its Empty exception would be an allocation every cycle
+            opened = commands.get()
             if take:
-                self.accept(sample, now)
+                cmd, _state_seq = self.endpoint.judge(opened, now)
+                if cmd is not None and self.endpoint.apply(cmd, now):
+                    self.target[:] = cmd.effort
+                    self.have_command = True
+                    self.last_fresh_ns = now
             elif late:
                 self.counters.commands_pending += 1
 
+    def close_outbox(self) -> None:
+        """Send what the loop queued; from here on, puts go out at once."""
+        if self._outbox_open:
+            self.outbox.close()
+            self._outbox_open = False
+            if self.outbox.overruns:
+                self.x["state_raw_overruns"] = self.outbox.overruns
+
     # ---------------------------------------------------------------- the loop
 
-    def audit(self, st) -> None:
+    def audit(self, tau_d: np.ndarray, t: float) -> None:
         """What the robot says it was sent: the proof that the guard held (tests read it from the summary)."""
-        tau_d, t = np.asarray(st.tau_J_d), st.time.to_sec()
-        self.max_tau_d_ratio = max(self.max_tau_d_ratio, float(np.max(np.abs(tau_d) / self.robot.tau_max)))
-        if self._tau_d_prev is not None and t > self._t_prev:
+        a = self._tmp
+        np.abs(tau_d, out=a)
+        np.divide(a, self.tau_max, out=a)
+        r = a.max()
+        if r > self.max_tau_d_ratio:
+            self.max_tau_d_ratio = float(r)
+        if self._have_prev and t > self._t_prev:
             # per robot cycle: a state we never saw must not count as one cycle's step
-            self.max_tau_d_rate = max(self.max_tau_d_rate, float(np.max(np.abs(tau_d - self._tau_d_prev))) / (t - self._t_prev))
-        self._tau_d_prev, self._t_prev = tau_d, t
+            np.subtract(tau_d, self._tau_d_prev, out=a)
+            np.abs(a, out=a)
+            rate = a.max() / (t - self._t_prev)
+            if rate > self.max_tau_d_rate:
+                self.max_tau_d_rate = float(rate)
+        self._tau_d_prev[:] = tau_d
+        self._have_prev, self._t_prev = True, t
 
     # ---------------------------------------------------------------- the phases, one cycle each
 
@@ -174,12 +208,12 @@ class Bridge:
             self.event(vocab.START_MOVE_FAILED, vocab.ERROR, f"arm did not settle at the start pose: error "
                        f"{np.round(q - m.q_start, 4).tolist()} rad", now)
             m.stop("start move failed", vocab.ABORTED, t_robot)
-            fci = motion.stop_torque(dq)
+            fci = motion.stop_torque(dq, self._fci)
         self.drain(now, take=False)
         return fci
 
     def _hold(self, m: "_Motion", q: np.ndarray, dq: np.ndarray, t_robot: float, now: int) -> np.ndarray:
-        fci = motion.hold_torque(m.q_start, q, dq)
+        fci = motion.hold_torque(m.q_start, q, dq, self._fci)
         self.drain(now, take=False)
         if self.node.started.is_set():
             m.phase, m.run_i, m.t_run0 = "run", 0, now
@@ -187,17 +221,16 @@ class Bridge:
             m.stop("no start from the runner", vocab.ABORTED, t_robot)
         return fci
 
-    def _run(self, m: "_Motion", q: np.ndarray, dq: np.ndarray, g: np.ndarray, t_robot: float, now: int,
+    def _run(self, m: "_Motion", slot: int, q: np.ndarray, dq: np.ndarray, t_robot: float, now: int,
              fci: np.ndarray | None) -> np.ndarray | None:
         """The controller's torque in force (or a hold before its first command); None once the run stops."""
         self.drain(now, take=True)
+        g = self.g
         if m.run_i % m.sub == 0:
-            tau_now = self.guard.last + g  # the torque in force, gravity included
+            tau_now = np.add(self.guard.last, g, out=self.outbox.tau[slot])  # the torque in force, gravity included
             k = m.run_i // m.sub
-            self.endpoint.sent_state(k)  # first: the answer may be back before publish returns
-            self.node.publish(wire.STATE, wire.JointState(now, self.names, q.copy(), dq.copy(), tau_now,
-                                                          frame_id=f"robot_time_ns={int(round(t_robot * 1e9))}"),
-                              seq=k)
+            self.endpoint.sent_state(k)  # before it leaves: the answer may be back before the put returns
+            self.outbox.state_seq[slot] = k
             why = self.monitor.observe(k, q, dq, tau_now)
             if why is not None:  # a terminate_on_failure criterion failed on this state: the motion stops
                 self.event(vocab.CRITERION_FAILED, vocab.ERROR, why, now)
@@ -217,54 +250,85 @@ class Bridge:
             m.stop("end of run", m.outcome, t_robot)
         else:
             m.run_i += 1
-            return (self.target - g) if self.have_command else motion.hold_torque(m.q_start, q, dq)
+            if self.have_command:
+                return np.subtract(self.target, g, out=self._fci)
+            return motion.hold_torque(m.q_start, q, dq, self._fci)
         return fci
 
-    def _report_guard(self, m: "_Motion", rep, fci: np.ndarray, g: np.ndarray, t_robot: float, now: int) -> None:
+    def _report_guard(self, m: "_Motion", rep, fci: np.ndarray, t_robot: float, now: int) -> None:
         """Count and report what the safety guard did this cycle; a hard joint limit stops the motion."""
         if m.phase == "run" and rep.clamped:
             self.counters.clamped_steps += 1
-            over = np.flatnonzero(np.abs(fci) > self.robot.tau_max)
-            self.event(vocab.TORQUE_CLAMPED, vocab.WARN, f"joints {over.tolist()} commanded "
-                       f"{np.round(fci[over] + g[over], 2).tolist()} Nm (gravity incl.), limits "
-                       f"{self.robot.tau_max[over].tolist()} Nm", now, throttle=True)
+            if self.due(vocab.TORQUE_CLAMPED, now):
+                g = self.g
+                over = np.flatnonzero(np.abs(fci) > self.tau_max)
+                self.event(vocab.TORQUE_CLAMPED, vocab.WARN, f"joints {over.tolist()} commanded "
+                           f"{np.round(fci[over] + g[over], 2).tolist()} Nm (gravity incl.), limits "
+                           f"{self.tau_max[over].tolist()} Nm", now, throttle=True)
         if rep.rate_limited:
             self.x["rate_limited_cycles"] += 1
-            if m.phase == "run":
+            if m.phase == "run" and self.due(vocab.TORQUE_RATE_LIMITED, now):
                 self.event(vocab.TORQUE_RATE_LIMITED, vocab.WARN, f"step above {self.guard.step_max * 1e3:.0f} Nm/s held back",
                            now, throttle=True)
         if rep.guarded:
             self.x["guard_cycles"] += 1
-            self.event(vocab.JOINT_LIMIT_GUARD, vocab.WARN, f"joints {rep.guarded} inside the {0.1:g} rad margin: "
-                       "torque towards the limit withheld", now, throttle=True)
+            if self.due(vocab.JOINT_LIMIT_GUARD, now):
+                self.event(vocab.JOINT_LIMIT_GUARD, vocab.WARN, f"joints {rep.guarded} inside the {0.1:g} rad margin: "
+                           "torque towards the limit withheld", now, throttle=True)
         if rep.at_hard_limit and m.phase in ("run", "move", "hold"):
             self.event(vocab.JOINT_LIMIT, vocab.ERROR, f"joints {rep.at_hard_limit} within 0.02 rad of a limit: damped stop", now)
             m.stop("joint limit", vocab.ABORTED, t_robot)
 
-    def run(self, ctl, q_start: np.ndarray) -> str:
-        """One torque-control motion through move, hold, run and stop; returns the outcome."""
+    def run(self, ctl, q_start: np.ndarray, state_fd: int | None = None) -> str:
+        """One torque-control motion through move, hold, run and stop; returns the outcome.
+
+        ``state_fd``: libfranka's UDP state socket. pylibfranka's ``readOnce`` keeps the GIL while it blocks,
+        so the publisher and Zenoh threads would get it only by preempting the loop's own work; waiting
+        for the state in ``poll`` first releases it for most of each 1 ms, and ``readOnce`` then returns at once.
+        """
         import pylibfranka as pf
 
         sc = self.sc
         m = _Motion(q_start, sc.substeps, sc.n_steps * sc.substeps, int(sc.watchdog_limit_ms * 1e6),
                     int(sc.lockstep_timeout_s * 1e9))
+        # every run cycle's figures, in arrays made before the first cycle (the run has at most total + 1 of them)
+        self._periods, self._compute, self._success = np.zeros(m.total + 2), np.zeros(m.total + 2), np.zeros(m.total + 2)
+        self._n_run = 0
+        self.cmd = cmd = pf.Torques([0.0] * self.robot.nq)
+        box, g, guard, pin_model, pin_data = self.outbox, self.g, self.guard, self.pin.model, self.pin.data
+        stamps, robot_t, state_seq, recent, recent_phase = box.stamp, box.robot_t, box.state_seq, self._recent, self._recent_phase
+        x = self.x
+        poller = None
+        if state_fd is not None:
+            poller = select.poll()
+            poller.register(state_fd, select.POLLIN)
         last_pc: float | None = None
-        g = np.zeros(self.robot.nq)
         while True:
             t_wait = time.perf_counter()
+            if poller is not None:
+                poller.poll(STATE_WAIT_MS)  # readOnce below still decides: this only waits, GIL released
             st, _dur = ctl.readOnce()
             pc = time.perf_counter()
             now = time.time_ns()
-            if last_pc is not None and m.phase == "run":
-                self._periods.append(pc - last_pc)
-                self._success.append(st.control_command_success_rate)
+            running = m.phase == "run"
+            if last_pc is not None and running:
+                i = self._n_run
+                self._periods[i] = pc - last_pc
+                self._success[i] = st.control_command_success_rate
             last_pc = pc
-            self.x["cycles"] += 1
+            x["cycles"] += 1
             t_robot = st.time.to_sec()
-            q, dq = np.asarray(st.q), np.asarray(st.dq)
-            self.audit(st)
-            self.publish_raw(st, now)
-            g[:] = gravity(self.pin, q)
+            # this cycle's row of the outbox holds the state: the loop computes on the row itself
+            slot = box.slot()
+            q, dq, tau_d = box.q[slot], box.dq[slot], box.tau_J_d[slot]
+            q[:] = st.q
+            dq[:] = st.dq
+            tau_d[:] = st.tau_J_d
+            stamps[slot] = now
+            robot_t[slot] = t_robot
+            state_seq[slot] = -1
+            self.audit(tau_d, t_robot)
+            np.copyto(g, pin.computeGeneralizedGravity(pin_model, pin_data, q))
             fci = None
             # a phase may hand over to the next within the cycle (hold -> run, run -> stop)
             if m.phase == "move":
@@ -272,26 +336,32 @@ class Bridge:
             elif m.phase == "hold":
                 fci = self._hold(m, q, dq, t_robot, now)
             if m.phase == "run":
-                fci = self._run(m, q, dq, g, t_robot, now, fci)
+                fci = self._run(m, slot, q, dq, t_robot, now, fci)
             finish = False
             if m.phase == "stop":
                 self.drain(now, take=False, late=True)
-                fci = motion.stop_torque(dq)
+                fci = motion.stop_torque(dq, self._fci)
                 elapsed = t_robot - m.t_phase
-                finish = (elapsed >= STOP_MIN_S and float(np.max(np.abs(dq))) < motion.STOPPED_RADS) or elapsed >= STOP_MAX_S
-            out, rep = self.guard(fci, q, dq, np.asarray(st.tau_J_d))
-            if m.phase == "run":
-                self._compute.append(time.perf_counter() - pc)
-            self._report_guard(m, rep, fci, g, t_robot, now)
-            cmd = pf.Torques(out.tolist())
+                finish = (elapsed >= STOP_MIN_S and np.abs(dq, out=self._tmp).max() < motion.STOPPED_RADS) or elapsed >= STOP_MAX_S
+            out, rep = guard(fci, q, dq, tau_d)
+            self._report_guard(m, rep, fci, t_robot, now)
+            cmd.tau_J = out
             if finish:
                 cmd.motion_finished = True
             t_write = time.perf_counter()
+            if running:
+                self._compute[self._n_run] = t_write - pc
+                self._n_run += 1
             ctl.writeOnce(cmd)
-            self.recent.append((m.phase, pc - t_wait, t_write - pc, time.perf_counter() - t_write))
+            # after the write: the publisher thread wakes while the loop waits in readOnce, not before the write
+            box.commit(wake=state_seq[slot] >= 0)
+            r = x["cycles"] % 1000
+            recent[r, 0], recent[r, 1], recent[r, 2] = pc - t_wait, t_write - pc, time.perf_counter() - t_write
+            recent_phase[r] = m.phase
+            self._n_recent = min(self._n_recent + 1, 1000)
             if finish:
-                self.x["stop_reason"] = m.stop_reason
-                self.x["run_cycles"] = m.run_i
+                x["stop_reason"] = m.stop_reason
+                x["run_cycles"] = m.run_i
                 self.event(vocab.MOTION_FINISHED, vocab.INFO if m.outcome == vocab.FINISHED else vocab.WARN,
                            f"{m.stop_reason}: arm stopped (max joint speed {np.max(np.abs(dq)):.3f} rad/s), "
                            "torque control ended cleanly", now)
@@ -299,22 +369,28 @@ class Bridge:
 
     def recent_timing(self) -> str:
         """Where the last second went: a reflex after a stall says whose stall it was."""
-        if not self.recent:
+        n = self._n_recent
+        if not n:
             return "no cycles"
-        w, c, wr = (np.array([r[i] for r in self.recent]) * 1e3 for i in (1, 2, 3))
+        rows = self._recent[:n] * 1e3
+        w, c, wr = rows[:, 0], rows[:, 1], rows[:, 2]
         worst = int(np.argmax(w + c + wr))
-        return (f"last {len(w)} cycles: max wait for the robot's state {w.max():.1f} ms, max bridge compute "
-                f"{c.max():.1f} ms, max writeOnce {wr.max():.1f} ms; worst cycle in phase {self.recent[worst][0]}")
+        return (f"last {n} cycles: max wait for the robot's state {w.max():.1f} ms, max bridge compute "
+                f"{c.max():.1f} ms, max writeOnce {wr.max():.1f} ms; worst cycle in phase {self._recent_phase[worst]}")
 
     def finish(self, outcome: str) -> None:
         """The final status: plant_sim's counters plus the bridge's loop timing and what the robot reported."""
-        def pct(xs: list[float], p: float, scale: float = 1e3) -> float | None:
-            return round(float(np.percentile(xs, p)) * scale, 4) if xs else None
+        self.close_outbox()
+        n = self._n_run
+        periods, compute, success = self._periods[:n], self._compute[:n], self._success[:n]
 
-        self.x.update({"period_p50_ms": pct(self._periods, 50), "period_p99_ms": pct(self._periods, 99),
-                 "period_max_ms": pct(self._periods, 100), "compute_p99_ms": pct(self._compute, 99),
-                 "success_rate_min": round(min(self._success), 4) if self._success else None,
-                 "success_rate_mean": round(float(np.mean(self._success)), 4) if self._success else None,
+        def pct(xs: np.ndarray, p: float, scale: float = 1e3) -> float | None:
+            return round(float(np.percentile(xs, p)) * scale, 4) if len(xs) else None
+
+        self.x.update({"period_p50_ms": pct(periods, 50), "period_p99_ms": pct(periods, 99),
+                 "period_max_ms": pct(periods, 100), "compute_p99_ms": pct(compute, 99),
+                 "success_rate_min": round(float(success.min()), 4) if len(success) else None,
+                 "success_rate_mean": round(float(np.mean(success)), 4) if len(success) else None,
                  "robot_tau_J_d_max_ratio": round(self.max_tau_d_ratio, 6),
                  "robot_tau_J_d_max_rate_nm_s": round(self.max_tau_d_rate, 3)})
         self.endpoint.finish(outcome, time.time_ns())
@@ -347,10 +423,14 @@ def main(argv: list[str] | None = None) -> int:
     node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port),
                 key=args.run_key)
     robot = None
+    bridge: Bridge | None = None
     try:
         bridge = Bridge(node, scenario, ref, args)
         try:
+            udp_before = udp_fds()
             robot = connect(args.robot_ip, args.realtime, args.connect_timeout)
+            new_udp = udp_fds() - udp_before
+            state_fd = next(iter(new_udp)) if len(new_udp) == 1 else None  # two or none: not sure which, do not guess
         except RobotUnreachable as exc:
             print(f"fr3_bridge: {exc}", file=sys.stderr)
             node.event(vocab.ROBOT_UNREACHABLE, time.time_ns(), vocab.ERROR, str(exc))
@@ -373,8 +453,8 @@ def main(argv: list[str] | None = None) -> int:
 
         if not args.realtime:
             print(f"fr3_bridge: {raise_priority()}", file=sys.stderr, flush=True)
-        # readOnce releases the GIL while it waits; getting it back can take a whole switch interval
-        # (5 ms by default) when a Zenoh callback thread holds it: bound that wait well under a cycle
+        # the loop waits for the GIL whenever the publisher or a Zenoh thread holds it; a switch interval
+        # (5 ms by default) bounds that wait: keep it well under a cycle
         sys.setswitchinterval(2e-4)
         outcome = vocab.ABORTED
         try:
@@ -384,7 +464,7 @@ def main(argv: list[str] | None = None) -> int:
             gc.collect()
             gc.disable()
             try:
-                outcome = bridge.run(ctl, np.asarray(ref.q[0], float))
+                outcome = bridge.run(ctl, np.asarray(ref.q[0], float), state_fd)
             finally:
                 gc.enable()
         except (pf.ControlException, pf.CommandException, pf.NetworkException, RuntimeError) as exc:
@@ -406,4 +486,6 @@ def main(argv: list[str] | None = None) -> int:
                 robot.stop()
             except Exception:  # nothing running, or the connection is gone: stopping is moot
                 pass
+        if bridge is not None:
+            bridge.close_outbox()  # what it still holds (an early refusal's event) leaves before the session closes
         node.close()

@@ -21,6 +21,7 @@ from __future__ import annotations
 import collections
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +42,22 @@ class Command:
     effort: np.ndarray  # full joint torque, gravity included, Nm
 
 
+@dataclass
+class Opened:
+    """A command sample verified and decoded, before the plant judges it: ``open`` makes it on any thread
+    (the bridge: Zenoh's), so the HMAC and the decoding stay out of a 1 kHz loop."""
+
+    key_expr: str
+    attachment_bytes: int
+    seq: int | None = None  # None: not authentic
+    cmd: wire.TorqueCommand | None = None
+    error: str = ""  # authentic but undecodable
+
+
+def _now(fn: Callable[..., None], *args) -> None:
+    fn(*args)
+
+
 def command_problem(effort: np.ndarray, nq: int) -> str | None:
     """Why a commanded torque vector is unusable, or None when it is usable."""
     if effort.shape != (nq,):
@@ -51,9 +68,13 @@ def command_problem(effort: np.ndarray, nq: int) -> str | None:
 
 
 class PlantEndpoint:
-    def __init__(self, node: Node, nq: int, *, echo: bool = False) -> None:
-        """``echo``: print each event to stderr as well (the bridge, whose log a person reads on a real arm)."""
+    def __init__(self, node: Node, nq: int, *, echo: bool = False,
+                 defer: Callable[..., None] | None = None) -> None:
+        """``echo``: print each event to stderr as well (the bridge, whose log a person reads on a real arm).
+        ``defer(fn, *args)`` runs each put (events, applied statuses); by default at once, on the caller's
+        thread. The bridge hands them to its publisher thread: its 1 kHz loop never waits on Zenoh."""
         self.node = node
+        self._defer = defer if defer is not None else _now
         self.nq = nq
         self.echo = echo
         self.counters = FinalStatus()
@@ -73,24 +94,40 @@ class PlantEndpoint:
 
     def event(self, kind: str, severity: str, detail: str, now_ns: int | None = None, throttle: bool = False) -> None:
         now_ns = time.time_ns() if now_ns is None else now_ns
+        self._defer(self._put_event, kind, severity, detail, now_ns, throttle)
+
+    def _put_event(self, kind: str, severity: str, detail: str, now_ns: int, throttle: bool) -> None:
         if self.node.event(kind, now_ns, severity, detail, throttle) and self.echo:
             print(f"{self.node.name}: {severity} {kind}: {detail}", file=sys.stderr, flush=True)
 
+    def open(self, sample) -> Opened:
+        """Verify and decode a command sample; touches no counter, so any thread may call it."""
+        att = sample.attachment.to_bytes() if sample.attachment is not None else b""
+        opened = Opened(str(sample.key_expr), len(att))
+        got = self.node.verified(sample)
+        if got is not None:
+            opened.seq, payload = got
+            try:
+                opened.cmd = wire.TorqueCommand.decode(payload)
+            except wire.WireError as exc:
+                opened.error = str(exc)
+        return opened
+
     def receive(self, sample, now_ns: int) -> tuple[Command | None, int | None]:
         """(the command, if usable; the state it answers, if that much decoded and the sample is authentic)."""
-        got = self.node.verified(sample)
-        if got is None:
+        return self.judge(self.open(sample), now_ns)
+
+    def judge(self, opened: Opened, now_ns: int) -> tuple[Command | None, int | None]:
+        """``receive`` for a sample already opened."""
+        if opened.seq is None:
             self.counters.commands_unauthenticated += 1
-            att = sample.attachment.to_bytes() if sample.attachment is not None else b""
             self.event(vocab.COMMAND_UNAUTHENTICATED, vocab.ERROR,
-                       f"refused a command on {sample.key_expr} that does not carry this run's MAC "
-                       f"({len(att)}-byte attachment): not from the run's controller", now_ns, throttle=True)
+                       f"refused a command on {opened.key_expr} that does not carry this run's MAC "
+                       f"({opened.attachment_bytes}-byte attachment): not from the run's controller", now_ns, throttle=True)
             return None, None
-        seq, payload = got
-        try:
-            cmd = wire.TorqueCommand.decode(payload)
-        except wire.WireError as exc:
-            self._reject(f"undecodable: {exc}", now_ns)
+        seq, cmd = opened.seq, opened.cmd
+        if cmd is None:
+            self._reject(f"undecodable: {opened.error}", now_ns)
             return None, None
         if seq >= _U32:
             why = f"sequence number {seq} does not fit the status record's uint32"
@@ -115,9 +152,11 @@ class PlantEndpoint:
             return False  # arrived late, overtaken by a newer command already in force, or a duplicate
         self.applied = (cmd.state_seq, cmd.seq)
         self.counters.commands_applied += 1
-        self.node.status(vocab.RUNNING, now_ns, applied_command_seq=cmd.seq, applied_state_seq=cmd.state_seq,
-                         applied_at_ns=now_ns)
+        self._defer(self._put_applied, cmd.seq, cmd.state_seq, now_ns)
         return True
+
+    def _put_applied(self, seq: int, state_seq: int, now_ns: int) -> None:
+        self.node.status(vocab.RUNNING, now_ns, applied_command_seq=seq, applied_state_seq=state_seq, applied_at_ns=now_ns)
 
     def finish(self, outcome: str, stamp_ns: int) -> None:
         """The run's last word: finished or aborted, with the counters."""
