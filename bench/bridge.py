@@ -1,13 +1,17 @@
 """FR3 bridge timing against franka-sim: loop period, command success rate, wire round trip.
 
-    .venv/bin/python bench/bridge.py [--seconds 30] [--out bench/bridge.json]
+    .venv/bin/python bench/bridge.py [--seconds 60] [--hog] [--out bench/bridge.json]
 
 In one emulator session, one after the other:
 1. a bare pylibfranka torque loop that only holds (zero torque: the FCI compensates gravity),
-   the floor of what a Python 1 kHz loop gets on this machine;
+   the floor of what a Python 1 kHz loop gets on this machine; in its own process at the bridge's
+   priority (fr3_bridge.priority), so that both loops compete for the CPU on the same terms;
 2. the bridge running the FR3 hypotrochoid with the computed-torque controller through the
    runner (``--plant fr3``), its loop period and success rate from its final status, the round
    trip (state sampled -> controller -> command in force at the bridge) from the log's latency.
+``--hog`` then does both again with a CPU hog on every core (one ``while True: pass`` process per
+core, normal priority) and prints the loaded figures beside the quiet ones. The targets (issue 12):
+bridge compute p99 <= 0.15 ms, period p99 <= 1.15x the bare loop's, success rate min >= 0.95.
 Needs the emulator's venv (``make fr3-emulator-env``).
 """
 
@@ -15,6 +19,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -33,7 +39,18 @@ from harness.run.runner import run_scenario  # noqa: E402
 
 
 def bare_loop(ip: str, seconds: float) -> dict:
+    """In a child process at the bridge's priority; see bare_loop_here."""
+    out = subprocess.run([sys.executable, __file__, "--bare-loop", ip, str(seconds)], capture_output=True, text=True,
+                         check=True)
+    return json.loads(out.stdout)
+
+
+def bare_loop_here(ip: str, seconds: float) -> dict:
     import pylibfranka as pf
+
+    from fr3_bridge.priority import raise_priority
+
+    raise_priority()
 
     robot = pf.Robot(ip, pf.RealtimeConfig.kIgnore)
     ctl = robot.start_torque_control()
@@ -63,6 +80,7 @@ def bare_loop(ip: str, seconds: float) -> dict:
 def bridge_run(ip: str, seconds: float, out: Path) -> dict:
     data = yaml.safe_load((ROOT / "scenarios" / "fr3_hypotrochoid.yaml").read_text())
     data.update(name="bench_bridge", duration_s=seconds, watchdog_ms=1000)  # timing, not a watchdog test
+    out.mkdir(parents=True, exist_ok=True)
     sc = out / "bench_bridge.yaml"
     sc.write_text(yaml.safe_dump(data))
     r = run_scenario(sc, plant="fr3", robot_ip=ip, out=out)
@@ -70,29 +88,60 @@ def bridge_run(ip: str, seconds: float, out: Path) -> dict:
     end = [s for _t, _q, s in log.statuses if s.node == "plant" and s.state in (vocab.FINISHED, vocab.ABORTED)]
     summary = json.loads(end[-1].detail) if end else {}
     keys = ("period_p50_ms", "period_p99_ms", "period_max_ms", "compute_p99_ms", "success_rate_mean", "success_rate_min",
-            "rate_limited_cycles", "run_cycles", "stop_reason")
+            "rate_limited_cycles", "run_cycles", "stop_reason", "sections_us", "state_raw_overruns")
     return {"outcome": r.outcome, **{k: summary.get(k) for k in keys},
             "round_trip_p50_ms": r.metrics.get("latency_p50_ms"), "round_trip_p99_ms": r.metrics.get("latency_p99_ms"),
             "ee_rmse_m": r.metrics.get("ee_rmse_m"), "log": str(r.log_path)}
 
 
+def measure(ip: str, seconds: float, out: Path) -> dict:
+    bare = bare_loop(ip, seconds)
+    bridge = bridge_run(ip, seconds, out)
+    return {"bare_loop": bare, "bridge": bridge,
+            "period_p50_ratio": (bridge["period_p50_ms"] or float("nan")) / bare["period_p50_ms"],
+            "period_p99_ratio": (bridge["period_p99_ms"] or float("nan")) / bare["period_p99_ms"]}
+
+
+def hogs() -> list[subprocess.Popen]:
+    return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 1)]
+
+
+def line(name: str, r: dict) -> str:
+    b = r["bridge"]
+    return (f"{name:6s} compute p99 {b['compute_p99_ms']} ms (<= 0.15) | period p99 bridge {b['period_p99_ms']} ms, "
+            f"bare {r['bare_loop']['period_p99_ms']:.4f} ms, ratio {r['period_p99_ratio']:.3f} (<= 1.15) | "
+            f"success min bridge {b['success_rate_min']}, bare {r['bare_loop']['success_rate_min']:.3f} (>= 0.95) | "
+            f"{b['outcome']}, ee rmse {b['ee_rmse_m']}")
+
+
 def main() -> int:
+    if sys.argv[1:2] == ["--bare-loop"]:
+        print(json.dumps(bare_loop_here(sys.argv[2], float(sys.argv[3]))))
+        return 0
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=30.0)
+    p.add_argument("--seconds", type=float, default=60.0)
+    p.add_argument("--hog", action="store_true", help="also measure with a CPU hog on every core")
     p.add_argument("--out", type=Path, help="write the figures here as JSON")
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         # lost cycles are counted (success rate) but do not abort: a stall must show in the figures, not end them
         emu = Emulator(Path(tmp) / "franka-sim.log", comm_constraints=False)
         try:
-            bare = bare_loop(emu.ip, args.seconds)
-            bridge = bridge_run(emu.ip, args.seconds, Path(tmp))
+            res = {"seconds": args.seconds, **measure(emu.ip, args.seconds, Path(tmp) / "quiet")}
+            if args.hog:
+                procs = hogs()
+                try:
+                    res["hog"] = measure(emu.ip, args.seconds, Path(tmp) / "hog")
+                finally:
+                    for h in procs:
+                        h.kill()  # ours, by handle
+                        h.wait()
         finally:
             emu.stop()
-    res = {"seconds": args.seconds, "bare_loop": bare, "bridge": bridge,
-           "period_p50_ratio": (bridge["period_p50_ms"] or float("nan")) / bare["period_p50_ms"],
-           "period_p99_ratio": (bridge["period_p99_ms"] or float("nan")) / bare["period_p99_ms"]}
     print(json.dumps(res, indent=2))
+    print(line("quiet", res))
+    if "hog" in res:
+        print(line("hog", res["hog"]))
     if args.out:
         args.out.write_text(json.dumps(res, indent=2))
     return 0

@@ -50,6 +50,8 @@ from harness.model.robots import load_robot
 from harness.transport.endpoint import PlantEndpoint
 from harness.transport.node import EVENT_GAP_NS, Node, parse_node_command
 
+# the parts of a run cycle's compute (readOnce returned -> writeOnce called), timed every cycle
+SECTIONS = ("state_in_audit", "gravity", "phase", "guard", "report_torques")
 STATE_WAIT_MS = 5  # no state this long: readOnce waits on (and libfranka raises its own timeout)
 STOP_MIN_S = 0.05
 STOP_MAX_S = 1.5
@@ -118,6 +120,7 @@ class Bridge:
         self._t_prev = 0.0
         self.cmd = None  # the one pylibfranka.Torques the loop writes, refilled every cycle
         self._periods = self._compute = self._success = np.zeros(0)
+        self._sections = np.zeros((0, len(SECTIONS)))
         self._n_run = 0
         # the last second of (wait in readOnce, our compute, writeOnce), s, and the phase: told with a libfranka error
         self._recent = np.zeros((1000, 3))
@@ -293,6 +296,7 @@ class Bridge:
                     int(sc.lockstep_timeout_s * 1e9))
         # every run cycle's figures, in arrays made before the first cycle (the run has at most total + 1 of them)
         self._periods, self._compute, self._success = np.zeros(m.total + 2), np.zeros(m.total + 2), np.zeros(m.total + 2)
+        self._sections = sections = np.zeros((m.total + 2, len(SECTIONS)))  # where each run cycle's compute went
         self._n_run = 0
         self.cmd = cmd = pf.Torques([0.0] * self.robot.nq)
         box, g, guard, pin_model, pin_data = self.outbox, self.g, self.guard, self.pin.model, self.pin.data
@@ -328,7 +332,9 @@ class Bridge:
             robot_t[slot] = t_robot
             state_seq[slot] = -1
             self.audit(tau_d, t_robot)
+            t1 = time.perf_counter()
             np.copyto(g, pin.computeGeneralizedGravity(pin_model, pin_data, q))
+            t2 = time.perf_counter()
             fci = None
             # a phase may hand over to the next within the cycle (hold -> run, run -> stop)
             if m.phase == "move":
@@ -343,15 +349,20 @@ class Bridge:
                 fci = motion.stop_torque(dq, self._fci)
                 elapsed = t_robot - m.t_phase
                 finish = (elapsed >= STOP_MIN_S and np.abs(dq, out=self._tmp).max() < motion.STOPPED_RADS) or elapsed >= STOP_MAX_S
+            t3 = time.perf_counter()
             out, rep = guard(fci, q, dq, tau_d)
+            t4 = time.perf_counter()
             self._report_guard(m, rep, fci, t_robot, now)
             cmd.tau_J = out
             if finish:
                 cmd.motion_finished = True
             t_write = time.perf_counter()
             if running:
-                self._compute[self._n_run] = t_write - pc
-                self._n_run += 1
+                i = self._n_run
+                self._compute[i] = t_write - pc
+                row = sections[i]
+                row[0], row[1], row[2], row[3], row[4] = t1 - pc, t2 - t1, t3 - t2, t4 - t3, t_write - t4
+                self._n_run = i + 1
             ctl.writeOnce(cmd)
             # after the write: the publisher thread wakes while the loop waits in readOnce, not before the write
             box.commit(wake=state_seq[slot] >= 0)
@@ -391,6 +402,8 @@ class Bridge:
                  "period_max_ms": pct(periods, 100), "compute_p99_ms": pct(compute, 99),
                  "success_rate_min": round(float(success.min()), 4) if len(success) else None,
                  "success_rate_mean": round(float(np.mean(success)), 4) if len(success) else None,
+                 "sections_us": {name: [pct(self._sections[:n, j], 50, 1e6), pct(self._sections[:n, j], 99, 1e6)]
+                                 for j, name in enumerate(SECTIONS)},
                  "robot_tau_J_d_max_ratio": round(self.max_tau_d_ratio, 6),
                  "robot_tau_J_d_max_rate_nm_s": round(self.max_tau_d_rate, 3)})
         self.endpoint.finish(outcome, time.time_ns())

@@ -21,8 +21,11 @@ import numpy as np
 GUARD_MARGIN_RAD = 0.10  # the wall starts this far inside each joint limit
 GUARD_STIFFNESS = 60.0  # Nm/rad of the wall, per rad of penetration into the margin
 GUARD_DAMPING = 8.0  # Nm s/rad against motion towards the limit inside the margin
-HARD_MARGIN_RAD = 0.02  # closer than this to a limit: the bridge stops the arm
+HARD_MARGIN_RAD = 0.02  # closer than this to a limit: the bridge stops the arm (< GUARD_MARGIN_RAD: see the guard)
 RATE_SAFETY = 0.9  # use 90% of the rate limit: libfranka's own check sees filtered, quantised values
+
+
+_any = np.logical_or.reduce  # ndarray.any without its Python-level wrapper
 
 
 @dataclass
@@ -70,7 +73,8 @@ class TorqueGuard:
         np.copyto(tau, target)
         lo_pen = np.subtract(self._wall_lo, q, out=self._lo_pen)  # > 0: inside the lower margin
         hi_pen = np.subtract(q, self._wall_hi, out=self._hi_pen)
-        # rare: only near a limit is the per-joint walk worth its cost (fmax: a NaN joint must not hide another)
+        # rare: only near a limit is the per-joint walk worth its cost (fmax: a NaN joint must not hide another).
+        # The hard margin lies inside the guard's, so a joint at a hard limit is always in here too
         if np.fmax.reduce(lo_pen) > 0 or np.fmax.reduce(hi_pen) > 0:
             for j in range(tau.shape[0]):
                 if lo_pen[j] > 0:
@@ -83,13 +87,14 @@ class TorqueGuard:
                     if tau[j] > push:
                         tau[j] = push
                         rep.guarded.append(j)
-        np.less(q, self._hard_lo, out=b1)
-        np.greater(q, self._hard_hi, out=b2)
-        np.logical_or(b1, b2, out=b1)
-        if b1.any():
-            rep.at_hard_limit.extend(np.flatnonzero(b1).tolist())
-        clipped = np.clip(tau, self._neg_tau_max, self.tau_max, out=self._clipped)
-        rep.clamped = bool(np.not_equal(clipped, tau, out=b1).any())
+            np.less(q, self._hard_lo, out=b1)
+            np.greater(q, self._hard_hi, out=b2)
+            np.logical_or(b1, b2, out=b1)
+            if _any(b1):
+                rep.at_hard_limit.extend(np.flatnonzero(b1).tolist())
+        # np.clip is minimum(maximum()) behind a slower Python wrapper: the two ufuncs, directly
+        clipped = np.minimum(np.maximum(tau, self._neg_tau_max, out=self._clipped), self.tau_max, out=self._clipped)
+        rep.clamped = bool(_any(np.not_equal(clipped, tau, out=b1)))
         lo, hi = self._lo, self._hi
         if robot_last is None:
             np.subtract(self.last, self.step_max, out=lo)
@@ -99,10 +104,10 @@ class TorqueGuard:
             lo -= self.step_max
             np.minimum(self.last, robot_last, out=hi)
             hi += self.step_max
-            if np.greater(lo, hi, out=b1).any():  # ours and the robot's more than two steps apart: stay with the robot's
+            if _any(np.greater(lo, hi, out=b1)):  # ours and the robot's more than two steps apart: stay with the robot's
                 np.copyto(lo, robot_last, where=b1)
                 np.copyto(hi, robot_last, where=b1)
-        out = np.clip(clipped, lo, hi, out=self._out)
-        rep.rate_limited = bool(np.not_equal(out, clipped, out=b1).any())
+        out = np.minimum(np.maximum(clipped, lo, out=self._out), hi, out=self._out)
+        rep.rate_limited = bool(_any(np.not_equal(out, clipped, out=b1)))
         self.last[:] = out
         return out, rep
