@@ -47,6 +47,9 @@ class Outbox:
         self._tail = 0  # rows sent (the thread's alone)
         self._calls: collections.deque = collections.deque()
         self._wake = threading.Event()
+        # held by the loop while it computes: the thread waits on it without the GIL, so it never asks for the
+        # GIL then (a waiting thread makes the holder yield after the switch interval, mid-cycle)
+        self.gate = threading.Lock()
         self._closing = False
         self.overruns = 0
         self._thread = threading.Thread(target=self._serve, name="fr3-outbox", daemon=True)
@@ -72,6 +75,8 @@ class Outbox:
     def close(self, timeout_s: float = 5.0) -> None:
         """Send everything queued, then stop the thread."""
         self._closing = True
+        if self.gate.locked():  # the loop ended inside a cycle (an exception): it will not release it now
+            self.gate.release()
         self._wake.set()
         self._thread.join(timeout_s)
 
@@ -93,6 +98,9 @@ class Outbox:
                 self._tail = head - self.rows
             upto = min(calls[0][0], head) if calls else head
             while self._tail < upto:
+                if self.gate.locked():
+                    self.gate.acquire()  # the loop is computing: wait (GIL released) until it waits for the robot
+                    self.gate.release()
                 self._send_row(self._tail % self.rows)
                 self._tail += 1
                 time.sleep(0)  # hand the GIL to the loop if it is back from readOnce and waiting for it

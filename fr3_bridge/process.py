@@ -307,10 +307,15 @@ class Bridge:
             poller = select.poll()
             poller.register(state_fd, select.POLLIN)
         last_pc: float | None = None
+        gate, gated = box.gate, False
         while True:
             t_wait = time.perf_counter()
+            if gated:
+                gate.release()
             if poller is not None:
                 poller.poll(STATE_WAIT_MS)  # readOnce below still decides: this only waits, GIL released
+            # never wait for the gate: the publisher holds it only for an instant; when it does, go on without
+            gated = gate.acquire(False)
             st, _dur = ctl.readOnce()
             pc = time.perf_counter()
             now = time.time_ns()
@@ -371,6 +376,8 @@ class Bridge:
             recent_phase[r] = m.phase
             self._n_recent = min(self._n_recent + 1, 1000)
             if finish:
+                if gated:
+                    gate.release()
                 x["stop_reason"] = m.stop_reason
                 x["run_cycles"] = m.run_i
                 self.event(vocab.MOTION_FINISHED, vocab.INFO if m.outcome == vocab.FINISHED else vocab.WARN,
