@@ -7,6 +7,9 @@ control step's ``state``) and queues whatever else it has to say (applied status
 The publisher thread sends rows and calls in the order the loop made them: a call queued while row r
 was being filled goes out after row r-1 and before row r.
 
+The thread also audits each row (what the robot reports it was sent, against the limits): the proof that
+the guard held, which the robot does not need within the cycle.
+
 The ring holds seconds of rows; should the thread fall further behind than that, the oldest unsent rows
 are lost and counted (``overruns``) rather than the loop ever waiting.
 """
@@ -28,7 +31,7 @@ IDLE_WAKE_S = 0.005  # no state for this long (move, hold, stop phases): send th
 
 
 class Outbox:
-    def __init__(self, node: Node, names: tuple[str, ...], raw_pub, rows: int = ROWS) -> None:
+    def __init__(self, node: Node, names: tuple[str, ...], raw_pub, tau_max: np.ndarray, rows: int = ROWS) -> None:
         nq = len(names)
         self.node, self.names, self._raw_pub = node, names, raw_pub
         self._raw_key = wire.key(node.ns, wire.STATE_RAW)
@@ -52,6 +55,11 @@ class Outbox:
         self.gate = threading.Lock()
         self._closing = False
         self.overruns = 0
+        self._tau_max = np.asarray(tau_max, float)
+        self._tau_d_prev: np.ndarray | None = None
+        self._t_prev = 0.0
+        self.max_tau_d_ratio = 0.0  # max |tau_J_d| / limit as the robot reports it
+        self.max_tau_d_rate = 0.0  # max |d tau_J_d| / 1 ms as the robot reports it, Nm/s
         self._thread = threading.Thread(target=self._serve, name="fr3-outbox", daemon=True)
         self._thread.start()
 
@@ -110,7 +118,15 @@ class Outbox:
             elif self._tail >= self.head:
                 return
 
+    def _audit(self, tau_d: np.ndarray, t: float) -> None:
+        self.max_tau_d_ratio = max(self.max_tau_d_ratio, float(np.max(np.abs(tau_d) / self._tau_max)))
+        if self._tau_d_prev is not None and t > self._t_prev:
+            # per robot cycle: a state we never saw must not count as one cycle's step
+            self.max_tau_d_rate = max(self.max_tau_d_rate, float(np.max(np.abs(tau_d - self._tau_d_prev))) / (t - self._t_prev))
+        self._tau_d_prev, self._t_prev = tau_d.copy(), t
+
     def _send_row(self, s: int) -> None:
+        self._audit(self.tau_J_d[s], float(self.robot_t[s]))
         stamp, frame = int(self.stamp[s]), f"robot_time_ns={int(round(float(self.robot_t[s]) * 1e9))}"
         payload = wire.JointState(stamp, self.names, self.q[s], self.dq[s], self.tau_J_d[s], frame_id=frame).encode()
         # the 1 kHz stream's publisher drops rather than blocks when Zenoh's queue is full

@@ -51,7 +51,7 @@ from harness.transport.endpoint import PlantEndpoint
 from harness.transport.node import EVENT_GAP_NS, Node, parse_node_command
 
 # the parts of a run cycle's compute (readOnce returned -> writeOnce called), timed every cycle
-SECTIONS = ("state_in_audit", "gravity", "phase", "guard", "report_torques")
+SECTIONS = ("state_in", "gravity", "phase", "guard", "report_torques")
 STATE_WAIT_MS = 5  # no state this long: readOnce waits on (and libfranka raises its own timeout)
 STOP_MIN_S = 0.05
 STOP_MAX_S = 1.5
@@ -90,13 +90,13 @@ class Bridge:
         nq = self.robot.nq
         self.guard = TorqueGuard(self.robot.tau_max, self.robot.tau_rate_max or 1000.0,
                                  self.robot.q_min, self.robot.q_max)
-        self.tau_max = np.asarray(self.robot.tau_max, float)
         # the 1 kHz stream must never hold anything up: drop, do not wait, when Zenoh's queue is full
         raw_pub = node.session.declare_publisher(wire.key(node.ns, wire.STATE_RAW),
                                                  congestion_control=zenoh.CongestionControl.DROP, express=True)
         for ch in (wire.STATE, wire.EVENT, wire.STATUS):
             node.publisher(ch)  # declared now: a first declaration on the way out costs milliseconds
-        self.outbox = Outbox(node, self.names, raw_pub)
+        self.tau_max = np.asarray(self.robot.tau_max, float)
+        self.outbox = Outbox(node, self.names, raw_pub, self.tau_max)
         # the plant side of the wire; its counters' extra holds the bridge's own (cycles, guard, stop reason)
         self.endpoint = PlantEndpoint(node, nq, echo=True, defer=self._defer)
         # Zenoh's thread verifies and decodes each command; the loop only judges and applies what is ready
@@ -115,9 +115,6 @@ class Bridge:
         self.g = np.zeros(nq)
         self._fci = np.zeros(nq)  # the FCI torque (gravity excluded) a phase asks for
         self._tmp = np.zeros(nq)
-        self._tau_d_prev = np.zeros(nq)
-        self._have_prev = False
-        self._t_prev = 0.0
         self.cmd = None  # the one pylibfranka.Torques the loop writes, refilled every cycle
         self._periods = self._compute = self._success = np.zeros(0)
         self._sections = np.zeros((0, len(SECTIONS)))
@@ -126,8 +123,6 @@ class Bridge:
         self._recent = np.zeros((1000, 3))
         self._recent_phase = [""] * 1000
         self._n_recent = 0
-        self.max_tau_d_ratio = 0.0  # max |tau_J_d| / limit as the robot reports it
-        self.max_tau_d_rate = 0.0  # max |d tau_J_d| / 1 ms as the robot reports it, Nm/s
 
     # ---------------------------------------------------------------- wire
 
@@ -172,24 +167,6 @@ class Bridge:
                 self.x["state_raw_overruns"] = self.outbox.overruns
 
     # ---------------------------------------------------------------- the loop
-
-    def audit(self, tau_d: np.ndarray, t: float) -> None:
-        """What the robot says it was sent: the proof that the guard held (tests read it from the summary)."""
-        a = self._tmp
-        np.abs(tau_d, out=a)
-        np.divide(a, self.tau_max, out=a)
-        r = a.max()
-        if r > self.max_tau_d_ratio:
-            self.max_tau_d_ratio = float(r)
-        if self._have_prev and t > self._t_prev:
-            # per robot cycle: a state we never saw must not count as one cycle's step
-            np.subtract(tau_d, self._tau_d_prev, out=a)
-            np.abs(a, out=a)
-            rate = a.max() / (t - self._t_prev)
-            if rate > self.max_tau_d_rate:
-                self.max_tau_d_rate = float(rate)
-        self._tau_d_prev[:] = tau_d
-        self._have_prev, self._t_prev = True, t
 
     # ---------------------------------------------------------------- the phases, one cycle each
 
@@ -336,7 +313,6 @@ class Bridge:
             stamps[slot] = now
             robot_t[slot] = t_robot
             state_seq[slot] = -1
-            self.audit(tau_d, t_robot)
             t1 = time.perf_counter()
             np.copyto(g, pin.computeGeneralizedGravity(pin_model, pin_data, q))
             t2 = time.perf_counter()
@@ -411,8 +387,9 @@ class Bridge:
                  "success_rate_mean": round(float(np.mean(success)), 4) if len(success) else None,
                  "sections_us": {name: [pct(self._sections[:n, j], 50, 1e6), pct(self._sections[:n, j], 99, 1e6)]
                                  for j, name in enumerate(SECTIONS)},
-                 "robot_tau_J_d_max_ratio": round(self.max_tau_d_ratio, 6),
-                 "robot_tau_J_d_max_rate_nm_s": round(self.max_tau_d_rate, 3)})
+                 # what the robot says it was sent (audited by the publisher thread): the proof that the guard held
+                 "robot_tau_J_d_max_ratio": round(self.outbox.max_tau_d_ratio, 6),
+                 "robot_tau_J_d_max_rate_nm_s": round(self.outbox.max_tau_d_rate, 3)})
         self.endpoint.finish(outcome, time.time_ns())
 
 
