@@ -3,8 +3,11 @@ and the plant's reports of when each answer took effect (``applied_at_ns`` of it
 
 Both are the plant's clock (plant time in lockstep, wall time in realtime), so their difference is the
 whole loop: the state's way here, the step, the command's way back, the plant's wait to apply it. The
-estimate is the median of the last ``WINDOW`` reports: one latency spike or one lost report moves it
-little, a lasting change within a window.
+estimate is the floor of the last ``WINDOW`` reports, their minimum: what the loop achieves. A run's first
+answers are late while the controller warms up (tens of ms, seen on the FR3) and a loaded machine adds
+spikes; a median of a few such reports planned the FR3 two periods ahead and lost the path, while the
+floor ignores late reports and still counts from the first one (the 3R at half a period of latency loses
+the path within a quarter second without compensation). A lasting rise shows after a window.
 """
 
 from __future__ import annotations
@@ -12,9 +15,7 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict, deque
 
-import numpy as np
-
-WINDOW = 25  # reports in the median: a quarter second at 100 Hz
+WINDOW = 25  # reports the floor is taken over: a quarter second at 100 Hz
 STAMPS_KEPT = 256  # states whose stamps are remembered until their report comes (or does not)
 
 
@@ -38,4 +39,4 @@ class LatencyMeter:
             if stamp is None or applied_at_ns < stamp:
                 return  # not a state this process answered (or a report that cannot be one)
             self._latencies.append((applied_at_ns - stamp) / 1e9)
-            self.estimate_s = float(np.median(self._latencies))
+            self.estimate_s = min(self._latencies)

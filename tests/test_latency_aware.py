@@ -1,0 +1,61 @@
+"""Latency-aware control: the controller measures the loop's latency from the plant's reports and the
+Koopman MPC plans for it (delay_ms: auto, the default)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from controller.latency import WINDOW, LatencyMeter
+from harness.contract import vocabulary as vocab
+from harness.contract.scenario import anchor_files
+from harness.evaluate.metrics import applied_commands
+from harness.log.reader import read_log
+from harness.run.runner import run_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_the_meter_plans_for_the_floor_of_recent_latencies_past_a_warm_up():
+    m = LatencyMeter()
+    first, late = 0.005, [0.046, 0.041, 0.037, 0.034, 0.031, 0.027, 0.023, 0.019, 0.016]  # an FR3 run's start
+    steady = [0.002 + 0.0001 * (i % 3) for i in range(WINDOW)]
+    seen = []
+    for k, lat in enumerate([first, *late, *steady]):
+        m.answered(k, 10_000_000 * k)
+        m.applied(k, 10_000_000 * k + round(lat * 1e9))
+        seen.append(m.estimate_s)
+    assert max(seen) <= first + 1e-12  # the warm-up's late answers never raise the plan
+    assert abs(m.estimate_s - min(steady)) < 1e-9
+    m.applied(10_000, 5)  # a report of a state it never answered: ignored
+    assert abs(m.estimate_s - min(steady)) < 1e-9
+    for k in range(WINDOW):  # a lasting rise shows once the old floor has left the window
+        m.answered(1000 + k, 0)
+        m.applied(1000 + k, 6_000_000)
+    assert abs(m.estimate_s - 0.006) < 1e-9
+
+
+def _run(tmp_path: Path, name: str, delay, latency_ms: float):
+    base = ROOT / "scenarios/default.yaml"
+    data = anchor_files(yaml.safe_load(base.read_text()), base.parent)
+    data.update(name=name, clock="realtime", duration_s=4.0, checks={},
+                controller={**data["controller"], "delay_ms": delay},
+                jitter={"command_latency": {"constant_ms": latency_ms}})
+    p = tmp_path / f"{name}.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return run_scenario(p, out=tmp_path / "runs")
+
+
+def test_auto_plans_for_the_latency_the_plant_reports_and_keeps_tracking_where_no_compensation_fails(tmp_path):
+    auto = _run(tmp_path, "auto", "auto", 5.0)  # half the 100 Hz period, plus the loop's own
+    log = read_log(auto.log_path)
+    measured = np.median(applied_commands(log).latency_ns) / 1e9
+    planned = log.estimates.plan_delay_s
+    assert planned[0] == 0.0 and np.median(planned[-100:]) > 0.005  # nothing until measured, then the latency
+    assert abs(np.median(planned[-100:]) - measured) < 0.5e-3, (np.median(planned[-100:]), measured)
+    none = _run(tmp_path, "none", 0.0, 5.0)
+    assert auto.outcome == vocab.FINISHED and not [e for _t, _s, e in log.events if e.kind == vocab.WATCHDOG]
+    assert auto.metrics["ee_rmse_m"] < 0.005 < none.metrics["ee_rmse_m"], (auto.metrics["ee_rmse_m"],
+                                                                          none.metrics["ee_rmse_m"])
