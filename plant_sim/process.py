@@ -64,7 +64,6 @@ class Plant:
         self._clamping = False
         self.names = self.robot.joint_names
         self.monitor = CriterionMonitor(scenario, self.robot, reference)
-        self.holding = False  # stopped: the damped hold of stop_arm
         self.stop_why: str | None = None  # a terminate_on_failure criterion failed on a sent state: stop the arm
 
     def state_message(self, stamp_ns: int) -> wire.JointState:
@@ -109,6 +108,11 @@ class Plant:
             self.last_applied_ns = now_ns
         self.counters.extra["commands_stale"] += len(due) - 1  # the older ones due with it, superseded
 
+    @property
+    def holding(self) -> bool:
+        """Stopped: the damped hold of stop_arm."""
+        return self.physics.hold_damping is not None
+
     def send_state(self, msg: wire.JointState, seq: int) -> None:
         self.endpoint.sent_state(seq)  # first: the answer may be back before publish returns
         self.node.publish(wire.STATE, msg, seq=seq)
@@ -121,11 +125,9 @@ class Plant:
     def stop_arm(self, now_ns: int, kind: str, detail: str) -> None:
         """Damped hold from now on: a watchdog trip or a failed criterion (the run then ends, aborted)."""
         self.node.event(kind, now_ns, vocab.ERROR, detail)
+        # the physics then holds the arm against gravity with damping, whatever the command; no command still
+        # on its way takes effect (they stay counted as pending at the end)
         self.physics.hold_damping = np.full(self.robot.nq, HOLD_DAMPING)
-        # the controller's last torque would keep pushing: the arm holds itself against gravity instead, and
-        # no command still on its way takes effect (they stay counted as pending at the end)
-        self.command[:] = self.physics.gravity()
-        self.holding = True
 
     def physics_step(self, now_ns: int, dt_s: float | None = None, record: bool = True) -> None:
         """One physics step (``dt_s``: a part of one); ``record``: its start is a physics tick, which the

@@ -96,6 +96,12 @@ def _summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+def _submit(suite: Path, cluster, out: Path) -> subprocess.Popen:
+    """``hil suite SUITE --cluster`` in the background, its output captured."""
+    return subprocess.Popen([*HIL, "suite", str(suite), "--cluster", cluster.address, "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
 def _by_id(out: Path) -> dict[str, dict]:
     return {s["id"]: s for s in _summary(out)["scenarios"]}
 
@@ -198,8 +204,7 @@ def test_a_worker_killed_mid_suite_loses_no_scenario_and_the_report_marks_the_re
     cluster.worker("w2")
     suite = _suite(tmp_path, "killed", 4.0)
     out = tmp_path / "out"
-    s = subprocess.Popen([*HIL, "suite", str(suite), "--cluster", cluster.address, "--out", str(out)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    s = _submit(suite, cluster, out)
     deadline = time.monotonic() + 60
     job = None
     while job is None and time.monotonic() < deadline:
@@ -231,8 +236,7 @@ def test_the_scheduler_gone_keeps_what_finished_and_resume_runs_the_rest(tmp_pat
     cluster.worker("w1")
     suite = _suite(tmp_path, "lost", 2.0)
     out = tmp_path / "out"
-    s = subprocess.Popen([*HIL, "suite", str(suite), "--cluster", cluster.address, "--out", str(out)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    s = _submit(suite, cluster, out)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         if (out / "summary.json").is_file() and _summary(out)["scenarios"]:
@@ -275,8 +279,7 @@ def test_a_signal_stops_a_cluster_suite_in_order(tmp_path, cluster):
     suite = tmp_path / "stop.suite.yaml"
     suite.write_text(yaml.safe_dump({"name": "stopme", "scenarios": entries}))
     out = tmp_path / "out"
-    p = subprocess.Popen([*HIL, "suite", str(suite), "--cluster", cluster.address, "--out", str(out)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = _submit(suite, cluster, out)
     deadline = time.monotonic() + 120
     # the worker is on this machine: its temporary run folder shows when the slow run is going
     while time.monotonic() < deadline and not list(Path(tempfile.gettempdir()).glob("hil-job-*/runs/slow-*/run.mcap")):
