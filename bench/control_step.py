@@ -2,7 +2,9 @@
 
 Runs the koopman_mpc controller over a recorded-like sequence of states (the
 reference itself, with a small offset so the QP has work to do) and times each
-part; beside it the raw PIQP solve of the same QPs in the same run (ratio).
+step; beside it the same controller with PIQP solving every step (LinearMpc's
+unconstrained-first answer off), the share of steps that needed PIQP, and the
+largest torque difference between the two (PIQP's tolerance).
 
     .venv/bin/python bench/control_step.py [--model-3r FILE] [--model-fr3 FILE] [--ral-model-3r FILE]
                                            [--ral-model-fr3 FILE] [--steps 1000]
@@ -65,7 +67,8 @@ CASES = {
 }
 
 
-def run_case(robot_name: str, rate: float, opts: dict, model_file: str | None, steps: int) -> dict:
+def run_case(robot_name: str, rate: float, opts: dict, model_file: str | None, steps: int,
+             unconstrained_first: bool = True) -> dict:
     robot = load_robot(robot_name)
     dt = 1.0 / rate
     t = np.arange(steps + 1) * dt
@@ -85,8 +88,9 @@ def run_case(robot_name: str, rate: float, opts: dict, model_file: str | None, s
     else:
         ctrl = KoopmanMpcController(KoopmanMpcConfig(model="-", **opts), pin_robot(robot), ref, dt, model=model)
         mpc = ctrl.mpc
+    mpc.unconstrained_first = unconstrained_first
     names = robot.joint_names
-    step_s, raw_s, solve_s = [], [], []
+    step_s, by_piqp, us = [], 0, []
     rng = np.random.default_rng(0)
     for k in range(steps):
         q = ref.q[k] + 1e-3 * rng.standard_normal(robot.nq)
@@ -96,11 +100,12 @@ def run_case(robot_name: str, rate: float, opts: dict, model_file: str | None, s
         u = ctrl.step(st.position, st.velocity, None, None, None, k=k)
         wire.TorqueCommand(st.stamp_ns, k, u).encode()
         step_s.append(time.perf_counter() - t0)
-        raw_s.append(ctrl.mpc_last.raw_solve_s)
-        solve_s.append(ctrl.info.solve_time_s)
+        by_piqp += ctrl.mpc_last.piqp
+        us.append(u.copy())
     a = lambda v: np.asarray(v[50:]) * 1e3  # noqa: E731  (first steps warm caches)
-    return {"N": model.N, "vars": mpc.nv, "step": a(step_s), "raw": a(raw_s), "solve": a(solve_s),
-            "fallbacks": sum(1 for e in ctrl.events if e[0] == "solver_fallback")}
+    return {"N": model.N, "vars": mpc.nv, "step": a(step_s),
+            "fallbacks": sum(1 for e in ctrl.events if e[0] == "solver_fallback"),
+            "piqp_share": by_piqp / steps, "u": np.array(us)}
 
 
 def main() -> int:
@@ -113,8 +118,9 @@ def main() -> int:
     ap.add_argument("--kgp-model-fr3", help="the KGP rows' FR3 model (models/fr3_kgp.npz)")
     ap.add_argument("--steps", type=int, default=1000)
     args = ap.parse_args()
-    print("| case | N | QP vars | step p50 (ms) | step p99 (ms) | raw PIQP p50 (ms) | raw p99 (ms) | step/raw p50 | fallbacks |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| case | N | QP vars | step p50 (ms) | step p99 (ms) | PIQP every step: p50 (ms) | p99 (ms) | "
+          "p50 ratio | steps PIQP solved | max abs torque diff (Nm) | fallbacks |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for label, (robot, rate, opts) in CASES.items():
         if opts.get("kind") == "kgp":
             model = args.kgp_model_3r if robot == "serial_3r" else args.kgp_model_fr3
@@ -125,9 +131,12 @@ def main() -> int:
         else:
             model = args.model_3r if robot == "serial_3r" else args.model_fr3
         r = run_case(robot, rate, opts, model, args.steps)
+        full = run_case(robot, rate, opts, model, args.steps, unconstrained_first=False)
         p = lambda v, q: np.percentile(v, q)  # noqa: E731
+        diff = float(np.max(np.abs(r["u"] - full["u"])))
         print(f"| {label} | {r['N']} | {r['vars']} | {p(r['step'], 50):.3f} | {p(r['step'], 99):.3f} | "
-              f"{p(r['raw'], 50):.3f} | {p(r['raw'], 99):.3f} | {p(r['step'], 50) / p(r['raw'], 50):.2f} | {r['fallbacks']} |")
+              f"{p(full['step'], 50):.3f} | {p(full['step'], 99):.3f} | {p(full['step'], 50) / p(r['step'], 50):.1f} | "
+              f"{100 * r['piqp_share']:.0f} % | {diff:.1e} | {r['fallbacks']} |")
     return 0
 
 

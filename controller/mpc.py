@@ -13,6 +13,13 @@ inputs as variables and its Hessian does not depend on the state: everything
 but the linear cost and the constraint bounds is built once per model, and a
 step only updates c, h_l and h_u. Move blocking (``blocks``) holds an input
 over several steps, which shrinks the QP where the horizon must stay long.
+
+Since the Hessian is fixed, its inverse is too: each step first takes the unconstrained minimiser
+U* = -P^-1 c. When U* keeps every torque bound and every joint bound (no slack), it is the QP's
+optimum exactly (KKT with every multiplier of a bound zero and the slacks at zero, where their
+positive linear cost holds them), and PIQP is not called; otherwise PIQP solves the QP as before.
+Tracking away from the limits is the common case: one matrix-vector product instead of an
+interior-point solve (``MpcResult.piqp`` says which one answered).
 """
 
 from __future__ import annotations
@@ -31,6 +38,7 @@ class MpcResult:
     solve_time_s: float  # the whole solve(): free response, cost and bound updates, the solver
     ok: bool
     raw_solve_s: float = 0.0  # the solver's solve() call alone
+    piqp: bool = True  # False: the unconstrained minimiser kept every bound and is the optimum (no solver call)
 
 
 def _blocking(S: int, blocks: list[int] | None) -> np.ndarray:
@@ -117,6 +125,8 @@ class LinearMpc:
             P_du, self._du_lin = _rate_penalty(T, du_weight, S, m)
             P = P + P_du
         P = 0.5 * (P + P.T)
+        self._P_inv_neg = -np.linalg.inv(P)  # the unconstrained minimiser is -P^-1 c
+        self._u_star = np.zeros(P.shape[0])
         nv = T.shape[1]
         self.nv = nv
         self._nb = len(blocks or [1] * S)
@@ -134,10 +144,13 @@ class LinearMpc:
             x_u = np.r_[x_u, np.full(self.ns, np.inf)]
         self._c = np.zeros(nv + self.ns)
         self._c[nv:] = cs
+        self._x_lo, self._x_hi = x_l[:nv].copy(), x_u[:nv].copy()
         self.solver = _dense_solver(eps, max_iter)
         self.solver.setup(np.asfortranarray(Pfull), self._c.copy(), None, None, Gmat, hl, hu, x_l, x_u)
         self._free = np.zeros(S * n)
         self._prev: np.ndarray | None = None
+        self.last_solution: np.ndarray | None = None  # the QP's x (inputs, then slacks) of the last solve
+        self.unconstrained_first = True  # False: PIQP answers every step (bench/control_step.py's comparison)
 
     def _soft_joint_limits(self, G, P, q_min, q_max, q_weight, limit_stride: int):
         """Joint-position bounds on the predicted q every ``limit_stride`` steps (and at the horizon's end).
@@ -190,7 +203,7 @@ class LinearMpc:
         u_ref (S, m): the torques the input cost is measured from (default zero: r |u|^2);
         r (S, n): per-step offsets in x coordinates (needs offsets=True)."""
         t0 = time.perf_counter()
-        self._x_last = None
+        self._x_last = self.last_solution = None
         free = self.free_response(z0, e, r)
         c = self._GtQ @ (free - x_ref.reshape(-1))
         if u_ref is not None:
@@ -201,8 +214,12 @@ class LinearMpc:
             # a NaN state or reference would poison the solver's factorisation: never hand it over
             return MpcResult(self.fallback(), "non-finite data", time.perf_counter() - t0, False, 0.0)
         self._c[: self.nv] = c
-        if self._qrows is not None:
-            fq = free[self._qrows]
+        u = np.dot(self._P_inv_neg, c, out=self._u_star)
+        fq = free[self._qrows] if self._qrows is not None else None
+        if self.unconstrained_first and self._inside(u, fq):
+            self.last_solution = np.r_[u, np.zeros(self.ns)]
+            return self._solved(self.last_solution[: self.nv], time.perf_counter() - t0, 0.0, by_piqp=False)
+        if fq is not None:
             np.subtract(self._q_lo, fq, out=self._hl[: self.ns])
             np.subtract(self._q_hi, fq, out=self._hu[self.ns:])
             self.solver.update(c=self._c, h_l=self._hl, h_u=self._hu)
@@ -214,12 +231,26 @@ class LinearMpc:
         dt = t2 - t0
         x = self.solver.result.x[: self.nv]
         if status == piqp.PIQP_SOLVED and np.all(np.isfinite(x)):
-            plan = (self.T @ x).reshape(self.S, self.m)
-            np.clip(plan, self.u_min, self.u_max, out=plan)  # solver tolerance may leave eps outside
-            self._prev = plan
-            self._x_last = x
-            return MpcResult(plan, "solved", dt, True, t2 - t1)
+            self.last_solution = self.solver.result.x.copy()
+            return self._solved(self.last_solution[: self.nv], dt, t2 - t1, by_piqp=True)
         return MpcResult(self.fallback(), str(status).rsplit(".", 1)[-1], dt, False, t2 - t1)
+
+    def _inside(self, u: np.ndarray, fq: np.ndarray | None) -> bool:
+        """Whether the inputs ``u`` keep every torque bound and, with the free response's joint positions
+        ``fq``, every joint bound without slack: then the unconstrained minimiser is the QP's optimum."""
+        if not (np.all(u >= self._x_lo) and np.all(u <= self._x_hi)):
+            return False
+        if fq is None:
+            return True
+        q = fq + self.Gamma_q @ u
+        return bool(np.all(q >= self._q_lo) and np.all(q <= self._q_hi))
+
+    def _solved(self, x: np.ndarray, dt: float, raw_s: float, by_piqp: bool) -> MpcResult:
+        plan = (self.T @ x).reshape(self.S, self.m)
+        np.clip(plan, self.u_min, self.u_max, out=plan)  # solver tolerance may leave eps outside
+        self._prev = plan
+        self._x_last = x
+        return MpcResult(plan, "solved", dt, True, raw_s, by_piqp)
 
     def fallback(self) -> np.ndarray:
         """The previous plan shifted by one step (its last input repeated), clamped; zeros clamped if none."""

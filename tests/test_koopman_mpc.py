@@ -49,7 +49,7 @@ def test_commands_stay_within_torque_limits_for_any_state_and_reference(qf, dq, 
     assert np.all(np.abs(u) <= ROBOT.tau_max + 1e-9)
     if c.info.solver_status == "solved":
         # the plan keeps the predicted joint positions inside the limits, up to the soft-limit slack it pays for
-        x = c.mpc.solver.result.x
+        x = c.mpc.last_solution
         v, slack = x[: c.mpc.nv], x[c.mpc.nv:]
         free_q = c.mpc.free_response(c.model.lift(c.state(q, np.array(dq))), c._e)[c.mpc._qrows]
         qpred = free_q + c.mpc.Gamma_q @ v
@@ -65,6 +65,7 @@ def test_solver_failure_falls_back_to_the_shifted_plan_and_says_so():
     c = controller()
     u0 = c.step(REF.q[0], REF.dq[0], None, None, None, k=0)
     plan = c.mpc_last.plan.copy()
+    c.mpc.unconstrained_first = False  # PIQP must answer, even where the unconstrained minimiser would do
     c.mpc.solver.settings.max_iter = 1  # PIQP cannot converge in one iteration: a forced failure
     u1 = c.step(REF.q[1] + 0.05, REF.dq[1], None, None, None, k=1)
     assert c.info.solver_status != "solved"
@@ -77,6 +78,23 @@ def test_solver_failure_falls_back_to_the_shifted_plan_and_says_so():
     assert np.all(np.isfinite(c.geso.x_hat)) and np.all(np.isfinite(c.geso.d_hat))  # memory not poisoned
     assert np.all(np.isfinite(c.step(REF.q[3], REF.dq[3], None, None, None, k=3)))
     assert np.all(np.isfinite(u0))
+
+
+@pytest.mark.parametrize("offset, saturates", [(0.0, False), (0.3, True)])
+def test_the_unconstrained_answer_is_the_qps_optimum_and_piqp_takes_over_at_a_bound(offset, saturates):
+    # on the reference the unconstrained minimiser keeps every bound and answers alone; 0.3 rad off it the
+    # plan wants more torque than the arm has and PIQP solves the bounded QP. Either way the torque is the one
+    # PIQP finds for the same QP, to its tolerance
+    fast, full = controller(), controller()
+    full.mpc.unconstrained_first = False
+    for k in range(5):
+        q = REF.q[k] + offset
+        u = fast.step(q, REF.dq[k], None, None, None, k=k)
+        u_piqp = full.step(q, REF.dq[k], None, None, None, k=k)
+        assert fast.mpc_last.piqp is saturates and full.mpc_last.piqp
+        assert np.max(np.abs(u - u_piqp)) < 1e-3 * max(1.0, np.max(np.abs(u_piqp)))
+    if saturates:
+        assert np.any(np.isclose(np.abs(fast.mpc_last.plan), ROBOT.tau_max, atol=1e-3))  # a bound is active
 
 
 def _scenario(tmp_path: Path, name: str, kind: str, observer: bool, disturbances, path=None, duration=3.0) -> Path:
