@@ -155,11 +155,15 @@ class KoopmanMpcController:
         # the reference in the model's state coordinates, once: x_ref = [q_ref, M(q_ref) dq_ref] or [q_ref, dq_ref]
         second = [momentum(pr, q, v) for q, v in zip(ref.q, ref.dq)] if self.momentum else ref.dq
         self.x_ref = np.hstack([ref.q, np.asarray(second)])
-        self._pad = np.vstack([self.x_ref, np.repeat(self.x_ref[-1:], S, axis=0)])
+        # padded past the end by the horizon and the longest delay planned for (the reference then holds still)
+        tail = S + int(MAX_DELAY_STEPS) + 1
+        self._pad = np.vstack([self.x_ref, np.repeat(self.x_ref[-1:], tail, axis=0)])
+        self._x_ref_ahead = np.zeros((S, n))
         self._tau_pad = None
         if spec.r_weight == "auto":  # the reference's inverse dynamics, padded like x_ref
             tau = np.array([inverse_dynamics(pr, q, v, a) for q, v, a in zip(ref.q, ref.dq, ref.ddq)])
-            self._tau_pad = np.vstack([tau, np.repeat(tau[-1:], S, axis=0)])
+            self._tau_pad = np.vstack([tau, np.repeat(tau[-1:], tail, axis=0)])
+            self._tau_ahead = np.zeros((S, nq))
             self._u_ref = np.zeros((S, nq))  # the step's torque reference, reused: the step allocates no array
         self._e = np.zeros(self.model.N)
         self._A_x = np.ascontiguousarray(self.model.C @ self.model.A)
@@ -179,6 +183,19 @@ class KoopmanMpcController:
     def _predict_next(self, x: np.ndarray, z: np.ndarray, u: np.ndarray) -> np.ndarray:
         """The model's x_{k+1} for the applied u (before the observer's term): C (A z + B u), C = [I, 0]."""
         return self._A_x @ z + self._B_x @ u
+
+    def _later(self, table: np.ndarray, start: int, delay: float, out: np.ndarray) -> np.ndarray:
+        """Rows start .. start+S-1 of a padded reference table, ``delay`` model steps later (linear between
+        samples): a plan that starts from the state ``delay`` ahead tracks the reference from then on, not a
+        reference that lags it by the latency."""
+        whole, frac = divmod(delay, 1.0) if delay > 0 else (0.0, 0.0)
+        i = start + int(whole)
+        rows = table[i:i + self.S]
+        if frac == 0.0:
+            return rows
+        np.multiply(rows, 1.0 - frac, out=out)
+        out += frac * table[i + 1:i + 1 + self.S]
+        return out
 
     def state(self, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
         self._x[: len(q)] = q
@@ -201,7 +218,9 @@ class KoopmanMpcController:
             self._e[:n] = d_hat * self.dt  # pinv(C) = [I; 0] for C = [I, 0]
         z_plan = z
         delay = min(self.plan_delay_s / self.dt, MAX_DELAY_STEPS)  # in model steps
-        if delay > 0 and self._u_prev is not None:
+        if self._u_prev is None:
+            delay = 0.0  # nothing known in force before the first command: plan from now
+        if delay > 0:
             # the command takes effect that long after the state was sampled; until then the old one acts:
             # start the plan from the state then, along z+ = A z + B u + e (whole steps, then a fraction of one)
             Bu = self.model.B @ self._u_prev + self._e
@@ -210,14 +229,16 @@ class KoopmanMpcController:
                 z_plan = self.model.A @ z_plan + Bu
             if frac > 0:
                 z_plan = z_plan + frac * (self.model.A @ z_plan + Bu - z_plan)
+        # the plan starts that much later too: its steps are measured against the reference as much later
+        x_ref = self._later(self._pad, k + 1, delay, self._x_ref_ahead)
         u_ref = None
         if self._tau_pad is not None:
-            u_ref = self._tau_pad[k:k + self.S]
+            u_ref = self._later(self._tau_pad, k, delay, self._tau_ahead)
             if self.geso is not None:  # what the estimated disturbance already supplies, the input need not
                 supplied = self.geso.d_hat[n // 2:] if self.momentum else mass_matrix(self.pr, q) @ self.geso.d_hat[n // 2:]
                 u_ref = np.subtract(u_ref, supplied, out=self._u_ref[: len(u_ref)])
         r = self._plan_offsets(x, k)
-        res = self.mpc.solve(z_plan, self._e, self._pad[k + 1:k + 1 + self.S], self._u_prev, u_ref, r)
+        res = self.mpc.solve(z_plan, self._e, x_ref, self._u_prev, u_ref, r)
         self.mpc_last = res
         u = res.plan[0]
         self._u_prev = u

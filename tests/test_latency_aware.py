@@ -37,10 +37,10 @@ def test_the_meter_plans_for_the_floor_of_recent_latencies_past_a_warm_up():
     assert abs(m.estimate_s - 0.006) < 1e-9
 
 
-def _run(tmp_path: Path, name: str, delay, latency_ms: float):
+def _run(tmp_path: Path, name: str, delay, latency_ms: float, clock: str = "realtime"):
     base = ROOT / "scenarios/default.yaml"
     data = anchor_files(yaml.safe_load(base.read_text()), base.parent)
-    data.update(name=name, clock="realtime", duration_s=4.0, checks={},
+    data.update(name=name, clock=clock, duration_s=4.0, checks={},
                 controller={**data["controller"], "delay_ms": delay},
                 jitter={"command_latency": {"constant_ms": latency_ms}})
     p = tmp_path / f"{name}.yaml"
@@ -59,3 +59,14 @@ def test_auto_plans_for_the_latency_the_plant_reports_and_keeps_tracking_where_n
     assert auto.outcome == vocab.FINISHED and not [e for _t, _s, e in log.events if e.kind == vocab.WATCHDOG]
     assert auto.metrics["ee_rmse_m"] < 0.005 < none.metrics["ee_rmse_m"], (auto.metrics["ee_rmse_m"],
                                                                           none.metrics["ee_rmse_m"])
+
+
+def test_a_plan_that_starts_later_tracks_the_reference_as_much_later(tmp_path):
+    # lockstep, so the figures repeat: 6 ms of command latency (about the 3R's half period plus the realtime
+    # loop's own); planning from the state 6 ms ahead but against the reference of now made the arm trail the
+    # path by the latency (2.1x the latency-free RMSE); measured against the reference as much later, 1.4x
+    clean = _run(tmp_path, "clean", "auto", 0.0, clock="lockstep")
+    late = _run(tmp_path, "late", "auto", 6.0, clock="lockstep")
+    assert np.median(read_log(late.log_path).estimates.plan_delay_s[-100:]) == 0.006
+    ratio = late.metrics["ee_rmse_m"] / clean.metrics["ee_rmse_m"]
+    assert ratio < 1.6, ratio
