@@ -1,0 +1,204 @@
+"""Where a lockstep control step's CPU goes: each process of a run, per step, beside the wire's own cost.
+
+Runs a lockstep scenario (default: scenarios/default.yaml stretched to 60 s, so the run is well under way
+while it is measured) with ``hil run``, reads the CPU time (user, system) of the plant, the controller and
+the runner (which holds the recorder) from /proc over a window in the middle of the run, and divides by the
+control steps whose states the log received in that window. Beside it, in the same run, the raw limits:
+
+- a Zenoh ping-pong between two processes with the run's session settings (round trip and the CPU both
+  processes spend per round trip): one lockstep step needs at least one such round trip, state out, command
+  back;
+- the same ping-pong over a Unix socketpair, blocking reads: what a round trip costs without Zenoh.
+
+    .venv/bin/python bench/lockstep_cpu.py [--scenario FILE] [--seconds 60] [--window 4] [--pings 2000]
+
+Linux only (/proc).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from harness.contract.scenario import anchor_files  # noqa: E402
+from harness.log.reader import read_log  # noqa: E402
+from harness.transport.session import free_port, open_session  # noqa: E402
+
+TICK = os.sysconf("SC_CLK_TCK")
+
+ECHO = """
+import resource, sys, time
+sys.path.insert(0, {root!r})
+from harness.transport.session import open_session
+s = open_session({port})
+pub = s.declare_publisher("bench/pong", express=True)
+sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
+time.sleep({life})
+r = resource.getrusage(resource.RUSAGE_SELF)
+print(r.ru_utime + r.ru_stime, flush=True)
+s.close()
+"""
+
+
+def cpu_s(pid: int) -> tuple[float, float]:
+    """(user, system) CPU seconds of a process so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return int(fields[11]) / TICK, int(fields[12]) / TICK
+
+
+def child_pid(parent: int, module: str, timeout_s: float = 30.0) -> int:
+    """The pid of ``python -m module`` started under ``parent``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for p in Path("/proc").iterdir():
+            if not p.name.isdigit():
+                continue
+            try:
+                cmd = (p / "cmdline").read_bytes().split(b"\0")
+                ppid = int((p / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            if ppid == parent and b"-m" in cmd and module.encode() in cmd:
+                return int(p.name)
+        time.sleep(0.05)
+    raise RuntimeError(f"no {module} process under {parent}")
+
+
+def run_cpu(scenario: Path, seconds: float, window_s: float, tmp: Path) -> tuple[dict[str, tuple[float, float]], int, float]:
+    """({process: (user, system) us per step}, steps in the window, wall ms per step)."""
+    data = anchor_files(yaml.safe_load(scenario.read_text()), scenario.parent)
+    data.update(clock="lockstep", duration_s=seconds, checks={})
+    path = tmp / "scenario.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    out = tmp / "runs"
+    hil = Path(sys.executable).with_name("hil")
+    runner = subprocess.Popen([str(hil), "run", str(path), "--out", str(out)], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL)
+    pids = {"plant": child_pid(runner.pid, "plant_sim"), "controller": child_pid(runner.pid, "controller"),
+            "runner (recorder)": runner.pid}
+    time.sleep(3.0)  # well past the start
+    t0, c0 = time.time_ns(), {k: cpu_s(p) for k, p in pids.items()}
+    time.sleep(window_s)
+    t1, c1 = time.time_ns(), {k: cpu_s(p) for k, p in pids.items()}
+    if runner.wait() != 0:
+        raise RuntimeError(f"hil run {path} failed")
+    log = read_log(next(out.glob("*/run.mcap")))
+    rx = log.states.log_time_ns
+    steps = int(np.count_nonzero((rx >= t0) & (rx <= t1)))
+    per = {k: ((c1[k][0] - c0[k][0]) * 1e6 / steps, (c1[k][1] - c0[k][1]) * 1e6 / steps) for k in pids}
+    return per, steps, (t1 - t0) / 1e6 / steps
+
+
+def zenoh_round_trip(pings: int) -> tuple[float, float]:
+    """(round trip p50 us, CPU us per round trip of both processes) between two processes over Zenoh."""
+    import queue
+
+    port = free_port()
+    s = open_session(port, hub=True)
+    pongs: queue.SimpleQueue = queue.SimpleQueue()
+    sub = s.declare_subscriber("bench/pong", lambda smp: pongs.put(None))
+    pub = s.declare_publisher("bench/ping", express=True)
+    life = 3.0 + pings * 0.002
+    echo = subprocess.Popen([sys.executable, "-c", ECHO.format(root=str(ROOT), port=port, life=life)],
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        payload = bytes(200)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:  # until the echo answers
+            pub.put(payload)
+            try:
+                pongs.get(timeout=0.2)
+                break
+            except queue.Empty:
+                continue
+        while not pongs.empty():
+            pongs.get()
+        mine0 = resource.getrusage(resource.RUSAGE_SELF)
+        echo0 = cpu_s(echo.pid)
+        rtt = []
+        for _ in range(pings):
+            t = time.perf_counter_ns()
+            pub.put(payload)
+            pongs.get(timeout=5)
+            rtt.append(time.perf_counter_ns() - t)
+        mine1 = resource.getrusage(resource.RUSAGE_SELF)
+        echo1 = cpu_s(echo.pid)
+        cpu = (mine1.ru_utime + mine1.ru_stime - mine0.ru_utime - mine0.ru_stime) + sum(echo1) - sum(echo0)
+        return float(np.median(rtt)) / 1e3, cpu * 1e6 / pings
+    finally:
+        echo.kill()
+        echo.wait()
+        del sub
+        s.close()
+
+
+def socketpair_round_trip(pings: int) -> tuple[float, float]:
+    """(round trip p50 us, CPU us per round trip of both processes) over a Unix socketpair."""
+    a, b = socket.socketpair()
+    pid = os.fork()
+    if pid == 0:
+        a.close()
+        while True:
+            d = b.recv(512)
+            if not d:
+                os._exit(0)
+            b.sendall(d)
+    b.close()
+    try:
+        msg = bytes(240)
+        a.sendall(msg)
+        a.recv(512)
+        mine0, child0 = resource.getrusage(resource.RUSAGE_SELF), cpu_s(pid)
+        rtt = []
+        for _ in range(pings):
+            t = time.perf_counter_ns()
+            a.sendall(msg)
+            a.recv(512)
+            rtt.append(time.perf_counter_ns() - t)
+        mine1, child1 = resource.getrusage(resource.RUSAGE_SELF), cpu_s(pid)
+    finally:
+        a.close()
+        os.waitpid(pid, 0)
+    cpu = (mine1.ru_utime + mine1.ru_stime - mine0.ru_utime - mine0.ru_stime) + sum(child1) - sum(child0)
+    return float(np.median(rtt)) / 1e3, cpu * 1e6 / pings
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios/default.yaml")
+    ap.add_argument("--seconds", type=float, default=60.0, help="simulated duration of the measured run")
+    ap.add_argument("--window", type=float, default=4.0, help="wall seconds measured, from 3 s into the run")
+    ap.add_argument("--pings", type=int, default=2000)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        per, steps, wall_ms = run_cpu(args.scenario, args.seconds, args.window, Path(tmp))
+    zrtt, zcpu = zenoh_round_trip(args.pings)
+    srtt, scpu = socketpair_round_trip(args.pings)
+    rate = yaml.safe_load(args.scenario.read_text())["control_rate_hz"]
+    print(f"lockstep {args.scenario.name}: {steps} steps measured, {wall_ms * 1e3:.0f} us of wall time per step "
+          f"({1e3 / rate / wall_ms:.1f}x real time; 30x would be {1e6 / rate / 30:.0f} us)\n")
+    print("| what | CPU us per step or round trip | user | system | round trip p50 (us) |")
+    print("|---|---|---|---|---|")
+    for name, (u, s) in per.items():
+        print(f"| {name} | {u + s:.0f} | {u:.0f} | {s:.0f} | |")
+    print(f"| all three | {sum(u + s for u, s in per.values()):.0f} | | | |")
+    print(f"| raw: Zenoh ping-pong, two processes | {zcpu:.0f} | | | {zrtt:.0f} |")
+    print(f"| raw: socketpair ping-pong, two processes | {scpu:.0f} | | | {srtt:.0f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
