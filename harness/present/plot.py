@@ -38,8 +38,10 @@ def plot_run(log: RunLog, robot, out_png: str | Path) -> Path:
     st = log.states
     t0 = int(st.stamp_ns.min()) if len(st) else 0
 
-    fig = plt.figure(figsize=(13, 8.5), layout="constrained")
-    grid = fig.add_gridspec(2, 2, width_ratios=[1, 1.5])
+    # fixed margins, not a layout engine: constrained layout took 40 % of a plot's time (one per run in a suite)
+    fig = plt.figure(figsize=(13, 8.5))
+    grid = fig.add_gridspec(2, 2, width_ratios=[1, 1.5], left=0.07, right=0.985, bottom=0.07, top=0.92,
+                            wspace=0.2, hspace=0.16)
     ax_path = fig.add_subplot(grid[:, 0])
     ax_err = fig.add_subplot(grid[0, 1])
     ax_tau = fig.add_subplot(grid[1, 1], sharex=ax_err)
