@@ -54,6 +54,7 @@ from harness.transport.session import ZenohConfigs, free_port, node_configs, ope
 READY_TIMEOUT_S = 60.0
 EXIT_TIMEOUT_S = 5.0
 PLANT_MODULES = {"sim": "plant_sim", "fr3": "fr3_bridge"}
+PLANT_EXIT_WAIT_S = 3.0  # before the start: how long a plant that said aborted gets to exit and say why
 CONTROLLER_MODULE = "controller"
 
 Say = Callable[[str], None]
@@ -397,7 +398,14 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
                 raise RunError(f"{node} speaks wire version {version}; this run speaks {wire.WIRE_VERSION} "
                                "(docs/wire.md)")
         if run.exited():
-            name = run.exited()[0]
+            if vocab.PLANT not in run.exited() and watch.plant_end is not None:
+                # the plant said it aborted, and a peer that heard it ended first: the plant's exit, with the
+                # reason in its log (e.g. the robot unreachable), follows at once
+                quit_by = time.monotonic() + PLANT_EXIT_WAIT_S
+                while vocab.PLANT not in run.exited() and time.monotonic() < quit_by:
+                    time.sleep(0.02)
+            gone = run.exited()
+            name = vocab.PLANT if vocab.PLANT in gone else gone[0]
             raise RunError(f"{name} exited with code {run.procs[name].returncode} before it was ready:\n{tail(run.logs[name])}")
         if not watch.meshed(vocab.NODES):
             raise RunError(f"plant/controller not ready within {ready_s:.0f} s "
