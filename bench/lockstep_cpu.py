@@ -1,6 +1,6 @@
 """Where a lockstep control step's CPU goes: each process of a run, per step, beside the wire's own cost.
 
-Runs a lockstep scenario (default: scenarios/default.yaml stretched to 60 s, so the run is well under way
+Runs a lockstep scenario (default: scenarios/default.yaml stretched to 200 s, so the run is well under way
 while it is measured) with ``hil run``, reads the CPU time (user, system) of the plant, the controller and
 the runner (which holds the recorder) from /proc over a window in the middle of the run, and divides by the
 control steps whose states the log received in that window. Beside it, in the same run, the raw limits:
@@ -10,7 +10,7 @@ control steps whose states the log received in that window. Beside it, in the sa
   back;
 - the same ping-pong over a Unix socketpair, blocking reads: what a round trip costs without Zenoh.
 
-    .venv/bin/python bench/lockstep_cpu.py [--scenario FILE] [--seconds 60] [--window 4] [--pings 2000]
+    .venv/bin/python bench/lockstep_cpu.py [--scenario FILE] [--seconds 200] [--window 3] [--pings 2000]
 
 Linux only (/proc).
 """
@@ -89,7 +89,7 @@ def run_cpu(scenario: Path, seconds: float, window_s: float, tmp: Path) -> tuple
                               stderr=subprocess.DEVNULL)
     pids = {"plant": child_pid(runner.pid, "plant_sim"), "controller": child_pid(runner.pid, "controller"),
             "runner (recorder)": runner.pid}
-    time.sleep(3.0)  # well past the start
+    time.sleep(2.0)  # well past the start
     t0, c0 = time.time_ns(), {k: cpu_s(p) for k, p in pids.items()}
     time.sleep(window_s)
     t1, c1 = time.time_ns(), {k: cpu_s(p) for k, p in pids.items()}
@@ -179,8 +179,8 @@ def socketpair_round_trip(pings: int) -> tuple[float, float]:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", type=Path, default=ROOT / "scenarios/default.yaml")
-    ap.add_argument("--seconds", type=float, default=60.0, help="simulated duration of the measured run")
-    ap.add_argument("--window", type=float, default=4.0, help="wall seconds measured, from 3 s into the run")
+    ap.add_argument("--seconds", type=float, default=200.0, help="simulated duration of the measured run")
+    ap.add_argument("--window", type=float, default=3.0, help="wall seconds measured, from 2 s into the run")
     ap.add_argument("--pings", type=int, default=2000)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:

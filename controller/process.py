@@ -51,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     node = Node(vocab.CONTROLLER, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port),
                 key=args.run_key)
     lockstep = scenario.clock == "lockstep"
+    if lockstep:
+        node.record_in_batches()
     # held while a state is answered: the session must not close between the command and its reference
     # (the plant may finish as soon as the last command arrives, and the stop follows at once)
     answering = threading.Lock()
@@ -78,9 +80,10 @@ def main(argv: list[str] | None = None) -> int:
         command, reference, estimate = respond(ctrl, ref, seq, st, None if lockstep else time.time_ns(),
                                                meter.estimate_s)
         node.publish(wire.COMMAND, command)
-        node.publish(wire.REFERENCE, reference)
+        # for the log only: in lockstep they travel in the node's batches of records, not one delivery each
+        node.publish(wire.REFERENCE, reference, record_only=True)
         if estimate is not None:
-            node.publish(wire.ESTIMATE, estimate)
+            node.publish(wire.ESTIMATE, estimate, record_only=True)
         events = getattr(ctrl, "events", None)
         while events:
             kind, severity, detail = events.pop(0)

@@ -31,6 +31,11 @@ class LatencySampler:
         self._spike_p, self._spike_ns = spec.spike_probability, int(round(spec.spike_ms * 1e6))
         self._spike_rng = spike_rng  # its own stream: spikes shift no latency draw of a run without them
 
+    @property
+    def zero(self) -> bool:
+        """Every draw is 0."""
+        return self._const_ns == 0 and self._rand_ms <= 0 and (self._spike_p <= 0 or self._spike_ns == 0)
+
     def sample_ns(self) -> int:
         spike = self._spike_ns if self._spike_p > 0 and self._spike_rng.random() < self._spike_p else 0
         if self._rand_ms <= 0:

@@ -54,8 +54,13 @@ class Plant:
         # lockstep: the puts of applied statuses and refusals wait for the next state to be out (``flush``), so
         # they cross the wire while the controller computes, not between its command and the next state
         self._later: list[tuple] = []
+        lockstep = scenario.clock == "lockstep"
+        # lockstep with no latency injected: every command is in force at its state's instant, so the applied
+        # statuses tell a controller nothing (its measured latency is 0 either way): for the log only
+        no_latency = (self.jitter.state_latency.zero and self.jitter.command_latency.zero
+                      and scenario.jitter.command_reorder is None)
         self.endpoint = PlantEndpoint(node, self.robot.nq, defer=(lambda fn, *a: self._later.append((fn, a)))
-                                      if scenario.clock == "lockstep" else None)
+                                      if lockstep else None, applied_live=not (lockstep and no_latency))
         self.counters = self.endpoint.counters
         # what the link did to commands (the endpoint counts those that came due too late: commands_stale)
         if scenario.jitter.command_duplication is not None:
@@ -344,6 +349,7 @@ def main(argv: list[str] | None = None) -> int:
         plant.command[:] = plant.physics.gravity()
         commands: queue.SimpleQueue = queue.SimpleQueue()
         if scenario.clock == "lockstep":
+            node.record_in_batches()  # the recorder takes the states from batches: each crosses the wire once
             node.subscribe(wire.COMMAND, commands.put)
         else:
             # stamped on arrival, not at the next 1 kHz tick, so the injected latency starts from the real arrival

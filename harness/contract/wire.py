@@ -62,11 +62,18 @@ ESTIMATE = "estimate"
 EVENT = "event"
 STATUS = "status"
 CHANNELS = (STATE, STATE_RAW, COMMAND, REFERENCE, ESTIMATE, EVENT, STATUS)
+# Not a channel of the log: a batch of records, each exactly as it would have been put on its own channel
+# (payload and signed attachment), for the recorder only (pack_records; docs/wire.md, "Records in batches")
+RECORDS = "records"
+KEYS = (*CHANNELS, RECORDS)
+# In lockstep the recorder hears these channels live and takes every other record from the batches, so
+# the per-step state crosses the wire once (plant -> controller), not also to the recorder
+LOCKSTEP_HEARD_LIVE = (COMMAND, REFERENCE, ESTIMATE, EVENT, STATUS)
 
 
 def key(ns: str, channel: str) -> str:
-    if channel not in CHANNELS:
-        raise ValueError(f"unknown channel {channel!r}; channels are {', '.join(CHANNELS)}")
+    if channel not in KEYS:
+        raise ValueError(f"unknown channel {channel!r}; channels are {', '.join(KEYS)}")
     return f"{ns}/{channel}"
 
 
@@ -77,6 +84,41 @@ def channel_of(ns: str, key_expr: str) -> str | None:
         return None
     rest = key_expr[len(prefix):]
     return rest if rest in CHANNELS else None
+
+
+_COUNT = struct.Struct("<I")
+_SIZES = struct.Struct("<HIH")  # channel name, payload and attachment lengths
+
+
+def pack_records(records: list[tuple[str, bytes, bytes]]) -> bytes:
+    """(channel, payload, attachment) records, as one RECORDS payload."""
+    parts = [_COUNT.pack(len(records))]
+    for channel, payload, att in records:
+        name = channel.encode()
+        parts += [_SIZES.pack(len(name), len(payload), len(att)), name, payload, att]
+    return b"".join(parts)
+
+
+def unpack_records(data: bytes) -> list[tuple[str, bytes, bytes]]:
+    """The records of a RECORDS payload; WireError when it is cut short, overlong or names no channel."""
+    try:
+        (n,), at, out = _COUNT.unpack_from(data), _COUNT.size, []
+        for _ in range(n):
+            ln, lp, la = _SIZES.unpack_from(data, at)
+            at += _SIZES.size
+            end = at + ln + lp + la
+            if end > len(data):
+                raise WireError(f"{RECORDS}: record {len(out)} runs past the end ({end} > {len(data)} bytes)")
+            channel = data[at:at + ln].decode()
+            if channel not in CHANNELS:
+                raise WireError(f"{RECORDS}: record {len(out)} names no channel ({channel!r})")
+            out.append((channel, data[at + ln:at + ln + lp], data[at + ln + lp:end]))
+            at = end
+    except (struct.error, UnicodeDecodeError) as exc:
+        raise WireError(f"{RECORDS}: {exc}") from None
+    if at != len(data):
+        raise WireError(f"{RECORDS}: {len(data) - at} bytes after the last record")
+    return out
 
 
 def seq_attachment(seq: int) -> bytes:

@@ -141,12 +141,16 @@ class Recorder:
         chunk_interval_s: float = 0.5,
         chunk_size: int = 4 * 1024 * 1024,
         key: bytes | None = None,
+        heard_live: tuple[str, ...] | None = None,
     ) -> None:
+        """``heard_live``: subscribe to these channels and to the batches of records (``wire.RECORDS``) only,
+        not to the whole namespace (lockstep: the run's processes send every other record in batches)."""
         if chunk_interval_s <= 0:
             raise ValueError(f"chunk_interval_s must be > 0, got {chunk_interval_s}")
         self.path = Path(path)
         self.ns = ns.strip("/")
         self.key = key  # the run key: samples that do not verify are counted, not recorded
+        self.heard_live = heard_live
         self._session = session
         self._initial_meta = [_Meta(n, _check_meta(n, d)) for n, d in (metadata or {}).items()]
         self._initial_att = [_Attach(n, bytes(d), mt, 0) for n, d, mt in (attachments or [])]
@@ -158,7 +162,7 @@ class Recorder:
         self._late = 0
         self._last_rx_ns = 0
         self._started = False
-        self._subscriber = None
+        self._subscribers: list = []
         self._thread: _WriterThread | None = None
         self._summary: RecordSummary | None = None
 
@@ -178,7 +182,11 @@ class Recorder:
         # sample, so even a recorder killed at once leaves the run's context behind.
         self._thread.begin(self._initial_meta, self._initial_att)
         self._thread.start()
-        self._subscriber = self._session.declare_subscriber(f"{self.ns}/**", self._on_sample)
+        if self.heard_live is None:
+            self._subscribers = [self._session.declare_subscriber(f"{self.ns}/**", self._on_sample)]
+        else:
+            self._subscribers = [self._session.declare_subscriber(wire.key(self.ns, c), self._on_sample)
+                                 for c in (*self.heard_live, wire.RECORDS)]
         return self
 
     def close(self) -> RecordSummary:
@@ -187,12 +195,12 @@ class Recorder:
             return self._summary
         if not self._started:
             raise RuntimeError("Recorder.close() before start()")
-        if self._subscriber is not None:
+        for sub in self._subscribers:
             try:
-                self._subscriber.undeclare()
+                sub.undeclare()
             except Exception:  # the caller may have closed the session first; nothing more arrives then
                 pass
-            self._subscriber = None
+        self._subscribers = []
         with self._lock:
             # Under the lock, so every sample a callback already queued sits before the stop mark.
             self._closed = True
@@ -306,6 +314,8 @@ class _WriterThread(threading.Thread):
         self.skipped: dict[str, int] = {}
         self.unauthenticated: dict[str, int] = {}
         self.no_seq = 0
+        self.batches = 0
+        self.records_key = wire.key(rec.ns, wire.RECORDS)
         self.n_meta = 0
         self.n_att = 0
         self.flushes = 0
@@ -374,6 +384,7 @@ class _WriterThread(threading.Thread):
             "samples_unauthenticated": str(sum(self.unauthenticated.values())),
             "unauthenticated_keys": ",".join(f"{k}={n}" for k, n in sorted(self.unauthenticated.items())),
             "chunk_interval_s": str(self.rec._interval_s),
+            "record_batches": str(self.batches),
         }
         self._control(_Meta("recorder", extra))
         self.writer.finish()
@@ -381,6 +392,9 @@ class _WriterThread(threading.Thread):
         self.stream.close()
 
     def _sample(self, log_time: int, key_expr: str, payload: bytes, att: bytes | None) -> None:
+        if key_expr == self.records_key:
+            self._records(log_time, payload, att)
+            return
         ch = self.channels.get(key_expr, False)
         if ch is False:
             ch = self._register(key_expr)
@@ -409,6 +423,23 @@ class _WriterThread(threading.Thread):
             self.first_t = log_time
         self.last_t = max(self.last_t, log_time)
         self.dirty = True
+
+    def _records(self, log_time: int, payload: bytes, att: bytes | None) -> None:
+        """A batch: each record is judged as if it had arrived alone on its channel (its own MAC), at the
+        batch's arrival time. A batch that is forged or malformed is counted and dropped whole."""
+        key_expr = self.records_key
+        if self.rec.key is not None and auth.verify(self.rec.key, key_expr, payload, att) is None:
+            self.unauthenticated[key_expr] = self.unauthenticated.get(key_expr, 0) + 1
+            return
+        try:
+            records = wire.unpack_records(payload)
+        except wire.WireError as exc:
+            log.warning("recorder: dropped a batch of records: %s", exc)
+            self.skipped[key_expr] = self.skipped.get(key_expr, 0) + 1
+            return
+        self.batches += 1
+        for channel, data, rec_att in records:
+            self._sample(log_time, wire.key(self.rec.ns, channel), data, rec_att)
 
     def _register(self, key_expr: str) -> tuple[int, str] | None:
         suffix = wire.channel_of(self.rec.ns, key_expr)

@@ -69,11 +69,14 @@ def command_problem(effort: np.ndarray, nq: int) -> str | None:
 
 class PlantEndpoint:
     def __init__(self, node: Node, nq: int, *, echo: bool = False,
-                 defer: Callable[..., None] | None = None) -> None:
+                 defer: Callable[..., None] | None = None, applied_live: bool = True) -> None:
         """``echo``: print each event to stderr as well (the bridge, whose log a person reads on a real arm).
         ``defer(fn, *args)`` runs each put (events, applied statuses); by default at once, on the caller's
-        thread. The bridge hands them to its publisher thread: its 1 kHz loop never waits on Zenoh."""
+        thread. The bridge hands them to its publisher thread: its 1 kHz loop never waits on Zenoh.
+        ``applied_live`` False: the applied statuses are for the log only (``Node.publish``'s record_only), as
+        when no controller could learn a latency from them (lockstep with none injected: always 0)."""
         self.node = node
+        self.applied_live = applied_live
         self._defer = defer if defer is not None else _now
         self.nq = nq
         self.echo = echo
@@ -156,7 +159,8 @@ class PlantEndpoint:
         return True
 
     def _put_applied(self, seq: int, state_seq: int, now_ns: int) -> None:
-        self.node.status(vocab.RUNNING, now_ns, applied_command_seq=seq, applied_state_seq=state_seq, applied_at_ns=now_ns)
+        self.node.status(vocab.RUNNING, now_ns, record_only=not self.applied_live, applied_command_seq=seq,
+                         applied_state_seq=state_seq, applied_at_ns=now_ns)
 
     def finish(self, outcome: str, stamp_ns: int) -> None:
         """The run's last word: finished or aborted, with the counters."""

@@ -28,6 +28,8 @@ from harness.contract.scenario import RobotOf, load_scenario
 from harness.transport.session import open_session
 
 EVENT_GAP_NS = 100_000_000  # at most one throttled event of a kind per 0.1 s
+RECORDS_PER_BATCH = 128  # records in batches (lockstep): a batch goes out at this many records...
+RECORDS_MAX_AGE_S = 0.1  # ...or when its oldest record waited this long on the wall clock
 
 
 def parse_node_command(prog: str, description: str, argv: list[str] | None = None,
@@ -96,6 +98,16 @@ def die_with_parent() -> None:
 PR_SET_PDEATHSIG = 1
 
 
+class _Packed:
+    """A payload already encoded (a batch of records) where ``publish`` expects a message."""
+
+    def __init__(self, data: bytes) -> None:
+        self.data = data
+
+    def encode(self) -> bytes:
+        return self.data
+
+
 class Node:
     """One process's presence on the wire.
 
@@ -118,6 +130,10 @@ class Node:
         self._subs: list[zenoh.Subscriber] = []  # kept alive for the session's life
         self._seq: dict[str, int] = {}
         self._lock = threading.Lock()
+        # records in batches (``record_in_batches``): the channels the recorder hears live, the batch, its age
+        self._heard_live: frozenset[str] | None = None
+        self._records: list[tuple[str, bytes, bytes]] = []
+        self._records_since = 0.0
         self.started = threading.Event()
         self.stopped = threading.Event()  # runner said stop, or the plant finished/aborted
         self.peer_states: dict[str, str] = {}
@@ -142,11 +158,19 @@ class Node:
             self._seq[channel] = 0
         return pub
 
-    def publish(self, channel: str, msg: wire.Message, seq: int | None = None) -> int:
+    def record_in_batches(self, heard_live: tuple[str, ...] = wire.LOCKSTEP_HEARD_LIVE) -> None:
+        """From now on the recorder hears only ``heard_live`` channels live: a message on any other channel is
+        still put live for its peers, and its record also joins a batch (``wire.RECORDS``) that goes out every
+        RECORDS_PER_BATCH records, after RECORDS_MAX_AGE_S, before any status but ``running``, and at close."""
+        self._heard_live = frozenset(heard_live)
+        self._records_since = time.monotonic()
+
+    def publish(self, channel: str, msg: wire.Message, seq: int | None = None, record_only: bool = False) -> int:
         """Encode and put ``msg`` on ``channel``; returns its sequence number.
 
         ``seq`` forces the number, so that a state the plant drops on purpose
-        still uses one up and shows in the log as a gap.
+        still uses one up and shows in the log as a gap. ``record_only``: nobody but the recorder needs it
+        live, so with records in batches it goes only into the batch (without batches it is put as usual).
         """
         pub = self.publisher(channel)
         with self._lock:
@@ -156,16 +180,37 @@ class Node:
         payload = msg.encode()
         att = (auth.signed_attachment(self.key, wire.key(self.ns, channel), seq, payload) if self.key is not None
                else wire.seq_attachment(seq))
-        pub.put(payload, attachment=att)
+        heard_live = self._heard_live
+        if heard_live is None or not record_only:
+            pub.put(payload, attachment=att)
+        if heard_live is not None and channel != wire.RECORDS and (record_only or channel not in heard_live):
+            with self._lock:
+                self._records.append((channel, payload, att))
+                full = (len(self._records) >= RECORDS_PER_BATCH
+                        or time.monotonic() - self._records_since >= RECORDS_MAX_AGE_S)
+            if full:
+                self.flush_records()
         return seq
+
+    def flush_records(self) -> None:
+        """Put the batch of records now (nothing when it is empty)."""
+        with self._lock:
+            records, self._records = self._records, []
+            self._records_since = time.monotonic()
+        if records:
+            self.publish(wire.RECORDS, _Packed(wire.pack_records(records)))
 
     def verified(self, sample: zenoh.Sample, payload: bytes | None = None) -> tuple[int, bytes] | None:
         """``verify_sample`` with this node's key."""
         return verify_sample(self.key, sample, payload)
 
-    def status(self, state: str, stamp_ns: int | None = None, detail: str = "", **applied) -> None:
+    def status(self, state: str, stamp_ns: int | None = None, detail: str = "", record_only: bool = False,
+               **applied) -> None:
         stamp = time.time_ns() if stamp_ns is None else stamp_ns
-        self.publish(wire.STATUS, wire.Status(stamp, self.name, state, detail=detail, **applied))
+        if state != vocab.RUNNING:
+            self.flush_records()  # every record of the run reaches the recorder before the run's end does
+        self.publish(wire.STATUS, wire.Status(stamp, self.name, state, detail=detail, **applied),
+                     record_only=record_only)
 
     def event(self, kind: str, stamp_ns: int, severity: str = "info", detail: str = "", throttle: bool = False) -> bool:
         """Put an event; ``throttle``: at most one of this kind every EVENT_GAP_NS (a flood must not flood the log).
@@ -247,6 +292,10 @@ class Node:
         return False
 
     def close(self) -> None:
+        try:
+            self.flush_records()
+        except Exception:  # a session already gone takes the batch with it; closing must still finish
+            pass
         try:
             self.session.close()
         except Exception:  # closing twice or after the peer vanished is not our problem
