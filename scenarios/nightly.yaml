@@ -1,5 +1,5 @@
 # The nightly suite: the paper's table in small (paths x disturbances x controllers on the 3R arm, lockstep,
-# so the metrics repeat exactly) plus the default run under timing jitter. About 1-2 minutes with --jobs 2.
+# so the metrics repeat exactly) plus the default run under timing jitter. About 20-30 s with --jobs 2.
 #   hil suite scenarios/nightly.yaml --jobs 2 --baseline scenarios/nightly.baseline.json --history runs/nights
 # or on a Dask cluster (docs: README, "Suites"):
 #   hil suite scenarios/nightly.yaml --cluster tcp://HOST:8786 --baseline scenarios/nightly.baseline.json
