@@ -32,26 +32,15 @@ import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from loop import ECHO  # noqa: E402
 
 from harness.contract.scenario import anchor_files  # noqa: E402
 from harness.log.reader import read_log  # noqa: E402
 from harness.transport.session import free_port, open_session  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
-
-ECHO = """
-import resource, sys, time
-sys.path.insert(0, {root!r})
-from harness.transport.session import open_session
-s = open_session({port})
-pub = s.declare_publisher("bench/pong", express=True)
-sub = s.declare_subscriber("bench/ping", lambda smp: pub.put(smp.payload.to_bytes()))
-time.sleep({life})
-r = resource.getrusage(resource.RUSAGE_SELF)
-print(r.ru_utime + r.ru_stime, flush=True)
-s.close()
-"""
-
 
 def cpu_s(pid: int) -> tuple[float, float]:
     """(user, system) CPU seconds of a process so far."""
@@ -112,8 +101,7 @@ def zenoh_round_trip(pings: int) -> tuple[float, float]:
     sub = s.declare_subscriber("bench/pong", lambda smp: pongs.put(None))
     pub = s.declare_publisher("bench/ping", express=True)
     life = 3.0 + pings * 0.002
-    echo = subprocess.Popen([sys.executable, "-c", ECHO.format(root=str(ROOT), port=port, life=life)],
-                            stdout=subprocess.PIPE, text=True)
+    echo = subprocess.Popen([sys.executable, "-c", ECHO.format(root=str(ROOT), port=port, life=life)])
     try:
         payload = bytes(200)
         deadline = time.monotonic() + 20
