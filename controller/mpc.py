@@ -37,7 +37,6 @@ class MpcResult:
     status: str  # "solved", or why the fallback was used
     solve_time_s: float  # the whole solve(): free response, cost and bound updates, the solver
     ok: bool
-    raw_solve_s: float = 0.0  # the solver's solve() call alone
     piqp: bool = True  # False: the unconstrained minimiser kept every bound and is the optimum (no solver call)
 
 
@@ -114,7 +113,6 @@ class LinearMpc:
         G = Gam @ T
         self._G = G  # predicted outputs = free response + G @ input variables
         self._Xi = _offset_response(A, C, S) if offsets else None
-        self._x_last: np.ndarray | None = None
         Qbar = np.tile(np.asarray(q_weight, float), S)
         Rbar = np.tile(np.asarray(r_weight, float), S)
         self._GtQ = G.T * Qbar  # (nv, S n)
@@ -193,9 +191,9 @@ class LinearMpc:
 
     def predicted_outputs(self) -> np.ndarray | None:
         """X_1..X_S (S, n) of the last solved plan (free response + G U), None after a fallback."""
-        if self._x_last is None:
+        if self.last_solution is None:
             return None
-        return (self._free + self._G @ self._x_last).reshape(self.S, self.n)
+        return (self._free + self._G @ self.last_solution[: self.nv]).reshape(self.S, self.n)
 
     def solve(self, z0: np.ndarray, e: np.ndarray, x_ref: np.ndarray, u_prev: np.ndarray | None = None,
               u_ref: np.ndarray | None = None, r: np.ndarray | None = None) -> MpcResult:
@@ -203,7 +201,7 @@ class LinearMpc:
         u_ref (S, m): the torques the input cost is measured from (default zero: r |u|^2);
         r (S, n): per-step offsets in x coordinates (needs offsets=True)."""
         t0 = time.perf_counter()
-        self._x_last = self.last_solution = None
+        self.last_solution = None
         free = self.free_response(z0, e, r)
         c = self._GtQ @ (free - x_ref.reshape(-1))
         if u_ref is not None:
@@ -212,28 +210,25 @@ class LinearMpc:
             c += self._du_lin @ u_prev
         if not np.all(np.isfinite(c)):
             # a NaN state or reference would poison the solver's factorisation: never hand it over
-            return MpcResult(self.fallback(), "non-finite data", time.perf_counter() - t0, False, 0.0)
-        self._c[: self.nv] = c
+            return MpcResult(self.fallback(), "non-finite data", time.perf_counter() - t0, False)
         u = np.dot(self._P_inv_neg, c, out=self._u_star)
         fq = free[self._qrows] if self._qrows is not None else None
         if self.unconstrained_first and self._inside(u, fq):
             self.last_solution = np.r_[u, np.zeros(self.ns)]
-            return self._solved(self.last_solution[: self.nv], time.perf_counter() - t0, 0.0, by_piqp=False)
+            return self._solved(time.perf_counter() - t0, by_piqp=False)
+        self._c[: self.nv] = c
         if fq is not None:
             np.subtract(self._q_lo, fq, out=self._hl[: self.ns])
             np.subtract(self._q_hi, fq, out=self._hu[self.ns:])
             self.solver.update(c=self._c, h_l=self._hl, h_u=self._hu)
         else:
             self.solver.update(c=self._c)
-        t1 = time.perf_counter()
         status = self.solver.solve()
-        t2 = time.perf_counter()
-        dt = t2 - t0
-        x = self.solver.result.x[: self.nv]
-        if status == piqp.PIQP_SOLVED and np.all(np.isfinite(x)):
+        dt = time.perf_counter() - t0
+        if status == piqp.PIQP_SOLVED and np.all(np.isfinite(self.solver.result.x[: self.nv])):
             self.last_solution = self.solver.result.x.copy()
-            return self._solved(self.last_solution[: self.nv], dt, t2 - t1, by_piqp=True)
-        return MpcResult(self.fallback(), str(status).rsplit(".", 1)[-1], dt, False, t2 - t1)
+            return self._solved(dt, by_piqp=True)
+        return MpcResult(self.fallback(), str(status).rsplit(".", 1)[-1], dt, False)
 
     def _inside(self, u: np.ndarray, fq: np.ndarray | None) -> bool:
         """Whether the inputs ``u`` keep every torque bound and, with the free response's joint positions
@@ -245,12 +240,12 @@ class LinearMpc:
         q = fq + self.Gamma_q @ u
         return bool(np.all(q >= self._q_lo) and np.all(q <= self._q_hi))
 
-    def _solved(self, x: np.ndarray, dt: float, raw_s: float, by_piqp: bool) -> MpcResult:
-        plan = (self.T @ x).reshape(self.S, self.m)
+    def _solved(self, dt: float, by_piqp: bool) -> MpcResult:
+        """The plan of ``last_solution``'s inputs."""
+        plan = (self.T @ self.last_solution[: self.nv]).reshape(self.S, self.m)
         np.clip(plan, self.u_min, self.u_max, out=plan)  # solver tolerance may leave eps outside
         self._prev = plan
-        self._x_last = x
-        return MpcResult(plan, "solved", dt, True, raw_s, by_piqp)
+        return MpcResult(plan, "solved", dt, True, by_piqp)
 
     def fallback(self) -> np.ndarray:
         """The previous plan shifted by one step (its last input repeated), clamped; zeros clamped if none."""

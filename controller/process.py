@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     node = Node(vocab.CONTROLLER, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port),
                 key=args.run_key)
     lockstep = scenario.clock == "lockstep"
-    if lockstep:
+    if scenario.records_in_batches:
         node.record_in_batches()
     # held while a state is answered: the session must not close between the command and its reference
     # (the plant may finish as soon as the last command arrives, and the stop follows at once)

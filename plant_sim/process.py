@@ -348,8 +348,9 @@ def main(argv: list[str] | None = None) -> int:
         # before the first command the arm holds itself, as a real arm's brakes-off idle would
         plant.command[:] = plant.physics.gravity()
         commands: queue.SimpleQueue = queue.SimpleQueue()
-        if scenario.clock == "lockstep":
+        if scenario.records_in_batches:
             node.record_in_batches()  # the recorder takes the states from batches: each crosses the wire once
+        if scenario.clock == "lockstep":
             node.subscribe(wire.COMMAND, commands.put)
         else:
             # stamped on arrival, not at the next 1 kHz tick, so the injected latency starts from the real arrival

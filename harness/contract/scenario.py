@@ -563,6 +563,13 @@ class Scenario(Strict):
     def n_steps(self) -> int:
         return int(round(self.duration_s * self.control_rate_hz))
 
+    @property
+    def records_in_batches(self) -> bool:
+        """Whether the run's processes send the records only the log needs in batches (docs/wire.md,
+        "Records in batches"): lockstep on the sim plant. The runner's recorder, the plant and the controller
+        all go by this."""
+        return self.clock == "lockstep" and self.plant == "sim"
+
 
 def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
     for i, d in enumerate(sc.disturbances):

@@ -348,11 +348,9 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
     watch = Watch(key)
     status_sub = session.declare_subscriber(wire.key(ns, wire.STATUS), watch.on_status)
     log_path = run_dir / "run.mcap"
-    # lockstep on the sim plant: the plant and the controller send their records in batches (Node.record_in_batches),
-    # and the recorder hears live only what they put live for it
-    batched = plan.scenario.clock == "lockstep" and plan.scenario.plant == "sim"
+    # records in batches: the recorder hears live only what the plant and controller put live for it
     recorder = Recorder(log_path, session, ns, metadata=run_metadata(plan, ns), attachments=plan.attachments, key=key,
-                        heard_live=wire.LOCKSTEP_HEARD_LIVE if batched else None)
+                        heard_live=wire.LOCKSTEP_HEARD_LIVE if plan.scenario.records_in_batches else None)
     try:
         recorder.start()
     except BaseException:  # e.g. the disk is full: nothing may move without a log, and nothing may be left open
