@@ -7,6 +7,11 @@ Each figure stands beside the raw limit measured in the same run:
   ping-pong between two processes with the same session settings, and the p50
   split into its parts (``latency_parts``) beside what each part's raw limit is.
 
+The ping-pong runs twice: one ping every 2 ms (processes kept awake: the wire's
+best) and one ping per control period (the loop's own rhythm: both
+processes wake from idle for each round trip, as plant and controller do). The
+issue-12 bound (ping-pong + step + half a physics tick) is shown against both.
+
     .venv/bin/python bench/loop.py [--duration 10] [--pings 2000]
 """
 
@@ -25,6 +30,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from harness.contract.scenario import load_scenario  # noqa: E402
 from harness.log.reader import read_log  # noqa: E402
 from harness.model.robots import load_robot, mujoco_model  # noqa: E402
 from harness.run.runner import run_scenario  # noqa: E402
@@ -106,8 +112,8 @@ s.close()
 """
 
 
-def zenoh_ping_pong(pings: int) -> np.ndarray:
-    """Round-trip times (ms) of a JointState-sized payload between two processes."""
+def zenoh_ping_pong(pings: int, every_s: float = 0.002) -> np.ndarray:
+    """Round-trip times (ms) of a JointState-sized payload between two processes, one ping per ``every_s``."""
     import queue
 
     port = free_port()
@@ -134,7 +140,7 @@ def zenoh_ping_pong(pings: int) -> np.ndarray:
             pub.put(payload)
             t1 = pongs.get(timeout=5)
             rtts.append((t1 - t0) / 1e6)
-            time.sleep(0.002)  # like a control loop, not a flood
+            time.sleep(max(every_s - (time.perf_counter_ns() - t0) / 1e9, 0.0))  # a rhythm, not a flood
         return np.array(rtts)
     finally:
         echo.kill()
@@ -160,14 +166,20 @@ def main() -> int:
         rtt = zenoh_ping_pong(args.pings)
         rtt50 = float(np.percentile(rtt, 50))
         for label, path in scen.items():
+            rate = load_scenario(path).control_rate_hz
+            paced50 = float(np.percentile(zenoh_ping_pong(max(args.pings // 4, 100), 1.0 / rate), 50))
+            rows.append((f"Zenoh ping-pong RTT p50, one per {label}'s period / every 2 ms (ms)", f"{paced50:8.3f}",
+                         f"{rtt50:10.3f}", f"{paced50 / rtt50:8.2f}", f"{1e3 / rate:g} ms period"))
             p50, p99, parts = realtime_latency(path, out)
             rows.append((f"realtime {label} state->command p50 (ms)", f"{p50:8.3f}", f"{rtt50:10.3f}",
                          f"{p50 / rtt50:8.2f}", "raw: Zenoh ping-pong RTT"))
             rows.append((f"realtime {label} state->command p99 (ms)", f"{p99:8.3f}", f"{np.percentile(rtt, 99):10.3f}",
                          f"{p99 / np.percentile(rtt, 99):8.2f}", "raw: Zenoh ping-pong RTT"))
-            bound = rtt50 + parts["step"] + parts["tick"]
-            rows.append((f"realtime {label} p50 vs ping-pong + step + half a tick (ms)", f"{p50:8.3f}", f"{bound:10.3f}",
-                         f"{p50 / bound:8.2f}", f"step {parts['step']:.3f}, half tick {parts['tick']:.3f}"))
+            for what, r50 in (("ping-pong every 2 ms", rtt50), ("ping-pong every period", paced50)):
+                bound = r50 + parts["step"] + parts["tick"]
+                rows.append((f"realtime {label} p50 vs {what} + step + half a tick (ms)", f"{p50:8.3f}",
+                             f"{bound:10.3f}", f"{p50 / bound:8.2f}",
+                             f"step {parts['step']:.3f}, half tick {parts['tick']:.3f}"))
             rows.append((f"realtime {label} state -> controller p50 (ms)", f"{parts['to_controller']:8.3f}",
                          f"{rtt50 / 2:10.3f}", f"{parts['to_controller'] / (rtt50 / 2):8.2f}", "raw: half the RTT"))
             rows.append((f"realtime {label} command -> in force p50 (ms)", f"{parts['back']:8.3f}",

@@ -9,6 +9,7 @@ each answer; in realtime they are wall time and the plant never waits.
 
 from __future__ import annotations
 
+import os
 import queue
 import sys
 import time
@@ -234,6 +235,10 @@ def hold(plant: Plant, k: int) -> None:
 
 MIN_SPLIT_NS = 1_000  # a command due this close to a tick's start takes effect at it
 STALL_TICKS = 5  # realtime: a loop iteration later than this many physics ticks is the plant's own stall
+# realtime: the loop wakes this long before a state's tick and waits for it awake, capped at a twentieth of
+# the control period. time.sleep overshoots by 0.1-0.2 ms here and a core woken from idle runs the publish
+# cold; awake for 0.25 ms per state (2.5 % of a core at 100 Hz) the state leaves on its tick (bench/loop.md)
+SPIN_BEFORE_STATE_NS = 250_000
 
 
 def integrate(plant: Plant, start_ns: int, end_ns: int) -> None:
@@ -268,6 +273,7 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
     # no state, so the controller cannot be blamed for not answering; excused from the watchdog's count since
     # the last command in force, and reported (plant_stalls, plant_stall_max_ms in the final status, when any)
     excused_ns, excused_for, prev = 0, plant.last_applied_ns, time.time_ns()
+    spin_ns = min(SPIN_BEFORE_STATE_NS, sc.control_period_ns // 20)
     i = 0  # the tick whose start it is: ticks before it are integrated, the state at its start is sampled
     while i < total:
         now = time.time_ns()
@@ -289,18 +295,20 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
         t_sim = t0 + i * dt_ns
         if i > 0:
             integrate(plant, t_sim - dt_ns, t_sim)
+        sampled: wire.JointState | None = None
         if i % sub == 0:
             k = i // sub
             if plant.jitter.drop_state(k / sc.control_rate_hz):
                 plant.counters.states_dropped += 1
             else:
-                msg = plant.state_message(t_sim)
-                outbox.append((t_sim + plant.jitter.state_latency.sample_ns(), k, msg))
-                plant.judge(msg, k)
+                sampled = plant.state_message(t_sim)
+                outbox.append((t_sim + plant.jitter.state_latency.sample_ns(), k, sampled))
         if outbox:
             for item in [o for o in outbox if o[0] <= now]:
                 plant.send_state(item[2], item[1])
                 outbox.remove(item)
+        if sampled is not None:  # after the put: the criterion's verdict is not on the state's way out
+            plant.judge(sampled, i // sub)
         if hold_until is None:
             # counted from the last command that took effect, not the last that arrived: commands that are
             # dropped, refused or overtaken leave the arm as uncontrolled as no command at all
@@ -323,8 +331,14 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
         elif now >= hold_until:
             break
         i += 1
-        lag = t0 + i * dt_ns - time.time_ns()
-        if lag > 0:
+        due = t0 + i * dt_ns
+        lag = due - time.time_ns()
+        if i % sub == 0 and spin_ns:  # a state's tick: sleep, then wait the last spin_ns awake
+            if lag > spin_ns:
+                time.sleep((lag - spin_ns) / 1e9)
+            while time.time_ns() < due:
+                os.sched_yield()  # lets go of the GIL: a command arriving now is taken up (and stamped) at once
+        elif lag > 0:
             time.sleep(lag / 1e9)
     if i >= total:  # ran to the end: the last tick too, as many steps as lockstep takes
         integrate(plant, t0 + (total - 1) * dt_ns, t0 + total * dt_ns)
