@@ -11,8 +11,9 @@ In one emulator session, one after the other:
    trip (state sampled -> controller -> command in force at the bridge) from the log's latency.
 ``--hog`` then does both again with a CPU hog on every core (one ``while True: pass`` process per
 core, normal priority) and prints the loaded figures beside the quiet ones. The emulator stands for the
-arm's own controller, which a busy PC does not slow down: for the loaded run it gets the bridge's
-priority (else it is the emulator that stalls, for up to seconds, and both loops measure that). The targets (issue 12):
+arm's own controller, which a busy PC does not slow down: it gets the bridge's priority (SCHED_FIFO where
+allowed, fr3_bridge.priority; else it is the emulator that stalls, for up to seconds, and both loops
+measure that). The targets (issue 12):
 bridge compute p99 <= 0.15 ms, period p99 <= 1.15x the bare loop's, success rate min >= 0.95.
 Needs the emulator's venv (``make fr3-emulator-env``).
 """
@@ -35,7 +36,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from fr3_bridge.emulator_process import Emulator  # noqa: E402
-from fr3_bridge.priority import NICE  # noqa: E402
 from harness.contract import vocabulary as vocab  # noqa: E402
 from harness.log.reader import read_log  # noqa: E402
 from harness.run.runner import run_scenario  # noqa: E402
@@ -132,9 +132,6 @@ def main() -> int:
         try:
             res = {"seconds": args.seconds, **measure(emu.ip, args.seconds, Path(tmp) / "quiet")}
             if args.hog:
-                os.setpriority(os.PRIO_PROCESS, emu.proc.pid, NICE)  # our child, by PID (threads: see priority.py)
-                for tid in os.listdir(f"/proc/{emu.proc.pid}/task"):
-                    os.setpriority(os.PRIO_PROCESS, int(tid), NICE)
                 procs = hogs()
                 try:
                     res["hog"] = measure(emu.ip, args.seconds, Path(tmp) / "hog")

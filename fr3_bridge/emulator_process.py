@@ -17,6 +17,8 @@ import subprocess
 import time
 from pathlib import Path
 
+from fr3_bridge.priority import raise_priority
+
 ROOT = Path(__file__).resolve().parents[1]
 EMU_PYTHON = Path(os.environ.get("HIL_FRANKA_SIM_PYTHON", ROOT / ".venv-franka-sim" / "bin" / "python"))
 EMU_MJCF = Path(os.environ.get("FR3_MJCF", ROOT / ".venv-franka-sim" / "fr3_emulator.xml"))
@@ -47,6 +49,9 @@ class Emulator:
         with open(log, "wb") as f:
             self.proc = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
         self._wait_listening(30.0)
+        # it stands for the arm's own controller, which no load on our PC slows down: the bridge's priority
+        # (at a lower one, the bridge's real-time threads would starve it and both would measure that)
+        self.priority = raise_priority(self.proc.pid)
 
     def _wait_listening(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s

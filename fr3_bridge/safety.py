@@ -25,9 +25,6 @@ HARD_MARGIN_RAD = 0.02  # closer than this to a limit: the bridge stops the arm 
 RATE_SAFETY = 0.9  # use 90% of the rate limit: libfranka's own check sees filtered, quantised values
 
 
-_any = np.logical_or.reduce  # ndarray.any without its Python-level wrapper
-
-
 @dataclass
 class GuardReport:
     """What the guard did on its latest call. The guard owns one and refills it every call (the 1 kHz loop
@@ -50,15 +47,17 @@ class TorqueGuard:
         self.q_max = np.asarray(q_max, float)
         self.last = np.zeros_like(self.tau_max)  # the torque written last cycle (the FCI starts at zero)
         self.report = GuardReport()
-        n = self.tau_max.shape
-        self._neg_tau_max = -self.tau_max
-        self._wall_lo = self.q_min + GUARD_MARGIN_RAD
-        self._wall_hi = self.q_max - GUARD_MARGIN_RAD
-        self._hard_lo = self.q_min + HARD_MARGIN_RAD
-        self._hard_hi = self.q_max - HARD_MARGIN_RAD
-        self._tau, self._clipped, self._out = np.zeros(n), np.zeros(n), np.zeros(n)
-        self._lo_pen, self._hi_pen, self._lo, self._hi = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
-        self._b1, self._b2 = np.zeros(n, bool), np.zeros(n, bool)
+        # per joint, in Python floats: on 7 joints a loop over floats takes a third of the time of the ~15
+        # ufunc calls the same arithmetic needs on arrays (1-2 us each), and its slow cycles are shorter too
+        self._n = range(self.tau_max.shape[0])
+        self._tau_max = self.tau_max.tolist()
+        self._wall_lo = (self.q_min + GUARD_MARGIN_RAD).tolist()
+        self._wall_hi = (self.q_max - GUARD_MARGIN_RAD).tolist()
+        self._hard_lo = (self.q_min + HARD_MARGIN_RAD).tolist()
+        self._hard_hi = (self.q_max - HARD_MARGIN_RAD).tolist()
+        self._last = self.last.tolist()
+        self._res = self.last.tolist()
+        self._out = np.zeros_like(self.tau_max)
 
     def __call__(self, target: np.ndarray, q: np.ndarray, dq: np.ndarray,
                  robot_last: np.ndarray | None = None) -> tuple[np.ndarray, GuardReport]:
@@ -67,47 +66,58 @@ class TorqueGuard:
 
         Returns the guard's own output buffer and report, both overwritten by the next call."""
         rep = self.report
-        rep.guarded.clear()
-        rep.at_hard_limit.clear()
-        tau, b1, b2 = self._tau, self._b1, self._b2
-        np.copyto(tau, target)
-        lo_pen = np.subtract(self._wall_lo, q, out=self._lo_pen)  # > 0: inside the lower margin
-        hi_pen = np.subtract(q, self._wall_hi, out=self._hi_pen)
-        # rare: only near a limit is the per-joint walk worth its cost (fmax: a NaN joint must not hide another).
-        # The hard margin lies inside the guard's, so a joint at a hard limit is always in here too
-        if np.fmax.reduce(lo_pen) > 0 or np.fmax.reduce(hi_pen) > 0:
-            for j in range(tau.shape[0]):
-                if lo_pen[j] > 0:
-                    push = GUARD_STIFFNESS * lo_pen[j] - GUARD_DAMPING * min(dq[j], 0.0)
-                    if tau[j] < push:
-                        tau[j] = push  # no torque towards the limit beyond what the wall allows
-                        rep.guarded.append(j)
-                elif hi_pen[j] > 0:
-                    push = -GUARD_STIFFNESS * hi_pen[j] - GUARD_DAMPING * max(dq[j], 0.0)
-                    if tau[j] > push:
-                        tau[j] = push
-                        rep.guarded.append(j)
-            np.less(q, self._hard_lo, out=b1)
-            np.greater(q, self._hard_hi, out=b2)
-            np.logical_or(b1, b2, out=b1)
-            if _any(b1):
-                rep.at_hard_limit.extend(np.flatnonzero(b1).tolist())
-        # np.clip is minimum(maximum()) behind a slower Python wrapper: the two ufuncs, directly
-        clipped = np.minimum(np.maximum(tau, self._neg_tau_max, out=self._clipped), self.tau_max, out=self._clipped)
-        rep.clamped = bool(_any(np.not_equal(clipped, tau, out=b1)))
-        lo, hi = self._lo, self._hi
-        if robot_last is None:
-            np.subtract(self.last, self.step_max, out=lo)
-            np.add(self.last, self.step_max, out=hi)
-        else:
-            np.maximum(self.last, robot_last, out=lo)
-            lo -= self.step_max
-            np.minimum(self.last, robot_last, out=hi)
-            hi += self.step_max
-            if _any(np.greater(lo, hi, out=b1)):  # ours and the robot's more than two steps apart: stay with the robot's
-                np.copyto(lo, robot_last, where=b1)
-                np.copyto(hi, robot_last, where=b1)
-        out = np.minimum(np.maximum(clipped, lo, out=self._out), hi, out=self._out)
-        rep.rate_limited = bool(_any(np.not_equal(out, clipped, out=b1)))
+        guarded, hard = rep.guarded, rep.at_hard_limit
+        guarded.clear()
+        hard.clear()
+        tau, qs, dqs = target.tolist(), q.tolist(), None
+        rl = None if robot_last is None else robot_last.tolist()
+        wall_lo, wall_hi, tau_max, last, res = self._wall_lo, self._wall_hi, self._tau_max, self._last, self._res
+        step = self.step_max
+        clamped = rate_limited = False
+        for j in self._n:
+            t, qj = tau[j], qs[j]
+            # the wall: no torque towards a joint's limit beyond what it allows inside the margin (a NaN
+            # position compares false everywhere and is left to the arm's own checks, as before)
+            if qj < wall_lo[j]:
+                if dqs is None:
+                    dqs = dq.tolist()
+                v = dqs[j]
+                push = GUARD_STIFFNESS * (wall_lo[j] - qj) - GUARD_DAMPING * (v if v < 0.0 else 0.0)
+                if t < push:
+                    t = push
+                    guarded.append(j)
+                if qj < self._hard_lo[j]:
+                    hard.append(j)
+            elif qj > wall_hi[j]:
+                if dqs is None:
+                    dqs = dq.tolist()
+                v = dqs[j]
+                push = -GUARD_STIFFNESS * (qj - wall_hi[j]) - GUARD_DAMPING * (v if v > 0.0 else 0.0)
+                if t > push:
+                    t = push
+                    guarded.append(j)
+                if qj > self._hard_hi[j]:
+                    hard.append(j)
+            m = tau_max[j]
+            c = -m if t < -m else (m if t > m else t)
+            if c != t:
+                clamped = True
+            a = last[j]
+            if rl is None:
+                lo, hi = a - step, a + step
+            else:
+                b = rl[j]
+                lo = (a if a > b else b) - step
+                hi = (a if a < b else b) + step
+                if lo > hi:  # ours and the robot's more than two steps apart: stay with the robot's
+                    lo = hi = b
+            o = lo if c < lo else (hi if c > hi else c)
+            if o != c:
+                rate_limited = True
+            res[j] = o
+        rep.clamped, rep.rate_limited = clamped, rate_limited
+        self._last, self._res = res, last
+        out = self._out
+        out[:] = res
         self.last[:] = out
         return out, rep
