@@ -49,11 +49,12 @@ from harness.present.plot import plot_run
 from harness.run.processes import tail
 from harness.run.warm import can_start_warm, start_warm, wait_listening
 from harness.transport.node import verify_sample
-from harness.transport.session import ZenohConfigs, free_port, node_configs, open_session, read_config
+from harness.transport.session import ZenohConfigs, free_port, node_configs, open_session, read_config, wait_unlinked
 
 READY_TIMEOUT_S = 60.0
 EXIT_TIMEOUT_S = 5.0
 PLANT_MODULES = {"sim": "plant_sim", "fr3": "fr3_bridge"}
+UNLINK_WAIT_S = 0.2  # after the processes exited: how long their links to the runner get to close
 PLANT_EXIT_WAIT_S = 3.0  # before the start: how long a plant that said aborted gets to exit and say why
 CONTROLLER_MODULE = "controller"
 
@@ -493,7 +494,10 @@ def stop(run: Launched) -> None:
             p.wait()
             run.problems.append(f"{name} did not exit within {EXIT_TIMEOUT_S:.0f} s of the stop and was killed")
     (run.run_dir / KEY_FILE).unlink(missing_ok=True)  # an external controller's copy of the key: the run is over
-    run.recorder.wait_idle(0.2, 2.0)  # last in-flight samples reach the recorder
+    # every process of the run has exited: once their links to us are closed nothing of theirs is in flight
+    # (the usual case, a few ms); with a router in between, or a stranger still linked, wait for silence
+    if not wait_unlinked(run.session, UNLINK_WAIT_S):
+        run.recorder.wait_idle(0.2, 2.0)  # last in-flight samples reach the recorder
     run.status_sub.undeclare()
     try:
         run.recorder.close()

@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import os
 import socket
+import time
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -137,3 +138,18 @@ def open_session(
         connect.extend(connect_ports)
         conf = zenoh.Config.from_json5(json.dumps(loopback_config(listen, connect)))
     return zenoh.open(conf)
+
+
+def wait_unlinked(session: zenoh.Session, timeout_s: float) -> bool:
+    """Wait until ``session`` has no peer and no router linked (True) or ``timeout_s`` passed (False).
+
+    Zenoh reads a link in order and closes it after the last message on it (a peer's close, or the end of the
+    stream of a process that exited), so once the processes that were linked to this session have exited and
+    their links are gone, every sample they sent has reached this session's subscribers."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if not any(True for _ in session.info.peers_zid()) and not any(True for _ in session.info.routers_zid()):
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.002)
