@@ -207,15 +207,10 @@ class Bridge:
         self.drain(now, take=True)
         g = self.g
         if m.run_i % m.sub == 0:
-            tau_now = np.add(self.guard.last, g, out=self.outbox.tau[slot])  # the torque in force, gravity included
+            np.add(self.guard.last, g, out=self.outbox.tau[slot])  # the torque in force, gravity included
             k = m.run_i // m.sub
             self.endpoint.sent_state(k)  # before it leaves: the answer may be back before the put returns
-            self.outbox.state_seq[slot] = k
-            why = self.monitor.observe(k, q, dq, tau_now)
-            if why is not None:  # a terminate_on_failure criterion failed on this state: the motion stops
-                self.event(vocab.CRITERION_FAILED, vocab.ERROR, why, now)
-                m.stop("criterion failed", vocab.ABORTED, t_robot)
-                return fci
+            self.outbox.state_seq[slot] = k  # and judged by the criteria once this cycle's torque is written
         silent_since = self.last_fresh_ns if self.last_fresh_ns is not None else m.t_run0
         limit = m.watchdog_ns if self.last_fresh_ns is not None else m.first_grace_ns
         if now - silent_since > limit:
@@ -234,6 +229,16 @@ class Bridge:
                 return np.subtract(self.target, g, out=self._fci)
             return motion.hold_torque(m.q_start, q, dq, self._fci)
         return fci
+
+    def _judge(self, m: "_Motion", k: int, q: np.ndarray, dq: np.ndarray, tau: np.ndarray, t_robot: float,
+               now: int) -> None:
+        """The criteria on state ``k``, after the cycle's write: their forward kinematics stay out of the time
+        between readOnce and writeOnce (they were most of its p99), and a failure stops the motion from the
+        next cycle on, 1 ms later."""
+        why = self.monitor.observe(k, q, dq, tau)
+        if why is not None and m.phase == "run":  # a terminate_on_failure criterion failed: the motion stops
+            self.event(vocab.CRITERION_FAILED, vocab.ERROR, why, now)
+            m.stop("criterion failed", vocab.ABORTED, t_robot)
 
     def _report_guard(self, m: "_Motion", rep, fci: np.ndarray, t_robot: float, now: int) -> None:
         """Count and report what the safety guard did this cycle; a hard joint limit stops the motion."""
@@ -347,6 +352,8 @@ class Bridge:
             ctl.writeOnce(cmd)
             # after the write: the publisher thread wakes while the loop waits in readOnce, not before the write
             box.commit(wake=state_seq[slot] >= 0)
+            if running and state_seq[slot] >= 0:
+                self._judge(m, int(state_seq[slot]), q, dq, box.tau[slot], t_robot, now)
             r = x["cycles"] % 1000
             recent[r, 0], recent[r, 1], recent[r, 2] = pc - t_wait, t_write - pc, time.perf_counter() - t_write
             recent_phase[r] = m.phase
