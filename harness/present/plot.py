@@ -61,7 +61,7 @@ def plot_run(log: RunLog, robot, out_png: str | Path) -> Path:
         ax_path.legend(loc="best", fontsize=9)
     else:
         ax_path.text(0.5, 0.5, "no states paired with references", ha="center", transform=ax_path.transAxes)
-    ax_path.set_title("end-effector path")
+    ax_path.set_title("end-effector path", y=1.0)
     ax_path.grid(alpha=0.3)
 
     # -- EE error over run time
@@ -76,7 +76,7 @@ def plot_run(log: RunLog, robot, out_png: str | Path) -> Path:
     for i, (_, _, e) in enumerate(ev for ev in log.events if ev[2].severity == vocab.ERROR):
         ax_err.axvline((e.stamp_ns - t0) / 1e9, color="black", lw=1.5, label="error event" if i == 0 else None)
     ax_err.set_ylabel("EE error (mm)")
-    ax_err.set_title("end-effector error")
+    ax_err.set_title("end-effector error", y=1.0)
     ax_err.set_ylim(bottom=0)
     ax_err.grid(alpha=0.3)
     if ax_err.get_legend_handles_labels()[0]:
@@ -94,10 +94,10 @@ def plot_run(log: RunLog, robot, out_png: str | Path) -> Path:
         ax_tau.axvline(t, color="tab:purple", ls="--", lw=1)
     ax_tau.set_xlabel("run time (s)")
     ax_tau.set_ylabel("torque (Nm)")
-    ax_tau.set_title("applied joint torques")
+    ax_tau.set_title("applied joint torques", y=1.0)
     ax_tau.grid(alpha=0.3)
 
     out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
+    fig.savefig(out_png, dpi=110, pil_kwargs={"compress_level": 1})
     plt.close(fig)
     return out_png
