@@ -53,6 +53,11 @@ from harness.transport.node import EVENT_GAP_NS, Node, parse_node_command
 # the parts of a run cycle's compute (readOnce returned -> writeOnce called), timed every cycle
 SECTIONS = ("state_in", "gravity", "phase", "guard", "report_torques")
 STATE_WAIT_MS = 5  # no state this long: readOnce waits on (and libfranka raises its own timeout)
+# the loop sleeps until this long after the last state and then waits for the next one awake (poll(0), the
+# GIL let go each turn), up to AWAKE_MAX_S: a core woken from idle runs the cycle cold, and the compute p99 is
+# that cold cycle (bench/bridge.md: quiet 0.156-0.174 -> 0.139-0.143 ms). It costs ~a quarter of a core
+AWAKE_AFTER_S = 0.00075
+AWAKE_MAX_S = 0.003
 STOP_MIN_S = 0.05
 STOP_MAX_S = 1.5
 ROBOT = "fr3"
@@ -295,6 +300,13 @@ class Bridge:
             if gated:
                 gate.release()
             if poller is not None:
+                if last_pc is not None and not poller.poll(0):
+                    rest = last_pc + AWAKE_AFTER_S - time.perf_counter()
+                    if rest > 0:
+                        time.sleep(rest)
+                    until = time.perf_counter() + AWAKE_MAX_S
+                    while not poller.poll(0) and time.perf_counter() < until:
+                        pass
                 poller.poll(STATE_WAIT_MS)  # readOnce below still decides: this only waits, GIL released
             # never wait for the gate: the publisher holds it only for an instant; when it does, go on without
             gated = gate.acquire(False)
