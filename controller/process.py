@@ -6,6 +6,7 @@ bridge look the same from here.
 
 from __future__ import annotations
 
+import argparse
 import sys
 import threading
 import time
@@ -43,8 +44,14 @@ def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None, plan
 
 
 def main(argv: list[str] | None = None) -> int:
+    def batches_argument(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--commands-in-batches", action="store_true",
+                       help="lockstep on the sim plant: the recorder does not hear commands live, so their records "
+                            "go in this process's batches too (the runner says so when it starts the controller; "
+                            "an external controller leaves it out)")
+
     args, scenario = parse_node_command("python -m controller", "Controller process speaking the HIL wire.", argv,
-                                        robots=load_robot)
+                                        batches_argument, robots=load_robot)
     robot = load_robot(scenario.robot)
     ref = load_reference(args.reference, scenario)
     ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)
@@ -52,7 +59,8 @@ def main(argv: list[str] | None = None) -> int:
                 key=args.run_key)
     lockstep = scenario.clock == "lockstep"
     if scenario.records_in_batches:
-        node.record_in_batches()
+        node.record_in_batches(wire.LOCKSTEP_HEARD_LIVE_OWN_CONTROLLER if args.commands_in_batches
+                               else wire.LOCKSTEP_HEARD_LIVE)
     # held while a state is answered: the session must not close between the command and its reference
     # (the plant may finish as soon as the last command arrives, and the stop follows at once)
     answering = threading.Lock()

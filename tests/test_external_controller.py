@@ -68,6 +68,8 @@ def test_an_external_controller_joins_from_connect_json_and_two_runs_are_byte_id
     assert a.states.seq.tolist() == b.states.seq.tolist() and a.states.q.tobytes() == b.states.q.tobytes()
     assert a.states.dq.tobytes() == b.states.dq.tobytes() and a.states.effort.tobytes() == b.states.effort.tobytes()
     assert a.commands.effort.tobytes() == b.commands.effort.tobytes()
+    # heard live by the recorder, not also in the controller's batches: each command once, one per state
+    assert sorted(a.commands.state_seq.tolist()) == a.states.seq.tolist()
     assert a.references.q.tobytes() == b.references.q.tobytes() and a.references.ee.tobytes() == b.references.ee.tobytes()
     rep = audit_log(r1.log_path, recompute=recompute_commands)
     assert rep.item("commands").verdict == "skip" and "external" in rep.item("commands").detail

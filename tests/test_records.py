@@ -83,7 +83,7 @@ def test_a_lockstep_run_logs_every_record_once_from_batches(tmp_path):
     assert int(log.metadata["recorder"]["record_batches"]) > 0
     assert log.states.seq.tolist() == list(range(n))  # each state once, none lost at the end
     assert sorted(log.references.seq.tolist()) == list(range(n))
-    assert len(log.estimates) == n and len(log.commands) == n
+    assert len(log.estimates) == n and sorted(log.commands.state_seq.tolist()) == list(range(n))
     applied = [st for _t, _s, st in log.statuses if st.node == vocab.PLANT and st.state == vocab.RUNNING]
     assert [st.applied_state_seq for st in applied] == list(range(n))
     assert int(log.metadata["recorder"]["samples_unauthenticated"]) == 0

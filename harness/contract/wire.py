@@ -69,6 +69,9 @@ KEYS = (*CHANNELS, RECORDS)
 # In lockstep the recorder hears these channels live and takes every other record from the batches, so
 # the per-step state crosses the wire once (plant -> controller), not also to the recorder
 LOCKSTEP_HEARD_LIVE = (COMMAND, REFERENCE, ESTIMATE, EVENT, STATUS)
+# ... and with a controller the runner started itself (told so by ``--commands-in-batches``), the command
+# too: its records come in the controller's batches. An external controller's commands are heard live
+LOCKSTEP_HEARD_LIVE_OWN_CONTROLLER = (REFERENCE, ESTIMATE, EVENT, STATUS)
 
 
 def key(ns: str, channel: str) -> str:

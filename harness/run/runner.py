@@ -350,8 +350,12 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
     status_sub = session.declare_subscriber(wire.key(ns, wire.STATUS), watch.on_status)
     log_path = run_dir / "run.mcap"
     # records in batches: the recorder hears live only what the plant and controller put live for it
+    heard_live = None
+    if plan.scenario.records_in_batches:
+        heard_live = (wire.LOCKSTEP_HEARD_LIVE if isinstance(plan.scenario.controller, ExternalController)
+                      else wire.LOCKSTEP_HEARD_LIVE_OWN_CONTROLLER)
     recorder = Recorder(log_path, session, ns, metadata=run_metadata(plan, ns), attachments=plan.attachments, key=key,
-                        heard_live=wire.LOCKSTEP_HEARD_LIVE if plan.scenario.records_in_batches else None)
+                        heard_live=heard_live)
     try:
         recorder.start()
     except BaseException:  # e.g. the disk is full: nothing may move without a log, and nothing may be left open
@@ -387,8 +391,9 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
             ready_s = sc.controller.external_timeout_s
             say(f"waiting up to {ready_s:g} s for an external controller to join: {connect}")
         else:
+            batches = ["--commands-in-batches"] if sc.records_in_batches else []
             run.procs[vocab.CONTROLLER] = _spawn(CONTROLLER_MODULE, [*common, *zenoh_args(vocab.CONTROLLER),
-                                                                     "--connect-port", str(plant_port)],
+                                                                     "--connect-port", str(plant_port), *batches],
                                                  run.logs[vocab.CONTROLLER], {**env, **(controller_env or {})}, key,
                                                  warm)
         ready_by = time.monotonic() + ready_s
