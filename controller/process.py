@@ -6,7 +6,6 @@ bridge look the same from here.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import threading
 import time
@@ -18,7 +17,7 @@ from harness.contract import wire
 from harness.contract.errors import NOT_MADE
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
-from harness.transport.node import Node, parse_node_command
+from harness.transport.node import Node, commands_in_batches_argument, parse_node_command
 
 
 def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None, plan_delay_s: float | None = None
@@ -44,14 +43,8 @@ def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None, plan
 
 
 def main(argv: list[str] | None = None) -> int:
-    def batches_argument(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--commands-in-batches", action="store_true",
-                       help="lockstep on the sim plant: the recorder does not hear commands live, so their records "
-                            "go in this process's batches too (the runner says so when it starts the controller; "
-                            "an external controller leaves it out)")
-
     args, scenario = parse_node_command("python -m controller", "Controller process speaking the HIL wire.", argv,
-                                        batches_argument, robots=load_robot)
+                                        commands_in_batches_argument, robots=load_robot)
     robot = load_robot(scenario.robot)
     ref = load_reference(args.reference, scenario)
     ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)

@@ -26,7 +26,7 @@ from harness.model.monitor import CriterionMonitor
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
 from harness.transport.endpoint import Command, PlantEndpoint
-from harness.transport.node import Node, parse_node_command
+from harness.transport.node import Node, commands_in_batches_argument, parse_node_command
 from plant_sim.jitter import JitterModel
 from plant_sim.physics import ArmPhysics
 from plant_sim.sensors import SensorModel
@@ -44,7 +44,7 @@ class Pending:
 class Plant:
     """Physics plus the bookkeeping both clocks share: pending commands, events, status."""
 
-    def __init__(self, node: Node, scenario: Scenario, reference: JointReference) -> None:
+    def __init__(self, node: Node, scenario: Scenario, reference: JointReference, keep_refused: bool = False) -> None:
         self.node = node
         self.scenario = scenario
         self.robot = load_robot(scenario.robot)
@@ -61,7 +61,8 @@ class Plant:
         no_latency = (self.jitter.state_latency.zero and self.jitter.command_latency.zero
                       and scenario.jitter.command_reorder is None)
         self.endpoint = PlantEndpoint(node, self.robot.nq, defer=(lambda fn, *a: self._later.append((fn, a)))
-                                      if lockstep else None, applied_live=not (lockstep and no_latency))
+                                      if lockstep else None, applied_live=not (lockstep and no_latency),
+                                      keep_refused=keep_refused)
         self.counters = self.endpoint.counters
         # what the link did to commands (the endpoint counts those that came due too late: commands_stale)
         if scenario.jitter.command_duplication is not None:
@@ -347,12 +348,12 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     args, scenario = parse_node_command("python -m plant_sim", "MuJoCo plant emulator speaking the HIL wire.", argv,
-                                        robots=load_robot, resolve_controller=False)
+                                        commands_in_batches_argument, robots=load_robot, resolve_controller=False)
     ref = load_reference(args.reference, scenario)
     node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port),
                 key=args.run_key)
     try:
-        plant = Plant(node, scenario, ref)
+        plant = Plant(node, scenario, ref, keep_refused=args.commands_in_batches)
         if scenario.initial is not None:
             # a given start state (e.g. passive data from random states) overrides the reference's first sample
             q0 = scenario.initial.q

@@ -379,7 +379,10 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
             where = configs[vocab.RUNNER] if len(set(configs.values())) == 1 else ", ".join(
                 f"{n}={f}" for n, f in configs.items())
         say(f"starting plant ({plan.plant_module}) and controller ({sc.controller.kind}) on {ns} via {where} ...")
-        plant_args = [*common, *zenoh_args(vocab.PLANT), "--listen-port", str(plant_port), *plan.plant_args]
+        # the recorder does not hear commands live (heard_live above): both processes send their records
+        batches = (["--commands-in-batches"] if sc.records_in_batches and not isinstance(sc.controller, ExternalController)
+                   else [])
+        plant_args = [*common, *zenoh_args(vocab.PLANT), "--listen-port", str(plant_port), *plan.plant_args, *batches]
         run.procs[vocab.PLANT] = _spawn(plan.plant_module, plant_args, run.logs[vocab.PLANT], env, key, warm)
         if warm and not configs:
             # a forked controller is up at once and would dial the plant before it listens; Zenoh's open then
@@ -391,7 +394,6 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
             ready_s = sc.controller.external_timeout_s
             say(f"waiting up to {ready_s:g} s for an external controller to join: {connect}")
         else:
-            batches = ["--commands-in-batches"] if sc.records_in_batches else []
             run.procs[vocab.CONTROLLER] = _spawn(CONTROLLER_MODULE, [*common, *zenoh_args(vocab.CONTROLLER),
                                                                      "--connect-port", str(plant_port), *batches],
                                                  run.logs[vocab.CONTROLLER], {**env, **(controller_env or {})}, key,

@@ -52,6 +52,7 @@ class Opened:
     seq: int | None = None  # None: not authentic
     cmd: wire.TorqueCommand | None = None
     error: str = ""  # authentic but undecodable
+    raw: tuple[bytes, bytes] | None = None  # not authentic: (payload, attachment) as they came
 
 
 def _now(fn: Callable[..., None], *args) -> None:
@@ -69,14 +70,19 @@ def command_problem(effort: np.ndarray, nq: int) -> str | None:
 
 class PlantEndpoint:
     def __init__(self, node: Node, nq: int, *, echo: bool = False,
-                 defer: Callable[..., None] | None = None, applied_live: bool = True) -> None:
+                 defer: Callable[..., None] | None = None, applied_live: bool = True,
+                 keep_refused: bool = False) -> None:
         """``echo``: print each event to stderr as well (the bridge, whose log a person reads on a real arm).
         ``defer(fn, *args)`` runs each put (events, applied statuses); by default at once, on the caller's
         thread. The bridge hands them to its publisher thread: its 1 kHz loop never waits on Zenoh.
         ``applied_live`` False: the applied statuses are for the log only (``Node.publish``'s record_only), as
-        when no controller could learn a latency from them (lockstep with none injected: always 0)."""
+        when no controller could learn a latency from them (lockstep with none injected: always 0).
+        ``keep_refused``: the recorder does not hear commands live (lockstep, the controller the runner started
+        sends its own in its batches), so a command that is not authentic goes to it in this node's batches,
+        as it came, and is counted there as if heard (``samples_unauthenticated``)."""
         self.node = node
         self.applied_live = applied_live
+        self.keep_refused = keep_refused
         self._defer = defer if defer is not None else _now
         self.nq = nq
         self.echo = echo
@@ -114,6 +120,8 @@ class PlantEndpoint:
                 opened.cmd = wire.TorqueCommand.decode(payload)
             except wire.WireError as exc:
                 opened.error = str(exc)
+        elif self.keep_refused:
+            opened.raw = (sample.payload.to_bytes(), att)
         return opened
 
     def receive(self, sample, now_ns: int) -> tuple[Command | None, int | None]:
@@ -124,6 +132,8 @@ class PlantEndpoint:
         """``receive`` for a sample already opened."""
         if opened.seq is None:
             self.counters.commands_unauthenticated += 1
+            if opened.raw is not None:  # for the recorder, which does not hear commands live (keep_refused)
+                self._defer(self.node.keep_record, wire.COMMAND, *opened.raw)
             self.event(vocab.COMMAND_UNAUTHENTICATED, vocab.ERROR,
                        f"refused a command on {opened.key_expr} that does not carry this run's MAC "
                        f"({opened.attachment_bytes}-byte attachment): not from the run's controller", now_ns, throttle=True)

@@ -32,6 +32,14 @@ RECORDS_PER_BATCH = 128  # records in batches (lockstep): a batch goes out at th
 RECORDS_MAX_AGE_S = 0.1  # ...or when its oldest record waited this long on the wall clock
 
 
+def commands_in_batches_argument(p: argparse.ArgumentParser) -> None:
+    """``--commands-in-batches``, which the runner gives the plant and the controller it starts itself."""
+    p.add_argument("--commands-in-batches", action="store_true",
+                   help="lockstep on the sim plant, with the controller the runner started: the recorder does not "
+                        "hear commands live; the controller sends their records in its batches, the plant the "
+                        "records of commands it refuses as not authentic (docs/wire.md, \"Records in batches\")")
+
+
 def parse_node_command(prog: str, description: str, argv: list[str] | None = None,
                        extra: Callable[[argparse.ArgumentParser], None] | None = None, *,
                        robots: RobotOf | None = None, resolve_controller: bool = True):
@@ -184,13 +192,22 @@ class Node:
         if heard_live is None or not record_only:
             pub.put(payload, attachment=att)
         if heard_live is not None and channel != wire.RECORDS and (record_only or channel not in heard_live):
-            with self._lock:
-                self._records.append((channel, payload, att))
-                full = (len(self._records) >= RECORDS_PER_BATCH
-                        or time.monotonic() - self._records_since >= RECORDS_MAX_AGE_S)
-            if full:
-                self.flush_records()
+            self._batch(channel, payload, att)
         return seq
+
+    def keep_record(self, channel: str, payload: bytes, attachment: bytes) -> None:
+        """With records in batches: a sample heard from another sender joins the batch as it came (the
+        recorder verifies it like any record). Without: nothing, the recorder heard it itself."""
+        if self._heard_live is not None:
+            self._batch(channel, payload, attachment)
+
+    def _batch(self, channel: str, payload: bytes, att: bytes) -> None:
+        with self._lock:
+            self._records.append((channel, payload, att))
+            full = (len(self._records) >= RECORDS_PER_BATCH
+                    or time.monotonic() - self._records_since >= RECORDS_MAX_AGE_S)
+        if full:
+            self.flush_records()
 
     def flush_records(self) -> None:
         """Put the batch of records now (nothing when it is empty)."""
