@@ -52,6 +52,7 @@ class Opened:
     seq: int | None = None  # None: not authentic
     cmd: wire.TorqueCommand | None = None
     error: str = ""  # authentic but undecodable
+    problem: str | None = None  # decoded, but not one finite value per joint (command_problem)
     raw: tuple[bytes, bytes] | None = None  # not authentic: (payload, attachment) as they came
 
 
@@ -118,6 +119,7 @@ class PlantEndpoint:
             opened.seq, payload = got
             try:
                 opened.cmd = wire.TorqueCommand.decode(payload)
+                opened.problem = command_problem(opened.cmd.effort, self.nq)
             except wire.WireError as exc:
                 opened.error = str(exc)
         elif self.keep_refused:
@@ -147,7 +149,7 @@ class PlantEndpoint:
         elif cmd.state_seq not in self._recent_set:
             why = f"answers state {cmd.state_seq}, not one of the last {STATE_WINDOW} states sent"
         else:
-            why = command_problem(cmd.effort, self.nq)
+            why = opened.problem
         if why is not None:
             self._reject(f"state_seq {cmd.state_seq}: {why}", now_ns)
             return None, cmd.state_seq
