@@ -149,6 +149,10 @@ class Node:
         self.on_applied: Callable[[wire.Status], None] | None = None
         self._status_sub = self.session.declare_subscriber(wire.key(ns, wire.STATUS), self._on_status)
         if threading.current_thread() is threading.main_thread():
+            # the handler only writes a byte; a thread of ours reads it and sets the stop (see _on_sigterm)
+            self._signal_r, self._signal_w = os.pipe()
+            os.set_blocking(self._signal_w, False)
+            threading.Thread(target=self._stop_on_signal, name="sigterm", daemon=True).start()
             signal.signal(signal.SIGTERM, self._on_sigterm)  # the parent died, or someone asks: stop in order
         self._runner_alive = False
         self._live_sub = self.session.liveliness().declare_subscriber(
@@ -250,6 +254,23 @@ class Node:
         return sub
 
     def _on_sigterm(self, signum, _frame) -> None:
+        # runs in the main thread between two of its bytecodes, perhaps while that thread holds the stop
+        # event's lock (a second SIGTERM during the first one's Event.set did, and the node hung for good):
+        # so no lock here, only a write that another thread acts on
+        try:
+            os.write(self._signal_w, b"T")
+        except (OSError, TypeError):  # full of earlier SIGTERMs (one is enough), or the node is closed
+            pass
+
+    def _stop_on_signal(self) -> None:
+        try:
+            got = os.read(self._signal_r, 1)  # b"" once close() closed the other end
+        except OSError:
+            return
+        finally:
+            os.close(self._signal_r)
+        if not got:
+            return
         self.stop_reason = self.stop_reason or "SIGTERM (the runner died, or the process was asked to stop)"
         self.stopped.set()
 
@@ -313,6 +334,10 @@ class Node:
             self.flush_records()
         except Exception:  # a session already gone takes the batch with it; closing must still finish
             pass
+        w = getattr(self, "_signal_w", None)
+        if w is not None:  # the signal thread ends (its read sees the end of the pipe)
+            self._signal_w = None
+            os.close(w)
         try:
             self.session.close()
         except Exception:  # closing twice or after the peer vanished is not our problem

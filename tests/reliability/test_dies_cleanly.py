@@ -191,3 +191,42 @@ def test_a_run_that_cannot_fit_on_the_disk_does_not_start(tmp_path):
     with pytest.raises(RunError, match="MB free, the run's log needs about"):
         check_free_space(tmp_path / "runs", need=1 << 62)
     check_free_space(tmp_path / "runs", need=plan_free)  # and an ordinary run fits
+
+
+
+# A node whose main thread is inside the stop event's own lock when SIGTERM comes: what a second SIGTERM
+# during the first one's handler does (the handler's Event.set holds that lock), forced here every time
+NODE_SIGNALLED_IN_A_LOCK = """
+import os, signal, sys, time
+sys.path.insert(0, {root!r})
+from harness.transport.node import Node
+node = Node("controller", "hil/sigterm_test", {port})
+with node.stopped._cond:
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(0.05)  # the handler runs in here, between two bytecodes of this thread
+node.stopped.wait()
+node.close()
+print("stopped:", node.stop_reason, flush=True)
+"""
+
+
+def test_a_sigterm_that_finds_the_node_in_a_lock_stops_it_in_order_not_a_hang():
+    """A runner that dies sends its processes SIGTERM (their parent-death signal), maybe more than once; a
+    handler that took a lock the interrupted code held hung a controller for good (seen: five nested
+    handlers, all waiting on the stop event's lock)."""
+    from harness.transport.session import free_port, open_session
+
+    port = free_port()
+    hub = open_session(port, hub=True)
+    try:
+        p = subprocess.Popen([sys.executable, "-c", NODE_SIGNALLED_IN_A_LOCK.format(root=str(ROOT), port=port)],
+                             stdout=subprocess.PIPE, text=True)
+        try:
+            out, _ = p.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+            raise AssertionError("the node hung in its SIGTERM handler") from None
+        assert p.returncode == 0 and "SIGTERM" in out, out
+    finally:
+        hub.close()
