@@ -304,6 +304,9 @@ class Bridge:
                     rest = last_pc + AWAKE_AFTER_S - time.perf_counter()
                     if rest > 0:
                         time.sleep(rest)
+                    # the last state's gravity once more, result unused: pinocchio's code and data are then
+                    # in cache for this cycle's (its p50 17 -> 6 us in the loop)
+                    pin.computeGeneralizedGravity(pin_model, pin_data, q)
                     until = time.perf_counter() + AWAKE_MAX_S
                     while not poller.poll(0) and time.perf_counter() < until:
                         pass
