@@ -130,7 +130,8 @@ def main() -> int:
         # lost cycles are counted (success rate) but do not abort: a stall must show in the figures, not end them
         emu = Emulator(Path(tmp) / "franka-sim.log", comm_constraints=False)
         try:
-            res = {"seconds": args.seconds, **measure(emu.ip, args.seconds, Path(tmp) / "quiet")}
+            res = {"seconds": args.seconds, "emulator_priority": emu.priority,
+                   **measure(emu.ip, args.seconds, Path(tmp) / "quiet")}
             if args.hog:
                 procs = hogs()
                 try:

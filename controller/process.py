@@ -52,8 +52,7 @@ def main(argv: list[str] | None = None) -> int:
                 key=args.run_key)
     lockstep = scenario.clock == "lockstep"
     if scenario.records_in_batches:
-        node.record_in_batches(wire.LOCKSTEP_HEARD_LIVE_OWN_CONTROLLER if args.commands_in_batches
-                               else wire.LOCKSTEP_HEARD_LIVE)
+        node.record_in_batches(wire.lockstep_heard_live(args.commands_in_batches))
     # held while a state is answered: the session must not close between the command and its reference
     # (the plant may finish as soon as the last command arrives, and the stop follows at once)
     answering = threading.Lock()

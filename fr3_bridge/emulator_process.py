@@ -51,7 +51,7 @@ class Emulator:
         self._wait_listening(30.0)
         # it stands for the arm's own controller, which no load on our PC slows down: the bridge's priority
         # (at a lower one, the bridge's real-time threads would starve it and both would measure that)
-        self.priority = raise_priority(self.proc.pid)
+        self.priority = raise_priority(self.proc.pid)  # what it got, for whoever reports timing
 
     def _wait_listening(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s

@@ -294,6 +294,7 @@ class Bridge:
             poller = select.poll()
             poller.register(state_fd, select.POLLIN)
         last_pc: float | None = None
+        q = q_start  # the last state's joints, for the gravity warm-up while waiting (each cycle's row replaces it)
         gate, gated = box.gate, False
         while True:
             t_wait = time.perf_counter()

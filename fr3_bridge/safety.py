@@ -55,8 +55,6 @@ class TorqueGuard:
         self._wall_hi = (self.q_max - GUARD_MARGIN_RAD).tolist()
         self._hard_lo = (self.q_min + HARD_MARGIN_RAD).tolist()
         self._hard_hi = (self.q_max - HARD_MARGIN_RAD).tolist()
-        self._last = self.last.tolist()
-        self._res = self.last.tolist()
         self._out = np.zeros_like(self.tau_max)
 
     def __call__(self, target: np.ndarray, q: np.ndarray, dq: np.ndarray,
@@ -71,7 +69,8 @@ class TorqueGuard:
         hard.clear()
         tau, qs, dqs = target.tolist(), q.tolist(), None
         rl = None if robot_last is None else robot_last.tolist()
-        wall_lo, wall_hi, tau_max, last, res = self._wall_lo, self._wall_hi, self._tau_max, self._last, self._res
+        wall_lo, wall_hi, tau_max = self._wall_lo, self._wall_hi, self._tau_max
+        last = self.last.tolist()  # each joint's entry is read, then overwritten with this cycle's output
         step = self.step_max
         clamped = rate_limited = False
         for j in self._n:
@@ -114,10 +113,9 @@ class TorqueGuard:
             o = lo if c < lo else (hi if c > hi else c)
             if o != c:
                 rate_limited = True
-            res[j] = o
+            last[j] = o
         rep.clamped, rep.rate_limited = clamped, rate_limited
-        self._last, self._res = res, last
         out = self._out
-        out[:] = res
+        out[:] = last
         self.last[:] = out
         return out, rep

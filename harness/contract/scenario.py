@@ -22,7 +22,13 @@ import numpy as np
 import yaml
 from pydantic import Field, SerializeAsAny, ValidationError, ValidationInfo, field_validator, model_validator
 
-from harness.contract.controllers import DEFAULT_KIND, ControllerConfig, registration, validate_controller
+from harness.contract.controllers import (
+    DEFAULT_KIND,
+    ControllerConfig,
+    ExternalController,
+    registration,
+    validate_controller,
+)
 from harness.contract.criteria import Criterion
 from harness.contract.errors import ScenarioError
 from harness.contract.paths import PathSpec
@@ -569,6 +575,13 @@ class Scenario(Strict):
         "Records in batches"): lockstep on the sim plant. The runner's recorder, the plant and the controller
         all go by this."""
         return self.clock == "lockstep" and self.plant == "sim"
+
+    @property
+    def commands_in_batches(self) -> bool:
+        """Records in batches with a controller the runner starts itself: the recorder does not hear commands
+        live, the controller sends their records in its batches and the plant those it refuses as not
+        authentic (the runner passes both ``--commands-in-batches``). An external controller's are heard live."""
+        return self.records_in_batches and not isinstance(self.controller, ExternalController)
 
 
 def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:

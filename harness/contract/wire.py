@@ -74,6 +74,11 @@ LOCKSTEP_HEARD_LIVE = (COMMAND, REFERENCE, ESTIMATE, EVENT, STATUS)
 LOCKSTEP_HEARD_LIVE_OWN_CONTROLLER = (REFERENCE, ESTIMATE, EVENT, STATUS)
 
 
+def lockstep_heard_live(commands_in_batches: bool) -> tuple[str, ...]:
+    """What the recorder hears live with records in batches (``Scenario.commands_in_batches``)."""
+    return LOCKSTEP_HEARD_LIVE_OWN_CONTROLLER if commands_in_batches else LOCKSTEP_HEARD_LIVE
+
+
 def key(ns: str, channel: str) -> str:
     if channel not in KEYS:
         raise ValueError(f"unknown channel {channel!r}; channels are {', '.join(KEYS)}")

@@ -350,10 +350,7 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
     status_sub = session.declare_subscriber(wire.key(ns, wire.STATUS), watch.on_status)
     log_path = run_dir / "run.mcap"
     # records in batches: the recorder hears live only what the plant and controller put live for it
-    heard_live = None
-    if plan.scenario.records_in_batches:
-        heard_live = (wire.LOCKSTEP_HEARD_LIVE if isinstance(plan.scenario.controller, ExternalController)
-                      else wire.LOCKSTEP_HEARD_LIVE_OWN_CONTROLLER)
+    heard_live = wire.lockstep_heard_live(sc.commands_in_batches) if sc.records_in_batches else None
     recorder = Recorder(log_path, session, ns, metadata=run_metadata(plan, ns), attachments=plan.attachments, key=key,
                         heard_live=heard_live)
     try:
@@ -380,8 +377,7 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
                 f"{n}={f}" for n, f in configs.items())
         say(f"starting plant ({plan.plant_module}) and controller ({sc.controller.kind}) on {ns} via {where} ...")
         # the recorder does not hear commands live (heard_live above): both processes send their records
-        batches = (["--commands-in-batches"] if sc.records_in_batches and not isinstance(sc.controller, ExternalController)
-                   else [])
+        batches = ["--commands-in-batches"] if sc.commands_in_batches else []
         plant_args = [*common, *zenoh_args(vocab.PLANT), "--listen-port", str(plant_port), *plan.plant_args, *batches]
         run.procs[vocab.PLANT] = _spawn(plan.plant_module, plant_args, run.logs[vocab.PLANT], env, key, warm)
         if warm and not configs:
