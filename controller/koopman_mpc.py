@@ -205,7 +205,7 @@ class KoopmanMpcController:
     def step(self, q, dq, q_ref=None, dq_ref=None, ddq_ref=None, k: int = 0) -> np.ndarray:
         x = self.state(q, dq)
         n = len(x)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             # a broken measurement must not poison the observer's memory: hold the plan, skip the update
             u = self.mpc.fallback()[0]
             self.events.append((vocab.STATE_NONFINITE, vocab.WARN, f"step {k}: non-finite state; previous plan shifted"))

@@ -208,13 +208,14 @@ class LinearMpc:
             c -= self._TtR @ u_ref.reshape(-1)
         if self._du_lin is not None and u_prev is not None:
             c += self._du_lin @ u_prev
-        if not np.all(np.isfinite(c)):
+        if not np.isfinite(c).all():  # (the array's methods: np.all's wrapper costs more than the test here)
             # a NaN state or reference would poison the solver's factorisation: never hand it over
             return MpcResult(self.fallback(), "non-finite data", time.perf_counter() - t0, False)
         u = np.dot(self._P_inv_neg, c, out=self._u_star)
         fq = free[self._qrows] if self._qrows is not None else None
         if self.unconstrained_first and self._inside(u, fq):
-            self.last_solution = np.r_[u, np.zeros(self.ns)]
+            self.last_solution = np.zeros(self.nv + self.ns)
+            self.last_solution[: self.nv] = u
             return self._solved(time.perf_counter() - t0, by_piqp=False)
         self._c[: self.nv] = c
         if fq is not None:
@@ -233,17 +234,19 @@ class LinearMpc:
     def _inside(self, u: np.ndarray, fq: np.ndarray | None) -> bool:
         """Whether the inputs ``u`` keep every torque bound and, with the free response's joint positions
         ``fq``, every joint bound without slack: then the unconstrained minimiser is the QP's optimum."""
-        if not (np.all(u >= self._x_lo) and np.all(u <= self._x_hi)):
+        if not ((u >= self._x_lo).all() and (u <= self._x_hi).all()):
             return False
         if fq is None:
             return True
         q = fq + self.Gamma_q @ u
-        return bool(np.all(q >= self._q_lo) and np.all(q <= self._q_hi))
+        return bool((q >= self._q_lo).all() and (q <= self._q_hi).all())
 
     def _solved(self, dt: float, by_piqp: bool) -> MpcResult:
         """The plan of ``last_solution``'s inputs."""
         plan = (self.T @ self.last_solution[: self.nv]).reshape(self.S, self.m)
-        np.clip(plan, self.u_min, self.u_max, out=plan)  # solver tolerance may leave eps outside
+        # solver tolerance may leave eps outside: clipped (np.clip's arithmetic, without its wrapper's cost)
+        np.maximum(plan, self.u_min, out=plan)
+        np.minimum(plan, self.u_max, out=plan)
         self._prev = plan
         return MpcResult(plan, "solved", dt, True, by_piqp)
 

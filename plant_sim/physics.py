@@ -93,6 +93,12 @@ class ArmPhysics:
             self.model.dof_solimp[: self.nq, :2] = 0.99
         # preallocated: the 1 kHz loop allocates nothing
         self._tau = np.zeros(self.nq)
+        self._low = np.zeros(self.nq)  # -limit
+        # the step's inputs stay at their neutral values (limits, unit gains, live joints, no load, no ripple)
+        # until a fault acts; then they are reset at the start of every step after one in which one acted
+        self._inputs_changed = True  # and before the first
+        self._ctrl = self.data.ctrl[: self.nq]  # views of MuJoCo's buffers, which never move
+        self._qfrc_applied = self.data.qfrc_applied[: self.nq]
         self._jac = np.zeros((3, self.model.nv))
         self._ext = np.zeros(self.nq)
         self._ripple = np.zeros(self.nq)
@@ -131,9 +137,13 @@ class ArmPhysics:
         return d.qfrc_bias[: self.nq].copy()
 
     def clamp(self, command: np.ndarray, out: np.ndarray, limit: np.ndarray | None = None) -> bool:
+        """``out`` = ``command`` clipped to +-``limit``; True when that changed it. Ufuncs, not np.clip: the
+        same numbers, in a fifth of the time on an arm's few joints."""
         limit = self.robot.tau_max if limit is None else limit
-        np.clip(command, -limit, limit, out=out)
-        return bool(np.any(out != command))
+        np.minimum(command, limit, out=out)
+        np.negative(limit, out=self._low)
+        np.maximum(out, self._low, out=out)
+        return bool((out != command).any())
 
     def apply_arm_faults(self, t: float) -> None:
         """Put the active payloads, joint damping and dry friction on the model, from its loaded numbers.
@@ -233,11 +243,13 @@ class ArmPhysics:
         self.trigger()
         if self._changes:
             self.apply_arm_faults(t)
-        self._limit[:] = self.robot.tau_max
-        self._gain[:] = 1.0
-        self._live[:] = 1.0
-        self._ext[:] = 0.0
-        self._ripple[:] = 0.0
+        if self._inputs_changed:
+            self._limit[:] = self.robot.tau_max
+            self._gain[:] = 1.0
+            self._live[:] = 1.0
+            self._ext[:] = 0.0
+            self._ripple[:] = 0.0
+            self._inputs_changed = False
         for i, d in enumerate(self.disturbances):
             fired = self.fired[i]
             active = d.active(t, fired)
@@ -246,6 +258,7 @@ class ArmPhysics:
                 onsets.append(d.kind)
             if not active:
                 continue
+            self._inputs_changed = True
             if isinstance(d, ActuatorFault):
                 np.multiply(self._vectors[i], d.strength(t, fired), out=self._tmp)
                 self._gain += self._tmp
@@ -281,8 +294,8 @@ class ArmPhysics:
         self.applied += self._ripple
         if self._backlash is not None:
             self._transmit(t)
-        self.data.ctrl[: self.nq] = self.applied
-        self.data.qfrc_applied[: self.nq] = self._ext
+        self._ctrl[:] = self.applied
+        self._qfrc_applied[:] = self._ext
         if dt is None:
             mujoco.mj_step(self.model, self.data, n)
         else:

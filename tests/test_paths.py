@@ -240,3 +240,33 @@ def test_ik_is_fast(name):
     t0 = time.perf_counter()
     joint_reference(robot, parse_path({"kind": "hypotrochoid"}), T)
     assert time.perf_counter() - t0 < 2.0
+
+
+def test_a_scenarios_path_is_solved_once_per_process_and_each_caller_gets_its_own_copy(monkeypatch, tmp_path):
+    """A suite's long-lived worker runs each path under several disturbances and controllers: the IK runs
+    once per (robot, path, time grid, start pose); a caller changing its reference changes nobody else's."""
+    from pathlib import Path
+
+    from harness.contract.scenario import load_scenario
+    from harness.model import reference
+
+    solved = []
+    real = reference.joint_reference
+    monkeypatch.setattr(reference, "joint_reference", lambda *a: solved.append(a[1].kind) or real(*a))
+    monkeypatch.setattr(reference, "_solved", type(reference._solved)())
+    root = Path(__file__).resolve().parent.parent
+    sc = load_scenario(root / "scenarios/default.yaml", robots=load_robot)
+    first = reference.compute_reference(sc)
+    again = reference.compute_reference(sc.model_copy(update={"seed": 7, "controller": sc.controller}))
+    assert solved == ["hypotrochoid"]
+    for f in ("t", "q", "dq", "ddq", "ee"):
+        assert np.array_equal(getattr(first, f), getattr(again, f))
+    expected = again.q.copy()
+    first.q[:] = 0.0
+    assert np.array_equal(reference.compute_reference(sc).q, expected)
+    # another time grid, another start pose: solved anew, and right
+    longer = sc.model_copy(update={"duration_s": 12.0})
+    assert len(reference.compute_reference(longer).t) == longer.n_steps + 1
+    assert solved == ["hypotrochoid"] * 2
+    assert np.array_equal(reference.compute_reference(longer).q[: len(expected)], expected)
+    assert solved == ["hypotrochoid"] * 2

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -122,3 +124,49 @@ def test_keys_and_attachment():
         wire.key("hil/arm", "torques")
     assert wire.seq_from_attachment(wire.seq_attachment(2**40 + 3)) == 2**40 + 3
     assert wire.seq_from_attachment(b"abc") is None
+
+
+def _numbers(layout, msg, data) -> dict:
+    """New values for every number of ``msg`` (its stamp, integers, floats and arrays' values), its shape kept."""
+    draw = {wire.STAMP: stamp, wire.U32: u32, wire.I64: st.integers(-(2**63), 2**63 - 1),
+            wire.F64: st.floats(width=64)}
+    out = {}
+    for kind, attr in layout.fields:
+        if kind in draw:
+            out[attr] = data.draw(draw[kind])
+        elif kind in (wire.F64S, wire.F64N):
+            n = len(getattr(msg, attr))
+            out[attr] = np.array(data.draw(st.lists(st.floats(width=64), min_size=n, max_size=n)), dtype=float)
+    return out
+
+
+def _decoded(layout, cls, raw, field_by_field: bool = False):
+    """What a decoder made of ``raw`` (the layout's, or its field-by-field one): the message's field-by-field
+    bytes, or the error."""
+    try:
+        return layout.write(layout.read(cls, raw) if field_by_field else layout.decode(cls, raw))[0]
+    except wire.WireError as exc:
+        return f"WireError: {exc}"
+
+
+@settings(max_examples=300, deadline=None)
+@given(messages, st.data())
+def test_a_shapes_template_codes_like_the_field_by_field_codec(msg, data):
+    """The template of a message's shape, learned from one message, encodes another of that shape (other
+    numbers: NaN, infinities, the integer range's ends) to the field-by-field codec's bytes and decodes them
+    to the same message; bytes changed anywhere (numbers, lengths, strings, padding) decode as the
+    field-by-field decoder decodes them, or fail as it fails."""
+    cls, base = type(msg), type(msg).LAYOUT
+    layout = wire._Layout(base.fields, base.fixed_counts, base.optional_tail)  # a fresh cache of shapes
+    assert layout.encode(msg) == layout.write(msg)[0]
+    assert len(layout.templates) == 1, "the shape was not learned: the template path is not under test"
+    other = dataclasses.replace(msg, **_numbers(layout, msg, data))
+    raw = layout.encode(other)
+    assert raw == layout.write(other)[0]
+    assert _decoded(layout, cls, raw) == raw
+    back = layout.decode(cls, raw)
+    assert all(type(getattr(back, a)) is type(getattr(layout.read(cls, raw), a)) for _, a in layout.fields)
+    mutated = bytearray(raw)
+    for _ in range(data.draw(st.integers(1, 3))):
+        mutated[data.draw(st.integers(0, len(mutated) - 1))] = data.draw(st.integers(0, 255))
+    assert _decoded(layout, cls, bytes(mutated)) == _decoded(layout, cls, bytes(mutated), field_by_field=True)

@@ -213,9 +213,15 @@ string detail
 # A small XCDR1 little-endian writer/reader for the shapes above.
 
 _ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR_LE
+_U32S = struct.Struct("<I")
+_STAMP_S = struct.Struct("<II")
+_I64S = struct.Struct("<q")
+_F64S_ = struct.Struct("<d")
 
 
 class _Writer:
+    """Appends fields; each method that writes a number returns the offset it wrote it at (for _Template)."""
+
     __slots__ = ("buf",)
 
     def __init__(self) -> None:
@@ -226,19 +232,25 @@ class _Writer:
         if pad:
             self.buf += b"\x00" * pad
 
-    def u32(self, v: int) -> None:
+    def u32(self, v: int) -> int:
         if not 0 <= v <= 0xFFFFFFFF:
             raise WireError(f"{v} does not fit a uint32 field")
         self._align(4)
-        self.buf += struct.pack("<I", v)
+        at = len(self.buf)
+        self.buf += _U32S.pack(v)
+        return at
 
-    def i64(self, v: int) -> None:
+    def i64(self, v: int) -> int:
         self._align(8)
-        self.buf += struct.pack("<q", v)
+        at = len(self.buf)
+        self.buf += _I64S.pack(v)
+        return at
 
-    def f64(self, v: float) -> None:
+    def f64(self, v: float) -> int:
         self._align(8)
-        self.buf += struct.pack("<d", v)
+        at = len(self.buf)
+        self.buf += _F64S_.pack(v)
+        return at
 
     def string(self, s: str) -> None:
         b = s.encode()
@@ -250,18 +262,28 @@ class _Writer:
         for s in ss:
             self.string(s)
 
-    def f64s(self, a: np.ndarray) -> None:
+    def f64s(self, a: np.ndarray) -> int:
         a = np.ascontiguousarray(a, dtype="<f8")
         self.u32(a.shape[0])
         if a.shape[0]:
             self._align(8)
-            self.buf += a.tobytes()
+        at = len(self.buf)
+        self.buf += a.tobytes()
+        return at
 
-    def header(self, stamp_ns: int, frame_id: str) -> None:
+    def f64n(self, a) -> int:
+        """A fixed number of float64 (no length on the wire)."""
+        self._align(8)
+        at = len(self.buf)
+        for v in a:
+            self.buf += _F64S_.pack(float(v))
+        return at
+
+    def stamp(self, stamp_ns: int) -> int:
         sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-        self.u32(sec & 0xFFFFFFFF)
+        at = self.u32(sec & 0xFFFFFFFF)
         self.u32(nsec)
-        self.string(frame_id)
+        return at
 
 
 class _Reader:
@@ -321,19 +343,232 @@ class _Reader:
         self._align(8)
         return np.frombuffer(self._take(8 * n), dtype="<f8").astype(np.float64)
 
-    def header(self) -> tuple[int, str]:
+    def f64n(self, n: int) -> np.ndarray:
+        return np.array([self.f64() for _ in range(n)])
+
+    def stamp(self) -> int:
         sec = self.u32()
         nsec = self.u32()
-        return sec * 1_000_000_000 + nsec, self.string()
+        return sec * 1_000_000_000 + nsec
+
+
+# A message's layout: its fields in wire order, (kind, attribute). The strings and the arrays' lengths are
+# its shape; the stamp, the integers, the floats and the arrays' values are its numbers.
+STAMP, STRING, STRINGS, U32, I64, F64, F64S, F64N = range(8)
+_SHAPE_KINDS = (STRING, STRINGS, F64S, F64N)
+_NUMBER_KINDS = (STAMP, U32, I64, F64, F64S, F64N)
+TEMPLATES_PER_TYPE = 32  # shapes remembered per message type; beyond them every message takes the field-by-field codec
+
+
+@dataclass(frozen=True)
+class _Template:
+    """One shape of a message type, encoded once field by field: its bytes, where each number goes (kind,
+    attribute, offset, count), the bytes between them, and the shape's strings. A message of the same shape
+    encodes to these bytes with its numbers written in; bytes that match them outside the numbers decode
+    to the shape's strings and the numbers read in place. The control step runs this per message: a third to
+    a fifth of the field-by-field codec's time (bench/lockstep_cpu.py)."""
+
+    data: bytes
+    numbers: tuple[tuple[int, str, int, int], ...]
+    fixed: tuple[tuple[int, bytes], ...]  # (offset, bytes) of the runs of bytes that are not numbers
+    strings: tuple[tuple[str, object], ...]  # (attribute, value) of the shape's strings
+
+
+class _Layout:
+    """The codec of one message type: field by field (``write``, ``read``), or through a _Template."""
+
+    def __init__(self, fields: tuple[tuple[int, str], ...], fixed_counts: dict[str, int] | None = None,
+                 optional_tail: int = 0) -> None:
+        self.fields = fields
+        self.fixed_counts = fixed_counts or {}  # F64N attribute -> how many values it reads
+        self.optional_tail = optional_tail  # this many last fields may be missing (older logs): defaults then
+        self.shape_fields = tuple((k, a) for k, a in fields if k in _SHAPE_KINDS)
+        self.templates: dict[tuple, _Template] = {}
+        self.by_size: dict[int, list[_Template]] = {}
+
+    def shape(self, msg) -> tuple | None:
+        key = []
+        for kind, attr in self.shape_fields:
+            v = getattr(msg, attr)
+            if kind == STRING:
+                key.append(v)
+            elif kind == STRINGS:
+                key.append(tuple(v))
+            else:
+                key.append(len(v))
+        return tuple(key)
+
+    def write(self, msg) -> tuple[bytes, list[int]]:
+        w = _Writer()
+        at = []
+        for kind, attr in self.fields:
+            v = getattr(msg, attr)
+            if kind == STAMP:
+                at.append(w.stamp(v))
+            elif kind == STRING:
+                w.string(v)
+            elif kind == STRINGS:
+                w.strings(v)
+            elif kind == U32:
+                at.append(w.u32(v))
+            elif kind == I64:
+                at.append(w.i64(v))
+            elif kind == F64:
+                at.append(w.f64(v))
+            elif kind == F64S:
+                at.append(w.f64s(v))
+            else:
+                at.append(w.f64n(v))
+        return bytes(w.buf), at
+
+    def read(self, cls, data: bytes):
+        r = _Reader(data)
+        values = {}
+        for i, (kind, attr) in enumerate(self.fields):
+            if i >= len(self.fields) - self.optional_tail and r.pos >= len(r.data):
+                break  # an older message without this field: the dataclass's default
+            if kind == STAMP:
+                values[attr] = r.stamp()
+            elif kind == STRING:
+                values[attr] = r.string()
+            elif kind == STRINGS:
+                values[attr] = r.strings()
+            elif kind == U32:
+                values[attr] = r.u32()
+            elif kind == I64:
+                values[attr] = r.i64()
+            elif kind == F64:
+                values[attr] = r.f64()
+            elif kind == F64S:
+                values[attr] = r.f64s()
+            else:
+                values[attr] = r.f64n(self.fixed_counts[attr])
+        return cls(**values)
+
+    def _learn(self, msg, shape: tuple) -> _Template | None:
+        """The template of ``msg``'s shape, made from its field-by-field encoding."""
+        if len(self.templates) >= TEMPLATES_PER_TYPE:
+            return None
+        if any(len(getattr(msg, a)) != n for a, n in self.fixed_counts.items()):
+            return None  # a fixed-size field of another size: what it decodes to is the field-by-field codec's call
+        data, at = self.write(msg)
+        numbers, fixed, start = [], [], 0
+        i = 0
+        for kind, attr in self.fields:
+            if kind not in _NUMBER_KINDS:
+                continue
+            off = at[i]
+            i += 1
+            if kind in (F64S, F64N):
+                count = len(getattr(msg, attr))
+                size = 8 * count
+            else:
+                count, size = 1, 8
+                if kind == U32:
+                    size = 4
+            numbers.append((kind, attr, off, count))
+            if off > start:
+                fixed.append((start, data[start:off]))
+            start = off + size
+        if start < len(data):
+            fixed.append((start, data[start:]))
+        strings = tuple((attr, tuple(getattr(msg, attr)) if kind == STRINGS else getattr(msg, attr))
+                        for kind, attr in self.shape_fields if kind in (STRING, STRINGS))
+        t = _Template(data, tuple(numbers), tuple(fixed), strings)
+        self.templates[shape] = t
+        self.by_size.setdefault(len(data), []).append(t)
+        return t
+
+    def encode(self, msg) -> bytes:
+        try:
+            shape = self.shape(msg)
+        except TypeError:  # an array without a length, names that are not a sequence: the field-by-field path says what
+            return self.write(msg)[0]
+        t = self.templates.get(shape)
+        if t is None:
+            t = self._learn(msg, shape)
+            if t is None:
+                return self.write(msg)[0]
+            return t.data
+        buf = bytearray(t.data)
+        for kind, attr, off, count in t.numbers:
+            v = getattr(msg, attr)
+            if kind == STAMP:
+                sec, nsec = divmod(int(v), 1_000_000_000)
+                _STAMP_S.pack_into(buf, off, sec & 0xFFFFFFFF, nsec)
+            elif kind == U32:
+                if not 0 <= v <= 0xFFFFFFFF:
+                    raise WireError(f"{v} does not fit a uint32 field")
+                _U32S.pack_into(buf, off, v)
+            elif kind == I64:
+                _I64S.pack_into(buf, off, v)
+            elif kind == F64:
+                _F64S_.pack_into(buf, off, v)
+            else:
+                b = np.ascontiguousarray(v, dtype="<f8").tobytes()
+                if len(b) != 8 * count:  # not a flat array of that many: the field-by-field path decides
+                    return self.write(msg)[0]
+                buf[off:off + 8 * count] = b
+        return bytes(buf)
+
+    def decode(self, cls, data: bytes):
+        for t in self.by_size.get(len(data), ()) if isinstance(data, bytes) else ():
+            for at, run in t.fixed:
+                if not data.startswith(run, at):
+                    break
+            else:
+                values = dict(t.strings)
+                floats = None  # every array of the message, read at once: CDR aligns them to 8 from byte 4
+                for kind, attr, off, count in t.numbers:
+                    if kind == STAMP:
+                        sec, nsec = _STAMP_S.unpack_from(data, off)
+                        values[attr] = sec * 1_000_000_000 + nsec
+                    elif kind == U32:
+                        values[attr] = _U32S.unpack_from(data, off)[0]
+                    elif kind == I64:
+                        values[attr] = _I64S.unpack_from(data, off)[0]
+                    elif kind == F64:
+                        values[attr] = _F64S_.unpack_from(data, off)[0]
+                    else:
+                        if floats is None:
+                            floats = np.frombuffer(bytearray(data), "<f8", (len(data) - 4) // 8, 4)
+                        values[attr] = floats[(off - 4) // 8:(off - 4) // 8 + count]
+                return cls(**values)
+        msg = self.read(cls, data)
+        if isinstance(data, bytes):
+            shape = self.shape(msg)
+            if shape not in self.templates:
+                t = self._learn(msg, shape)
+                if t is not None and t.data != data:  # not the canonical encoding: its shape never matches
+                    self.by_size[len(t.data)].remove(t)
+                    del self.templates[shape]
+        return msg
+
+
+class _Coded:
+    """Encoding and decoding through the class's _Layout."""
+
+    LAYOUT: ClassVar[_Layout]
+
+    def encode(self) -> bytes:
+        return self.LAYOUT.encode(self)
+
+    @classmethod
+    def decode(cls, data: bytes):
+        return cls.LAYOUT.decode(cls, data)
 
 
 # --------------------------------------------------------------------------------------
-# Messages. Each knows its schema name and how to encode/decode itself.
+# Messages. Each knows its schema name and its layout (the fields in wire order).
+
+_HEADER = ((STAMP, "stamp_ns"), (STRING, "frame_id"))
 
 
 @dataclass
-class JointState:
+class JointState(_Coded):
     SCHEMA: ClassVar[str] = "sensor_msgs/msg/JointState"
+    LAYOUT: ClassVar[_Layout] = _Layout((*_HEADER, (STRINGS, "name"), (F64S, "position"), (F64S, "velocity"),
+                                         (F64S, "effort")))
     stamp_ns: int
     name: tuple[str, ...]
     position: np.ndarray
@@ -341,47 +576,22 @@ class JointState:
     effort: np.ndarray
     frame_id: str = ""
 
-    def encode(self) -> bytes:
-        w = _Writer()
-        w.header(self.stamp_ns, self.frame_id)
-        w.strings(self.name)
-        w.f64s(self.position)
-        w.f64s(self.velocity)
-        w.f64s(self.effort)
-        return bytes(w.buf)
-
-    @classmethod
-    def decode(cls, data: bytes) -> "JointState":
-        r = _Reader(data)
-        stamp, frame = r.header()
-        return cls(stamp, r.strings(), r.f64s(), r.f64s(), r.f64s(), frame)
-
 
 @dataclass
-class TorqueCommand:
+class TorqueCommand(_Coded):
     SCHEMA: ClassVar[str] = "hil_msgs/msg/TorqueCommand"
+    LAYOUT: ClassVar[_Layout] = _Layout((*_HEADER, (U32, "state_seq"), (F64S, "effort")))
     stamp_ns: int
     state_seq: int
     effort: np.ndarray
     frame_id: str = ""
 
-    def encode(self) -> bytes:
-        w = _Writer()
-        w.header(self.stamp_ns, self.frame_id)
-        w.u32(self.state_seq)
-        w.f64s(self.effort)
-        return bytes(w.buf)
-
-    @classmethod
-    def decode(cls, data: bytes) -> "TorqueCommand":
-        r = _Reader(data)
-        stamp, frame = r.header()
-        return cls(stamp, r.u32(), r.f64s(), frame)
-
 
 @dataclass
-class Reference:
+class Reference(_Coded):
     SCHEMA: ClassVar[str] = "hil_msgs/msg/Reference"
+    LAYOUT: ClassVar[_Layout] = _Layout((*_HEADER, (U32, "state_seq"), (F64S, "position"), (F64S, "velocity"),
+                                         (F64S, "acceleration"), (F64N, "ee_position")), {"ee_position": 3})
     stamp_ns: int
     state_seq: int
     position: np.ndarray
@@ -390,30 +600,14 @@ class Reference:
     ee_position: np.ndarray  # (3,)
     frame_id: str = ""
 
-    def encode(self) -> bytes:
-        w = _Writer()
-        w.header(self.stamp_ns, self.frame_id)
-        w.u32(self.state_seq)
-        w.f64s(self.position)
-        w.f64s(self.velocity)
-        w.f64s(self.acceleration)
-        for v in self.ee_position:
-            w.f64(float(v))
-        return bytes(w.buf)
-
-    @classmethod
-    def decode(cls, data: bytes) -> "Reference":
-        r = _Reader(data)
-        stamp, frame = r.header()
-        seq = r.u32()
-        q, dq, ddq = r.f64s(), r.f64s(), r.f64s()
-        ee = np.array([r.f64(), r.f64(), r.f64()])
-        return cls(stamp, seq, q, dq, ddq, ee, frame)
-
 
 @dataclass
-class Estimate:
+class Estimate(_Coded):
     SCHEMA: ClassVar[str] = "hil_msgs/msg/Estimate"
+    # logs from before plan_delay_s end at solver_status: 0 then
+    LAYOUT: ClassVar[_Layout] = _Layout((*_HEADER, (U32, "state_seq"), (F64S, "disturbance"),
+                                         (F64S, "predicted_state"), (F64, "solve_time_s"), (STRING, "solver_status"),
+                                         (F64, "plan_delay_s")), optional_tail=1)
     stamp_ns: int
     state_seq: int
     disturbance: np.ndarray
@@ -423,30 +617,12 @@ class Estimate:
     frame_id: str = ""
     plan_delay_s: float = 0.0  # the state->torque latency the step planned for (a latency-aware controller)
 
-    def encode(self) -> bytes:
-        w = _Writer()
-        w.header(self.stamp_ns, self.frame_id)
-        w.u32(self.state_seq)
-        w.f64s(self.disturbance)
-        w.f64s(self.predicted_state)
-        w.f64(self.solve_time_s)
-        w.string(self.solver_status)
-        w.f64(self.plan_delay_s)
-        return bytes(w.buf)
-
-    @classmethod
-    def decode(cls, data: bytes) -> "Estimate":
-        r = _Reader(data)
-        stamp, frame = r.header()
-        est = cls(stamp, r.u32(), r.f64s(), r.f64s(), r.f64(), r.string(), frame)
-        if r.pos < len(r.data):  # logs from before plan_delay_s end at solver_status: 0 then
-            est.plan_delay_s = r.f64()
-        return est
-
 
 @dataclass
-class Event:
+class Event(_Coded):
     SCHEMA: ClassVar[str] = "hil_msgs/msg/Event"
+    LAYOUT: ClassVar[_Layout] = _Layout((*_HEADER, (STRING, "source"), (STRING, "kind"), (STRING, "severity"),
+                                         (STRING, "detail")))
     stamp_ns: int
     source: str
     kind: str
@@ -454,23 +630,12 @@ class Event:
     detail: str = ""
     frame_id: str = ""
 
-    def encode(self) -> bytes:
-        w = _Writer()
-        w.header(self.stamp_ns, self.frame_id)
-        for s in (self.source, self.kind, self.severity, self.detail):
-            w.string(s)
-        return bytes(w.buf)
-
-    @classmethod
-    def decode(cls, data: bytes) -> "Event":
-        r = _Reader(data)
-        stamp, frame = r.header()
-        return cls(stamp, r.string(), r.string(), r.string(), r.string(), frame)
-
 
 @dataclass
-class Status:
+class Status(_Coded):
     SCHEMA: ClassVar[str] = "hil_msgs/msg/Status"
+    LAYOUT: ClassVar[_Layout] = _Layout((*_HEADER, (STRING, "node"), (STRING, "state"), (U32, "applied_command_seq"),
+                                         (U32, "applied_state_seq"), (I64, "applied_at_ns"), (STRING, "detail")))
     stamp_ns: int
     node: str
     state: str
@@ -479,23 +644,6 @@ class Status:
     applied_at_ns: int = 0
     detail: str = ""
     frame_id: str = ""
-
-    def encode(self) -> bytes:
-        w = _Writer()
-        w.header(self.stamp_ns, self.frame_id)
-        w.string(self.node)
-        w.string(self.state)
-        w.u32(self.applied_command_seq)
-        w.u32(self.applied_state_seq)
-        w.i64(self.applied_at_ns)
-        w.string(self.detail)
-        return bytes(w.buf)
-
-    @classmethod
-    def decode(cls, data: bytes) -> "Status":
-        r = _Reader(data)
-        stamp, frame = r.header()
-        return cls(stamp, r.string(), r.string(), r.u32(), r.u32(), r.i64(), r.string(), frame)
 
 
 Message = JointState | TorqueCommand | Reference | Estimate | Event | Status

@@ -135,6 +135,7 @@ class Node:
         self.session = open_session(port, listen_port=listen_port, connect_ports=tuple(connect_ports),
                                     config_file=zenoh_config)
         self._pubs: dict[str, zenoh.Publisher] = {}
+        self._keys: dict[str, str] = {}  # channel -> its full key, which every signature covers
         self._subs: list[zenoh.Subscriber] = []  # kept alive for the session's life
         self._seq: dict[str, int] = {}
         self._lock = threading.Lock()
@@ -161,8 +162,9 @@ class Node:
     def publisher(self, channel: str) -> zenoh.Publisher:
         pub = self._pubs.get(channel)
         if pub is None:
+            self._keys[channel] = wire.key(self.ns, channel)
             pub = self.session.declare_publisher(
-                wire.key(self.ns, channel),
+                self._keys[channel],
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 express=True,  # no batching: one sample, one write; latency matters more than throughput here
             )
@@ -190,7 +192,7 @@ class Node:
                 seq = self._seq[channel]
             self._seq[channel] = seq + 1
         payload = msg.encode()
-        att = (auth.signed_attachment(self.key, wire.key(self.ns, channel), seq, payload) if self.key is not None
+        att = (auth.signed_attachment(self.key, self._keys[channel], seq, payload) if self.key is not None
                else wire.seq_attachment(seq))
         heard_live = self._heard_live
         if heard_live is None or not record_only:
