@@ -44,6 +44,22 @@ def _messages(path: Path) -> list[tuple[str, int, int, bytes]]:
                 for _s, c, m in make_reader(f).iter_messages(log_time_order=True)]
 
 
+def test_a_read_gives_each_channel_in_log_time_order_and_the_seals_digests(run_log):
+    """read_log walks the file once, in file order: each channel's messages still come in log-time order (as
+    the MCAP reader's log-time iteration gives them), and the digests it takes on the way are those a seal
+    records (scoring seals with them instead of reading the file once more)."""
+    from harness.log.seal import message_digests
+
+    log = read_log(run_log)
+    in_time = _messages(run_log)
+    for channel, series in (("state", log.states), ("command", log.commands), ("reference", log.references)):
+        want = [(seq, t) for ch, seq, t, _ in in_time if ch == channel]
+        assert len(want) > 100
+        assert list(zip(series.seq.tolist(), series.log_time_ns.tolist())) == want, channel
+    assert len(log.statuses) == sum(ch == "status" for ch, *_ in in_time) > 0
+    assert log.digests.counts and log.digests.record() == message_digests(run_log).record()
+
+
 # ------------------------------------------------------------------ audit
 
 

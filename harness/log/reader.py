@@ -23,6 +23,7 @@ from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 
 from harness.contract import wire
 from harness.contract.errors import LogError
+from harness.log.seal import Digests
 
 
 def _recover_hint(path: Path) -> str:
@@ -146,6 +147,9 @@ class RunLog:
     end_ns: int  # last message log time
     namespace: str | None = None
     undecodable: dict[str, int] = field(default_factory=dict)  # topic -> payloads that did not decode
+    # every message of the file (all namespaces), as a seal records them (harness.log.seal): taken on the read
+    # that scoring makes anyway, so sealing reads the file once more (to copy it), not twice
+    digests: Digests = field(default_factory=Digests)
 
     @property
     def duration_s(self) -> float:
@@ -232,7 +236,11 @@ def _read(path: Path, f, ns_wanted: str | None) -> RunLog:
 
     rows: dict[str, list] = {c: [] for c in wire.CHANNEL_TYPES}
     undecodable: dict[str, int] = {}
-    for _schema, channel, message in reader.iter_messages(log_time_order=True):
+    digests = Digests()
+    # in file order, then each channel's rows sorted by log time (stable: file order among equal times), which
+    # is the order log_time_order=True gives them; its heap over every message was a third of a read
+    for _schema, channel, message in reader.iter_messages(log_time_order=False):
+        digests.add(channel.topic, message.sequence, message.log_time, message.publish_time, message.data)
         suffix = by_id.get(message.channel_id)
         if suffix is None:
             continue
@@ -242,6 +250,8 @@ def _read(path: Path, f, ns_wanted: str | None) -> RunLog:
             undecodable[channel.topic] = undecodable.get(channel.topic, 0) + 1
             continue
         rows[suffix].append((message.sequence, message.log_time, msg))
+    for kept in rows.values():
+        kept.sort(key=_log_time)
 
     metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
     attachments = {a.name: bytes(a.data) for a in reader.iter_attachments()}
@@ -263,7 +273,12 @@ def _read(path: Path, f, ns_wanted: str | None) -> RunLog:
         end_ns=st.message_end_time if st else 0,
         namespace=ns_wanted,
         undecodable=undecodable,
+        digests=digests,
     )
+
+
+def _log_time(row: tuple) -> int:
+    return row[1]
 
 
 def _states(rows: list, path: Path) -> StateSeries:

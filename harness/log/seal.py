@@ -122,14 +122,16 @@ def message_digests(path: str | Path) -> Digests:
     return d
 
 
-def seal_log(path: str | Path, metrics: dict, outcome: str = "", sign_key=None) -> dict[str, str]:
+def seal_log(path: str | Path, metrics: dict, outcome: str = "", sign_key=None,
+             digests: Digests | None = None) -> dict[str, str]:
     """Rewrite the log at ``path`` once, adding ``metrics`` and ``seal`` metadata (with the run's ``outcome``:
     finished, aborted, interrupted); returns the seal record. ``sign_key`` (an Ed25519 private key,
-    harness.log.signing) adds a signature over the seal, the metadata and the attachments."""
+    harness.log.signing) adds a signature over the seal, the metadata and the attachments. ``digests``: the
+    file's, taken by whoever read it just before (``RunLog.digests``); by default read here."""
     path = Path(path)
     tmp = path.with_name(path.name + ".sealing")
     # the digests cover the messages as they are in the file now; the copy re-derives them while writing
-    pre = message_digests(path)
+    pre = message_digests(path) if digests is None else digests
     seal = {**pre.record(), "sealed_at": _dt.datetime.now().isoformat(timespec="seconds"), "outcome": outcome}
     metrics_rec = metrics_record(metrics)
     if sign_key is not None:

@@ -520,7 +520,8 @@ def score(run_dir: Path, log_path: Path, scenario: Scenario, robot: Robot, outco
     metrics = compute_metrics(log, robot)
     checks = check_log(log, scenario=scenario, robot=robot, metrics=metrics)
     try:
-        seal_log(log_path, metrics, outcome, sign_key)  # metrics, digests, outcome (and signature) into the MCAP
+        # metrics, digests (of the read above), outcome (and signature) into the MCAP
+        seal_log(log_path, metrics, outcome, sign_key, digests=log.digests)
     except Exception as exc:  # the log stays as recorded; audit will say it is unsealed
         problems.append(f"sealing the log failed: {exc}")
     (run_dir / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2, sort_keys=True))

@@ -38,10 +38,13 @@ class _Intruder:
         self.act = act
         self.where: tuple[str, int] | None = None
         self.seen = threading.Event()
+        self.running = threading.Event()  # the runner said the run is under way
         self.done = threading.Event()
         self.thread: threading.Thread | None = None
 
     def say(self, line: str) -> None:
+        if line.startswith("running "):
+            self.running.set()
         m = re.search(r" on (hil/\S+) via tcp/127\.0\.0\.1:(\d+) \(plant: tcp/127\.0\.0\.1:(\d+)\)", line)
         if m:
             self.where = (m.group(1), int(m.group(2)), int(m.group(3)))
@@ -52,8 +55,10 @@ class _Intruder:
         ns, port, plant_port = self.where
         s = open_session(port, connect_ports=(plant_port,))  # the runner's port and the plant's: both hear it
         try:
-            time.sleep(1.0)  # the run has started by now
-            self.act(s, ns)
+            # acts once the run is under way (the processes' start takes 0.3-2 s, with the machine)
+            if self.running.wait(30):
+                time.sleep(0.3)
+                self.act(s, ns)
         finally:
             s.close()
             self.done.set()
