@@ -128,7 +128,7 @@ def main() -> int:
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         # lost cycles are counted (success rate) but do not abort: a stall must show in the figures, not end them
-        emu = Emulator(Path(tmp) / "franka-sim.log", comm_constraints=False)
+        emu = Emulator(Path(tmp) / "franka-sim.log", comm_constraints=False, fifo=True)
         try:
             res = {"seconds": args.seconds, "emulator_priority": emu.priority,
                    **measure(emu.ip, args.seconds, Path(tmp) / "quiet")}

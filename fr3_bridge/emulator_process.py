@@ -38,7 +38,12 @@ def _free_loopback_ip() -> str:
 
 
 class Emulator:
-    def __init__(self, log: Path, comm_constraints: bool = True) -> None:
+    def __init__(self, log: Path, comm_constraints: bool = True, fifo: bool = False) -> None:
+        """``fifo``: the emulator at the bridge's real-time priority (bench/bridge.py: the arm keeps its time
+        whatever the bridge does, and no controller needs the CPU); by default nice -10, above the run's
+        processes but never starving them: franka-sim needs about a core on a 2-core machine, and at
+        SCHED_FIFO beside the bridge's it left the controller the kernel's throttling gaps only (closed-loop
+        runs then saw 10-190 ms of latency and hit joint limits)."""
         if not EMU_PYTHON.is_file() or not EMU_MJCF.is_file():
             raise RuntimeError(f"franka-sim's venv is missing ({EMU_PYTHON}, {EMU_MJCF}): run `make fr3-emulator-env`")
         self.ip = _free_loopback_ip()
@@ -49,9 +54,8 @@ class Emulator:
         with open(log, "wb") as f:
             self.proc = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
         self._wait_listening(30.0)
-        # it stands for the arm's own controller, which no load on our PC slows down: the bridge's priority
-        # (at a lower one, the bridge's real-time threads would starve it and both would measure that)
-        self.priority = raise_priority(self.proc.pid)  # what it got, for whoever reports timing
+        # it stands for the arm's own controller, which no load on our PC slows down: a high priority
+        self.priority = raise_priority(self.proc.pid, fifo=fifo)  # what it got, for whoever reports timing
 
     def _wait_listening(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s

@@ -26,14 +26,14 @@ FIFO_PRIORITY = 10
 NICE = -10
 
 
-def raise_priority(pid: int | str = "self") -> str:
-    """Every thread of process ``pid`` (this one by default) to SCHED_FIFO, else nice NICE; says which. Threads
-    started afterwards inherit the policy of the thread that starts them."""
+def raise_priority(pid: int | str = "self", fifo: bool = True) -> str:
+    """Every thread of process ``pid`` (this one by default) to SCHED_FIFO, else (or with ``fifo`` False) nice
+    NICE; says which. Threads started afterwards inherit the policy of the thread that starts them."""
     try:
         tids = [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()]
     except OSError:
         tids = [0] if pid == "self" else []
-    for how in ("fifo", "nice"):
+    for how in ("fifo", "nice") if fifo else ("nice",):
         changed = 0
         for tid in tids:
             try:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import os
 import queue
 import select
 import sys
@@ -58,6 +59,11 @@ STATE_WAIT_MS = 5  # no state this long: readOnce waits on (and libfranka raises
 # that cold cycle (bench/bridge.md: quiet 0.156-0.174 -> 0.139-0.143 ms). It costs ~a quarter of a core
 AWAKE_AFTER_S = 0.00075
 AWAKE_MAX_S = 0.003
+# ... only where the bridge may use this many CPUs: a busy wait at real-time priority takes its quarter core from
+# everything else at normal priority. On 2 cores beside franka-sim (which needs about one itself there) the
+# controller then got CPU only in the kernel's real-time throttling gaps: state->torque latency p50 10-190 ms,
+# the arm at a joint limit, in 5 of 8 closed-loop runs; with the loop sleeping until the state, 0 of 6
+AWAKE_MIN_CPUS = 4
 STOP_MIN_S = 0.05
 STOP_MAX_S = 1.5
 ROBOT = "fr3"
@@ -294,6 +300,7 @@ class Bridge:
             poller = select.poll()
             poller.register(state_fd, select.POLLIN)
         last_pc: float | None = None
+        awake = len(os.sched_getaffinity(0)) >= AWAKE_MIN_CPUS if hasattr(os, "sched_getaffinity") else False
         q = q_start  # the last state's joints, for the gravity warm-up while waiting (each cycle's row replaces it)
         gate, gated = box.gate, False
         while True:
@@ -301,7 +308,7 @@ class Bridge:
             if gated:
                 gate.release()
             if poller is not None:
-                if last_pc is not None and not poller.poll(0):
+                if awake and last_pc is not None and not poller.poll(0):
                     rest = last_pc + AWAKE_AFTER_S - time.perf_counter()
                     if rest > 0:
                         time.sleep(rest)

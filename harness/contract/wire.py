@@ -19,7 +19,11 @@ Stamps are nanoseconds on the run clock: plant time in lockstep, wall time
 
 The codec is hand-written for these fixed layouts because the control step
 runs at 100 Hz..1 kHz; tests check it byte-for-byte against mcap-ros2-support's
-generic encoder and decoder.
+generic encoder and decoder. Each message type declares its fields in wire order
+(``_Layout``); the first message of a shape (its strings, its arrays' lengths) is
+coded field by field and kept as a template, and the next ones of that shape only
+have their numbers written into it or read out of it (a property test holds the
+two paths to the same bytes, messages and errors).
 """
 
 from __future__ import annotations

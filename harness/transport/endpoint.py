@@ -64,7 +64,7 @@ def command_problem(effort: np.ndarray, nq: int) -> str | None:
     """Why a commanded torque vector is unusable, or None when it is usable."""
     if effort.shape != (nq,):
         return f"{effort.shape[0] if effort.ndim == 1 else effort.shape} values, robot has {nq} joints"
-    if not np.all(np.isfinite(effort)):
+    if not np.isfinite(effort).all():
         return f"non-finite values at joints {np.flatnonzero(~np.isfinite(effort)).tolist()}"
     return None
 
