@@ -53,14 +53,17 @@ class _Intruder:
 
     def _run(self) -> None:
         ns, port, plant_port = self.where
-        s = open_session(port, connect_ports=(plant_port,))  # the runner's port and the plant's: both hear it
         try:
-            # acts once the run is under way (the processes' start takes 0.3-2 s, with the machine)
+            # once the run is under way (the processes' start takes 0.3-2 s, with the machine): dialled before,
+            # the plant's port may not listen yet, and Zenoh's retries could link it only after the flood
             if self.running.wait(30):
-                time.sleep(0.3)
-                self.act(s, ns)
+                s = open_session(port, connect_ports=(plant_port,))  # the runner's port and the plant's
+                try:
+                    time.sleep(0.3)
+                    self.act(s, ns)
+                finally:
+                    s.close()
         finally:
-            s.close()
             self.done.set()
 
 
