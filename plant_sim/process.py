@@ -274,6 +274,12 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
     # no state, so the controller cannot be blamed for not answering; excused from the watchdog's count since
     # the last command in force, and reported (plant_stalls, plant_stall_max_ms in the final status, when any)
     excused_ns, excused_for, prev = 0, plant.last_applied_ns, time.time_ns()
+    # where the count since the newest command starts: the tick it took effect at, but never more than a stall's
+    # threshold before the loop saw it in force. After a stall the loop integrates the missed ticks one by one,
+    # and a command that was on its way takes effect at a tick up to the stall's length in the past: counted
+    # from that tick, with the excuse reset by that very command, the silence was the stall itself (a watchdog
+    # trip for a 0.3 s SIGSTOP of the plant whenever a command was in flight when it came)
+    fresh_at = t0
     spin_ns = min(SPIN_BEFORE_STATE_NS, sc.control_period_ns // 20)
     i = 0  # the tick whose start it is: ticks before it are integrated, the state at its start is sampled
     while i < total:
@@ -315,8 +321,8 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
             # dropped, refused or overtaken leave the arm as uncontrolled as no command at all
             last = plant.last_applied_ns
             if last != excused_for:  # a fresh command: the count starts again
-                excused_ns, excused_for = 0, last
-            silent_since = last if last is not None else t0
+                excused_ns, excused_for, fresh_at = 0, last, max(last, now - STALL_TICKS * dt_ns)
+            silent_since = fresh_at
             limit = watchdog_ns if last is not None else int(sc.lockstep_timeout_s * 1e9)
             silent = now - silent_since - excused_ns
             if silent > limit:
