@@ -60,9 +60,9 @@ STATE_WAIT_MS = 5  # no state this long: readOnce waits on (and libfranka raises
 AWAKE_AFTER_S = 0.00075
 AWAKE_MAX_S = 0.003
 # ... only where the bridge may use this many CPUs: a busy wait at real-time priority takes its quarter core from
-# everything else at normal priority. On 2 cores beside franka-sim (which needs about one itself there) the
-# controller then got CPU only in the kernel's real-time throttling gaps: state->torque latency p50 10-190 ms,
-# the arm at a joint limit, in 5 of 8 closed-loop runs; with the loop sleeping until the state, 0 of 6
+# everything else at normal priority. On 2 cores beside franka-sim (which needs about one itself there, at
+# nice -10: fr3_bridge.emulator_process.Emulator) the sim-vs-fr3 tests failed 2 of 6 runs with the wait, 0 of 6
+# without
 AWAKE_MIN_CPUS = 4
 STOP_MIN_S = 0.05
 STOP_MAX_S = 1.5
