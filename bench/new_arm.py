@@ -87,9 +87,9 @@ def one_arm(arm: str, trajectories: int, out: Path) -> dict:
         _t, p = hil("run", sc.name, "--out", "runs", cwd=folder)
         m = re.search(r"ee RMSE\s+([0-9.]+) mm", p.stdout)
         row[f"{key}_rmse_m"] = float(m.group(1)) / 1e3 if m else None
-        plot = next((folder / "runs").glob(f"{sc.stem}-*/run.png"), None)
+        plot = next((folder / "runs").glob(f"{sc.stem}-*/run.svg"), None)
         if plot is not None:
-            shutil.copy(plot, out / f"{arm}_{key}.png")
+            shutil.copy(plot, out / f"{arm}_{key}.svg")
     return row
 
 

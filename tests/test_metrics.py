@@ -123,9 +123,73 @@ def test_the_scenario_limits_are_judged_on_the_metrics(robot, log_and_latencies)
     assert nodata["latency_p99"].verdict == "fail" and nodata["latency_p99"].value is None
 
 
+def _panel(root, cls: str):
+    ns = "{http://www.w3.org/2000/svg}"
+    g = next(g for g in root.iter(f"{ns}g") if cls in g.get("class", "").split())
+    return g
+
+
+def _y_scale(root, cls: str):
+    """Pixel -> value of a panel's y axis, fitted through its tick labels."""
+    ns = "{http://www.w3.org/2000/svg}"
+    ticks = [(float(t.get("y")) - 4, float(t.text.replace("\u2212", "-"))) for t in _panel(root, cls).iter(f"{ns}text")
+             if t.get("class") == "ytick"]
+    assert len(ticks) >= 3
+    py, v = np.array(ticks).T
+    slope, icpt = np.polyfit(py, v, 1)
+    assert np.allclose(slope * py + icpt, v, atol=0.06 * abs(slope))  # evenly spaced and labelled right (to 0.1 px)
+    return lambda p: slope * np.asarray(p) + icpt
+
+
+def _polyline_y(root, cls: str) -> np.ndarray:
+    ns = "{http://www.w3.org/2000/svg}"
+    lines = [e for e in root.iter(f"{ns}polyline") if cls in e.get("class", "").split()]
+    return np.array([[float(c) for c in pt.split(",")] for e in lines for pt in e.get("points").split()])[:, 1]
+
+
 def test_plot(robot, log_and_latencies, tmp_path: Path) -> None:
+    import xml.etree.ElementTree as ET
+
     from harness.present.plot import plot_run
 
     log, _ = log_and_latencies
-    out = plot_run(log, robot, tmp_path / "run.png")
-    assert out.stat().st_size > 20_000 and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    out = plot_run(log, robot, tmp_path / "run.svg")
+    root = ET.parse(out).getroot()
+    assert root.tag == "{http://www.w3.org/2000/svg}svg"
+    ns = "{http://www.w3.org/2000/svg}"
+    titles = {g.get("data-title") for g in root.iter(f"{ns}g") if "panel" in g.get("class", "").split()}
+    assert titles == {"end-effector path", "end-effector error", "applied joint torques"}
+    # the error is 10 mm on every paired state: the drawn line reads 10 mm off the panel's own ticks
+    err_mm = _y_scale(root, "error")(_polyline_y(root, "ee-error"))
+    assert len(err_mm) == len(log.states) - 1 and np.allclose(err_mm, 10.0, atol=0.05)
+    # torques: the highest drawn point reads as the log's largest effort, within a pixel's worth
+    to_nm = _y_scale(root, "torque")
+    drawn = to_nm(_polyline_y(root, "torque"))
+    per_px = abs(to_nm(0) - to_nm(1))
+    assert abs(drawn.max() - log.states.effort.max()) <= per_px and abs(drawn.min() - log.states.effort.min()) <= per_px
+    # one disturbance onset (both time panels) and one error event, drawn where they happened
+    classes = [e.get("class") for e in root.iter(f"{ns}line")]
+    assert classes.count("onset") == 2 and classes.count("error-event") == 1 and classes.count("rmse") == 1
+    assert not list(tmp_path.glob("*.part"))
+
+
+def test_decimated_series_keep_every_columns_extremes_in_order() -> None:
+    from harness.present.svg import decimate
+
+    rng = np.random.default_rng(3)
+    n, columns = 100_003, 640
+    x = np.arange(n) * 1e-3
+    y = np.cumsum(rng.normal(size=n))
+    y[[7, 50_000, n - 2]] = [1e3, -1e3, 2e3]  # spikes a line drawn from every 10th point would miss
+    y[1234] = np.nan  # a gap is not a peak
+    xd, yd = decimate(x, y, columns)
+    assert len(xd) <= 4 * (columns + 1) and np.all(np.diff(xd) > 0)
+    assert xd[0] == x[0] and xd[-1] == x[-1]
+    assert {1e3, -1e3, 2e3} <= set(yd.tolist())
+    b = -(-n // columns)
+    for lo in range(0, n, b):  # each pixel column's lowest and highest sample is kept
+        seg = y[lo:lo + b]
+        assert np.nanmin(seg) in yd[(xd >= x[lo]) & (xd <= x[min(lo + b, n) - 1])]
+        assert np.nanmax(seg) in yd[(xd >= x[lo]) & (xd <= x[min(lo + b, n) - 1])]
+    short = np.arange(100.0)
+    assert decimate(short, short, columns)[0] is short  # short series pass unchanged

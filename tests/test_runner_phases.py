@@ -129,6 +129,6 @@ def test_score_judges_a_handed_log_seals_it_and_writes_its_files(tmp_path):
     assert checks["sequence"].verdict == "pass" and checks["sequence"].value == 0
     assert res.passed and not res.problems
     assert json.loads((tmp_path / "metrics.json").read_text())["paired_states"] == n
-    assert res.plot_path is not None and res.plot_path.stat().st_size > 10_000
+    assert res.plot_path is not None and res.plot_path.name == "run.svg" and res.plot_path.stat().st_size > 10_000
     sealed = read_log(log_path)
     assert int(sealed.metadata["seal"][f"count:/hil/arm/{wire.STATE}"]) == n

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from harness.evaluate.verdict import ERROR, FAIL, SKIP
+from harness.present import svg
 
 if TYPE_CHECKING:  # type names only: present never imports run (harness/__init__.py)
     from harness.run.executor import JobResult, SuiteResult
@@ -231,13 +232,14 @@ def _spark(nights: list[dict], sid: str, key: str, scale: float, unit: str) -> s
     if not pts:
         return "<td>&ndash;</td>"
     lo, hi = min(p[1] for p in pts), max(p[1] for p in pts)
-    n = max(1, len(nights) - 1)
+    box = svg.Panel(PAD, PAD, SPARK_W - 2 * PAD, SPARK_H - 2 * PAD, (0.0, float(max(1, len(nights) - 1))),
+                    (lo, hi) if hi > lo else (lo - 1.0, lo + 1.0))  # a flat history sits in the middle
 
     def x(i: float) -> float:
-        return PAD + (SPARK_W - 2 * PAD) * i / n
+        return float(box.px(i))
 
     def y(v: float) -> float:
-        return SPARK_H - PAD - (SPARK_H - 2 * PAD) * ((v - lo) / (hi - lo) if hi > lo else 0.5)
+        return float(box.py(v))
 
     marks = []
     for i in range(1, len(nights)):

@@ -514,7 +514,7 @@ def stop(run: Launched) -> None:
 def score(run_dir: Path, log_path: Path, scenario: Scenario, robot: Robot, outcome: str,
           problems: list[str] | None = None, sign_key=None) -> RunResult:
     """Judge a finished run from its log alone, seal the log (signed with ``sign_key`` when given), write
-    metrics.json and run.png."""
+    metrics.json and run.svg."""
     problems = list(problems or [])
     log = read_log(log_path)
     metrics = compute_metrics(log, robot)
@@ -525,7 +525,7 @@ def score(run_dir: Path, log_path: Path, scenario: Scenario, robot: Robot, outco
     except Exception as exc:  # the log stays as recorded; audit will say it is unsealed
         problems.append(f"sealing the log failed: {exc}")
     (run_dir / "metrics.json").write_text(json.dumps(json_safe(metrics), indent=2, sort_keys=True))
-    plot_path: Path | None = run_dir / "run.png"
+    plot_path: Path | None = run_dir / "run.svg"
     try:
         plot_run(log, robot, plot_path)
     except Exception as exc:  # a plot is a convenience; its failure must not hide the run's result
