@@ -15,7 +15,9 @@ arm's own controller, which a busy PC does not slow down: it gets the bridge's p
 allowed, fr3_bridge.priority; else it is the emulator that stalls, for up to seconds, and both loops
 measure that). The targets (issue 12):
 bridge compute p99 <= 0.15 ms, period p99 <= 1.15x the bare loop's, success rate min >= 0.95.
-Needs the emulator's venv (``make fr3-emulator-env``).
+Needs the emulator's venv (``make fr3-emulator-env``). Prints the JSON, then a table of the targets per
+condition; exits 1, saying why, when a closed loop did not run to its end (its figures would cover only the
+cycles before the stop).
 """
 
 from __future__ import annotations
@@ -109,12 +111,40 @@ def hogs() -> list[subprocess.Popen]:
     return [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(os.cpu_count() or 1)]
 
 
-def line(name: str, r: dict) -> str:
+TARGETS = {"compute p99 (ms)": ("<= 0.15", lambda r: r["bridge"]["compute_p99_ms"], lambda v: v <= 0.15),
+           "period p99 bridge / bare": ("<= 1.15", lambda r: r["period_p99_ratio"], lambda v: v <= 1.15),
+           "success rate min, bridge": (">= 0.95", lambda r: r["bridge"]["success_rate_min"], lambda v: v >= 0.95)}
+
+
+def aborted(r: dict, seconds: float) -> str:
+    """Why this condition's closed loop does not count ('' when it ran to the end): its figures then cover only
+    the cycles before the stop, and a starved run looks quicker than it was."""
     b = r["bridge"]
-    return (f"{name:6s} compute p99 {b['compute_p99_ms']} ms (<= 0.15) | period p99 bridge {b['period_p99_ms']} ms, "
-            f"bare {r['bare_loop']['period_p99_ms']:.4f} ms, ratio {r['period_p99_ratio']:.3f} (<= 1.15) | "
-            f"success min bridge {b['success_rate_min']}, bare {r['bare_loop']['success_rate_min']:.3f} (>= 0.95) | "
-            f"{b['outcome']}, ee rmse {b['ee_rmse_m']}")
+    if b["outcome"] == vocab.FINISHED:
+        return ""
+    ran = (b.get("run_cycles") or 0) / 1000.0
+    return (f"the bridge's closed loop {b['outcome']} after {ran:.1f} of {seconds:g} s "
+            f"({b.get('stop_reason') or 'no stop reason in its final status'})")
+
+
+def table(res: dict) -> list[str]:
+    conds = [("quiet", res)] + ([("hog", res["hog"])] if "hog" in res else [])
+    rows = ["| figure | target | " + " | ".join(c for c, _ in conds) + " |", "|---|---|" + "---|" * len(conds)]
+    for name, (target, get, ok) in TARGETS.items():
+        cells = []
+        for _c, r in conds:
+            v = get(r)
+            good = v is not None and v == v and ok(v)
+            cells.append("-" if v is None else f"{v:.3f} {'ok' if good else 'MISSED'}")
+        rows.append(f"| {name} | {target} | " + " | ".join(cells) + " |")
+    rows.append("| period p99 bridge, bare (ms) | | " + " | ".join(
+        f"{r['bridge']['period_p99_ms'] or float('nan'):.3f}, {r['bare_loop']['period_p99_ms']:.3f}" for _c, r in conds)
+        + " |")
+    rows.append("| success rate min, bare loop | | " + " | ".join(
+        f"{r['bare_loop']['success_rate_min']:.3f}" for _c, r in conds) + " |")
+    rows.append("| outcome, EE RMSE | | " + " | ".join(
+        f"{r['bridge']['outcome']}, {(r['bridge']['ee_rmse_m'] or float('nan')) * 1e3:.1f} mm" for _c, r in conds) + " |")
+    return rows
 
 
 def main() -> int:
@@ -143,13 +173,18 @@ def main() -> int:
         finally:
             emu.stop()
     print(json.dumps(res, indent=2))
-    print(line("quiet", res))
-    if "hog" in res:
-        print(line("hog", res["hog"]))
+    print("\n".join(table(res)))
     if args.out:
         args.out.write_text(json.dumps(res, indent=2))
+    why = [f"{c}: {w}" for c, w in (("quiet", aborted(res, args.seconds)),
+                                    ("hog", aborted(res["hog"], args.seconds) if "hog" in res else "")) if w]
+    if why:
+        cpus = len(os.sched_getaffinity(0))
+        print("\nNOT A MEASUREMENT: " + "; ".join(why) + ". Its figures cover only the cycles before the stop. "
+              f"The emulator ran at {emu.priority} on {cpus} CPU(s); with fewer than 4 its real-time threads can starve "
+              "the controller and the runner (bench/bridge.md).", file=sys.stderr)
+        return 1
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())
