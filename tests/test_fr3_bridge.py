@@ -89,12 +89,15 @@ def plant_summary(log_path: Path) -> dict:
 
 
 @pytest.mark.parametrize("base", ["fr3_hypotrochoid.yaml", "fr3_hypotrochoid_koopman.yaml"])
-def test_sim_and_fr3_give_logs_of_the_same_shape_and_both_track(tmp_path, lenient_emulator, base):
-    emulator = lenient_emulator
+def test_sim_and_fr3_give_logs_of_the_same_shape_and_both_track(tmp_path, request, base):
     # 4 s of the hypotrochoid; a generous watchdog: this test is about tracking, not timing.
     # Both controllers: the computed-torque baseline and the paper's Koopman MPC with GESO
     sc = fr3_scenario(tmp_path, base=base, duration_s=4.0, watchdog_ms=400)
     sim = run_scenario(sc, plant="sim", out=tmp_path / "sim")
+    # the emulator only now: idle it takes a quarter of a core at nice -10, and on 2 cores the sim run's
+    # realtime loop then saw latency bursts past a control period, which the Koopman MPC does not ride out
+    # (its observer takes a late command for a disturbance; the session note of 2026-12-21 has the figures)
+    emulator = request.getfixturevalue("lenient_emulator")
     real = run_scenario(sc, plant="fr3", robot_ip=emulator.ip, out=tmp_path / "fr3")
     for r in (sim, real):
         # the scenario's bound, and no error event; the log checks on the controller's own command stream
