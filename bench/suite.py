@@ -10,12 +10,14 @@
   default scenario (the paper's controller) and of the computed-torque one, beside raw MuJoCo stepping of
   the same arm in one process (mj_step, no Python between steps).
 
-Ends with ``suite throughput: new/old = R x``.
+Beside the throughput, the whole machine's busy CPU seconds per scenario each way (/proc/stat; Linux): on a
+machine shared with others it moves less than wall time. Ends with ``suite throughput: new/old = R x``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
 import time
@@ -30,11 +32,19 @@ from loop import lockstep_speed, raw_mujoco_speed  # noqa: E402
 from harness.run.executor import run_suite  # noqa: E402
 
 
-def throughput(suite: Path, jobs: int, out: Path, cold: bool) -> tuple[float, dict]:
-    t0 = time.perf_counter()
+def busy_cpu_s() -> float:
+    """CPU seconds the whole machine has spent busy (not idle, not waiting for I/O) since boot: a suite's
+    cost that moves less than its wall time on a machine shared with others."""
+    fields = [int(v) for v in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:9]]
+    return (sum(fields) - fields[3] - fields[4]) / os.sysconf("SC_CLK_TCK")
+
+
+def throughput(suite: Path, jobs: int, out: Path, cold: bool) -> tuple[float, float, dict]:
+    """(wall s, the machine's busy CPU s, id -> (verdict, metrics))"""
+    t0, c0 = time.perf_counter(), busy_cpu_s()
     res = run_suite(suite, jobs=jobs, out=out, cold=cold, live=False)
-    wall = time.perf_counter() - t0
-    return wall, {r.id: (r.verdict, r.metrics) for r in res.results}
+    wall, cpu = time.perf_counter() - t0, busy_cpu_s() - c0
+    return wall, cpu, {r.id: (r.verdict, r.metrics) for r in res.results}
 
 
 def main() -> int:
@@ -48,9 +58,9 @@ def main() -> int:
     rows: list[tuple[str, str, str, str, str]] = []
     ratio = None
     if not args.skip_suite:
-        old_s, old = throughput(args.suite, args.jobs, args.out / "old", cold=True)
+        old_s, old_cpu, old = throughput(args.suite, args.jobs, args.out / "old", cold=True)
         print(f"old way: {len(old)} scenarios in {old_s:.1f} s", file=sys.stderr)
-        new_s, new = throughput(args.suite, args.jobs, args.out / "new", cold=False)
+        new_s, new_cpu, new = throughput(args.suite, args.jobs, args.out / "new", cold=False)
         print(f"new way: {len(new)} scenarios in {new_s:.1f} s", file=sys.stderr)
         differ = [k for k in old if old[k] != new.get(k)]
         if differ or set(old) != set(new):
@@ -60,6 +70,8 @@ def main() -> int:
         ratio = old_s / new_s
         rows.append((f"nightly, {n} scenarios, --jobs {args.jobs} (scenarios / min)", f"{60 * n / old_s:.1f}",
                      f"{60 * n / new_s:.1f}", f"{ratio:.2f}", "old: --cold; new: default (warm); same verdicts, metrics"))
+        rows.append(("the same, machine CPU s per scenario (all processes)", f"{old_cpu / n:.2f}", f"{new_cpu / n:.2f}",
+                     f"{old_cpu / new_cpu:.2f}", "busy time from /proc/stat: moves less than wall time on a shared box"))
     raw = raw_mujoco_speed("serial_3r")
     for label, scen in (("3R default (Koopman MPC)", "default.yaml"), ("3R computed torque", "computed_torque.yaml")):
         speed, total = lockstep_speed(ROOT / "scenarios" / scen, args.out / "lockstep")

@@ -193,3 +193,13 @@ def test_decimated_series_keep_every_columns_extremes_in_order() -> None:
         assert np.nanmax(seg) in yd[(xd >= x[lo]) & (xd <= x[min(lo + b, n) - 1])]
     short = np.arange(100.0)
     assert decimate(short, short, columns)[0] is short  # short series pass unchanged
+
+
+def test_ticks_are_round_and_labelled_with_the_decimals_their_step_needs() -> None:
+    from harness.present.svg import nice_ticks, tick_label
+
+    for (lo, hi), labels in {(0.0, 12.5): ["0.0", "2.5", "5.0", "7.5", "10.0", "12.5"],
+                             (0.4, 0.7): ["0.40", "0.45", "0.50", "0.55", "0.60", "0.65", "0.70"],
+                             (-2.4, 1.5): ["\u22122", "\u22121", "0", "1"]}.items():
+        ticks = nice_ticks(lo, hi, 6)
+        assert [tick_label(v, ticks[1] - ticks[0]) for v in ticks] == labels

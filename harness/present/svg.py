@@ -79,9 +79,8 @@ def nice_ticks(lo: float, hi: float, target: int = 6) -> np.ndarray:
 
 
 def tick_label(v: float, step: float) -> str:
-    digits = max(0, -math.floor(math.log10(step) + 1e-9)) if step > 0 else 0
-    if step > 0 and round(step * 10**digits) % 10 == 5 and step * 10**digits < 1:
-        digits += 1
+    """``v`` with as many decimals as the tick step needs (2.5 needs one, 0.05 two), a real minus sign."""
+    digits = next((d for d in range(12) if abs(round(step, d) - step) <= 1e-9 * abs(step)), 12) if step > 0 else 0
     return f"{v:.{digits}f}".replace("-", "\u2212")
 
 
