@@ -203,3 +203,16 @@ def test_ticks_are_round_and_labelled_with_the_decimals_their_step_needs() -> No
                              (-2.4, 1.5): ["\u22122", "\u22121", "0", "1"]}.items():
         ticks = nice_ticks(lo, hi, 6)
         assert [tick_label(v, ticks[1] - ticks[0]) for v in ticks] == labels
+
+
+def test_a_long_path_is_drawn_in_half_pixel_steps_with_its_ends() -> None:
+    from harness.present.svg import Panel, points
+
+    p = Panel(0, 0, 400, 400, (-1.1, 1.1), (-1.1, 1.1))
+    t = np.linspace(0.0, 2 * np.pi * 0.999, 60_000)
+    xy = np.array([[float(c) for c in pt.split(",")] for pt in points(p, np.cos(t), np.sin(t)).split()])
+    circumference = 2 * np.pi * 400 / 2.2
+    assert 2 * circumference <= len(xy) <= 4 * circumference  # a few per pixel, not 60 000
+    assert np.allclose(xy[0], [p.px(1.0), p.py(0.0)], atol=0.05)
+    assert np.allclose(xy[-1], [p.px(np.cos(t[-1])), p.py(np.sin(t[-1]))], atol=0.05)
+    assert np.all(np.hypot(*np.diff(xy, axis=0).T) < 1.5)  # no visible corner cut

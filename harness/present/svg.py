@@ -109,10 +109,19 @@ def decimate(x: np.ndarray, y: np.ndarray, columns: int) -> tuple[np.ndarray, np
 
 
 def points(panel: Panel, x: np.ndarray, y: np.ndarray) -> str:
-    """``x,y`` pairs in pixels, one decimal, non-finite samples left out."""
+    """``x,y`` pairs in pixels, one decimal; non-finite samples left out, and a point within half a pixel
+    of the one before it too (a long path, which ``decimate`` cannot cut by columns, stays small)."""
     px, py = panel.px(x), panel.py(y)
     ok = np.isfinite(px) & np.isfinite(py)
-    return " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(px[ok].tolist(), py[ok].tolist()))
+    px, py = px[ok], py[ok]
+    if len(px) > 1:
+        cell = np.round(px * 2.0) + 1j * np.round(py * 2.0)
+        moved = np.empty(len(px), dtype=bool)
+        moved[0] = True
+        np.not_equal(cell[1:], cell[:-1], out=moved[1:])
+        moved[-1] = True  # the line ends where the data does
+        px, py = px[moved], py[moved]
+    return " ".join(f"{a:.1f},{b:.1f}" for a, b in zip(px.tolist(), py.tolist()))
 
 
 def line(panel: Panel, x: np.ndarray, y: np.ndarray, colour: str, width: float = 1.2, dash: str = "",
