@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import subprocess
 import sys
@@ -134,7 +135,7 @@ def table(res: dict) -> list[str]:
         cells = []
         for _c, r in conds:
             v = get(r)
-            good = v is not None and v == v and ok(v)
+            good = v is not None and not math.isnan(v) and ok(v)
             cells.append("-" if v is None else f"{v:.3f} {'ok' if good else 'MISSED'}")
         rows.append(f"| {name} | {target} | " + " | ".join(cells) + " |")
     rows.append("| period p99 bridge, bare (ms) | | " + " | ".join(
@@ -185,6 +186,7 @@ def main() -> int:
               "the controller and the runner (bench/bridge.md).", file=sys.stderr)
         return 1
     return 0
+
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -96,7 +96,7 @@ def test_sim_and_fr3_give_logs_of_the_same_shape_and_both_track(tmp_path, reques
     sim = run_scenario(sc, plant="sim", out=tmp_path / "sim")
     # the emulator only now: idle it takes a quarter of a core at nice -10, and on 2 cores the sim run's
     # realtime loop then saw latency bursts past a control period, which the Koopman MPC does not ride out
-    # (its observer takes a late command for a disturbance; the session note of 2026-12-21 has the figures)
+    # (its observer takes a late command for a disturbance; figures in bench/latency_aware.md)
     emulator = request.getfixturevalue("lenient_emulator")
     real = run_scenario(sc, plant="fr3", robot_ip=emulator.ip, out=tmp_path / "fr3")
     for r in (sim, real):

@@ -123,16 +123,16 @@ def test_the_scenario_limits_are_judged_on_the_metrics(robot, log_and_latencies)
     assert nodata["latency_p99"].verdict == "fail" and nodata["latency_p99"].value is None
 
 
+SVG = "{http://www.w3.org/2000/svg}"
+
+
 def _panel(root, cls: str):
-    ns = "{http://www.w3.org/2000/svg}"
-    g = next(g for g in root.iter(f"{ns}g") if cls in g.get("class", "").split())
-    return g
+    return next(g for g in root.iter(f"{SVG}g") if cls in g.get("class", "").split())
 
 
 def _y_scale(root, cls: str):
     """Pixel -> value of a panel's y axis, fitted through its tick labels."""
-    ns = "{http://www.w3.org/2000/svg}"
-    ticks = [(float(t.get("y")) - 4, float(t.text.replace("\u2212", "-"))) for t in _panel(root, cls).iter(f"{ns}text")
+    ticks = [(float(t.get("y")) - 4, float(t.text.replace("\u2212", "-"))) for t in _panel(root, cls).iter(f"{SVG}text")
              if t.get("class") == "ytick"]
     assert len(ticks) >= 3
     py, v = np.array(ticks).T
@@ -142,8 +142,7 @@ def _y_scale(root, cls: str):
 
 
 def _polyline_y(root, cls: str) -> np.ndarray:
-    ns = "{http://www.w3.org/2000/svg}"
-    lines = [e for e in root.iter(f"{ns}polyline") if cls in e.get("class", "").split()]
+    lines = [e for e in root.iter(f"{SVG}polyline") if cls in e.get("class", "").split()]
     return np.array([[float(c) for c in pt.split(",")] for e in lines for pt in e.get("points").split()])[:, 1]
 
 
@@ -155,9 +154,8 @@ def test_plot(robot, log_and_latencies, tmp_path: Path) -> None:
     log, _ = log_and_latencies
     out = plot_run(log, robot, tmp_path / "run.svg")
     root = ET.parse(out).getroot()
-    assert root.tag == "{http://www.w3.org/2000/svg}svg"
-    ns = "{http://www.w3.org/2000/svg}"
-    titles = {g.get("data-title") for g in root.iter(f"{ns}g") if "panel" in g.get("class", "").split()}
+    assert root.tag == f"{SVG}svg"
+    titles = {g.get("data-title") for g in root.iter(f"{SVG}g") if "panel" in g.get("class", "").split()}
     assert titles == {"end-effector path", "end-effector error", "applied joint torques"}
     # the error is 10 mm on every paired state: the drawn line reads 10 mm off the panel's own ticks
     err_mm = _y_scale(root, "error")(_polyline_y(root, "ee-error"))
@@ -168,7 +166,7 @@ def test_plot(robot, log_and_latencies, tmp_path: Path) -> None:
     per_px = abs(to_nm(0) - to_nm(1))
     assert abs(drawn.max() - log.states.effort.max()) <= per_px and abs(drawn.min() - log.states.effort.min()) <= per_px
     # one disturbance onset (both time panels) and one error event, drawn where they happened
-    classes = [e.get("class") for e in root.iter(f"{ns}line")]
+    classes = [e.get("class") for e in root.iter(f"{SVG}line")]
     assert classes.count("onset") == 2 and classes.count("error-event") == 1 and classes.count("rmse") == 1
     assert not list(tmp_path.glob("*.part"))
 

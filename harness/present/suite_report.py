@@ -248,7 +248,7 @@ def _spark(nights: list[dict], sid: str, key: str, scale: float, unit: str) -> s
             marks.append(f'<line class="baseline-change" x1="{xi:.1f}" x2="{xi:.1f}" y1="0" y2="{SPARK_H}" '
                          f'stroke="#555" stroke-dasharray="3,2"><title>baseline changed before '
                          f'{html.escape(str(nights[i].get("started_at", "")))}</title></line>')
-    line = " ".join(f"{x(i):.1f},{y(v):.1f}" for i, v, _ok, _t in pts)
+    line = svg.points(box, [p[0] for p in pts], [p[1] for p in pts])
     dots = "".join(f'<circle class="night{"" if ok else " bad"}" cx="{x(i):.1f}" cy="{y(v):.1f}" r="{2.5 if ok else 3.5}" '
                    f'fill="{"#2b6cb0" if ok else "#c53030"}"><title>{html.escape(t)}: {v:.4g} {unit}'
                    f'{"" if ok else " (not ok)"}</title></circle>' for i, v, ok, t in pts)

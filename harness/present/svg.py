@@ -204,7 +204,7 @@ class Entry:
     dot: bool = False
 
 
-def legend(panel: Panel, entries: list[Entry], avoid: list[tuple[np.ndarray, np.ndarray]] = (),
+def legend(panel: Panel, entries: list[Entry], avoid: tuple | list[tuple[np.ndarray, np.ndarray]] = (),
            columns: int = 1, size: int = 12) -> str:
     """A boxed legend in the corner of ``panel`` that covers the fewest of the ``avoid`` points (data units)."""
     if not entries:
