@@ -60,6 +60,38 @@ def test_a_read_gives_each_channel_in_log_time_order_and_the_seals_digests(run_l
     assert log.digests.counts and log.digests.record() == message_digests(run_log).record()
 
 
+def test_sealing_keeps_the_recorders_chunks_byte_for_byte_with_the_seal_in_front(run_log, tmp_path):
+    """A seal is written ahead of the messages and moves none of them: every chunk of the sealed log is the
+    unsealed one's, byte for byte and in order, both of mcap's readers check every CRC of it, and a log sealed
+    again holds only the new seal."""
+    from mcap.records import Chunk, Metadata
+    from mcap.stream_reader import StreamReader
+
+    from harness.log.seal import seal_log
+
+    def records(path: Path) -> list:
+        with open(path, "rb") as f:
+            return list(StreamReader(f, emit_chunks=True, validate_crcs=True).records)
+
+    resealed = tmp_path / "resealed.mcap"
+    resealed.write_bytes(run_log.read_bytes())
+    seal_log(resealed, {"ee_rmse_m": 0.001}, "finished")
+    before, after = records(run_log), records(resealed)
+    chunks = [r for r in after if isinstance(r, Chunk)]
+    assert len(chunks) >= 3 and chunks == [r for r in before if isinstance(r, Chunk)]
+    first_chunk = next(i for i, r in enumerate(after) if isinstance(r, Chunk))
+    seals = [i for i, r in enumerate(after) if isinstance(r, Metadata) and r.name == "seal"]
+    assert len(seals) == 1 and seals[0] < first_chunk
+    assert _messages(resealed) == _messages(run_log)
+    with open(resealed, "rb") as f:
+        summary = SeekingReader(f, validate_crcs=True).get_summary()
+    assert summary.statistics.metadata_count == len(summary.metadata_indexes) == sum(
+        isinstance(r, Metadata) for r in after)
+    log = read_log(resealed)
+    assert log.metadata["metrics"] == {"ee_rmse_m": "0.001"} and log.metadata["seal"]["outcome"] == "finished"
+    assert audit_log(resealed).item("messages").verdict == "pass"
+
+
 # ------------------------------------------------------------------ audit
 
 

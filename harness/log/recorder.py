@@ -51,6 +51,7 @@ from mcap.writer import __version__ as MCAP_VERSION
 
 from harness.contract import auth, wire
 from harness.contract.errors import RecorderError
+from harness.log.seal import CHUNK_BYTES
 
 log = logging.getLogger(__name__)
 
@@ -139,7 +140,7 @@ class Recorder:
         metadata: dict[str, dict[str, str]] | None = None,
         attachments: list[tuple[str, bytes, str]] | None = None,
         chunk_interval_s: float = 0.5,
-        chunk_size: int = 4 * 1024 * 1024,
+        chunk_size: int = CHUNK_BYTES,
         key: bytes | None = None,
         heard_live: tuple[str, ...] | None = None,
     ) -> None:

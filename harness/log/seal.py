@@ -2,38 +2,60 @@
 
 Why a rewrite: the metrics are computed from the complete log (``read_log``
 needs the footer and summary), so they exist only after the recorder closed
-the file. MCAP has no in-place append after the footer, so ``seal_log`` copies
-the file once, record for record, into a new MCAP (same header profile, the
-original metadata and attachments first, then every message with its
-log_time, publish_time, sequence and bytes unchanged, in file order), adds
-the ``metrics`` and ``seal`` metadata records (ahead of the messages, so a
-copy cut short later keeps them) and atomically replaces the original. Message bytes are never re-encoded; only the chunking changes.
+the file. MCAP has no in-place append after the footer, so ``seal_log`` writes
+the file once more: its header, then the ``metrics`` and ``seal`` metadata
+records (ahead of the messages, so a copy cut short later keeps them), then
+every record of the recorder's data section byte for byte (its metadata,
+attachments, schemas, channels, chunks and message indexes: not one message is
+decompressed or re-encoded), and a summary section whose indexes point at the
+records' new offsets; then it atomically replaces the original. The chunks
+stay the recorder's (small ones: ``Recorder``'s chunk size), so a cut or
+damaged copy loses as little as the recorded file would.
 
 ``seal`` holds, per channel, the message count and a SHA-256 over each
 message's (sequence, log_time, publish_time, data) in file order, so ``hil
 audit`` can tell that no message was changed, dropped or added since the run.
-``copy_log`` is the same copy with an optional per-message transform (tests
-use it to forge a tampered but well-formed log).
+``copy_log`` is a copy record for record through mcap's writer with an optional
+per-message transform (tests use it to forge a tampered but well-formed log).
 """
 
 from __future__ import annotations
 
+import bisect
 import datetime as _dt
 import hashlib
 import json
 import math
 import os
 import struct
+import zlib
 from pathlib import Path
 from typing import Callable
 
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
+from mcap.records import (
+    AttachmentIndex,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Metadata,
+    MetadataIndex,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.writer import CompressionType, Writer
 
 from harness.log import signing
 
 SEAL_VERSION = "1"
 _REC = struct.Struct("<IQQI")
+MAGIC = b"\x89MCAP0\r\n"
+_RECORD = struct.Struct("<BQ")  # a record's opcode and content length
+# every log's chunks (the recorder's, copy_log's) close at this size: small, so that a log cut short or damaged
+# in one chunk loses only that chunk's few hundred messages; sealing keeps the recorder's chunks as they are
+CHUNK_BYTES = 16 * 1024
 
 MessageTransform = Callable[[str, int, bytes], bytes]  # (topic, index on that topic, data) -> data
 
@@ -87,7 +109,7 @@ def copy_log(src: str | Path, dst: str | Path, *, extra_metadata: dict[str, dict
         summary = reader.get_summary()
         if summary is None:
             raise ValueError(f"{src}: no summary section; seal needs a complete log (try hil recover first)")
-        w = Writer(fout, compression=CompressionType.ZSTD, chunk_size=16 * 1024)  # small chunks: a cut copy keeps most
+        w = Writer(fout, compression=CompressionType.ZSTD, chunk_size=CHUNK_BYTES)
         w.start(profile=header.profile, library=header.library)
         for m in reader.iter_metadata():
             w.add_metadata(m.name, dict(m.metadata))
@@ -113,6 +135,109 @@ def copy_log(src: str | Path, dst: str | Path, *, extra_metadata: dict[str, dict
     return digests
 
 
+def with_metadata_in_front(src: str | Path, dst: str | Path, extra_metadata: dict[str, dict[str, str]]) -> None:
+    """Write ``src`` (a complete MCAP) to ``dst`` with ``extra_metadata`` records right after its header, every
+    other record of its data section copied byte for byte (but metadata of the same names: a log sealed again
+    keeps only its new seal), and its summary's indexes moved to match."""
+    data = memoryview(Path(src).read_bytes())
+    with open(src, "rb") as f:
+        summary = SeekingReader(f).get_summary()
+    if summary is None or bytes(data[:8]) != MAGIC or bytes(data[-8:]) != MAGIC:
+        raise ValueError(f"{src}: not a complete MCAP (no summary section); seal needs one (try hil recover first)")
+    footer_at = len(data) - 8 - _RECORD.size - 20
+    opcode, _ = _RECORD.unpack_from(data, footer_at)
+    summary_start = struct.unpack_from("<Q", data, footer_at + _RECORD.size)[0]
+    data_end_at = summary_start - _RECORD.size - 4
+    if opcode != Opcode.FOOTER or summary_start == 0 or _RECORD.unpack_from(data, data_end_at)[0] != Opcode.DATA_END:
+        raise ValueError(f"{src}: its footer does not point at a summary after the data section")
+    header_end = 8 + _RECORD.size + _RECORD.unpack_from(data, 8)[1]
+    b = RecordBuilder()
+    added: list[MetadataIndex] = []
+    for name, rec in extra_metadata.items():
+        at = b.count
+        Metadata(name=name, metadata=rec).write(b)
+        added.append(MetadataIndex(offset=header_end + at, length=b.count - at, name=name))
+    front = b.end()
+    # the data section's records after the header, as spans kept (start, end) and where each lands
+    kept: list[tuple[int, int]] = []
+    at = header_end
+    while at < data_end_at:
+        op, length = _RECORD.unpack_from(data, at)
+        end = at + _RECORD.size + length
+        if end > data_end_at:
+            raise ValueError(f"{src}: a record runs past the data section's end")
+        superseded = False
+        if op == Opcode.METADATA:
+            n = struct.unpack_from("<I", data, at + _RECORD.size)[0]
+            superseded = bytes(data[at + _RECORD.size + 4:at + _RECORD.size + 4 + n]).decode() in extra_metadata
+        if not superseded:
+            if kept and kept[-1][1] == at:
+                kept[-1] = (kept[-1][0], end)
+            else:
+                kept.append((at, end))
+        at = end
+    starts, lands, place = [], [], header_end + len(front)
+    for a, e in kept:
+        starts.append(a)
+        lands.append(place)
+        place += e - a
+
+    def moved(offset: int) -> int:
+        if offset < header_end:
+            return offset
+        i = bisect.bisect_right(starts, offset) - 1
+        return lands[i] + offset - starts[i]
+
+    dropped = {m.name for m in summary.metadata_indexes if m.name in extra_metadata}
+    shift = place - data_end_at
+
+    chunks = [ChunkIndex(message_start_time=c.message_start_time, message_end_time=c.message_end_time,
+                         chunk_start_offset=moved(c.chunk_start_offset), chunk_length=c.chunk_length,
+                         message_index_offsets={k: moved(v) for k, v in c.message_index_offsets.items()},
+                         message_index_length=c.message_index_length, compression=c.compression,
+                         compressed_size=c.compressed_size, uncompressed_size=c.uncompressed_size)
+              for c in summary.chunk_indexes]
+    attachments = [AttachmentIndex(offset=moved(a.offset), length=a.length, log_time=a.log_time,
+                                   create_time=a.create_time, data_size=a.data_size, name=a.name,
+                                   media_type=a.media_type) for a in summary.attachment_indexes]
+    metadata = added + [MetadataIndex(offset=moved(m.offset), length=m.length, name=m.name)
+                        for m in summary.metadata_indexes if m.name not in dropped]
+    st = summary.statistics
+    stats = None if st is None else Statistics(
+        message_count=st.message_count, schema_count=st.schema_count, channel_count=st.channel_count,
+        attachment_count=st.attachment_count, metadata_count=st.metadata_count + len(added) - sum(m.name in dropped for m in summary.metadata_indexes),
+        chunk_count=st.chunk_count, message_start_time=st.message_start_time, message_end_time=st.message_end_time,
+        channel_message_counts=dict(st.channel_message_counts))
+    # the summary as mcap's writer lays it out: one group per record kind, each with its SummaryOffset
+    summary_at = data_end_at + shift + _RECORD.size + 4
+    groups = [(Opcode.SCHEMA, list(summary.schemas.values())), (Opcode.CHANNEL, list(summary.channels.values())),
+              (Opcode.STATISTICS, [] if stats is None else [stats]), (Opcode.CHUNK_INDEX, chunks),
+              (Opcode.ATTACHMENT_INDEX, attachments), (Opcode.METADATA_INDEX, metadata)]
+    sb = RecordBuilder()
+    offsets = []
+    for op, records in groups:
+        start = sb.count
+        for r in records:
+            r.write(sb)
+        offsets.append(SummaryOffset(group_opcode=op, group_start=summary_at + start, group_length=sb.count - start))
+    offset_start = summary_at + sb.count
+    for o in offsets:
+        o.write(sb)
+    summary_bytes = sb.end()
+    crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_at, offset_start), zlib.crc32(summary_bytes))
+    tail = RecordBuilder()
+    Footer(summary_start=summary_at, summary_offset_start=offset_start, summary_crc=crc).write(tail)
+    end = RecordBuilder()
+    DataEnd(data_section_crc=0).write(end)  # as mcap's writer by default: the chunks carry their own CRCs
+    with open(dst, "wb") as out:
+        out.write(data[:header_end])
+        out.write(front)
+        for a, e in kept:
+            out.write(data[a:e])
+        for part in (end.end(), summary_bytes, tail.end(), MAGIC):
+            out.write(part)
+
+
 def message_digests(path: str | Path) -> Digests:
     """The digests of a complete log's messages, computed the way ``seal_log`` records them."""
     d = Digests()
@@ -130,7 +255,7 @@ def seal_log(path: str | Path, metrics: dict, outcome: str = "", sign_key=None,
     file's, taken by whoever read it just before (``RunLog.digests``); by default read here."""
     path = Path(path)
     tmp = path.with_name(path.name + ".sealing")
-    # the digests cover the messages as they are in the file now; the copy re-derives them while writing
+    # the digests cover the messages as they are in the file now; the copy leaves their bytes as they are
     pre = message_digests(path) if digests is None else digests
     seal = {**pre.record(), "sealed_at": _dt.datetime.now().isoformat(timespec="seconds"), "outcome": outcome}
     metrics_rec = metrics_record(metrics)
@@ -142,9 +267,7 @@ def seal_log(path: str | Path, metrics: dict, outcome: str = "", sign_key=None,
         metadata["metrics"] = metrics_rec
         seal["signature"], seal["public_key"] = signing.sign(sign_key, signing.statement(seal, metadata, attachments))
     try:
-        written = copy_log(path, tmp, extra_metadata={"metrics": metrics_rec, "seal": seal})
-        if written.record() != pre.record():
-            raise RuntimeError(f"{path}: the sealed copy's messages differ from the original's")
+        with_metadata_in_front(path, tmp, {"metrics": metrics_rec, "seal": seal})
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
