@@ -32,10 +32,12 @@ from harness.contract.scenario import (
 from harness.model.robots import Robot, mujoco_model
 from harness.model.robots.tree import combine_inertias, matrix_quat, quat_matrix
 
-# faults whose push on the arm does not depend on its state: with a constant strength, steps under them get the
-# same inputs from the same command (ArmPhysics.steady). Ripple (q), an end-effector force (its Jacobian) and
-# backlash (the rotors' own motion) change with every step.
-STATE_FREE = (ActuatorFault, TorqueLimit, DeadJoint, JointTorque, Payload, JointDamping, CoulombFriction)
+# faults whose push on the arm does not depend on its state, or whose dependence MuJoCo computes itself (an
+# end-effector force: its actuators' Jacobian): with a constant strength, steps under them get the same inputs
+# from the same command (ArmPhysics.steady). Ripple (q) and backlash (the rotors' own motion) change with
+# every step.
+STATE_FREE = (ActuatorFault, TorqueLimit, DeadJoint, JointTorque, Payload, JointDamping, CoulombFriction,
+              EndEffectorForce)
 EDGE_S = 1e-9  # steady: a fault's start or end this close to the steps' span counts as inside it
 
 
@@ -50,7 +52,7 @@ class ArmPhysics:
 
     def __init__(self, robot: Robot, physics_rate_hz: float, disturbances: list[DisturbanceSpec]) -> None:
         self.robot = robot
-        self.model = mujoco_model(robot)
+        self.model = mujoco_model(robot, ee_force=any(isinstance(d, EndEffectorForce) for d in disturbances))
         self.model.opt.timestep = 1.0 / physics_rate_hz
         self.data = mujoco.MjData(self.model)
         self.nq = robot.nq
@@ -99,8 +101,11 @@ class ArmPhysics:
         self._inputs_changed = True  # and before the first
         self._ctrl = self.data.ctrl[: self.nq]  # views of MuJoCo's buffers, which never move
         self._qfrc_applied = self.data.qfrc_applied[: self.nq]
-        self._jac = np.zeros((3, self.model.nv))
         self._ext = np.zeros(self.nq)
+        # the end-effector force (N, world frame): the ctrl of the EE force actuators (mujoco_model's ee_force)
+        self._ee_ctrl = self.data.ctrl[self.nq:]
+        self._force = np.zeros(3)
+        self._f3 = np.zeros(3)
         self._ripple = np.zeros(self.nq)
         self.applied = np.zeros(self.nq)  # torque the motors put on the joints (after clamp, faults, backlash)
         # backlash (at most one): per joint the gap's position (motor less link, at the joint), the motor's
@@ -248,6 +253,7 @@ class ArmPhysics:
             self._gain[:] = 1.0
             self._live[:] = 1.0
             self._ext[:] = 0.0
+            self._force[:] = 0.0
             self._ripple[:] = 0.0
             self._inputs_changed = False
         for i, d in enumerate(self.disturbances):
@@ -278,11 +284,9 @@ class ArmPhysics:
                 np.multiply(self._vectors[i], d.strength(t, fired), out=self._tmp)
                 self._ext += self._tmp
             elif isinstance(d, EndEffectorForce):
-                # J^T F: the force acts at the end-effector point, in the world frame
-                mujoco.mj_jacSite(self.model, self.data, self._jac, None, self._site)
-                np.dot(self._vectors[i], self._jac[:, : self.nq], out=self._tmp)
-                self._tmp *= d.strength(t, fired)
-                self._ext += self._tmp
+                # at the end-effector point, in the world frame: MuJoCo applies J(q)^T F at every step's own q
+                np.multiply(self._vectors[i], d.strength(t, fired), out=self._f3)
+                self._force += self._f3
         if self.hold_damping is not None:
             # damped hold after a watchdog trip: gravity compensation plus joint damping
             self._tau[:] = self.data.qfrc_bias[: self.nq] - self.hold_damping * self.dq
@@ -296,6 +300,8 @@ class ArmPhysics:
             self._transmit(t)
         self._ctrl[:] = self.applied
         self._qfrc_applied[:] = self._ext
+        if self._ee_ctrl.size:
+            self._ee_ctrl[:] = self._force
         if dt is None:
             mujoco.mj_step(self.model, self.data, n)
         else:

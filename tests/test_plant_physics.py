@@ -55,6 +55,33 @@ def test_disturbances_enter_as_defined(dist, tau_total):
     np.testing.assert_allclose(acc, expected, rtol=1e-6, atol=1e-6)
 
 
+def test_an_end_effector_force_pushes_through_the_jacobian_of_each_steps_own_pose():
+    """200 steps under d3, all but its onset's in one MuJoCo call: every step gets J(q)^T F at the pose it
+    starts from, as a loop that computes the Jacobian afresh before each step and applies it by hand does (to
+    1e-12: the sums' order differs). A Jacobian a step late (from the kinematics the step before left, as the
+    plant once took it) ends 0.17 rad away here, the arm swinging at up to 28 rad/s."""
+    import mujoco
+
+    robot = load_robot("serial_3r")
+    f = np.array([20.0, -15.0, 30.0])
+    ph = ArmPhysics(robot, 1000.0, [EndEffectorForce(force=tuple(f))])
+    ph.reset(Q, DQ)
+    assert ph.step(U).onsets == ["ee_force"] and ph.steady(199)
+    ph.step(U, n=199)
+    m = mujoco.MjModel.from_xml_path(str(robot.model_path))
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:] = Q, DQ
+    site, jac = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, robot.ee_frame), np.zeros((3, m.nv))
+    for _ in range(200):
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSite(m, d, jac, None, site)
+        d.ctrl[:], d.qfrc_applied[:] = U, f @ jac
+        mujoco.mj_step(m, d)
+    np.testing.assert_allclose(ph.q, d.qpos, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(ph.dq, d.qvel, rtol=0, atol=1e-12)
+
+
 def test_disturbance_waits_for_its_onset_and_reports_it():
     robot = load_robot("serial_3r")
     ph = ArmPhysics(robot, 1000.0, [JointTorque(torque=5.0, onset_s=0.002)])
@@ -91,7 +118,8 @@ STEADY_CASES = {
         TorqueLimit(tau_max=[20, 20, 3]), DeadJoint(joints=[2], onset_s=0.007), Payload(mass=0.5),
         JointDamping(damping=0.3), CoulombFriction(torque=0.2, onset_s=0.013)],
     "ramp (not steady)": [JointTorque(torque=2.0, profile=Ramp(rise_s=0.01))],
-    "d3 (not steady)": [EndEffectorForce(force=(20, 20, 20))],
+    "d3 (MuJoCo's own Jacobian at every step)": [EndEffectorForce(force=(20, 20, 20), onset_s=0.004)],
+    "d3 ramp (not steady)": [EndEffectorForce(force=(20, 20, 20), profile=Ramp(rise_s=0.01))],
     "ripple (not steady)": [TorqueRipple(amplitude=0.5, cycles_per_rev=6)],
     "watched onset": [ActuatorFault(gain=-0.5, onset_when=JointSpeed(joint=0, above_rad_s=0.5))],
 }

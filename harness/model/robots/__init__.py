@@ -119,11 +119,30 @@ def _from_file(key: str, _content: str) -> Robot:
     return robot
 
 
-def mujoco_model(robot: Robot) -> mujoco.MjModel:
-    """A fresh MjModel (callers may change options): 1 ms step, one gear-1 unclamped motor per joint."""
-    m = mujoco.MjModel.from_xml_path(str(robot.model_path))
-    names = tuple(m.actuator(i).name for i in range(m.nu))
-    if names != robot.joint_names or not np.all(m.actuator_gear[:, 0] == 1.0) or np.any(m.actuator_ctrllimited):
+# mujoco_model(robot, ee_force=True): actuators after the motors, a force on the end-effector site along each
+# world axis (a site transmission to a site at the world's origin, so the gear's axes are the world's)
+EE_FORCE_ACTUATORS = ("hil_ee_force_x", "hil_ee_force_y", "hil_ee_force_z")
+_WORLD_SITE = "hil_world_origin"
+
+
+def mujoco_model(robot: Robot, ee_force: bool = False) -> mujoco.MjModel:
+    """A fresh MjModel (callers may change options): 1 ms step, one gear-1 unclamped motor per joint.
+
+    ``ee_force``: then the EE_FORCE_ACTUATORS follow the motors; their ctrl is the force in N on the end
+    effector, which MuJoCo applies through the Jacobian of each step's own pose (no Python between steps)."""
+    if ee_force:
+        spec = mujoco.MjSpec.from_file(str(robot.model_path))
+        spec.worldbody.add_site(name=_WORLD_SITE)
+        for name, axis in zip(EE_FORCE_ACTUATORS, np.eye(3)):
+            spec.add_actuator(name=name, target=robot.ee_frame, refsite=_WORLD_SITE, trntype=mujoco.mjtTrn.mjTRN_SITE,
+                              gear=[*axis, 0.0, 0.0, 0.0])
+        m = spec.compile()
+    else:
+        m = mujoco.MjModel.from_xml_path(str(robot.model_path))
+    n = robot.nq
+    names = tuple(m.actuator(i).name for i in range(n))
+    if (names != robot.joint_names or m.nu != n + 3 * ee_force or not np.all(m.actuator_gear[:n, 0] == 1.0)
+            or np.any(m.actuator_ctrllimited)):
         raise RobotError(f"{robot.model_path}: expected one unclamped gear-1 motor per joint, in joint order")
     return m
 
