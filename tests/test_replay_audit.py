@@ -136,7 +136,7 @@ def test_audit_fails_on_a_flipped_byte_in_the_file_and_says_what_survives(run_lo
     rep = audit_log(bad, recompute=recompute_commands)
     assert not rep.passed and rep.item("file").verdict == "fail" and "CRC" in rep.item("file").detail
     assert rep.item("messages").verdict == "fail"  # fewer messages than sealed
-    assert rep.item("commands").verdict == "pass"  # the other chunks' commands still recompute bit for bit
+    assert rep.item("commands").verdict == "pass", str(rep)  # the other chunks' commands still recompute bit for bit
     assert rep.item("attachment scenario.yaml").verdict == "pass"
 
 

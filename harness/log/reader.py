@@ -12,13 +12,19 @@ pair rows by seq/state_seq rather than by index.
 
 from __future__ import annotations
 
+import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
+from typing import Iterator, NamedTuple
 
 import numpy as np
+import zstandard
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
-from mcap.stream_reader import MAGIC_SIZE
+from mcap.records import Chunk
+from mcap.stream_reader import MAGIC_SIZE, CRCValidationError
 from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 
 from harness.contract import wire
@@ -239,17 +245,18 @@ def _read(path: Path, f, ns_wanted: str | None) -> RunLog:
     digests = Digests()
     # in file order, then each channel's rows sorted by log time (stable: file order among equal times), which
     # is the order log_time_order=True gives them; its heap over every message was a third of a read
-    for _schema, channel, message in reader.iter_messages(log_time_order=False):
-        digests.add(channel.topic, message.sequence, message.log_time, message.publish_time, message.data)
-        suffix = by_id.get(message.channel_id)
+    for channel_id, sequence, log_time, publish_time, data in _file_order(reader, f, summary):
+        topic = summary.channels[channel_id].topic
+        digests.add(topic, sequence, log_time, publish_time, data)
+        suffix = by_id.get(channel_id)
         if suffix is None:
             continue
         try:
-            msg = wire.decode(suffix, message.data)
+            msg = wire.decode(suffix, data)
         except wire.WireError:
-            undecodable[channel.topic] = undecodable.get(channel.topic, 0) + 1
+            undecodable[topic] = undecodable.get(topic, 0) + 1
             continue
-        rows[suffix].append((message.sequence, message.log_time, msg))
+        rows[suffix].append((sequence, log_time, msg))
     for kept in rows.values():
         kept.sort(key=_log_time)
 
@@ -275,6 +282,44 @@ def _read(path: Path, f, ns_wanted: str | None) -> RunLog:
         undecodable=undecodable,
         digests=digests,
     )
+
+
+_MESSAGE = struct.Struct("<BQHIQQ")  # a Message record's opcode, length, channel id, sequence, log and publish time
+
+
+def _file_order(reader: SeekingReader, f, summary) -> Iterator[tuple[int, int, int, int, bytes]]:
+    """(channel id, sequence, log time, publish time, data) of every message, in file order.
+
+    Each chunk is read and CRC-checked with mcap's records, then its messages are cut out of the decompressed
+    bytes with one struct call each: mcap's per-field reads were half of a log's read."""
+    if not summary.chunk_indexes:  # no index: mcap's linear reader
+        for _schema, channel, m in reader.iter_messages(log_time_order=False):
+            yield channel.id, m.sequence, m.log_time, m.publish_time, m.data
+        return
+    for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+        f.seek(index.chunk_start_offset + 1 + 8)
+        chunk = Chunk.read(ReadDataStream(f))
+        if chunk.compression == "zstd":
+            data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
+        elif chunk.compression == "":
+            data = bytes(chunk.data)
+        elif chunk.compression == "lz4":  # not the recorder's; mcap's optional dependency, as mcap reads it
+            import lz4.frame
+
+            data = lz4.frame.decompress(chunk.data)
+        else:
+            raise ValueError(f"chunk at {index.chunk_start_offset}: unknown compression {chunk.compression!r}")
+        if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=zlib.crc32(data), record=chunk)
+        at, end, head = 0, len(data), _MESSAGE.size
+        while at < end:
+            op, length = data[at], int.from_bytes(data[at + 1:at + 9], "little")
+            if op == Opcode.MESSAGE:
+                _, _, channel_id, sequence, log_time, publish_time = _MESSAGE.unpack_from(data, at)
+                yield channel_id, sequence, log_time, publish_time, data[at + head:at + 9 + length]
+            at += 9 + length
+        if at != end:
+            raise ValueError(f"chunk at {index.chunk_start_offset}: its last record runs past its end")
 
 
 def _log_time(row: tuple) -> int:

@@ -21,10 +21,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
+from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Chunk, DataEnd, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.summary import Summary
 from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 from mcap.writer import CompressionType, Writer
+
+from harness.log.seal import CHUNK_BYTES
 
 _EOF = "end of file"
 
@@ -190,6 +194,7 @@ def recover(src: str | Path, dst: str | Path) -> RecoverSummary:
         head = fin.read(8)
         if head != MCAP_MAGIC:
             raise ValueError(f"{src}: not an MCAP file (it does not start with the MCAP magic)")
+        known = _summary_of(fin)
         records = _records(fin, total, summary)
         first = next(records, None)
         if not isinstance(first, Header):
@@ -197,10 +202,10 @@ def recover(src: str | Path, dst: str | Path) -> RecoverSummary:
         tmp = dst.with_name(dst.name + ".partial")
         try:
             with open(tmp, "wb") as fout:
-                writer = Writer(fout, compression=CompressionType.ZSTD)
+                writer = Writer(fout, compression=CompressionType.ZSTD, chunk_size=CHUNK_BYTES)
                 library = f"{first.library}; recovered by hil recover" if first.library else "hil recover"
                 writer.start(profile=first.profile, library=library)
-                _copy(records, writer, summary)
+                _copy(records, writer, summary, known)
                 writer.finish()
             os.replace(tmp, dst)  # dst only ever holds a complete file
         finally:
@@ -212,7 +217,23 @@ def recover(src: str | Path, dst: str | Path) -> RecoverSummary:
     return summary
 
 
-def _copy(records: Iterator[object], writer: Writer, s: RecoverSummary) -> None:
+def _summary_of(f) -> Summary | None:
+    """The file's summary section when its footer and summary are intact (CRC-checked), else None; the stream
+    is left where it was."""
+    at = f.tell()
+    try:
+        f.seek(0)
+        return SeekingReader(f, validate_crcs=True).get_summary()
+    except Exception:  # truncated, or the end of the file damaged: the records alone then
+        return None
+    finally:
+        f.seek(at)
+
+
+def _copy(records: Iterator[object], writer: Writer, s: RecoverSummary, known: Summary | None = None) -> None:
+    """Every message that survives into ``writer``. ``known``: the source's intact summary, whose schemas and
+    channels come first: a channel's record sits in the chunk where the recorder first used it, and a damaged
+    chunk would otherwise orphan every later message of the channels it introduced."""
     schema_ids: dict[int, int] = {}  # source id -> destination id
     channel_ids: dict[int, int] = {}
     topics: dict[int, str] = {}
@@ -245,6 +266,11 @@ def _copy(records: Iterator[object], writer: Writer, s: RecoverSummary) -> None:
         s.first_log_time_ns = r.log_time if s.messages == 1 else min(s.first_log_time_ns, r.log_time)
         s.last_log_time_ns = max(s.last_log_time_ns, r.log_time)
 
+    if known is not None:
+        for sc in known.schemas.values():
+            schema(sc)
+        for ch in known.channels.values():
+            channel(ch)
     for r in records:
         if isinstance(r, Chunk):
             try:

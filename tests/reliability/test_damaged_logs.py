@@ -101,6 +101,38 @@ def test_recover_keeps_every_intact_chunk_after_a_damaged_record(good_log, tmp_p
     assert rs.attachments == 2 and rs.metadata >= 5
 
 
+def test_a_damaged_chunk_that_introduced_a_channel_costs_only_its_own_messages(good_log, tmp_path):
+    """The recorder writes a channel's record into the chunk where the channel first appears. With that chunk
+    damaged but the summary intact, recover takes the channels from the summary: every later message of the
+    channel is kept (without it, all of them were orphans)."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.reader import make_reader
+    from mcap.records import Channel, Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    from harness.log.recover import recover
+
+    with open(good_log, "rb") as f:
+        s = make_reader(f).get_summary()
+        victim, victim_messages = None, 0
+        for c in sorted(s.chunk_indexes, key=lambda c: c.chunk_start_offset)[1:]:  # not the first chunk
+            f.seek(c.chunk_start_offset + 9)
+            inner = breakup_chunk(Chunk.read(ReadDataStream(f)))
+            if any(isinstance(x, Channel) for x in inner):
+                # its last byte is compressed data (a chunk ends with its records): its CRC fails, its framing holds
+                victim = c.chunk_start_offset + c.chunk_length - 1
+                victim_messages = sum(isinstance(x, Message) for x in inner)
+                break
+    assert victim is not None, "no chunk after the first introduces a channel: the test needs one"
+    data = bytearray(good_log.read_bytes())
+    data[victim] ^= 0xFF
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    rs = recover(bad, tmp_path / "fixed.mcap")
+    assert rs.chunks_corrupt == 1 and rs.orphan_messages == 0
+    assert rs.messages == sum(s.statistics.channel_message_counts.values()) - victim_messages
+
+
 def test_replay_on_a_port_in_use_is_a_clear_error(good_log):
     from harness.transport.session import free_port, open_session
 
