@@ -12,6 +12,7 @@ pair rows by seq/state_seq rather than by index.
 
 from __future__ import annotations
 
+import io
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -284,6 +285,7 @@ def _read(path: Path, f, ns_wanted: str | None) -> RunLog:
     )
 
 
+_RECORD = struct.Struct("<BQ")  # a record's opcode and content length
 _MESSAGE = struct.Struct("<BQHIQQ")  # a Message record's opcode, length, channel id, sequence, log and publish time
 
 
@@ -297,8 +299,9 @@ def _file_order(reader: SeekingReader, f, summary) -> Iterator[tuple[int, int, i
             yield channel.id, m.sequence, m.log_time, m.publish_time, m.data
         return
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-        f.seek(index.chunk_start_offset + 1 + 8)
-        chunk = Chunk.read(ReadDataStream(f))
+        f.seek(index.chunk_start_offset)
+        raw = f.read(index.chunk_length)  # the summary's length (CRC-checked): a damaged one inside reads no further
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(raw[_RECORD.size:])))
         if chunk.compression == "zstd":
             data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
         elif chunk.compression == "":
@@ -313,11 +316,11 @@ def _file_order(reader: SeekingReader, f, summary) -> Iterator[tuple[int, int, i
             raise CRCValidationError(expected=chunk.uncompressed_crc, actual=zlib.crc32(data), record=chunk)
         at, end, head = 0, len(data), _MESSAGE.size
         while at < end:
-            op, length = data[at], int.from_bytes(data[at + 1:at + 9], "little")
+            op, length = _RECORD.unpack_from(data, at)
             if op == Opcode.MESSAGE:
                 _, _, channel_id, sequence, log_time, publish_time = _MESSAGE.unpack_from(data, at)
-                yield channel_id, sequence, log_time, publish_time, data[at + head:at + 9 + length]
-            at += 9 + length
+                yield channel_id, sequence, log_time, publish_time, data[at + head:at + _RECORD.size + length]
+            at += _RECORD.size + length
         if at != end:
             raise ValueError(f"chunk at {index.chunk_start_offset}: its last record runs past its end")
 

@@ -45,13 +45,13 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
+from mcap.writer import MCAP0_MAGIC as MAGIC
 from mcap.writer import CompressionType, Writer
 
 from harness.log import signing
 
 SEAL_VERSION = "1"
 _REC = struct.Struct("<IQQI")
-MAGIC = b"\x89MCAP0\r\n"
 _RECORD = struct.Struct("<BQ")  # a record's opcode and content length
 # every log's chunks (the recorder's, copy_log's) close at this size: small, so that a log cut short or damaged
 # in one chunk loses only that chunk's few hundred messages; sealing keeps the recorder's chunks as they are
@@ -189,6 +189,7 @@ def with_metadata_in_front(src: str | Path, dst: str | Path, extra_metadata: dic
         return lands[i] + offset - starts[i]
 
     dropped = {m.name for m in summary.metadata_indexes if m.name in extra_metadata}
+    n_dropped = sum(m.name in dropped for m in summary.metadata_indexes)
     shift = place - data_end_at
 
     chunks = [ChunkIndex(message_start_time=c.message_start_time, message_end_time=c.message_end_time,
@@ -205,7 +206,7 @@ def with_metadata_in_front(src: str | Path, dst: str | Path, extra_metadata: dic
     st = summary.statistics
     stats = None if st is None else Statistics(
         message_count=st.message_count, schema_count=st.schema_count, channel_count=st.channel_count,
-        attachment_count=st.attachment_count, metadata_count=st.metadata_count + len(added) - sum(m.name in dropped for m in summary.metadata_indexes),
+        attachment_count=st.attachment_count, metadata_count=st.metadata_count + len(added) - n_dropped,
         chunk_count=st.chunk_count, message_start_time=st.message_start_time, message_end_time=st.message_end_time,
         channel_message_counts=dict(st.channel_message_counts))
     # the summary as mcap's writer lays it out: one group per record kind, each with its SummaryOffset
