@@ -73,3 +73,16 @@ def test_a_varying_disturbance_is_judged_against_its_moving_average(tmp_path):
     # as a constant disturbance the drift itself would count as not settled
     _write(tmp_path / "drift.mcap", 0, kind="joint_torque", shape=smooth)
     assert {c.name: c for c in check_log(read_log(tmp_path / "drift.mcap"))}["observer_settling"].verdict == "fail"
+
+
+def test_a_move_in_the_last_half_window_is_not_judged_against_a_one_sided_average(tmp_path):
+    """An estimate that moves in the last window_s / 2 (0.25 s) of the run, where no centred average fits,
+    is still settled; the same move a second earlier, judged against whole averages, is not."""
+    smooth = lambda s: 4.0 + 2.0 * np.sin(2 * np.pi * 0.3 * s)  # noqa: E731
+    for name, kick_at, verdict in (("end", 2.27, "pass"), ("earlier", 1.27, "fail")):
+        # estimates run from the onset at 0.5 s to 2.99 s; the kick lasts 0.2 s from kick_at after the onset
+        _write(tmp_path / f"{name}.mcap", 0, kind="ee_force",
+               shape=lambda s, a=kick_at: smooth(s) + (3.0 if a <= s < a + 0.2 else 0.0))
+        r = {c.name: c for c in check_log(read_log(tmp_path / f"{name}.mcap"))}["observer_settling"]
+        assert r.verdict == verdict, (name, r.line())
+

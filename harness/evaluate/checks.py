@@ -306,22 +306,27 @@ def settle_time(t: np.ndarray, d: np.ndarray, tol_rel: float, tol_abs: float,
     Target: the final value (mean over the last 10 %) when ``window_s`` is None, for a disturbance that
     is constant once it acts; else the centred moving average over ``window_s``, for one that varies
     along the path (an actuator fault scales the torque, an end-effector force maps through J(q)^T):
-    the estimate has settled when its onset transient is gone and it moves only as smoothly as that.
+    the estimate has settled when its onset transient is gone and it moves only as smoothly as that. The
+    run's last ``window_s`` is not judged then: a move in its second half has no centred average around it
+    (a one-sided one lags whatever the estimate does there: at a run's end, a plan braking onto the
+    reference's last sample), and the averages of the first half reach into it.
     Band: ``max(tol_rel * |target|, tol_abs)``. Returns (settle time, final target).
     """
-    n_tail = max(1, len(t) // 10)
     if window_s is None:
-        target = np.broadcast_to(d[-n_tail:].mean(axis=0), d.shape)
+        target = np.broadcast_to(d[-max(1, len(t) // 10):].mean(axis=0), d.shape)
+        judged, n_tail = len(t), max(1, len(t) // 10)  # still moving in the last tenth: never settled
     else:
         target = moving_average(t, d, window_s)
-        n_tail = max(1, len(t) - int(np.searchsorted(t, t[-1] - window_s / 2, side="right")))  # one-sided averages
-    band = np.maximum(tol_rel * np.abs(target), tol_abs)
-    outside = np.flatnonzero((np.abs(d - target) > band).any(axis=1))
+        judged, n_tail = int(np.searchsorted(t, t[-1] - window_s, side="right")), 1
     final = np.asarray(target[-1])
+    if judged == 0:
+        return None, final  # shorter than a window: nothing to judge against
+    band = np.maximum(tol_rel * np.abs(target[:judged]), tol_abs)
+    outside = np.flatnonzero((np.abs(d[:judged] - target[:judged]) > band).any(axis=1))
     if not len(outside):
         return 0.0, final
     last = int(outside[-1])
-    if last >= len(t) - n_tail:
+    if last >= judged - n_tail:
         return None, final
     return float(t[last + 1] - t[0]), final
 
