@@ -308,8 +308,8 @@ def settle_time(t: np.ndarray, d: np.ndarray, tol_rel: float, tol_abs: float,
     along the path (an actuator fault scales the torque, an end-effector force maps through J(q)^T):
     the estimate has settled when its onset transient is gone and it moves only as smoothly as that. The
     run's last ``window_s`` is not judged then: a move in its second half has no centred average around it
-    (a one-sided one lags whatever the estimate does there: at a run's end, a plan braking onto the
-    reference's last sample), and the averages of the first half reach into it.
+    (a one-sided one lags whatever the estimate does there: a ramp by a quarter window of it), and the
+    averages of the first half reach into it.
     Band: ``max(tol_rel * |target|, tol_abs)``. Returns (settle time, final target).
     """
     if window_s is None:
