@@ -85,4 +85,3 @@ def test_a_move_in_the_last_half_window_is_not_judged_against_a_one_sided_averag
                shape=lambda s, a=kick_at: smooth(s) + (3.0 if a <= s < a + 0.2 else 0.0))
         r = {c.name: c for c in check_log(read_log(tmp_path / f"{name}.mcap"))}["observer_settling"]
         assert r.verdict == verdict, (name, r.line())
-

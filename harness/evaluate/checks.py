@@ -313,8 +313,9 @@ def settle_time(t: np.ndarray, d: np.ndarray, tol_rel: float, tol_abs: float,
     Band: ``max(tol_rel * |target|, tol_abs)``. Returns (settle time, final target).
     """
     if window_s is None:
-        target = np.broadcast_to(d[-max(1, len(t) // 10):].mean(axis=0), d.shape)
-        judged, n_tail = len(t), max(1, len(t) // 10)  # still moving in the last tenth: never settled
+        n_tail = max(1, len(t) // 10)  # still moving in the last tenth: never settled
+        target = np.broadcast_to(d[-n_tail:].mean(axis=0), d.shape)
+        judged = len(t)
     else:
         target = moving_average(t, d, window_s)
         judged, n_tail = int(np.searchsorted(t, t[-1] - window_s, side="right")), 1

@@ -30,7 +30,7 @@ from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 
 from harness.contract import wire
 from harness.contract.errors import LogError
-from harness.log.seal import Digests
+from harness.log.seal import RECORD_FRAME, Digests
 
 
 def _recover_hint(path: Path) -> str:
@@ -285,7 +285,6 @@ def _read(path: Path, f, ns_wanted: str | None) -> RunLog:
     )
 
 
-_RECORD = struct.Struct("<BQ")  # a record's opcode and content length
 _MESSAGE = struct.Struct("<BQHIQQ")  # a Message record's opcode, length, channel id, sequence, log and publish time
 
 
@@ -301,7 +300,7 @@ def _file_order(reader: SeekingReader, f, summary) -> Iterator[tuple[int, int, i
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         f.seek(index.chunk_start_offset)
         raw = f.read(index.chunk_length)  # the summary's length (CRC-checked): a damaged one inside reads no further
-        chunk = Chunk.read(ReadDataStream(io.BytesIO(raw[_RECORD.size:])))
+        chunk = Chunk.read(ReadDataStream(io.BytesIO(raw[RECORD_FRAME.size:])))
         if chunk.compression == "zstd":
             data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
         elif chunk.compression == "":
@@ -316,11 +315,11 @@ def _file_order(reader: SeekingReader, f, summary) -> Iterator[tuple[int, int, i
             raise CRCValidationError(expected=chunk.uncompressed_crc, actual=zlib.crc32(data), record=chunk)
         at, end, head = 0, len(data), _MESSAGE.size
         while at < end:
-            op, length = _RECORD.unpack_from(data, at)
+            op, length = RECORD_FRAME.unpack_from(data, at)
             if op == Opcode.MESSAGE:
                 _, _, channel_id, sequence, log_time, publish_time = _MESSAGE.unpack_from(data, at)
-                yield channel_id, sequence, log_time, publish_time, data[at + head:at + _RECORD.size + length]
-            at += _RECORD.size + length
+                yield channel_id, sequence, log_time, publish_time, data[at + head:at + RECORD_FRAME.size + length]
+            at += RECORD_FRAME.size + length
         if at != end:
             raise ValueError(f"chunk at {index.chunk_start_offset}: its last record runs past its end")
 

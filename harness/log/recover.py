@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import io
 import os
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -28,7 +27,7 @@ from mcap.summary import Summary
 from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 from mcap.writer import CompressionType, Writer
 
-from harness.log.seal import CHUNK_BYTES
+from harness.log.seal import CHUNK_BYTES, RECORD_FRAME
 
 _EOF = "end of file"
 
@@ -87,7 +86,6 @@ class RecoverSummary:
 
 _OPCODES = set(range(0x01, 0x10))  # header .. data end: every top-level record MCAP defines
 _CHUNK = 0x06
-_FRAME = struct.Struct("<BQ")
 
 
 def _parse(frame: bytes) -> object:
@@ -103,7 +101,7 @@ def _sound(data: bytes, at: int) -> bool:
             return hop > 0
         if at + 9 > len(data):
             return False
-        op, length = _FRAME.unpack_from(data, at)
+        op, length = RECORD_FRAME.unpack_from(data, at)
         end = at + 9 + length
         if op not in _OPCODES or end > len(data):
             return False
@@ -142,7 +140,7 @@ def _records(f, size: int, summary: RecoverSummary) -> Iterator[object]:
         if len(head) < 9:
             summary.stopped_because = _EOF
             return
-        op, length = _FRAME.unpack(head)
+        op, length = RECORD_FRAME.unpack(head)
         end = pos + 9 + length
         if op not in _OPCODES or end > size:
             nxt = _next_record(f, pos + 1, size)
@@ -156,7 +154,7 @@ def _records(f, size: int, summary: RecoverSummary) -> Iterator[object]:
         f.seek(pos)
         frame = f.read(9 + length)
         nxt_head = f.read(9)
-        if len(nxt_head) == 9 and (nxt_head[0] not in _OPCODES or end + 9 + _FRAME.unpack(nxt_head)[1] > size):
+        if len(nxt_head) == 9 and (nxt_head[0] not in _OPCODES or end + 9 + RECORD_FRAME.unpack(nxt_head)[1] > size):
             # what follows is no record: this one's length was damaged (a record that parses anyway, like a
             # metadata map, would swallow what comes after it). Drop it and pick up at the next sound record.
             nxt = _next_record(f, pos + 1, size)

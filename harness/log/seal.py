@@ -24,6 +24,7 @@ from __future__ import annotations
 import bisect
 import datetime as _dt
 import hashlib
+import io
 import json
 import math
 import os
@@ -52,7 +53,7 @@ from harness.log import signing
 
 SEAL_VERSION = "1"
 _REC = struct.Struct("<IQQI")
-_RECORD = struct.Struct("<BQ")  # a record's opcode and content length
+RECORD_FRAME = struct.Struct("<BQ")  # every MCAP record starts with its opcode and content length
 # every log's chunks (the recorder's, copy_log's) close at this size: small, so that a log cut short or damaged
 # in one chunk loses only that chunk's few hundred messages; sealing keeps the recorder's chunks as they are
 CHUNK_BYTES = 16 * 1024
@@ -139,18 +140,19 @@ def with_metadata_in_front(src: str | Path, dst: str | Path, extra_metadata: dic
     """Write ``src`` (a complete MCAP) to ``dst`` with ``extra_metadata`` records right after its header, every
     other record of its data section copied byte for byte (but metadata of the same names: a log sealed again
     keeps only its new seal), and its summary's indexes moved to match."""
-    data = memoryview(Path(src).read_bytes())
-    with open(src, "rb") as f:
-        summary = SeekingReader(f).get_summary()
+    raw = Path(src).read_bytes()
+    data = memoryview(raw)
+    summary = SeekingReader(io.BytesIO(raw)).get_summary()  # the bytes read once, for both
     if summary is None or bytes(data[:8]) != MAGIC or bytes(data[-8:]) != MAGIC:
         raise ValueError(f"{src}: not a complete MCAP (no summary section); seal needs one (try hil recover first)")
-    footer_at = len(data) - 8 - _RECORD.size - 20
-    opcode, _ = _RECORD.unpack_from(data, footer_at)
-    summary_start = struct.unpack_from("<Q", data, footer_at + _RECORD.size)[0]
-    data_end_at = summary_start - _RECORD.size - 4
-    if opcode != Opcode.FOOTER or summary_start == 0 or _RECORD.unpack_from(data, data_end_at)[0] != Opcode.DATA_END:
+    footer_at = len(data) - 8 - RECORD_FRAME.size - 20
+    opcode, _ = RECORD_FRAME.unpack_from(data, footer_at)
+    summary_start = struct.unpack_from("<Q", data, footer_at + RECORD_FRAME.size)[0]
+    data_end_at = summary_start - RECORD_FRAME.size - 4
+    if (opcode != Opcode.FOOTER or summary_start == 0
+            or RECORD_FRAME.unpack_from(data, data_end_at)[0] != Opcode.DATA_END):
         raise ValueError(f"{src}: its footer does not point at a summary after the data section")
-    header_end = 8 + _RECORD.size + _RECORD.unpack_from(data, 8)[1]
+    header_end = 8 + RECORD_FRAME.size + RECORD_FRAME.unpack_from(data, 8)[1]
     b = RecordBuilder()
     added: list[MetadataIndex] = []
     for name, rec in extra_metadata.items():
@@ -162,14 +164,15 @@ def with_metadata_in_front(src: str | Path, dst: str | Path, extra_metadata: dic
     kept: list[tuple[int, int]] = []
     at = header_end
     while at < data_end_at:
-        op, length = _RECORD.unpack_from(data, at)
-        end = at + _RECORD.size + length
+        op, length = RECORD_FRAME.unpack_from(data, at)
+        end = at + RECORD_FRAME.size + length
         if end > data_end_at:
             raise ValueError(f"{src}: a record runs past the data section's end")
         superseded = False
         if op == Opcode.METADATA:
-            n = struct.unpack_from("<I", data, at + _RECORD.size)[0]
-            superseded = bytes(data[at + _RECORD.size + 4:at + _RECORD.size + 4 + n]).decode() in extra_metadata
+            name_at = at + RECORD_FRAME.size + 4  # the record's name: a u32 length, then the bytes
+            n = struct.unpack_from("<I", data, name_at - 4)[0]
+            superseded = bytes(data[name_at:name_at + n]).decode() in extra_metadata
         if not superseded:
             if kept and kept[-1][1] == at:
                 kept[-1] = (kept[-1][0], end)
@@ -210,7 +213,7 @@ def with_metadata_in_front(src: str | Path, dst: str | Path, extra_metadata: dic
         chunk_count=st.chunk_count, message_start_time=st.message_start_time, message_end_time=st.message_end_time,
         channel_message_counts=dict(st.channel_message_counts))
     # the summary as mcap's writer lays it out: one group per record kind, each with its SummaryOffset
-    summary_at = data_end_at + shift + _RECORD.size + 4
+    summary_at = data_end_at + shift + RECORD_FRAME.size + 4
     groups = [(Opcode.SCHEMA, list(summary.schemas.values())), (Opcode.CHANNEL, list(summary.channels.values())),
               (Opcode.STATISTICS, [] if stats is None else [stats]), (Opcode.CHUNK_INDEX, chunks),
               (Opcode.ATTACHMENT_INDEX, attachments), (Opcode.METADATA_INDEX, metadata)]
