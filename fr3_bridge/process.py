@@ -77,7 +77,6 @@ class _Motion:
     sub: int  # robot cycles per control step
     total: int  # robot cycles of the run phase
     watchdog_ns: int
-    first_grace_ns: int  # before the first command: the runner's start may still be on its way
     phase: str = "move"  # move | hold | run | stop
     mover: motion.StartMove | None = None
     t_phase: float = 0.0  # robot time (s) at the phase's start
@@ -217,13 +216,14 @@ class Bridge:
         """The controller's torque in force (or a hold before its first command); None once the run stops."""
         self.drain(now, take=True)
         g = self.g
-        if m.run_i % m.sub == 0:
+        if m.run_i % m.sub == 0 and m.run_i < m.total:  # states 0 .. n_steps - 1, as plant_sim sends
             np.add(self.guard.last, g, out=self.outbox.tau[slot])  # the torque in force, gravity included
             k = m.run_i // m.sub
             self.endpoint.sent_state(k)  # before it leaves: the answer may be back before the put returns
             self.outbox.state_seq[slot] = k  # and judged by the criteria once this cycle's torque is written
+        # from the start of motion: no command taking effect within the watchdog is a stop, whatever arrived
         silent_since = self.last_fresh_ns if self.last_fresh_ns is not None else m.t_run0
-        limit = m.watchdog_ns if self.last_fresh_ns is not None else m.first_grace_ns
+        limit = m.watchdog_ns
         if now - silent_since > limit:
             silence_ms = (now - silent_since) / 1e6
             self.x["watchdog_silence_ms"] = silence_ms
@@ -285,8 +285,7 @@ class Bridge:
         import pylibfranka as pf
 
         sc = self.sc
-        m = _Motion(q_start, sc.substeps, sc.n_steps * sc.substeps, int(sc.watchdog_limit_ms * 1e6),
-                    int(sc.lockstep_timeout_s * 1e9))
+        m = _Motion(q_start, sc.substeps, sc.n_steps * sc.substeps, int(sc.watchdog_limit_ms * 1e6))
         # every run cycle's figures, in arrays made before the first cycle (the run has at most total + 1 of them)
         self._periods, self._compute, self._success = np.zeros(m.total + 2), np.zeros(m.total + 2), np.zeros(m.total + 2)
         self._sections = sections = np.zeros((m.total + 2, len(SECTIONS)))  # where each run cycle's compute went

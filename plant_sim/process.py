@@ -33,12 +33,26 @@ from plant_sim.sensors import SensorModel
 
 HOLD_DAMPING = 5.0  # Nm s/rad on every joint while holding after a watchdog trip or a failed criterion
 HOLD_S = 0.2  # how long the damped hold is simulated before the run ends
+HOLD_TORQUE = f"damped hold (torque g(q) - {HOLD_DAMPING:g} N m s/rad * dq on every joint)"  # the events' words
 
 
 @dataclass
 class Pending:
     apply_at_ns: int
     command: Command
+
+
+# what became of a command sample (Plant.accept)
+SCHEDULED = "scheduled"  # usable: it takes effect when due
+LOST = "lost"  # usable, but the injected link fault dropped it: the torque in force stays
+REFUSED = "refused"  # authentic but unusable (undecodable, unknown state, wrong length, non-finite)
+FOREIGN = "foreign"  # not authentic: as if never heard (a stranger cannot make the plant hold or move on)
+
+
+@dataclass
+class Answer:
+    state_seq: int | None  # the state it names, when that much is known
+    fate: str  # SCHEDULED, LOST, REFUSED or FOREIGN
 
 
 class Plant:
@@ -76,6 +90,7 @@ class Plant:
         self.names = self.robot.joint_names
         self.monitor = CriterionMonitor(scenario, self.robot, reference)
         self.stop_why: str | None = None  # a terminate_on_failure criterion failed on a sent state: stop the arm
+        self.stall: StallWatch | None = None  # realtime: the plant's own stalls
 
     def state_message(self, stamp_ns: int) -> wire.JointState:
         p = self.physics
@@ -85,14 +100,14 @@ class Plant:
         q, dq = self.sensors.measure(round(p.time * 1e9) / 1e9, p.q, p.dq)  # the ns clock: no 1.4999999 s
         return wire.JointState(stamp_ns, self.names, q, dq, p.applied.copy())
 
-    def accept(self, sample, arrival_ns: int) -> int | None:
-        """Vet a command sample and schedule it; returns the state seq it answers (None if that is unknown)."""
+    def accept(self, sample, arrival_ns: int) -> Answer:
+        """Vet a command sample and schedule it; says what became of it and which state it answers."""
         cmd, state_seq = self.endpoint.receive(sample, arrival_ns)
         if cmd is None:
-            return state_seq
+            return Answer(state_seq, REFUSED if state_seq is not None else FOREIGN)
         if self.jitter.drop_command(round(self.physics.time * 1e9) / 1e9):
             self.counters.commands_dropped += 1
-            return state_seq
+            return Answer(state_seq, LOST)
         due = arrival_ns + self.jitter.command_latency.sample_ns()
         held = self.jitter.reorder_delay_ns()
         if held:
@@ -102,7 +117,7 @@ class Plant:
         if lag is not None:
             self.counters.extra["commands_duplicated"] += 1
             self.pending.append(Pending(due + held + lag, cmd))
-        return state_seq
+        return Answer(state_seq, SCHEDULED)
 
     def activate_due(self, now_ns: int) -> None:
         """Put in force the newest command whose time has come; older ones are superseded, and so is it when
@@ -185,14 +200,54 @@ class Plant:
             j += n
 
 
+WAIT_SLICE_S = 0.05  # lockstep: a plant waiting for an answer looks at the runner's stop this often
+
+
+def await_answer(plant: Plant, commands: queue.SimpleQueue, k: int, arrival_ns: int) -> str | None:
+    """Lockstep: what became of state ``k``'s answer (SCHEDULED, LOST or REFUSED); None when none came within
+    ``lockstep_timeout_s`` of wall time or the runner said stop (the event says which).
+
+    A stranger's message is as if never heard; an authentic answer to an older state (a second copy) is waited
+    past; an authentic one that is unusable and names ``k``, no state, or one not sent yet is ``k``'s answer,
+    refused."""
+    sc = plant.scenario
+    deadline = time.monotonic() + sc.lockstep_timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            plant.node.event(vocab.CONTROLLER_TIMEOUT, k * sc.control_period_ns, vocab.ERROR,
+                             f"no command for state {k} within {sc.lockstep_timeout_s} s of wall time")
+            return None
+        if plant.node.stopped.is_set():
+            return None
+        try:
+            sample = commands.get(timeout=min(left, WAIT_SLICE_S))
+        except queue.Empty:
+            continue
+        # the controller computes in zero plant time: its answer arrives with the state's latency
+        answer = plant.accept(sample, arrival_ns)
+        if answer.state_seq == k and answer.fate != FOREIGN:
+            return answer.fate
+        if answer.fate == REFUSED and (answer.state_seq is None or answer.state_seq > k):
+            return REFUSED
+
+
 def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
+    """Plant time: each state waits for its answer. A refused answer counts as a missing one: its control
+    period is stepped in the damped hold, not on the torque in force, and after ``watchdog_ms`` of plant time
+    without a usable answer the arm stops (watchdog) and the run ends, the controller's failure. What the
+    injected link loses (states, commands) leaves the torque in force, as on a real link."""
     sc = plant.scenario
     period, sub = sc.control_period_ns, sc.substeps
     dt_ns = period // sub
+    watchdog_ns = int(sc.watchdog_limit_ms * 1e6)
+    answered_ns = 0  # the state time of the last usable answer: from the start of motion on
+    extra = plant.counters.extra
     for k in range(sc.n_steps):
         t_k = k * period
         if plant.node.stopped.is_set():
             return vocab.ABORTED
+        fate = SCHEDULED
         if plant.jitter.drop_state(k / sc.control_rate_hz):
             plant.counters.states_dropped += 1
         else:
@@ -200,22 +255,30 @@ def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
             msg = plant.state_message(t_k)
             plant.send_state(msg, k)
             plant.judge(msg, k)
-            deadline = time.monotonic() + sc.lockstep_timeout_s
-            while True:
-                try:
-                    sample = commands.get(timeout=max(0.0, deadline - time.monotonic()))
-                except queue.Empty:
-                    plant.node.event(vocab.CONTROLLER_TIMEOUT, t_k, vocab.ERROR,
-                                     f"no command for state {k} within {sc.lockstep_timeout_s} s of wall time")
-                    return vocab.ABORTED
-                # the controller computes in zero plant time: its answer arrives with the state's latency
-                if plant.accept(sample, arrival) == k:
-                    break
+            fate = await_answer(plant, commands, k, arrival)
+            if fate is None:
+                return vocab.ABORTED
         if plant.stop_why is not None:
             plant.stop_arm(t_k, vocab.CRITERION_FAILED, plant.stop_why)
             hold(plant, k)
             return vocab.ABORTED
+        if fate != REFUSED:
+            answered_ns = t_k
+            plant.period(t_k, sub, dt_ns)
+            continue
+        extra["periods_held"] = extra.get("periods_held", 0) + 1
+        silent = t_k + period - answered_ns
+        if silent > watchdog_ns:
+            plant.stop_arm(t_k, vocab.WATCHDOG, f"no usable command for {(t_k - answered_ns) / 1e6:.1f} ms of plant "
+                           f"time (limit {watchdog_ns / 1e6:.0f} ms; the answers were refused): {HOLD_TORQUE}, run ends")
+            extra["watchdog_silence_ms"] = (t_k - answered_ns) / 1e6
+            hold(plant, k)
+            return vocab.ABORTED
+        plant.node.event(vocab.ANSWER_REFUSED, t_k, vocab.WARN, f"state {k}'s answer was refused: its control period "
+                         f"in the {HOLD_TORQUE}", throttle=True)
+        plant.physics.hold_damping = np.full(plant.robot.nq, HOLD_DAMPING)
         plant.period(t_k, sub, dt_ns)
+        plant.physics.hold_damping = None
     return vocab.FINISHED
 
 
@@ -260,7 +323,57 @@ def integrate(plant: Plant, start_ns: int, end_ns: int) -> None:
     plant.physics_step(t, None if t == start_ns else (end_ns - t) / 1e9, record=t == start_ns)
 
 
+class StallWatch:
+    """Realtime: the plant's own loop behind the wall clock by more than STALL_TICKS ticks (descheduled,
+    paused, the machine overloaded). While it is behind, its states leave late and the commands answering them
+    take effect late through no fault of the controller: the watchdog does not count, and the latency rule
+    leaves out the answers to the states sent in the stall (``plant_stall_windows_ns`` in the final status:
+    [first, last] state stamps, ns). A stall longer than the watchdog is the harness's failure: the arm
+    could not be watched for that long, so the run stops (``exceeded``) and the plant exits NOT_MADE."""
+
+    MAX_WINDOWS = 100  # the final status stays small on a machine that stalls all the time
+
+    def __init__(self, threshold_ns: int, limit_ns: int, extra: dict) -> None:
+        self.threshold_ns, self.limit_ns, self.extra = threshold_ns, limit_ns, extra
+        self.since: int | None = None  # the tick the loop was last on time at, while it is behind
+        self.ended_tick = 0  # the tick at which the last stall ended: the watchdog counts from here at the earliest
+        self.exceeded: float | None = None  # ms: the stall that ended the run
+
+    def update(self, now: int, t_tick: int) -> float | None:
+        """The loop is at tick ``t_tick`` (its wall-clock due time) at wall time ``now``; returns a stall's
+        length, ms, when it has just ended."""
+        behind = now - t_tick
+        if behind > self.threshold_ns:
+            if self.since is None:
+                self.since = t_tick
+            length = now - self.since
+            if length > self.limit_ns and self.exceeded is None:
+                self.exceeded = length / 1e6
+                self.extra["plant_stalled_ms"] = round(length / 1e6, 3)
+            return None
+        if self.since is None:
+            return None
+        # back on time: the stall's excuse ends here
+        x = self.extra
+        length_ms = (now - self.since) / 1e6
+        x["plant_stalls"] = x.get("plant_stalls", 0) + 1
+        x["plant_stall_max_ms"] = round(max(x.get("plant_stall_max_ms", 0.0), length_ms), 3)
+        windows = x.setdefault("plant_stall_windows_ns", [])
+        if len(windows) < self.MAX_WINDOWS:
+            windows.append([self.since, t_tick])
+        self.since, self.ended_tick = None, t_tick
+        return length_ms
+
+    @property
+    def stalled(self) -> bool:
+        return self.since is not None
+
+
 def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
+    """Wall time: the plant never waits. The watchdog counts on the arm's clock (the ticks) from the start of
+    motion: no command in force for ``watchdog_ms`` since the last one took effect (or since the start, or the
+    end of a stall of the plant's own) stops the arm in the damped hold, whatever arrived (refused, dropped or
+    overtaken commands leave the arm as uncontrolled as none)."""
     sc = plant.scenario
     sub = sc.substeps
     dt_ns = sc.control_period_ns // sub
@@ -270,26 +383,16 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
     hold_until: int | None = None
     outcome = vocab.FINISHED
     total = sc.n_steps * sub
-    # the plant's own stalls (its loop descheduled or paused for longer than a few ticks): time in which it sent
-    # no state, so the controller cannot be blamed for not answering; excused from the watchdog's count since
-    # the last command in force, and reported (plant_stalls, plant_stall_max_ms in the final status, when any)
-    excused_ns, excused_for, prev = 0, plant.last_applied_ns, time.time_ns()
-    # where the count since the newest command starts: the tick it took effect at, but never more than a stall's
-    # threshold before the loop saw it in force. After a stall the loop integrates the missed ticks one by one,
-    # and a command that was on its way takes effect at a tick up to the stall's length in the past: counted
-    # from that tick, with the excuse reset by that very command, the silence was the stall itself (a watchdog
-    # trip for a 0.3 s SIGSTOP of the plant whenever a command was in flight when it came)
-    fresh_at = t0
+    stall = plant.stall = StallWatch(STALL_TICKS * dt_ns, watchdog_ns, plant.counters.extra)
     spin_ns = min(SPIN_BEFORE_STATE_NS, sc.control_period_ns // 20)
     i = 0  # the tick whose start it is: ticks before it are integrated, the state at its start is sampled
     while i < total:
         now = time.time_ns()
-        if now - prev > STALL_TICKS * dt_ns:
-            excused_ns += now - prev - dt_ns
-            extra = plant.counters.extra
-            extra["plant_stalls"] = extra.get("plant_stalls", 0) + 1
-            extra["plant_stall_max_ms"] = max(extra.get("plant_stall_max_ms", 0.0), (now - prev) / 1e6)
-        prev = now
+        t_sim = t0 + i * dt_ns
+        stalled_ms = stall.update(now, t_sim)
+        if stalled_ms is not None and hold_until is None:
+            plant.node.event(vocab.PLANT_STALL, now, vocab.WARN, f"plant stalled {stalled_ms:.1f} ms (its own loop; "
+                             f"the watchdog and the latency rule excuse it)", throttle=True)
         if plant.node.stopped.is_set() and hold_until is None:
             return vocab.ABORTED
         while True:
@@ -299,7 +402,6 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
                 break
             if hold_until is None:
                 plant.accept(sample, arrived)
-        t_sim = t0 + i * dt_ns
         if i > 0:
             integrate(plant, t_sim - dt_ns, t_sim)
         sampled: wire.JointState | None = None
@@ -317,17 +419,18 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
         if sampled is not None:  # after the put: the criterion's verdict is not on the state's way out
             plant.judge(sampled, i // sub)
         if hold_until is None:
-            # counted from the last command that took effect, not the last that arrived: commands that are
-            # dropped, refused or overtaken leave the arm as uncontrolled as no command at all
             last = plant.last_applied_ns
-            if last != excused_for:  # a fresh command: the count starts again
-                excused_ns, excused_for, fresh_at = 0, last, max(last, now - STALL_TICKS * dt_ns)
-            silent_since = fresh_at
-            limit = watchdog_ns if last is not None else int(sc.lockstep_timeout_s * 1e9)
-            silent = now - silent_since - excused_ns
-            if silent > limit:
-                plant.stop_arm(now, vocab.WATCHDOG, f"no fresh command for {silent / 1e6:.1f} ms "
-                               f"(limit {limit / 1e6:.0f} ms): damped hold, run ends")
+            silent = t_sim - max(t0 if last is None else last, stall.ended_tick)
+            if stall.exceeded is not None:
+                plant.stop_arm(now, vocab.PLANT_STALL, f"plant stalled {stall.exceeded:.0f} ms (its own loop, longer "
+                               f"than the watchdog's {watchdog_ns / 1e6:.0f} ms: the arm went unwatched): "
+                               f"{HOLD_TORQUE}, run ends")
+                hold_until = now + int(HOLD_S * 1e9)
+                outcome = vocab.ABORTED
+            elif silent > watchdog_ns and not stall.stalled:
+                what = "no command took effect since the start" if last is None else "no fresh command"
+                plant.stop_arm(now, vocab.WATCHDOG, f"{what} for {silent / 1e6:.1f} ms "
+                               f"(limit {watchdog_ns / 1e6:.0f} ms): {HOLD_TORQUE}, run ends")
                 plant.counters.extra["watchdog_silence_ms"] = silent / 1e6
                 hold_until = now + int(HOLD_S * 1e9)
                 outcome = vocab.ABORTED
@@ -387,6 +490,12 @@ def main(argv: list[str] | None = None) -> int:
         plant.counters.commands_pending = len(plant.pending) + commands.qsize()
         plant.endpoint.finish(outcome, stamp)
         time.sleep(0.05)  # let the last samples leave before the session closes
+        if plant.stall is not None and plant.stall.exceeded is not None:
+            # the harness's failure, not the controller's: the runner reports this line and the run is an error
+            print(f"plant: stalled {plant.stall.exceeded:.0f} ms, longer than the watchdog "
+                  f"({scenario.watchdog_limit_ms:g} ms): the run's timing is not valid; the arm was stopped",
+                  file=sys.stderr)
+            return NOT_MADE
         return 0 if outcome == vocab.FINISHED else 1
     finally:
         node.close()

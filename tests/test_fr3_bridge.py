@@ -109,6 +109,9 @@ def test_sim_and_fr3_give_logs_of_the_same_shape_and_both_track(tmp_path, reques
         assert all(c.verdict == "pass" and c.value <= c.limit for c in bound.values()), [c.line() for c in bound.values()]
         assert not [e for e in r.events if e.severity == "error"]
         assert r.metrics["paired_states"] >= 0.95 * r.scenario.n_steps
+        complete = next(c for c in r.checks if c.name == "complete")
+        assert complete.passed and f"all {r.scenario.n_steps} states" in complete.detail, complete.line()
+        assert r.verdict == "success" and r.passed, (r.scenario.plant, [c.line() for c in r.checks if not c.passed])
     cs, cf = channels(sim.log_path), channels(real.log_path)
     # the same channels with the same schemas; the bridge adds its 1 kHz stream and its events
     # (start move, stop); a clean sim run has no event channel because it had nothing to say
@@ -121,7 +124,7 @@ def test_sim_and_fr3_give_logs_of_the_same_shape_and_both_track(tmp_path, reques
             assert (name, text.decode()) == (want, wire.SCHEMAS[want]), ch
     summary = plant_summary(real.log_path)
     # the sim plant's own diagnostics (a watchdog trip's silence, its loop's stalls) are its alone
-    sim_only = {"watchdog_silence_ms", "plant_stalls", "plant_stall_max_ms"}
+    sim_only = {"watchdog_silence_ms", "plant_stalls", "plant_stall_max_ms", "plant_stall_windows_ns", "periods_held"}
     assert set(plant_summary(sim.log_path)) - sim_only <= set(summary)
     assert summary["stop_reason"] == "end of run"
     raw = read_log(real.log_path).states_raw
@@ -453,7 +456,7 @@ def test_a_robot_reflex_becomes_an_event_and_recover_clears_it(tmp_path, emulato
     """Freeze the bridge for 0.3 s: the emulator misses 20+ commands and trips its reflex, as an FR3 would."""
     import pylibfranka as pf
 
-    sc = fr3_scenario(tmp_path, duration_s=5.0)
+    sc = fr3_scenario(tmp_path, duration_s=5.0, watchdog_ms=3000)  # no controller here: the watchdog must wait
     port = free_port()
     ns = f"hil/reflex_{os.getpid()}_{port}"
     runner = _Runner(ns, port, tmp_path)
@@ -463,7 +466,7 @@ def test_a_robot_reflex_becomes_an_event_and_recover_clears_it(tmp_path, emulato
                               stdout=log, stderr=subprocess.STDOUT)
     try:
         assert runner.ready.wait(60), (tmp_path / "bridge.log").read_text()[-2000:]
-        runner.tell(vocab.START)  # no commands: the bridge holds the start pose until its first-command grace
+        runner.tell(vocab.START)  # no commands: the bridge holds the start pose until its watchdog
         time.sleep(0.5)
         assert bridge.poll() is None, (tmp_path / "bridge.log").read_text()[-2000:]
         os.kill(bridge.pid, signal.SIGSTOP)

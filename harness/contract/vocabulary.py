@@ -45,7 +45,9 @@ TORQUE_CLAMPED = "torque_clamped"
 COMMAND_REJECTED = "command_rejected"  # authentic but unusable (stale state, wrong length, non-finite)
 COMMAND_UNAUTHENTICATED = "command_unauthenticated"  # not signed with the run key: not the run's controller
 CONTROLLER_TIMEOUT = "controller_timeout"  # lockstep: no answer within lockstep_timeout_s
-WATCHDOG = "watchdog"  # realtime: no fresh command within watchdog_ms
+WATCHDOG = "watchdog"  # no fresh command within watchdog_ms (lockstep: no usable one): the arm stopped
+ANSWER_REFUSED = "answer_refused"  # lockstep: a state's answer was unusable: its control period in the damped hold
+PLANT_STALL = "plant_stall"  # the plant's own loop fell behind the wall clock: warn when short, error past the watchdog
 CRITERION_FAILED = "criterion_failed"  # a terminate_on_failure criterion failed: arm stopped; detail "<name>: ..."
 # fr3_bridge only
 START_MOVE = "start_move"

@@ -280,12 +280,21 @@ def _latency(c: _Ctx) -> Check:
     ap = applied_commands(c.log)
     if not len(ap.command_seq):
         return Check("latency", FAIL, "no applied-command reports in the log", None, deadline, "ms")
-    lat = ap.latency_ns / 1e6
+    # answers to states the plant sent while its own loop was behind (plant_sim's StallWatch) are late through
+    # no fault of the controller: the plant's stall, not the controller's latency
+    final = plant_final_status(c.log)
+    windows = (final.extra.get("plant_stall_windows_ns") if final else None) or []
+    stamp = ap.at_ns - ap.latency_ns
+    judged = np.ones(len(stamp), bool)
+    for lo, hi in windows:
+        judged &= ~((stamp >= lo) & (stamp <= hi))
+    excused = f"; {int((~judged).sum())} answer(s) to states of the plant's own stalls excused" if windows else ""
+    lat = np.where(judged, ap.latency_ns, 0) / 1e6
     worst = float(lat.max())
     bad = np.flatnonzero(lat > deadline)
     if not len(bad):
-        return Check("latency", PASS, f"max {worst:.3f} ms <= deadline {deadline:g} ms ({len(lat)} commands)",
-                     worst, deadline, "ms")
+        return Check("latency", PASS, f"max {worst:.3f} ms <= deadline {deadline:g} ms ({int(judged.sum())} commands"
+                     f"{excused})", worst, deadline, "ms")
     i = int(bad[0])
     return Check("latency", FAIL, f"{lat[i]:.3f} ms > deadline {deadline:g} ms ({len(bad)} command(s) late)",
                  worst, deadline, "ms", c.t(ap.at_ns[i]), f"command seq {ap.command_seq[i]} (answers state {ap.state_seq[i]})")
