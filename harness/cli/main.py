@@ -140,8 +140,37 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+CALLBACK_WAIT_S = 1.0  # at exit: how long Zenoh's callback threads get to end (a closed session's: a few ms)
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Every subcommand's exit status: 0 passed, 1 a check failed, 2 not made (harness.contract.errors)."""
+    """Every subcommand's exit status: 0 passed, 1 a check failed, 2 not made (harness.contract.errors).
+    ``argv`` None: the process's own command line, and the process ends here (``leave``)."""
+    status = run_command(argv)
+    if argv is None:
+        leave(status)
+    return status
+
+
+def leave(status: int) -> None:
+    """End the ``hil`` process without finalizing under a live Zenoh callback thread (one that wakes then
+    aborts the process: harness.transport.session.callbacks_ended). They end on their own once their
+    sessions are closed; one still alive after CALLBACK_WAIT_S belongs to a session nobody closed, and the
+    process leaves without the interpreter's finalization (its output is flushed, its files are closed)."""
+    if "zenoh" not in sys.modules:
+        return
+    from harness.transport.session import callbacks_ended
+
+    if not callbacks_ended(CALLBACK_WAIT_S):
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed or broken pipe: nothing more to say on it
+                pass
+        os._exit(status)
+
+
+def run_command(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.fn(args)

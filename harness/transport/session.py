@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import os
 import socket
+import threading
 import time
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -153,3 +154,24 @@ def wait_unlinked(session: zenoh.Session, timeout_s: float) -> bool:
         if time.monotonic() >= deadline:
             return False
         time.sleep(0.002)
+
+
+# How zenoh-python names the Python thread that runs a subscriber's callback (one per subscriber; it ends
+# once the subscriber is undeclared or its session closed)
+CALLBACK_THREAD = "(pyo3-closure)"
+
+
+def callbacks_ended(timeout_s: float) -> bool:
+    """Wait up to ``timeout_s`` for Zenoh's daemon callback threads to end; True when none is left.
+
+    Why a process must not finalize with one alive: zenoh-python gives each subscriber a Python thread that
+    waits in Zenoh's receive with the GIL released, daemon when the subscriber was declared on a daemon
+    thread (``hil conform``'s runner thread, a suite executor's). A sample, or the close of its session,
+    that wakes it while the interpreter finalizes makes it ask for the GIL; CPython ends such a thread with
+    ``pthread_exit``, whose forced unwind meets PyO3's ``catch_unwind``, and glibc aborts the process with
+    "FATAL: exception not rethrown" (exit 134), after the command's output."""
+    deadline = time.monotonic() + timeout_s
+    for t in threading.enumerate():
+        if t.daemon and t.name.endswith(CALLBACK_THREAD):
+            t.join(max(0.0, deadline - time.monotonic()))
+    return not any(t.daemon and t.name.endswith(CALLBACK_THREAD) and t.is_alive() for t in threading.enumerate())
