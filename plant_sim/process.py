@@ -72,8 +72,10 @@ class Plant:
         lockstep = scenario.clock == "lockstep"
         # lockstep with no latency injected: every command is in force at its state's instant, so the applied
         # statuses tell a controller nothing (its measured latency is 0 either way): for the log only
+        # the arm's own command-to-torque delay (its robot file's dynamics block), on every command
+        self.delay_ns = round(self.robot.command_delay_s * 1e9)
         no_latency = (self.jitter.state_latency.zero and self.jitter.command_latency.zero
-                      and scenario.jitter.command_reorder is None)
+                      and scenario.jitter.command_reorder is None and not self.delay_ns)
         self.endpoint = PlantEndpoint(node, self.robot.nq, defer=(lambda fn, *a: self._later.append((fn, a)))
                                       if lockstep else None, applied_live=not (lockstep and no_latency),
                                       keep_refused=keep_refused)
@@ -108,7 +110,7 @@ class Plant:
         if self.jitter.drop_command(round(self.physics.time * 1e9) / 1e9):
             self.counters.commands_dropped += 1
             return Answer(state_seq, LOST)
-        due = arrival_ns + self.jitter.command_latency.sample_ns()
+        due = arrival_ns + self.jitter.command_latency.sample_ns() + self.delay_ns
         held = self.jitter.reorder_delay_ns()
         if held:
             self.counters.extra["commands_held_back"] += 1

@@ -6,8 +6,13 @@ Three spellings, one meaning:
 - a path to a URDF (``.urdf``) or MJCF (``.xml``, ``.mjcf``) file, or to a robot mapping file
   (``.yaml``/``.yml``, holding the mapping below); relative to the scenario that names it, or to the
   working folder on a command line;
-- a mapping ``{file, name, ee_frame, joints, q_home, tau_rate_max, limits}``: every key but ``file`` is
-  optional.
+- a mapping ``{file, name, ee_frame, joints, q_home, tau_rate_max, limits, dynamics}``: every key but ``file`` is
+  optional; ``file`` is a URDF/MJCF path or a built-in name (``fr3_lab.yaml``: ``{file: fr3, dynamics: ...}``).
+
+``dynamics`` is what the description does not carry and a real arm's drives have, as one lab measured it
+(``hil calibrate`` writes it): per joint rotor inertia (MuJoCo ``armature``), viscous damping and Coulomb
+friction (``frictionloss``), a payload at the end effector, and the command-to-torque delay. Every process
+reads it: the sim plant steps it in MuJoCo, pinocchio takes the armature into M(q).
 
 What the file says (joints, limits, inertials) is read by harness.model.robots; this module is the
 schema only, so that scenarios validate without MuJoCo or pinocchio.
@@ -18,7 +23,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import yaml
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, field_validator
 
 from harness.contract.errors import RobotError
 from harness.contract.strict import Strict
@@ -36,6 +41,40 @@ class JointLimitsOverride(Strict):
     tau_max: float | None = Field(None, gt=0, description="Nm")
 
 
+class Payload(Strict):
+    mass: float = Field(..., ge=0, description="kg")
+    com: list[float] = Field([0.0, 0.0, 0.0], min_length=3, max_length=3,
+                             description="m, in the end-effector site's frame")
+
+
+class Dynamics(Strict):
+    """The arm's drives and load beyond its description; lists have one value per driven joint. The values
+    replace what the description had."""
+
+    armature: list[float] | None = Field(None, description="kg m^2 per joint: rotor inertia, reflected")
+    damping: list[float] | None = Field(None, description="N m s/rad per joint: viscous")
+    frictionloss: list[float] | None = Field(None, description="N m per joint: Coulomb friction")
+    payload: Payload | None = None
+    delay_ms: float = Field(0.0, ge=0, le=1000, description="command-to-torque delay the sim plant adds, ms")
+    # what a calibration measured: each parameter's 95 % interval ([lo, hi] per value, null where not identified)
+    intervals: dict[str, list[list[float] | None] | list[float] | None] = {}
+    fitted_from: list[str] = Field([], description="the logs the values were fitted from")
+
+    @field_validator("armature", "damping", "frictionloss")
+    @classmethod
+    def _non_negative(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None and any(x < 0 for x in v):
+            raise ValueError("must be >= 0 on every joint")
+        return v
+
+    def per_joint(self, nq: int, source: str) -> None:
+        """RobotError unless every per-joint list has ``nq`` values."""
+        for name in ("armature", "damping", "frictionloss"):
+            v = getattr(self, name)
+            if v is not None and len(v) != nq:
+                raise RobotError(f"{source}: field dynamics.{name}: {len(v)} values, the arm has {nq} driven joints")
+
+
 class RobotFile(Strict):
     file: str = Field(..., description="the URDF or MJCF file (absolute once anchored)")
     name: str | None = Field(None, pattern=r"^[A-Za-z0-9_.-]+$", description="default: the file's stem")
@@ -44,6 +83,7 @@ class RobotFile(Strict):
     q_home: list[float] | None = Field(None, description="rad, one per driven joint")
     tau_rate_max: float | None = Field(None, gt=0, description="Nm/s")
     limits: dict[str, JointLimitsOverride] = {}
+    dynamics: Dynamics | None = None
 
     @property
     def label(self) -> str:
@@ -71,7 +111,8 @@ def anchor_robot(value: object, folder: Path) -> object:
     """A scenario's ``robot`` value with a relative file path made absolute against ``folder``."""
     if isinstance(value, str) and is_robot_path(value) and not Path(value).is_absolute():
         return str((folder / value).resolve())
-    if isinstance(value, dict) and isinstance(value.get("file"), str) and not Path(value["file"]).is_absolute():
+    if (isinstance(value, dict) and isinstance(value.get("file"), str) and is_robot_path(value["file"])
+            and not Path(value["file"]).is_absolute()):
         return {**value, "file": str((folder / value["file"]).resolve())}
     return value
 

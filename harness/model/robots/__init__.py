@@ -26,6 +26,7 @@ from the "home" keyframe (see harness.model.robots.mjcf).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import hashlib
 import os
@@ -37,7 +38,7 @@ import mujoco
 import numpy as np
 
 from harness.contract.errors import RobotError
-from harness.contract.robot_file import RobotFile, RobotSpec, is_robot_path, robot_file
+from harness.contract.robot_file import Dynamics, RobotFile, RobotSpec, is_robot_path, robot_file
 from harness.model.robots import mjcf, serial
 from harness.model.robots.mjcf_source import custom_numeric, custom_text
 
@@ -64,6 +65,8 @@ class Robot:
     ee_frame: str
     source: str | None = None  # the URDF/MJCF file it was read from; None for the built-in arms
     notes: tuple[str, ...] = ()  # what reading the source left out or chose (hil info prints them)
+    command_delay_s: float = 0.0  # the dynamics block's command-to-torque delay: the sim plant adds it
+    dynamics: Dynamics | None = None  # the robot file's dynamics block, as applied to model_path
 
     @property
     def nq(self) -> int:
@@ -75,16 +78,74 @@ def robot_names() -> list[str]:
 
 
 def load_robot(spec: RobotSpec | dict) -> Robot:
-    """A built-in arm by name, or one from a file (a path: relative to the working folder) or a mapping."""
+    """A built-in arm by name, or one from a file (a path: relative to the working folder) or a mapping (whose
+    ``file`` may be a built-in name); a mapping's ``dynamics`` are applied last (``with_dynamics``)."""
     if isinstance(spec, str) and not is_robot_path(spec):
         return _builtin(spec)
     rf = robot_file(spec)
-    path = Path(rf.file).resolve()
-    try:  # the content is part of the key: a file edited while a process lives is read again
-        content = hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError as exc:
-        raise RobotError(f"no robot file at {path}" if not path.exists() else f"{path}: cannot read: {exc.strerror}") from None
-    return _from_file(rf.model_copy(update={"file": str(path)}).model_dump_json(), content)
+    if not is_robot_path(rf.file):
+        extra = sorted(k for k, f in RobotFile.model_fields.items()
+                       if k not in ("file", "name", "dynamics") and getattr(rf, k) != f.get_default(call_default_factory=True))
+        if extra:
+            raise RobotError(f"robot mapping on the built-in arm {rf.file!r}: only name and dynamics apply to it, "
+                             f"not {', '.join(extra)}")
+        robot = _builtin(rf.file)
+    else:
+        path = Path(rf.file).resolve()
+        try:  # the content is part of the key: a file edited while a process lives is read again
+            content = hashlib.sha256(path.read_bytes()).hexdigest()
+        except OSError as exc:
+            raise RobotError(f"no robot file at {path}" if not path.exists() else f"{path}: cannot read: {exc.strerror}") from None
+        robot = _from_file(rf.model_copy(update={"file": str(path), "dynamics": None}).model_dump_json(), content)
+    if rf.dynamics is None:
+        return robot if rf.name is None or rf.name == robot.name else dataclasses.replace(robot, name=rf.name)
+    return _with_dynamics(robot, rf.dynamics.model_dump_json(), rf.label)
+
+
+# the payload: a body welded at the end-effector site, a small solid sphere of the payload's mass (the radius
+# only keeps its inertia positive definite; a point mass is what a calibration fits)
+PAYLOAD_BODY = "hil_payload"
+PAYLOAD_RADIUS_M = 0.01
+
+
+@functools.lru_cache(maxsize=64)
+def _with_dynamics(robot: Robot, dynamics_json: str, label: str) -> Robot:
+    """``robot`` with a ``dynamics`` block applied to its MJCF (harness.contract.robot_file.Dynamics): joint
+    armature, damping and frictionloss replaced, the payload welded on, written to the cache under its
+    content's hash; MuJoCo and pinocchio must then agree on M(q), g(q) and the forward dynamics of what both
+    model (damping and friction are MuJoCo's alone: the plant's)."""
+    from harness.model.robots.agree import check_written
+
+    dyn = Dynamics.model_validate_json(dynamics_json)
+    dyn.per_joint(robot.nq, f"robot {label}")
+    spec = mujoco.MjSpec.from_file(str(robot.model_path))
+    joints = {j.name: j for j in spec.joints}
+    for i, name in enumerate(robot.joint_names):
+        j = joints[name]
+        if dyn.armature is not None:
+            j.armature = dyn.armature[i]
+        if dyn.damping is not None:
+            j.damping = [dyn.damping[i], 0.0, 0.0]
+        if dyn.frictionloss is not None:
+            j.frictionloss = dyn.frictionloss[i]
+    if dyn.payload is not None and dyn.payload.mass > 0:
+        site = next(s for s in spec.sites if s.name == robot.ee_frame)
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, np.asarray(site.quat, float))
+        pos = np.asarray(site.pos, float) + rot.reshape(3, 3) @ np.asarray(dyn.payload.com, float)
+        inertia = 0.4 * dyn.payload.mass * PAYLOAD_RADIUS_M ** 2
+        site.parent.add_body(name=PAYLOAD_BODY, pos=pos, mass=dyn.payload.mass, ipos=[0.0, 0.0, 0.0],
+                             inertia=[inertia] * 3, explicitinertial=True)
+    text = spec.to_xml()
+    digest = hashlib.sha256(text.encode()).hexdigest()[:12]
+    path = _write_cached(f"{label}-{digest}.xml", text)
+    try:
+        m = mujoco.MjModel.from_xml_path(str(path))
+    except ValueError as exc:
+        raise RobotError(f"robot {label}: MuJoCo refuses its dynamics ({path}): {str(exc).strip().splitlines()[0]}") from None
+    out = _from_model(label, path, m, source=robot.source, notes=robot.notes)
+    check_written(path, out.joint_names, out.q_min, out.q_max, out.dq_max, out.tau_max)
+    return dataclasses.replace(out, command_delay_s=dyn.delay_ms / 1e3, dynamics=dyn)
 
 
 @functools.lru_cache(maxsize=None)

@@ -40,6 +40,19 @@ def check_agreement(tree: Tree, fmt: str, written: Path, joints: tuple[str, ...]
         "the written MJCF in MuJoCo": _mjcf_in_mujoco(written, None, joints),
         "the written MJCF in pinocchio": _mjcf_in_pinocchio(written, joints),
     }
+    _compare(source, readings, q_min, q_max, dq_max, tau_max, joints)
+
+
+def check_written(written: Path, joints: tuple[str, ...], q_min: np.ndarray, q_max: np.ndarray, dq_max: np.ndarray,
+                  tau_max: np.ndarray) -> None:
+    """A file written here (a robot with a dynamics block applied) read by MuJoCo and by pinocchio."""
+    readings = {"the written MJCF in MuJoCo": _mjcf_in_mujoco(written, None, joints),
+                "the written MJCF in pinocchio": _mjcf_in_pinocchio(written, joints)}
+    _compare(written, readings, q_min, q_max, dq_max, tau_max, joints)
+
+
+def _compare(source: Path, readings: dict[str, Dynamics], q_min: np.ndarray, q_max: np.ndarray, dq_max: np.ndarray,
+             tau_max: np.ndarray, joints: tuple[str, ...]) -> None:
     rng = np.random.default_rng(0)
     mid, half = (q_min + q_max) / 2, np.minimum((q_max - q_min) / 2, np.pi)
     lo, hi = mid - half, mid + half

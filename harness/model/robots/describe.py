@@ -32,5 +32,25 @@ def describe_robot(robot: Robot) -> str:
     ev = np.linalg.eigvalsh(m)
     lines.append(f"  M(q_home): eigenvalues {ev[0]:.3g} .. {ev[-1]:.3g} kg m^2 (condition {ev[-1] / ev[0]:.3g})")
     lines.append(f"  gravity at home uses {np.max(np.abs(g) / robot.tau_max):.0%} of the torque limit at most")
+    lines.extend(_dynamics_lines(robot))
     lines.extend(f"  note: {n}" for n in robot.notes)
     return "\n".join(lines)
+
+
+def _dynamics_lines(robot: Robot) -> list[str]:
+    """The robot file's dynamics block as applied (what the plant steps beyond the description)."""
+    d = robot.dynamics
+    if d is None:
+        return []
+    out = ["  dynamics (the robot file's; MuJoCo steps all of it, pinocchio's M(q) has the armature):"]
+    for name, unit in (("armature", "kg m^2"), ("damping", "N m s/rad"), ("frictionloss", "N m")):
+        v = getattr(d, name)
+        if v is not None:
+            out.append(f"    {name:<13} {' '.join(f'{x:.4g}' for x in v)} {unit}")
+    if d.payload is not None:
+        out.append(f"    payload       {d.payload.mass:g} kg at {d.payload.com} m (end-effector frame)")
+    out.append(f"    delay         {d.delay_ms:g} ms, command to torque (the sim plant adds it)")
+    if d.fitted_from:
+        out.append(f"    fitted from   {len(d.fitted_from)} log(s): {', '.join(d.fitted_from[:3])}"
+                   f"{' ...' if len(d.fitted_from) > 3 else ''}")
+    return out
