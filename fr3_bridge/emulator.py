@@ -39,8 +39,16 @@ def shipped_urdf() -> Path:
     return Path(franka_sim.__file__).resolve().parent / "models" / "fr3.urdf"
 
 
-def build_mjcf(urdf: Path, out: Path, armature: float = ARMATURE, damping: float = DAMPING) -> Path:
-    """The shipped FR3 URDF without meshes (not shipped), as MJCF with armature and damping."""
+FLANGE_IN_LINK7 = (0.0, 0.0, 0.107)  # m: the URDF's joint8 (fixed), which MuJoCo fuses into link7
+PAYLOAD_RADIUS_M = 0.01  # the payload is a small solid sphere: a point mass for what a calibration fits
+
+
+def build_mjcf(urdf: Path, out: Path, armature: float = ARMATURE, damping: float = DAMPING, frictionloss: float = 0.0,
+               payload_mass: float = 0.0, payload_com: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Path:
+    """The shipped FR3 URDF without meshes (not shipped), as MJCF with armature, damping and Coulomb friction on
+    every joint, and a payload at the flange (``payload_com`` in the flange's frame): an arm whose truth a
+    calibration can be checked against. franka-sim compensates the weight of every body (as the FCI does the
+    arm's and a configured load's), so a payload shows in the arm's inertia, not in a static torque."""
     import mujoco
 
     tree = ET.parse(urdf)
@@ -56,6 +64,14 @@ def build_mjcf(urdf: Path, out: Path, armature: float = ARMATURE, damping: float
     for joint in spec.joints:
         joint.armature = armature
         joint.damping = damping
+        joint.frictionloss = frictionloss
+    if payload_mass > 0:
+        link7 = next(b for b in spec.bodies if b.name == "link7")
+        inertia = 0.4 * payload_mass * PAYLOAD_RADIUS_M ** 2
+        body = link7.add_body()  # franka-sim's mujoco (3.2) takes no keyword arguments here
+        body.name = "payload"
+        body.pos = [a + b for a, b in zip(FLANGE_IN_LINK7, payload_com)]
+        body.mass, body.ipos, body.inertia, body.explicitinertial = payload_mass, [0.0, 0.0, 0.0], [inertia] * 3, True
     spec.compile()  # fail here, with MuJoCo's message, rather than inside the server
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(spec.to_xml())
@@ -117,6 +133,10 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--out", type=Path, default=DEFAULT_MJCF)
     b.add_argument("--armature", type=float, default=ARMATURE)
     b.add_argument("--damping", type=float, default=DAMPING)
+    b.add_argument("--frictionloss", type=float, default=0.0, help="Coulomb friction on every joint, N m")
+    b.add_argument("--payload-mass", type=float, default=0.0, help="a payload at the flange, kg")
+    b.add_argument("--payload-com", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"),
+                   help="the payload's centre of mass in the flange's frame, m")
     s = sub.add_parser("serve", help="run franka-sim in the foreground")
     s.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1; never 0.0.0.0 here)")
     s.add_argument("--mjcf", type=Path, default=Path(os.environ.get("FR3_MJCF") or DEFAULT_MJCF))
@@ -125,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--exit-with-parent", action="store_true", help="stop when the process that started us is gone")
     args = p.parse_args(argv)
     if args.cmd == "build-mjcf":
-        out = build_mjcf(shipped_urdf(), args.out, args.armature, args.damping)
+        out = build_mjcf(shipped_urdf(), args.out, args.armature, args.damping, args.frictionloss, args.payload_mass,
+                         tuple(args.payload_com))
         print(f"wrote {out}")
         return 0
     if args.exit_with_parent:

@@ -38,17 +38,19 @@ def _free_loopback_ip() -> str:
 
 
 class Emulator:
-    def __init__(self, log: Path, comm_constraints: bool = True, fifo: bool = False) -> None:
+    def __init__(self, log: Path, comm_constraints: bool = True, fifo: bool = False, mjcf: Path | None = None) -> None:
         """``fifo``: the emulator at the bridge's real-time priority (bench/bridge.py: the arm keeps its time
         whatever the bridge does, and no controller needs the CPU); by default nice -10, above the run's
         processes but never starving them: franka-sim needs about a core on a 2-core machine, and at
         SCHED_FIFO beside the bridge's it left the controller the kernel's throttling gaps only (closed-loop
-        runs then saw 10-190 ms of latency and hit joint limits)."""
-        if not EMU_PYTHON.is_file() or not EMU_MJCF.is_file():
-            raise RuntimeError(f"franka-sim's venv is missing ({EMU_PYTHON}, {EMU_MJCF}): run `make fr3-emulator-env`")
+        runs then saw 10-190 ms of latency and hit joint limits). ``mjcf``: another arm than the default
+        (``build_mjcf``: other armature, damping, friction, a payload), e.g. a truth to calibrate against."""
+        mjcf = EMU_MJCF if mjcf is None else mjcf
+        if not EMU_PYTHON.is_file() or not mjcf.is_file():
+            raise RuntimeError(f"franka-sim's venv is missing ({EMU_PYTHON}, {mjcf}): run `make fr3-emulator-env`")
         self.ip = _free_loopback_ip()
         self.log = log
-        args = [str(EMU_PYTHON), str(LAUNCHER), "serve", "--host", self.ip, "--mjcf", str(EMU_MJCF), "--exit-with-parent"]
+        args = [str(EMU_PYTHON), str(LAUNCHER), "serve", "--host", self.ip, "--mjcf", str(mjcf), "--exit-with-parent"]
         if not comm_constraints:
             args.append("--no-comm-constraints")
         with open(log, "wb") as f:

@@ -521,3 +521,30 @@ def test_a_failed_terminate_on_failure_criterion_stops_the_arm_on_the_bridge(tmp
     assert plant_summary(r.log_path)["stop_reason"] == "criterion failed"
     done = [e for _t, _s, e in log.events if e.kind == vocab.MOTION_FINISHED]
     assert done and "arm stopped" in done[0].detail  # the damped stop ran and ended the motion cleanly
+
+
+# ------------------------------------------------------------------ an emulated arm with a known truth
+
+
+def test_the_emulator_builds_an_arm_with_chosen_friction_and_payload_and_serves_it(tmp_path):
+    """A truth for calibration: franka-sim's FR3 with other armature, friction and a payload at the flange."""
+    import mujoco
+    import pylibfranka as pf
+
+    from fr3_bridge.emulator_process import EMU_MJCF, EMU_PYTHON, LAUNCHER
+
+    out = tmp_path / "truth.xml"
+    subprocess.run([str(EMU_PYTHON), str(LAUNCHER), "build-mjcf", "--out", str(out), "--armature", "0.1",
+                    "--frictionloss", "0.4", "--payload-mass", "1.5", "--payload-com", "0", "0", "0.05"],
+                   check=True, capture_output=True, timeout=120)
+    truth, plain = mujoco.MjModel.from_xml_path(str(out)), mujoco.MjModel.from_xml_path(str(EMU_MJCF))
+    assert np.allclose(truth.dof_armature, 0.1) and np.allclose(truth.dof_frictionloss, 0.4)
+    assert truth.body_mass.sum() == pytest.approx(plain.body_mass.sum() + 1.5)
+    link7 = truth.body("link7")
+    assert link7.ipos[2] > plain.body("link7").ipos[2]  # the payload sits beyond the flange (0.107 + 0.05 m)
+    emu = Emulator(tmp_path / "franka-sim.log", mjcf=out)
+    try:
+        state = pf.Robot(emu.ip, pf.RealtimeConfig.kIgnore).read_once()
+        assert len(state.q) == 7
+    finally:
+        emu.stop()
