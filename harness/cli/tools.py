@@ -151,18 +151,25 @@ def _cmd_conform(args: argparse.Namespace) -> int:
     for chk in c.checks:
         print(chk.line())
     print(f"{'PASS' if c.passed else 'FAIL'}  conformance of {args.command!r} ({args.robot}, {args.clock}); "
-          f"controller exit {c.controller_exit}; log {c.result.log_path}")
-    if c.controller_exit != 0 and c.controller_output:
-        print("controller output (last lines):\n" + "\n".join(c.controller_output.splitlines()[-15:]))
+          f"controller exit {c.controller_exit}; log {c.log_path}; controller output {c.controller_log}")
+    if not c.passed and c.controller_log is not None:
+        lines = c.controller_log.read_text(errors="replace").splitlines()[-15:]
+        if lines:
+            print("controller output (last lines):\n" + "\n".join(lines))
     return PASSED if c.passed else CHECK_FAILED
 
 
 def add_commands(sub) -> None:
+    from harness.run.conform import EXIT_CONTRACT
+
     f = sub.add_parser("conform", help="check that an external controller speaks the wire (docs/wire.md)",
-                       description="Run a short scenario with controller kind external, start COMMAND once the run's "
-                       "connect.json exists ({connect} in COMMAND is its path), and judge the controller: every state "
-                       "answered exactly once, right sequence, length, finiteness and limits, within the deadline, "
-                       "nothing refused. Exits 1 when a rule fails, 2 when the run could not be made.")
+                       description="Run a short scenario with controller kind external (a real run's defaults: "
+                       "watchdog, latency deadline, lockstep timeout), start COMMAND once the run's connect.json exists "
+                       "({connect} in COMMAND is its path; its output goes to the run folder's controller.log), and judge "
+                       "the controller: joined (ready, signed with the run key, this wire version), every state answered "
+                       "exactly once and by its own seq, one finite value per joint within the torque limits, within the "
+                       f"deadline, nothing refused; exit status: {EXIT_CONTRACT}. Exits 1 when the controller fails one of "
+                       "these, 2 when the run could not be made.")
     f.add_argument("command", help='the controller\'s command line, e.g. "python my_ctl.py {connect}"')
     f.add_argument("--robot", default="serial_3r")
     f.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")

@@ -7,8 +7,10 @@ one list.
 
 Rules and their limits:
 
-- ``commands_finite``: every command effort is a finite number (value: non-finite commands);
-- ``torque_limits``: every command within the robot's ``tau_max`` (+ ``torque_margin_nm``)
+- ``command_shape``: every command is one finite value per joint of the robot, as the plant requires of a
+  command it applies (value: the commands that are not);
+- ``commands_finite``: every command effort of the robot's length is a finite number (value: non-finite commands);
+- ``torque_limits``: every command of the robot's length within its ``tau_max`` (+ ``torque_margin_nm``)
   (value: the peak |tau| / limit over all joints and commands);
 - ``torque_rate``: |d tau / dt| between consecutive commands within ``robot.tau_rate_max``
   (or ``tau_rate_max_nm_s``; skipped when neither is known, e.g. the serial arms);
@@ -17,7 +19,8 @@ Rules and their limits:
   (value: the largest excursion past that range, rad; negative = the smallest clearance);
 - ``sequence``: state seq gaps equal at most the plant's injected state drops (its final status),
   commands and references have no gaps, every state was answered (the last ones may be in flight
-  when a realtime run ends) (value: the count of what is missing);
+  when a realtime run ends), no command names a state the plant never sent (value: the count of what
+  is missing or misnamed);
 - ``answered_once``: no state was answered by more than one command (value: the states answered twice or more);
 - ``latency``: each applied command's state->torque latency within ``latency_deadline_ms``
   (default: the scenario's watchdog, ``Scenario.watchdog_limit_ms``, the deadline the realtime watchdog enforces) (value: max, ms);
@@ -30,11 +33,15 @@ Rules and their limits:
   sent every state of the scenario but those it dropped on purpose, and the log is not sealed as
   ``interrupted`` (value: the states missing; a run that ended early is never a pass);
 - ``refused``: nothing was refused on the run's namespace: no sample without the run key's MAC reached the
-  recorder (its metadata), the plant refused no command (its final status) (value: the count);
+  recorder (its metadata), the plant refused no command (its final status; the first refusal's reason
+  from its event) (value: the count);
 - ``ee_rmse``: end-effector RMSE within ``ee_rmse_max_m`` (default: the scenario's checks);
 - ``ee_max_err``, ``joint_rmse``, ``latency_p99``, ``drops``: the metric (harness.evaluate.metrics)
   within the scenario's limit of that name; skipped when the scenario sets none;
 - ``error_events``: no event of severity error, unless the scenario allows them.
+
+No rule raises on a log of malformed content (commands of any length, empty channels, NaN anywhere): it
+judges what it can and says fail or skip with the reason (``tests/test_rules_malformed.py``).
 """
 
 from __future__ import annotations
@@ -56,7 +63,7 @@ from harness.contract.scenario import Checks, Scenario
 from harness.contract.strict import Strict
 from harness.contract.vocabulary import FinalStatus
 from harness.evaluate.criteria import judge_criteria
-from harness.evaluate.metrics import Metrics, applied_commands, compute_metrics, ee_errors
+from harness.evaluate.metrics import Metrics, applied_commands, compute_metrics, ee_errors, of_length, usable
 from harness.evaluate.verdict import FAIL, PASS, SKIP, Check
 from harness.log.reader import RunLog, read_log
 from harness.model.robots import Robot, load_robot
@@ -124,33 +131,75 @@ def plant_final_status(log: RunLog) -> FinalStatus | None:
 # ------------------------------------------------------------------ the rules
 
 
+def _of_robot_length(c: _Ctx) -> np.ndarray:
+    """Which commands carry one value per joint; only those have torques to judge."""
+    return of_length(c.log, c.robot.nq)
+
+
+def _usable(c: _Ctx) -> np.ndarray:
+    return usable(c.log, c.robot.nq)
+
+
+def _where_command(c: _Ctx, i: int) -> str:
+    cmd = c.log.commands
+    return f"command seq {cmd.seq[i]} (answers state {cmd.state_seq[i]})"
+
+
+def _command_shape(c: _Ctx) -> Check:
+    cmd = c.log.commands
+    nq = c.robot.nq
+    if len(cmd) == 0:
+        return Check("command_shape", SKIP, "no commands in the log")
+    right = _of_robot_length(c)
+    bad = ~_usable(c)
+    n = int(bad.sum())
+    if not n:
+        return Check("command_shape", PASS, f"{len(cmd)} commands, each {nq} finite values (one per joint)", 0, 0)
+    parts = []
+    if not right.all():
+        lengths = sorted(set(cmd.lengths[~right].tolist())) if len(cmd.lengths) == len(cmd) else []
+        parts.append(f"{int((~right).sum())} with {' or '.join(map(str, lengths)) or 'another number of'} values, "
+                     f"robot {c.robot.name} has {nq} joints")
+    if (right & bad).any():
+        parts.append(f"{int((right & bad).sum())} with non-finite values")
+    i = int(np.flatnonzero(bad)[0])
+    return Check("command_shape", FAIL, f"{n} of {len(cmd)} command(s) not one finite value per joint: "
+                 + "; ".join(parts), n, 0, "", c.t(cmd.stamp_ns[i]), _where_command(c, i))
+
+
 def _commands_finite(c: _Ctx) -> Check:
     cmd = c.log.commands
     if len(cmd) == 0:
         return Check("commands_finite", FAIL, "no commands in the log", 0, 0)
-    bad = ~np.all(np.isfinite(cmd.effort), axis=1)
+    right = _of_robot_length(c)
+    if not right.any():
+        return Check("commands_finite", SKIP, f"no command has the robot's {c.robot.nq} values (rule command_shape)")
+    bad = right & ~_usable(c)
     n = int(bad.sum())
     if not n:
-        return Check("commands_finite", PASS, f"{len(cmd)} commands, all finite", 0, 0)
+        return Check("commands_finite", PASS, f"{int(right.sum())} commands, all finite", 0, 0)
     i = int(np.flatnonzero(bad)[0])
     return Check("commands_finite", FAIL, f"{n} command(s) with non-finite effort {cmd.effort[i].tolist()}", n, 0, "",
-                 c.t(cmd.stamp_ns[i]), f"command seq {cmd.seq[i]} (answers state {cmd.state_seq[i]})")
+                 c.t(cmd.stamp_ns[i]), _where_command(c, i))
 
 
 def _torque_limits(c: _Ctx) -> Check:
     cmd = c.log.commands
     if len(cmd) == 0:
         return Check("torque_limits", SKIP, "no commands in the log")
+    judged = np.flatnonzero(_of_robot_length(c))
+    if not len(judged):
+        return Check("torque_limits", SKIP, f"no command has the robot's {c.robot.nq} values (rule command_shape)")
     lim = np.asarray(c.robot.tau_max) + c.rules.torque_margin_nm
-    ratio = np.abs(np.nan_to_num(cmd.effort, nan=np.inf)) / lim
+    ratio = np.abs(np.nan_to_num(cmd.effort[judged], nan=np.inf)) / lim
     peak = float(ratio.max())
     over = ratio > 1.0
     rows = np.flatnonzero(over.any(axis=1))
     if not len(rows):
         return Check("torque_limits", PASS, f"all within tau_max {lim.tolist()} Nm (peak {peak:.0%} of the limit)",
                      peak, 1.0, "of tau_max")
-    i = int(rows[0])
-    j = int(np.flatnonzero(over[i])[0])
+    j = int(np.flatnonzero(over[rows[0]])[0])
+    i = int(judged[rows[0]])
     return Check("torque_limits", FAIL,
                  f"joint {j + 1} commanded {cmd.effort[i, j]:.3f} Nm, limit {lim[j]:g} Nm ({len(rows)} command(s) over)",
                  peak, 1.0, "of tau_max", c.t(cmd.stamp_ns[i]), f"command seq {cmd.seq[i]}")
@@ -166,11 +215,12 @@ def _torque_rate(c: _Ctx) -> Check:
     if limit is None:
         return Check("torque_rate", SKIP, f"robot {c.robot.name} has no torque-rate limit and the rules set none")
     cmd = c.log.commands
-    order = np.argsort(cmd.seq, kind="stable")
+    usable = np.flatnonzero(_usable(c))  # a refused command never acted: no rate to or from it
+    order = usable[np.argsort(cmd.seq[usable], kind="stable")]
     stamps = _answered_state_stamps(c)[order]
     tau = cmd.effort[order]
     if len(order) < 2:
-        return Check("torque_rate", SKIP, "fewer than two commands")
+        return Check("torque_rate", SKIP, "fewer than two usable commands")
     dt = np.diff(stamps) / 1e9
     ok = (stamps[1:] >= 0) & (stamps[:-1] >= 0) & (dt > 0)
     rate = np.zeros_like(tau[1:])
@@ -190,10 +240,12 @@ def _joint_limits(c: _Ctx) -> Check:
     st = c.log.states
     if len(st) == 0:
         return Check("joint_limits", FAIL, "no states in the log")
+    if (why := _states_problem(c)) is not None:
+        return Check("joint_limits", FAIL, why)
     m = c.rules.joint_limit_margin_rad
     lo, hi = np.asarray(c.robot.q_min) - m, np.asarray(c.robot.q_max) + m
     excursion = float(np.max(np.maximum(st.q - hi, lo - st.q)))
-    out = (st.q < lo) | (st.q > hi)
+    out = (st.q < lo) | (st.q > hi) | ~np.isfinite(st.q)  # a position that is no number is in no range
     rows = np.flatnonzero(out.any(axis=1))
     if not len(rows):
         return Check("joint_limits", PASS, f"{len(st)} states within the joint ranges", excursion, 0.0, "rad")
@@ -201,6 +253,14 @@ def _joint_limits(c: _Ctx) -> Check:
     j = int(np.flatnonzero(out[i])[0])
     return Check("joint_limits", FAIL, f"joint {j + 1} at {st.q[i, j]:.4f} rad, range [{lo[j]:.4f}, {hi[j]:.4f}]",
                  excursion, 0.0, "rad", c.t(st.stamp_ns[i]), f"state seq {st.seq[i]}")
+
+
+def _states_problem(c: _Ctx) -> str | None:
+    """Why the states cannot be read as the robot's positions, or None."""
+    q = c.log.states.q
+    if q.ndim != 2 or q.shape[1] != c.robot.nq:
+        return f"the states carry {q.shape[1] if q.ndim == 2 else 0} positions, robot {c.robot.name} has {c.robot.nq} joints"
+    return None
 
 
 def _first_gap(seqs: np.ndarray) -> int | None:
@@ -238,6 +298,13 @@ def _sequence(c: _Ctx) -> Check:
             before = series.stamp_ns[series.seq < g]
             problems.append((c.t(before.max()) if len(before) else 0.0, f"{name} seq {g} missing",
                              f"{n} {name}(s) missing from the log"))
+    sent = set((log.states.seq % _U32).tolist())
+    misnamed = [i for i, s in enumerate(log.commands.state_seq.tolist()) if s % _U32 not in sent]
+    if misnamed:  # a state the plant dropped on purpose was never sent either, so no answer can name it
+        missing_total += len(misnamed)
+        i = misnamed[0]
+        problems.append((c.t(log.commands.stamp_ns[i]), _where_command(c, i),
+                         f"{len(misnamed)} command(s) answer a state the plant never sent"))
     answered = set((log.commands.state_seq % _U32).tolist())
     # once the plant stopped the arm (watchdog, failed criterion) it takes no command: its states then need none
     stops = [e.stamp_ns for _t, _s, e in log.events if e.kind in STOP_EVENTS]
@@ -406,6 +473,8 @@ def _refused(c: _Ctx) -> Check:
     if final and final.commands_rejected:
         parts.append(f"the plant refused {final.commands_rejected} unusable command(s)")
     first = next((e for _t, _s, e in c.log.events if e.kind in REFUSAL_EVENTS), None)
+    if first is not None and first.detail:
+        parts.append(f"first: {first.detail}")
     return Check("refused", FAIL, "; ".join(parts), n, 0, "", c.t(first.stamp_ns) if first else None,
                  f"{first.source}/{first.kind}" if first else None)
 
@@ -419,10 +488,15 @@ def _ee_rmse(c: _Ctx) -> Check:
     bound = c.rules.ee_rmse_max_m or c.scenario.checks.ee_rmse_max_m
     if bound is None:
         return Check("ee_rmse", SKIP, "no bound (rules ee_rmse_max_m or the scenario's checks.ee_rmse_max_m)")
+    if len(c.log.states) and (why := _states_problem(c)) is not None:
+        return Check("ee_rmse", FAIL, why, None, bound, "m")
     si, _ri, _a, err = ee_errors(c.log, c.robot)
     if not err.size:
         return Check("ee_rmse", FAIL, "no states paired with references", None, bound, "m")
     rmse = float(np.sqrt(np.mean(err**2)))
+    if not math.isfinite(rmse):
+        return Check("ee_rmse", FAIL, "the end-effector error is not a number (a NaN position or reference)",
+                     rmse, bound, "m")
     if rmse <= bound:
         return Check("ee_rmse", PASS, f"{rmse:.6g} m <= {bound:g} m", rmse, bound, "m")
     # where it first failed: the first state from which the running RMSE exceeds the bound for good
@@ -477,6 +551,7 @@ def limit_checks(metrics: Metrics, limits: Checks, events: Iterable = ()) -> lis
 
 
 RULES: dict[str, Callable[[_Ctx], Check]] = {
+    "command_shape": _command_shape,
     "commands_finite": _commands_finite,
     "torque_limits": _torque_limits,
     "torque_rate": _torque_rate,

@@ -11,11 +11,14 @@ Definitions (keys carry their units):
   Status with ``applied_*``), ``applied_at_ns - stamp`` of the state it
   answers: the whole loop, state sampling to torque in force.
 - ``state_drops``: states missing from the seq run ``0..max`` (the plant counts from 0).
-- ``command_drops``: commands in the log that never took effect (no applied
-  report), excluding ``commands_in_flight_at_end``: those newer than the last
-  applied command, which the run ended before they could take effect (at most
-  as many as the plant says it still held, so a run in which nothing was ever
-  applied counts every command as dropped).
+- ``command_duplicates``: commands that answer a state an earlier command (lower
+  seq) already answered; ``commands_unusable``: commands that are not one finite
+  value per joint of the states (the plant refuses them). Neither is a drop.
+- ``command_drops``: the other commands in the log that never took effect (no
+  applied report), excluding ``commands_in_flight_at_end``: those newer than the
+  last applied command, which the run ended before they could take effect (at
+  most as many as the plant says it still held, so a run in which nothing was
+  ever applied counts every command as dropped).
 - ``drops`` = ``state_drops + command_drops``.
 - ``max_abs_torque_nm``: the largest applied joint torque (state ``effort``).
 - ``duration_s``: span of the state stamps (run clock).
@@ -103,6 +106,31 @@ def _pending_at_end(log: RunLog) -> int | None:
     return None
 
 
+def _duplicates(cmd) -> np.ndarray:
+    """Seqs of the commands answering a state that a command of lower seq answers too."""
+    order = np.argsort(cmd.seq, kind="stable")
+    _states, first = np.unique(cmd.state_seq[order] % _U32, return_index=True)
+    later = np.ones(len(order), dtype=bool)
+    later[first] = False
+    return np.unique(cmd.seq[order][later])
+
+
+def of_length(log: RunLog, nq: int) -> np.ndarray:
+    """Which commands carry ``nq`` values (bool, per command): the reader keeps a command of any length."""
+    cmd = log.commands
+    if cmd.effort.ndim != 2 or cmd.effort.shape[1] != nq or len(cmd.lengths) != len(cmd):
+        return np.zeros(len(cmd), dtype=bool)
+    return cmd.lengths == nq
+
+
+def usable(log: RunLog, nq: int) -> np.ndarray:
+    """Which commands a plant of ``nq`` joints could apply: one finite value per joint, the test the plant makes
+    (harness.transport.endpoint.command_problem), so that a refused command is neither judged nor a drop."""
+    ok = of_length(log, nq)
+    ok[ok] = np.all(np.isfinite(log.commands.effort[ok]), axis=1)
+    return ok
+
+
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if x.size else math.nan
 
@@ -114,7 +142,9 @@ def compute_metrics(log: RunLog, robot) -> Metrics:
     si, ri, _actual, err = ee_errors(log, robot)
     m["ee_rmse_m"] = _rms(err)
     m["ee_max_err_m"] = float(err.max()) if err.size else math.nan
-    m["joint_rmse_rad"] = _rms(st.q[si] - log.references.q[ri]) if len(si) else math.nan
+    # a controller's references of another length than the states are its error, judged nowhere else: no number
+    same = len(si) and log.references.q.shape[1:] == st.q.shape[1:]
+    m["joint_rmse_rad"] = _rms(st.q[si] - log.references.q[ri]) if same else math.nan
     m["paired_states"] = int(len(si))
     m["unanswered_states"] = int(len(st) - len(si))
 
@@ -128,7 +158,10 @@ def compute_metrics(log: RunLog, robot) -> Metrics:
     seqs = np.unique(st.seq)
     m["state_drops"] = int(seqs[-1] + 1 - len(seqs)) if len(seqs) else 0
     cseqs = np.unique(cmd.seq)
-    unapplied = np.setdiff1d(cseqs, applied.command_seq)
+    duplicates, unusable = _duplicates(cmd), np.unique(cmd.seq[~usable(log, robot.nq)])
+    m["command_duplicates"] = int(len(duplicates))
+    m["commands_unusable"] = int(len(unusable))
+    unapplied = np.setdiff1d(np.setdiff1d(cseqs, applied.command_seq), np.union1d(duplicates, unusable))
     last_applied = int(applied.command_seq.max()) if len(applied.command_seq) else -1
     in_flight = int(np.count_nonzero(unapplied > last_applied))
     pending = _pending_at_end(log)

@@ -77,7 +77,8 @@ class CommandSeries:
     state_seq: np.ndarray
     stamp_ns: np.ndarray
     log_time_ns: np.ndarray
-    effort: np.ndarray  # (N, nq) Nm, gravity included
+    effort: np.ndarray  # (N, nq) Nm, gravity included; a command of another length is a row of NaN here
+    lengths: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # (N,) values each one carried
 
     def __len__(self) -> int:
         return len(self.seq)
@@ -269,7 +270,7 @@ def _read(path: Path, f, ns_wanted: str | None) -> RunLog:
         profile=header.profile,
         states=_states(rows[wire.STATE], path),
         states_raw=_states(rows[wire.STATE_RAW], path),
-        commands=_commands(rows[wire.COMMAND], path),
+        commands=_commands(rows[wire.COMMAND], len(rows[wire.STATE][0][2].position) if rows[wire.STATE] else None),
         references=_references(rows[wire.REFERENCE], path),
         estimates=_estimates(rows[wire.ESTIMATE], path),
         events=[LoggedEvent(m.stamp_ns, s, m) for s, _, m in rows[wire.EVENT]],
@@ -340,13 +341,27 @@ def _states(rows: list, path: Path) -> StateSeries:
     )
 
 
-def _commands(rows: list, path: Path) -> CommandSeries:
+def _commands(rows: list, nq: int | None) -> CommandSeries:
+    """Commands as the controller sent them, of any length: a command is the controller's output, not the
+    harness's, so one of the wrong length is a finding about the run (rule ``command_shape``), never a log
+    that cannot be read. ``nq``: the joints the plant's states carry (None: the length most commands have)."""
+    lengths = _i64([len(m.effort) for _, _, m in rows])
+    if nq is None:
+        nq = int(np.bincount(lengths).argmax()) if len(rows) else 0
+    if len(rows) and bool((lengths == nq).all()):
+        effort = np.stack([m.effort for _, _, m in rows])
+    else:
+        effort = np.full((len(rows), nq), np.nan)
+        for i, (_, _, m) in enumerate(rows):
+            if len(m.effort) == nq:
+                effort[i] = m.effort
     return CommandSeries(
         seq=_i64([s for s, _, _ in rows]),
         state_seq=_i64([m.state_seq for _, _, m in rows]),
         stamp_ns=_i64([m.stamp_ns for _, _, m in rows]),
         log_time_ns=_i64([t for _, t, _ in rows]),
-        effort=_rows([m.effort for _, _, m in rows], path, "command effort"),
+        effort=effort,
+        lengths=lengths,
     )
 
 

@@ -25,6 +25,9 @@ def format_summary(r: RunResult) -> str:
         f"  latency p50/p99  {m.get('latency_p50_ms', float('nan')):8.3f} / {m.get('latency_p99_ms', float('nan')):.3f} ms",
         f"  drops            {m.get('drops', 0)} (states {m.get('state_drops', 0)}, commands {m.get('command_drops', 0)})",
     ]
+    if m.get("command_duplicates") or m.get("commands_unusable"):  # answers that are no drop: rules answered_once, command_shape
+        lines.append(f"  not drops        {m.get('command_duplicates', 0)} duplicate answer(s), "
+                     f"{m.get('commands_unusable', 0)} unusable command(s)")
     kinds = Counter(f"{e.kind}({e.severity})" for e in r.events)
     lines.append("  events           " + (", ".join(f"{k} x{n}" for k, n in sorted(kinds.items())) or "none"))
     for c in r.checks:
