@@ -127,13 +127,15 @@ def conform(command: str, *, robot: str = "serial_3r", clock: str = "lockstep", 
                        "having heard the plant")
         return Conformance(res, [joined, *(c for c in res.checks if c.name in RULES), _exit_check(rc)], rc, run_dir)
     err = box["error"]
-    # Interrupted: the runner stopped waiting because the controller had exited (gave_up)
-    joined = _why_not_joined(run_dir, proc.returncode if isinstance(err, Interrupted) else None, timeout_s)
-    if joined is None or not isinstance(err, (RunError, Interrupted)):
-        if isinstance(err, HilError):
-            raise type(err)(f"{err}\ncontroller output ({run_dir / CONTROLLER_LOG}):\n{tail(run_dir / CONTROLLER_LOG)}") \
-                from None
+    if not isinstance(err, (RunError, Interrupted)):
         raise err
+    # Interrupted: the runner stopped waiting because the controller had exited (gave_up)
+    exited = proc.returncode if isinstance(err, Interrupted) else None
+    joined = _why_not_joined(run_dir, exited, timeout_s)
+    if joined is None and exited is not None:
+        joined = Check("joined", FAIL, f"the controller exited with status {exited} before it joined", exited, 0)
+    if joined is None:  # not the controller's handshake: the run could not be made
+        raise RunError(f"{err}\ncontroller output ({run_dir / CONTROLLER_LOG}):\n{tail(run_dir / CONTROLLER_LOG)}") from None
     return Conformance(None, [joined, Check("exit_status", SKIP, "the run never started")], rc, run_dir)
 
 
@@ -161,7 +163,7 @@ def _exit_check(rc: int | None) -> Check:
 
 def _why_not_joined(run_dir: Path, exited: int | None, timeout_s: float) -> Check | None:
     """Why the controller did not join, from the run's log (what the recorder heard before the run was given up);
-    None when the plant was not ready either: then the run failed, not the controller."""
+    None when the plant was not ready either (the run failed, not the controller) or the controller did join."""
     from harness.log.reader import read_log
 
     try:
@@ -182,12 +184,12 @@ def _why_not_joined(run_dir: Path, exited: int | None, timeout_s: float) -> Chec
         if vocab.PLANT not in heard:
             return Check("joined", FAIL, f"the controller's ready never named the plant as heard (heard {heard})")
         return None  # it joined: what ended the run is not the controller's handshake
-    if exited is not None:
-        return Check("joined", FAIL, f"the controller exited with status {exited} before it joined", exited, 0)
     rec = log.metadata.get("recorder", {})
     forged = int(rec.get("samples_unauthenticated", 0) or 0)
     if forged:
         return Check("joined", FAIL, f"no ready status with the run key's MAC within {timeout_s:g} s; {forged} message(s) "
                      f"on the run's namespace without it ({rec.get('unauthenticated_keys', '')}): signed with "
                      "another key?", forged, 0)
+    if exited is not None:
+        return Check("joined", FAIL, f"the controller exited with status {exited} before it joined", exited, 0)
     return Check("joined", FAIL, f"the controller sent no ready status within {timeout_s:g} s")
