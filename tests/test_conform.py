@@ -51,7 +51,9 @@ def test_conform_runs_with_a_real_runs_defaults_and_keeps_the_controllers_output
 
 def test_a_controller_that_answers_twice_fails_answered_once_and_its_duplicates_are_no_drops(tmp_path):
     c = _conform(tmp_path, "twice")
-    checks = _only_failing(c, "answered_once")
+    checks = _by_name(c)
+    assert not c.passed and checks["answered_once"].verdict == "fail"
+    assert all(checks[n].passed for n in ("joined", "command_shape", "sequence", "complete", "latency", "exit_status"))
     assert "200 state(s) answered more than once" in checks["answered_once"].detail
     m = c.result.metrics
     assert m["command_duplicates"] == 200 and m["command_drops"] == 0 and m["drops"] == 0, m
@@ -65,6 +67,8 @@ def test_a_controller_that_names_the_wrong_state_fails_sequence_and_refused(tmp_
     assert "answer a state the plant never sent" in checks["sequence"].detail, checks["sequence"].line()
     assert checks["refused"].verdict == "fail" and "not one of the last" in checks["refused"].detail
     assert checks["answered_once"].passed and checks["exit_status"].passed
+    m = c.result.metrics
+    assert m["commands_unusable"] == m["commands"] > 0 and m["command_drops"] == 0, m
 
 
 def test_a_controller_that_sends_nan_fails_command_shape_and_commands_finite(tmp_path):
@@ -83,7 +87,7 @@ def test_a_silent_controller_fails_for_sending_no_command(tmp_path):
     checks = _by_name(c)
     assert not c.passed and checks["joined"].passed and checks["exit_status"].passed
     assert checks["commands_finite"].verdict == "fail" and checks["commands_finite"].detail == "no commands in the log"
-    assert checks["sequence"].verdict == "fail" and "never answered" in checks["sequence"].detail
+    assert checks["command_shape"].verdict == "skip" and checks["answered_once"].verdict == "skip"
 
 
 def test_a_controller_with_the_wrong_key_is_said_not_to_have_joined(tmp_path):

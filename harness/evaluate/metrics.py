@@ -13,7 +13,8 @@ Definitions (keys carry their units):
 - ``state_drops``: states missing from the seq run ``0..max`` (the plant counts from 0).
 - ``command_duplicates``: commands that answer a state an earlier command (lower
   seq) already answered; ``commands_unusable``: commands that are not one finite
-  value per joint of the states (the plant refuses them). Neither is a drop.
+  value per joint of the robot, or that answer a state the log does not have
+  (the plant refuses them). Neither is a drop.
 - ``command_drops``: the other commands in the log that never took effect (no
   applied report), excluding ``commands_in_flight_at_end``: those newer than the
   last applied command, which the run ended before they could take effect (at
@@ -158,7 +159,8 @@ def compute_metrics(log: RunLog, robot) -> Metrics:
     seqs = np.unique(st.seq)
     m["state_drops"] = int(seqs[-1] + 1 - len(seqs)) if len(seqs) else 0
     cseqs = np.unique(cmd.seq)
-    duplicates, unusable = _duplicates(cmd), np.unique(cmd.seq[~usable(log, robot.nq)])
+    unknown = ~np.isin(cmd.state_seq % _U32, st.seq % _U32)
+    duplicates, unusable = _duplicates(cmd), np.unique(cmd.seq[~usable(log, robot.nq) | unknown])
     m["command_duplicates"] = int(len(duplicates))
     m["commands_unusable"] = int(len(unusable))
     unapplied = np.setdiff1d(np.setdiff1d(cseqs, applied.command_seq), np.union1d(duplicates, unusable))
