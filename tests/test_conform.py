@@ -75,10 +75,12 @@ def test_a_controller_that_sends_nan_fails_command_shape_and_commands_finite(tmp
     c = _conform(tmp_path, "nan")
     checks = _by_name(c)
     assert not c.passed and checks["joined"].passed and checks["sequence"].passed and checks["answered_once"].passed
-    assert checks["command_shape"].verdict == "fail" and "200 with non-finite values" in checks["command_shape"].detail
+    n = c.result.metrics["commands"]  # every answer refused: each period held, the watchdog stops the arm at 50 ms
+    assert c.result.outcome == "aborted" and 5 <= n < 200, (c.result.outcome, n)
+    assert checks["command_shape"].verdict == "fail" and f"{n} with non-finite values" in checks["command_shape"].detail
     assert checks["commands_finite"].verdict == "fail"
     assert "non-finite values at joints [0]" in checks["refused"].detail
-    assert c.result.metrics["commands_unusable"] == 200 and c.result.metrics["command_drops"] == 0
+    assert c.result.metrics["commands_unusable"] == n and c.result.metrics["command_drops"] == 0
 
 
 def test_a_silent_controller_fails_for_sending_no_command(tmp_path):
@@ -115,7 +117,8 @@ def test_wrong_length_commands_fail_command_shape_and_no_rule_crashes(tmp_path):
     checks = _by_name(c)
     assert not c.passed and checks["joined"].passed and checks["sequence"].passed
     assert checks["command_shape"].verdict == "fail"
-    assert "200 with 4 values, robot serial_3r has 3 joints" in checks["command_shape"].detail
+    n = c.result.metrics["commands"]  # every answer refused: the watchdog stops the arm at 50 ms of plant time
+    assert c.result.outcome == "aborted" and f"{n} with 4 values, robot serial_3r has 3 joints" in checks["command_shape"].detail
     assert checks["torque_limits"].verdict == "skip" and "command_shape" in checks["torque_limits"].detail
     assert "4 values, robot has 3 joints" in checks["refused"].detail
     assert not any("could not evaluate" in chk.detail for chk in c.result.checks), [x.line() for x in c.result.checks]
