@@ -28,10 +28,13 @@ def _cmd_suite(args: argparse.Namespace) -> int:
 
         cluster = ClusterRun(args.cluster)  # an unreachable scheduler fails here, before anything is written
     with stop_on_signals() as stop:
-        res = run_suite(args.suite, jobs=args.jobs, out=args.out, baseline=args.baseline,
-                        update_baseline=args.update_baseline, say=lambda s: print(s, file=sys.stderr, flush=True),
-                        interrupt=stop.event, cluster=cluster, arms=arms, resume=args.resume, history=args.history,
-                        cold=args.cold)
+        try:
+            res = run_suite(args.suite, jobs=args.jobs, out=args.out, baseline=args.baseline,
+                            update_baseline=args.update_baseline, say=lambda s: print(s, file=sys.stderr, flush=True),
+                            interrupt=stop.event, cluster=cluster, arms=arms, resume=args.resume,
+                            history=args.history, cold=args.cold)
+        except Interrupted as exc:  # a signal while the suite was being expanded: its own exit status
+            raise Interrupted(str(exc), stop.signum or signal.SIGINT) from None
     c = res.counts()
     print(f"{'PASS' if res.passed else 'FAIL'}  suite {res.name}: {c['passed']}/{c['total']} passed, {c['failed']} failed checks, "
           f"{c['regressed']} regressed, {c['errors']} could not run, {res.wall_s:.1f} s with {res.jobs} worker(s)"

@@ -32,7 +32,7 @@ from typing import Any, Callable, ClassVar, Literal
 
 from pydantic import ConfigDict, Field, ValidationInfo, field_validator
 
-from harness.contract.strict import Strict
+from harness.contract.strict import MAX_WAIT_S, Strict
 
 ENTRY_POINT_GROUP = "hil.controllers"
 
@@ -189,7 +189,8 @@ class ExternalController(ControllerConfig):
     (namespace, endpoints, the run key's file, the wire version) and waits for the controller to join."""
 
     kind: Literal["external"] = "external"
-    external_timeout_s: float = Field(60.0, gt=0, description="how long the runner waits for the controller to join")
+    external_timeout_s: float = Field(60.0, gt=0, le=MAX_WAIT_S,
+                                      description="how long the runner waits for the controller to join")
 
 
 @register_controller(ExternalController)

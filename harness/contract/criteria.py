@@ -39,7 +39,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, PrivateAttr, model_validator
 
-from harness.contract.strict import Strict
+from harness.contract.strict import MAX_WAIT_S, Strict
 
 Grade = Literal["success", "acceptable", "failure"]
 SUCCESS: Grade = "success"
@@ -134,6 +134,8 @@ class Bound:
 def parse_bound(raw: str | float, unit: str) -> Bound:
     """A bound of a metric measured in ``unit``; ValueError saying what is wrong."""
     if isinstance(raw, (int, float)) and not isinstance(raw, bool):
+        if not math.isfinite(raw):
+            raise ValueError(f"{raw!r} is not a finite bound")
         return Bound("<=", -math.inf, float(raw), f"<= {raw:g} {unit}".strip(), unit)
     m = _BOUND.match(str(raw))
     if not m:
@@ -144,6 +146,9 @@ def parse_bound(raw: str | float, unit: str) -> Bound:
         known = ", ".join(repr(k) for k in scales if k) or "none (a count)"
         raise ValueError(f"unit {u!r} in {raw!r} does not measure {unit or 'a count'}: use {known}")
     s = scales[u]
+    numbers = [float(m[k]) for k in ("x", "lo", "hi") if m[k] is not None]
+    if not all(math.isfinite(x * s) for x in numbers):  # "1e400" reads as infinity: no bound at all
+        raise ValueError(f"{raw!r}: its number is beyond a float's range (about 1.8e308): write a finite bound")
     if m["op"]:
         x = float(m["x"]) * s
         return Bound(m["op"], x, x, str(raw).strip(), u, s)
@@ -158,10 +163,18 @@ class Window(Strict):
 
     after: Literal["start", "onset"] | int = Field("start", description="start: the run's start; onset: the first "
                                                    "disturbance onset; i: disturbance i's onset (0-based)")
-    delay_s: float = Field(0.0, ge=0, description="the window opens this long after that")
-    for_s: float | None = Field(None, gt=0, description="and lasts this long (default: to the end of the run)")
-    eventually_within_s: float | None = Field(None, gt=0, description="the bound must hold from at most this "
-                                              "long after the window opens to its end")
+    delay_s: float = Field(0.0, ge=0, le=MAX_WAIT_S, description="the window opens this long after that")
+    for_s: float | None = Field(None, gt=0, le=MAX_WAIT_S, description="and lasts this long (default: to the end "
+                                "of the run)")
+    eventually_within_s: float | None = Field(None, gt=0, le=MAX_WAIT_S, description="the bound must hold from at "
+                                              "most this long after the window opens to its end")
+
+    @model_validator(mode="after")
+    def _judges_something(self):
+        if self.for_s is not None and self.eventually_within_s is not None and self.eventually_within_s >= self.for_s:
+            raise ValueError(f"eventually_within_s ({self.eventually_within_s:g}) is not under for_s ({self.for_s:g}): "
+                             "the window would end before anything in it is judged")
+        return self
 
     def describe(self) -> str:
         start = ("the start" if self.after == "start" else "the first onset" if self.after == "onset"
@@ -267,6 +280,25 @@ class Onsets:
         if i is not None:
             self.of[i] = t_s
             self.first = t_s if self.first is None else min(self.first, t_s)
+
+
+def earliest_judged(c: Criterion, onsets_s: list[float]) -> float | None:
+    """The earliest run time what ``c`` judges can start, from each disturbance's earliest onset (its
+    ``onset_s``; a condition onset is watched from then); None when it waits for an onset the scenario
+    lacks (then it is skipped, which a matrix's no-disturbance cell relies on). The scenario refuses a
+    criterion whose earliest start is past the run's end: it could only ever be skipped."""
+    w = c.window
+    if w.after == "start":
+        start = 0.0
+    elif w.after == "onset":
+        if not onsets_s:
+            return None
+        start = min(onsets_s)
+    else:
+        if not 0 <= w.after < len(onsets_s):
+            return None
+        start = onsets_s[w.after]
+    return start + w.delay_s + (w.eventually_within_s or 0.0)
 
 
 def window_span(c: Criterion, onsets: Onsets, duration_s: float) -> tuple[float, float] | str:

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
 from pydantic import Field, ValidationError
 
 from harness.contract.errors import RobotError
+from harness.contract.files import load_yaml
 from harness.contract.strict import Strict
 
 DESCRIPTION_SUFFIXES = (".urdf", ".xml", ".mjcf")
@@ -88,12 +88,7 @@ def robot_file(spec: RobotSpec | dict) -> RobotFile:
     path = Path(spec)
     if path.suffix.lower() not in MAPPING_SUFFIXES:
         return RobotFile(file=str(path))
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise RobotError(f"{path}: cannot read the robot mapping: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise RobotError(f"{path}: not valid YAML: {exc}") from None
+    data = load_yaml(path, RobotError, what="robot mapping")
     if not isinstance(data, dict):
         raise RobotError(f"{path}: expected a robot mapping (file, ee_frame, joints, ...), got {type(data).__name__}")
     try:

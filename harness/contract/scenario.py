@@ -29,11 +29,12 @@ from harness.contract.controllers import (
     registration,
     validate_controller,
 )
-from harness.contract.criteria import Criterion
+from harness.contract.criteria import Criterion, earliest_judged
 from harness.contract.errors import ScenarioError
+from harness.contract.files import parse_yaml, read_user_text
 from harness.contract.paths import PathSpec
 from harness.contract.robot_file import RobotFile, RobotSpec, anchor_robot, robot_label
-from harness.contract.strict import Strict
+from harness.contract.strict import MAX_WAIT_MS, MAX_WAIT_S, Strict
 
 # ---------------------------------------------------------------- disturbances
 
@@ -131,12 +132,12 @@ ONSET_TOLERANCE_S = 1e-12  # a disturbance acts from this much before its onset:
 
 
 class _Disturbance(Strict):
-    onset_s: float = Field(0.0, ge=0, description="s, the time the disturbance starts acting; with onset_when, the "
+    onset_s: float = Field(0.0, ge=0, le=MAX_WAIT_S, description="s, the time the disturbance starts acting; with onset_when, the "
                            "time from which the condition is watched")
-    end_s: float | None = Field(None, gt=0, description="s, the time it stops (default: never); for time onsets")
+    end_s: float | None = Field(None, gt=0, le=MAX_WAIT_S, description="s, the time it stops (default: never); for time onsets")
     onset_when: Condition | None = Field(None, description="start instead when this first holds on the arm's true "
                                          "state (the plant checks each physics step): ee_near or joint_speed")
-    duration_s: float | None = Field(None, gt=0, description="s, with onset_when: how long it acts from the moment "
+    duration_s: float | None = Field(None, gt=0, le=MAX_WAIT_S, description="s, with onset_when: how long it acts from the moment "
                                      "the condition held (default: to the end of the run)")
     profile: Profile = Field(Constant(), description="its strength over time (docs/faults.md): constant, ramp, "
                              "sine, impulse or piecewise")
@@ -363,11 +364,11 @@ class Latency(Strict):
     """A latency of ``constant_ms`` plus a random part: uniform on [0, random_ms] or exponential with that mean;
     plus, with probability ``spike_probability`` per message, a spike of ``spike_ms`` more."""
 
-    constant_ms: float = Field(0.0, ge=0)
-    random_ms: float = Field(0.0, ge=0)
+    constant_ms: float = Field(0.0, ge=0, le=MAX_WAIT_MS)
+    random_ms: float = Field(0.0, ge=0, le=MAX_WAIT_MS)
     distribution: Literal["uniform", "exponential"] = "uniform"
     spike_probability: float = Field(0.0, ge=0, le=1)
-    spike_ms: float = Field(0.0, ge=0)
+    spike_ms: float = Field(0.0, ge=0, le=MAX_WAIT_MS)
 
 
 class BurstLoss(Strict):
@@ -385,8 +386,8 @@ class BurstLoss(Strict):
 class Partition(Strict):
     """Nothing crosses the link for ``duration_s`` from ``onset_s``: every state and command is lost."""
 
-    onset_s: float = Field(..., ge=0)
-    duration_s: float = Field(..., gt=0)
+    onset_s: float = Field(..., ge=0, le=MAX_WAIT_S)
+    duration_s: float = Field(..., gt=0, le=MAX_WAIT_S)
 
 
 class CommandDuplication(Strict):
@@ -395,7 +396,7 @@ class CommandDuplication(Strict):
     comes due after it took effect is refused as stale."""
 
     probability: float = Field(..., gt=0, le=1, description="per command")
-    lag_ms: float = Field(0.0, ge=0, description="ms from the original's time to take effect to the copy's")
+    lag_ms: float = Field(0.0, ge=0, le=MAX_WAIT_MS, description="ms from the original's time to take effect to the copy's")
 
 
 class CommandReorder(Strict):
@@ -404,7 +405,7 @@ class CommandReorder(Strict):
     comes due after a newer one took effect is refused as stale."""
 
     probability: float = Field(..., gt=0, le=1, description="per command")
-    delay_ms: float = Field(..., gt=0, description="ms added to the held-back command's latency")
+    delay_ms: float = Field(..., gt=0, le=MAX_WAIT_MS, description="ms added to the held-back command's latency")
 
 
 class Jitter(Strict):
@@ -459,6 +460,7 @@ class RobotFacts(Protocol):
 RobotOf = Callable[[RobotSpec], RobotFacts]  # a robot by name or file; ValueError (saying why) when unusable
 
 
+NAME_MAX = 200  # characters of a scenario's name: the run folder adds a stamp, a suite job an override suffix
 WATCHDOG_PERIODS = 5  # the default watchdog, in control periods: 50 ms at 100 Hz, 25 ms at 200 Hz
 WATCHDOG_MIN_MS = 20.0  # and never less than this
 
@@ -468,7 +470,8 @@ class Scenario(Strict):
     robot name and the fields sized by the robot; ``resolve_controller`` False keeps the controller
     section unresolved (see harness.contract.controllers)."""
 
-    name: str = Field(..., pattern=r"^[A-Za-z0-9_.-]+$", description="used in the run folder's name")
+    name: str = Field(..., pattern=r"^[A-Za-z0-9_.-]+$", max_length=NAME_MAX, description="used in the run folder's "
+                      "name (with a time stamp: a file name has at most 255 bytes)")
     description: str = ""
     robot: RobotSpec = Field("serial_3r", description="a built-in arm's name, a URDF/MJCF/robot-mapping file, or "
                              "a mapping {file, ee_frame, joints, q_home, tau_rate_max, limits} (harness.contract.robot_file)")
@@ -482,9 +485,10 @@ class Scenario(Strict):
     path: PathSpec
     disturbances: list[DisturbanceSpec] = []
     jitter: Jitter = Jitter()
-    watchdog_ms: float | None = Field(None, gt=0, description="realtime: no fresh command for this long stops the arm; "
+    watchdog_ms: float | None = Field(None, gt=0, le=MAX_WAIT_MS, description="realtime: no fresh command for this long stops the arm; "
                                       "default: WATCHDOG_PERIODS control periods, never under WATCHDOG_MIN_MS")
-    lockstep_timeout_s: float = Field(10.0, gt=0, description="lockstep: wall time to wait for a command before declaring the controller dead")
+    lockstep_timeout_s: float = Field(10.0, gt=0, le=MAX_WAIT_S, description="lockstep: wall time to wait for a command "
+                                      "before declaring the controller dead")
     checks: Checks = Checks()
     criteria: list[Criterion] = Field([], description="expectations judged one by one, each SUCCESS, ACCEPTABLE or "
                                       "FAILURE (harness.contract.criteria)")
@@ -533,6 +537,12 @@ class Scenario(Strict):
             if isinstance(c.window.after, int) and not 0 <= c.window.after < len(self.disturbances):
                 raise ValueError(f"criteria.{i}.window.after: disturbance {c.window.after} does not exist "
                                  f"(the scenario has {len(self.disturbances)})")
+            # a condition onset is watched from onset_s: no disturbance starts before it
+            opens = earliest_judged(c, [d.onset_s for d in self.disturbances])
+            if opens is not None and opens >= self.duration_s:
+                raise ValueError(f"criteria.{i}.window: what it judges starts at {opens:g} s at the earliest "
+                                 f"({c.window.describe()}), not before the run's end at {self.duration_s:g} s: "
+                                 "it would never judge anything")
         if sum(isinstance(d, Backlash) for d in self.disturbances) > 1:
             raise ValueError("more than one backlash: a transmission has one play; give its per-joint widths in one")
         for i, d in enumerate(self.disturbances):
@@ -625,10 +635,7 @@ def parse_scenario(text: str, source: str = "<string>", overrides: dict | None =
                    robots: RobotOf | None = None, resolve_controller: bool = True, folder: Path | None = None) -> Scenario:
     """Validate scenario YAML. ``robots``: check the robot and what it sizes (see ``Scenario``); ``folder``:
     where relative controller files are (they become absolute and must exist)."""
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ScenarioError(f"{source}: not valid YAML: {exc}") from None
+    data = parse_yaml(text, source, ScenarioError)
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: expected a mapping of fields at the top level, got {type(data).__name__}")
     if overrides:
@@ -654,10 +661,7 @@ def load_scenario(path: str | Path, overrides: dict | None = None, *, robots: Ro
                   resolve_controller: bool = True) -> Scenario:
     """``parse_scenario`` of a file; relative controller files are taken relative to it."""
     path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ScenarioError(f"{path}: cannot read: {exc.strerror}") from None
+    text = read_user_text(path, ScenarioError, what="scenario")
     return parse_scenario(text, str(path), overrides, robots=robots, resolve_controller=resolve_controller,
                           folder=path.parent)
 
@@ -685,8 +689,8 @@ def declared_expectation(path: str | Path) -> str:
     """The ``expect`` a scenario file declares, read without validating it: a scenario that must be refused
     (``expect: error``) is usually one that does not validate or cannot be prepared."""
     try:
-        data = yaml.safe_load(Path(path).read_text())
-    except (OSError, yaml.YAMLError):
+        data = parse_yaml(read_user_text(path, ScenarioError), str(path), ScenarioError)
+    except ScenarioError:
         return "success"
     v = data.get("expect") if isinstance(data, dict) else None
     return v if v in ("success", "failure", "error") else "success"

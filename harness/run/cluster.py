@@ -67,10 +67,14 @@ def arms_env(arms: dict[str, list[str]]) -> str:
 def check_reachable(address: str) -> None:
     """A one-line ClusterError unless something listens at ``address`` (tcp://HOST:PORT), within seconds."""
     u = urlparse(address if "://" in address else f"tcp://{address}")
-    if u.scheme not in ("tcp", "tls") or not u.hostname or not u.port:
+    try:
+        port = u.port  # urlparse raises for a port out of 0..65535 or not a number, on first reading
+    except ValueError:
+        raise ClusterError(f"scheduler address {address!r}: the port is not a number in 1..65535") from None
+    if u.scheme not in ("tcp", "tls") or not u.hostname or not port:
         raise ClusterError(f"scheduler address {address!r}: expected tcp://HOST:PORT")
     try:
-        with socket.create_connection((u.hostname, u.port), timeout=CONNECT_TIMEOUT_S / 2):
+        with socket.create_connection((u.hostname, port), timeout=CONNECT_TIMEOUT_S / 2):
             pass
     except OSError as exc:
         raise ClusterError(f"cannot reach the Dask scheduler at {address}: {exc.strerror or exc}") from None

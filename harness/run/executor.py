@@ -12,6 +12,7 @@ import contextlib
 import datetime as _dt
 import hashlib
 import json
+import os
 import queue
 import select
 import signal
@@ -26,16 +27,18 @@ from pathlib import Path
 from typing import Callable, Protocol
 
 import yaml
+from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
 
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import ClusterError, SuiteError
+from harness.contract.files import load_json, load_yaml
 from harness.contract.scenario import declared_expectation
 from harness.evaluate.baseline import Baseline, compare, load_baseline, tolerances_from, write_baseline
 from harness.evaluate.verdict import ERROR, FAIL, PASS, Verdict
 from harness.present.history import history_folder, load_nights, record_night
 from harness.present.suite_report import write_reports, write_summary
 from harness.run.processes import tail
-from harness.run.suite import Job, load_suite
+from harness.run.suite import Job, load_suite, read_suite_spec
 
 STDERR_TAIL = 40
 
@@ -401,29 +404,80 @@ class Engine(Protocol):
     def close(self) -> None: ...
 
 
+class _Row(BaseModel):
+    """What the reports read of a kept check or regression: a summary.json is a file anyone can edit."""
+
+    model_config = ConfigDict(extra="allow")
+
+
+class _CheckRow(_Row):
+    name: str
+    verdict: Verdict
+    passed: bool
+    message: str
+
+
+class _RegressionRow(_Row):
+    text: str
+
+
+_JOB_RESULT = TypeAdapter(JobResult)
+
+
+def _kept_result(d: object) -> JobResult:
+    """A summary row as a JobResult, every field of the type the reports read (ValueError otherwise)."""
+    if not isinstance(d, dict):
+        raise ValueError(f"a scenario entry is {type(d).__name__}, not a mapping")
+    known = {f.name for f in fields(JobResult)}
+    r = _JOB_RESULT.validate_python({k: v for k, v in d.items() if k in known})
+    for c in r.checks:
+        _CheckRow.model_validate(c)
+    for g in r.regressions:
+        _RegressionRow.model_validate(g)
+    return r
+
+
 def finished_in(out: Path) -> tuple[str, dict[str, JobResult]]:
     """The suite's name and the jobs an earlier run of it finished in ``out`` (pass or fail; an error runs
     again), by id."""
     p = out / "summary.json"
     if not out.is_dir():
         raise SuiteError(f"--resume {out}: no such folder")
+    if not p.exists():
+        raise SuiteError(f"--resume {out}: no summary.json in it (not the output folder of a suite)")
+    doc = load_json(p, SuiteError, what="suite summary")
     try:
-        doc = json.loads(p.read_text())
-        done = [JobResult.from_dict(d) for d in doc["scenarios"]]
+        if not isinstance(doc, dict) or not isinstance(doc.get("scenarios"), list) or "suite" not in doc:
+            raise ValueError("no suite name and scenario list")
+        done = [_kept_result(d) for d in doc["scenarios"]]
         name = str(doc["suite"])
-    except OSError:
-        raise SuiteError(f"--resume {out}: no summary.json in it (not the output folder of a suite)") from None
-    except (ValueError, KeyError, TypeError):
-        raise SuiteError(f"--resume {out}: its summary.json is not a suite summary") from None
+    except (ValueError, ValidationError) as exc:  # ValidationError is a ValueError; its text is many lines
+        why = (str(exc).splitlines() or ["?"])[0] if not isinstance(exc, ValidationError) else \
+            f"{exc.error_count()} field(s) of the wrong type, e.g. {'.'.join(map(str, exc.errors()[0]['loc']))}"
+        raise SuiteError(f"--resume {out}: its summary.json is not a suite summary ({why})") from None
     return name, {r.id: r for r in done if r.verdict in (PASS, FAIL)}
 
 
 def _suite_name(path: Path) -> str | None:
     try:
-        raw = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError):
+        raw = load_yaml(path, SuiteError, what="suite")
+    except SuiteError:
         return None
     return str(raw["name"]) if isinstance(raw, dict) and "name" in raw else None
+
+
+def output_folder(out: Path, flag: str = "--out") -> Path:
+    """``out`` made (if need be) and checked writable before a suite writes anything: one line, not a traceback."""
+    if out.exists() and not out.is_dir():
+        raise SuiteError(f"{flag} {out}: a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".hil-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise SuiteError(f"{flag} {out}: cannot write there: {exc.strerror or exc}") from None
+    return out
 
 
 def _local_results(todo: list[Job], jobs: int, out: Path, workers: Workers,
@@ -486,13 +540,13 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
         was, kept = finished_in(out)  # before load_suite writes variants into it
     if out is None:
         out = Path("runs") / f"suite-{path.stem}-{started.strftime('%Y%m%d-%H%M%S')}"
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    read_suite_spec(path)  # a suite that is refused leaves no folder behind
+    out = output_folder(Path(out), "--resume" if resume is not None else "--out")
     if resume is not None:
         name = _suite_name(path)  # None: unreadable, and load_suite says why before it writes anything
         if name is not None and was != name:
             raise SuiteError(f"--resume {out}: that folder holds suite {was!r}, not {name!r}")
-    suite = load_suite(path, out)
+    suite = load_suite(path, out, interrupt)
     kept = {k: r for k, r in kept.items() if k in {j.id for j in suite.jobs}}
     todo = [j for j in suite.jobs if j.id not in kept]
     live = sys.stderr.isatty() if live is None else live

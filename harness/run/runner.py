@@ -32,6 +32,7 @@ from harness.contract import vocabulary as vocab
 from harness.contract.controllers import ExternalController, file_attachment_name
 from harness.contract.criteria import FAILURE
 from harness.contract.errors import HilError, Interrupted, RunError, ScenarioError
+from harness.contract.files import read_user_text
 from harness.contract.reference import JointReference, reference_bytes
 from harness.contract.scenario import Scenario, load_scenario
 from harness.evaluate.checks import check_log
@@ -129,7 +130,7 @@ def prepare(path: str | Path, *, plant: str | None = None, clock: str | None = N
     zenoh_configs = node_configs(zenoh_config)
     for file in set(zenoh_configs.values()):
         read_config(file)  # a missing or broken file is the user's error, before anything is made
-    text = path.read_text()
+    text = read_user_text(path, ScenarioError, what="scenario")  # attached to the log as written
     try:  # e.g. a model file for another robot: refused here, not after the processes started
         scenario.controller.preflight(load_robot(scenario.robot), 1.0 / scenario.control_rate_hz)
     except HilError as exc:
@@ -251,14 +252,25 @@ class Launched:
 
 
 def _run_dir(out: Path, name: str) -> Path:
+    """A new folder under ``out``; a name already taken (by anything: a folder, a file, a dangling
+    symlink, another runner this second) gets the next number."""
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    d = out / f"{name}-{stamp}"
-    n = 1
-    while d.exists():
-        n += 1
-        d = out / f"{name}-{stamp}-{n}"
-    d.mkdir(parents=True)
-    return d
+    if out.exists() and not out.is_dir():
+        raise RunError(f"--out {out}: a file, not a folder for run folders")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file further up, a read-only place
+        raise RunError(f"--out {out}: cannot make the folder for run folders: {exc.strerror or exc}") from None
+    for n in range(1, 1000):
+        d = out / (f"{name}-{stamp}" if n == 1 else f"{name}-{stamp}-{n}")
+        try:
+            d.mkdir()
+            return d
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise RunError(f"--out {out}: cannot make the run folder {d.name}: {exc.strerror or exc}") from None
+    raise RunError(f"--out {out}: every run folder name for {name}-{stamp} is taken")
 
 
 NETNS_ENV = "HIL_NETNS_"  # + the module, upper case: HIL_NETNS_CONTROLLER=NS runs the controller in netns NS

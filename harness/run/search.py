@@ -18,8 +18,9 @@ scale it (ms rather than s). Integers go toward 0 or the bound nearest it; choic
 Several fields shrink together, each toward its simplest value.
 
 What counts as failing is ``failed(result)``: one function, so a richer verdict can be switched in there. A
-point that does not validate (or that prepare refuses as infeasible) is an ``error`` point: reported, never a
-finding.
+point that cannot be made (it does not validate, or prepare refuses it as infeasible) ends the search as an
+error (exit 2, ``SearchError`` naming the point and why): counted as passing it would steer hypothesis away
+from it and end in "none found", which is not what was learnt. The base scenario must validate before any run.
 """
 
 from __future__ import annotations
@@ -40,8 +41,10 @@ from pydantic import Field
 from harness.contract import vocabulary as vocab
 from harness.contract.criteria import FAILURE
 from harness.contract.errors import HilError, Interrupted, ScenarioError, SearchError
+from harness.contract.scenario import load_scenario
 from harness.contract.strict import Strict
 from harness.evaluate.metrics import json_safe
+from harness.model.robots import load_robot
 from harness.run.runner import RunResult, run_scenario
 from harness.run.suite import (
     label_of,
@@ -194,6 +197,9 @@ class _Evaluator:
             return False
         self.cache[key] = p
         self.points.append(p)
+        if p.verdict == ERROR:
+            self.say(f"[{p.n}/{self.budget}] {_describe(values)}: ERROR - {p.why[:140]}")
+            return False
         if p.verdict == FAIL and self.first_failure is None:
             self.first_failure = p
         what = f"{p.verdict.upper():5} {_key_metric(p.metrics)}" if p.verdict != ERROR else "ERROR"
@@ -213,9 +219,11 @@ class _Evaluator:
         t0 = time.monotonic()
         try:
             res = run_scenario(path, out=folder, interrupt=self.interrupt)
-        except ScenarioError as exc:  # the point is not a scenario (or not a feasible one): a harness error, no finding
-            return Point(n, dict(values), name, ERROR, str(path), why=str(exc).splitlines()[-1].strip(),
-                         wall_s=time.monotonic() - t0)
+        except ScenarioError as exc:  # the point is not a scenario (or not a feasible one): the search cannot go on
+            why = str(exc).splitlines()[-1].strip()
+            self.stopped = SearchError(f"point {n} ({_describe(values)}) cannot be made: {why}; keep --vary within "
+                                       "values that make a valid scenario")
+            return Point(n, dict(values), name, ERROR, str(path), why=why, wall_s=time.monotonic() - t0)
         except Interrupted:  # a signal between two runs: stop, and report what was found so far
             self.interrupted = True
             return None
@@ -263,6 +271,10 @@ def search(scenario: str | Path, varies: list[str], *, budget: int = 20, out: st
     if not scenario.is_file():
         raise SearchError(f"{scenario}: no such scenario file")
     parsed = [parse_vary(v) for v in varies]
+    try:
+        load_scenario(scenario, robots=load_robot)  # a base that is no scenario would make every point an error
+    except ScenarioError as exc:
+        raise SearchError(f"{exc}") from None
     base = read_scenario_data(scenario, str(scenario))
     fields = scenario_fields(base, scenario)
     for v in parsed:
@@ -291,8 +303,8 @@ def search(scenario: str | Path, varies: list[str], *, budget: int = 20, out: st
         found = find(strategy, ev, settings=conf, random=random.Random(seed))
     except NoSuchExample:
         found = None
-    if isinstance(ev.stopped, HilError):
-        raise ev.stopped
+    if ev.stopped is not None:
+        found = None  # no worst file of a search that could not be finished; search.json keeps every point
     res = SearchResult(str(scenario), out, parsed, budget, seed, ev.points, first_failure=ev.first_failure,
                        wall_s=time.monotonic() - t0, interrupted=ev.interrupted)
     if found is not None:
@@ -305,5 +317,8 @@ def search(scenario: str | Path, varies: list[str], *, budget: int = 20, out: st
         "runs": len(res.points), "wall_s": res.wall_s, "interrupted": res.interrupted,
         "worst": asdict(res.worst) if res.worst else None, "worst_path": str(res.worst_path) if res.worst_path else None,
         "first_failure": asdict(res.first_failure) if res.first_failure else None,
-        "points": [asdict(p) for p in res.points]}, indent=2, default=str))
+        "points": [asdict(p) for p in res.points],
+        "stopped": str(ev.stopped) if ev.stopped is not None else None}, indent=2, default=str))
+    if ev.stopped is not None:
+        raise ev.stopped
     return res

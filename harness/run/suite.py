@@ -44,7 +44,10 @@ in [low, high] when both are ints; ``seed`` defaults to 0, so a suite draws the
 same points on every run). A value drawn twice runs once. The path must exist in
 the validated base scenario (defaults count: ``jitter.command_latency`` can be
 swept in a scenario that never mentions jitter); a missing one is a SuiteError
-naming the suite, the entry and the field. At most ``MAX_POINTS`` per sweep.
+naming the suite, the entry and the field. At most ``MAX_POINTS`` per sweep and
+``MAX_JOBS`` per suite, counted before anything is drawn or written (a random
+field counts its ``samples``, at most ``MAX_POINTS``); SIGINT/SIGTERM during the
+expansion stop it (``load_suite``'s ``interrupt``).
 
 Variants, sweep points and ``set`` entries become scenario files under
 ``OUT/scenarios/``; every job's scenario is validated here, and one that does
@@ -56,18 +59,20 @@ from __future__ import annotations
 
 import copy
 import glob
+import threading
 import itertools
 import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import yaml
 from pydantic import Field, ValidationError
 
-from harness.contract.errors import ScenarioError, SuiteError
+from harness.contract.errors import Interrupted, ScenarioError, SuiteError
+from harness.contract.files import load_yaml
 from harness.contract.scenario import anchor_files, load_scenario, parse_scenario
 from harness.contract.strict import Strict
 from harness.model.robots import load_robot
@@ -101,6 +106,7 @@ class MatrixEntry(Strict):
 
 NAME = r"^[A-Za-z0-9_.-]+$"
 MAX_POINTS = 1000  # a sweep bigger than this is a typo in a step, not a night's work
+MAX_JOBS = 2000  # and a suite: the nightly is a few dozen; two thousand runs are a day on two cores
 RANGE_TOL = 1e-9  # of a step: stop is included when it is a whole number of steps from start within this
 
 
@@ -129,7 +135,7 @@ class Choices(Strict):
 
 class RandomSamples(_Axis):
     random: Uniform | Choices
-    samples: int = Field(..., ge=1)
+    samples: int = Field(..., ge=1, le=MAX_POINTS, description="draws; checked before any is drawn")
     seed: int = Field(0, ge=0)
 
 
@@ -222,9 +228,9 @@ def _write_variant(out: Path, name: str, data: dict) -> Path:
 
 def _read(path: Path, where: str) -> dict:
     try:
-        data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
-        raise SuiteError(f"{where}: cannot read {path}: {exc}") from None
+        data = load_yaml(path, SuiteError, what="scenario")
+    except SuiteError as exc:
+        raise SuiteError(f"{where}: {exc}") from None
     if not isinstance(data, dict):
         raise SuiteError(f"{where}: {path} is not a mapping of scenario fields")
     return anchor_files(data, path.parent)
@@ -316,13 +322,14 @@ def read_scenario_data(path: Path, where: str) -> dict:
     return _read(path, where)
 
 
-def _file_jobs(e: FileEntry, root: Path, out: Path, where: str) -> list[Job]:
+def _file_jobs(e: FileEntry, root: Path, out: Path, where: str, stop: Callable[[], None]) -> list[Job]:
     files = _files(e.file, root, where)
     if e.id and len(files) > 1:
         raise SuiteError(f"{where}: id {e.id!r} given for a glob matching {len(files)} files")
     ov = _overrides(e)
     jobs = []
     for f in files:
+        stop()
         data = _read(f, where)
         name = e.id or str(data.get("name", f.stem))
         if e.set or e.id:
@@ -334,7 +341,7 @@ def _file_jobs(e: FileEntry, root: Path, out: Path, where: str) -> list[Job]:
     return jobs
 
 
-def _matrix_jobs(m: Matrix, root: Path, out: Path, where: str) -> list[Job]:
+def _matrix_jobs(m: Matrix, root: Path, out: Path, where: str, stop: Callable[[], None]) -> list[Job]:
     base_files = _files(m.base, root, where)
     if len(base_files) != 1:
         raise SuiteError(f"{where}: matrix base must be one file, {m.base!r} matches {len(base_files)}")
@@ -347,6 +354,7 @@ def _matrix_jobs(m: Matrix, root: Path, out: Path, where: str) -> list[Job]:
     ov = _overrides(m)
     jobs = []
     for combo in itertools.product(*[list(ax.items()) for _f, ax in axes]):
+        stop()
         data = copy.deepcopy(base)
         for (field_, _ax), (_label, value) in zip(axes, combo):
             data[field_] = copy.deepcopy(value)
@@ -369,9 +377,7 @@ def _distinct(values: list[Any]) -> list[Any]:
     return out
 
 
-def axis_values(spec: Any, where: str) -> tuple[str | None, list[Any]]:
-    """A sweep field's label (``as:``) and values, from a list, ``{values}``, ``{start, stop, step}`` or
-    ``{random, samples, seed}``."""
+def _axis(spec: Any, where: str) -> Values | Range | RandomSamples:
     if isinstance(spec, list):
         spec = {"values": spec}
     if not isinstance(spec, dict):
@@ -383,17 +389,47 @@ def axis_values(spec: Any, where: str) -> tuple[str | None, list[Any]]:
     except ValidationError as exc:
         raise SuiteError(f"{where}: " + "; ".join(
             f"{'.'.join(str(x) for x in e['loc']) or kind.__name__.lower()}: {e['msg']}" for e in exc.errors())) from None
+    return ax
+
+
+def _range_size(ax: Range, where: str) -> int:
+    if ax.step == 0:
+        raise SuiteError(f"{where}: step is 0")
+    span = (ax.stop - ax.start) / ax.step
+    if not math.isfinite(span):
+        raise SuiteError(f"{where}: a range from {ax.start} to {ax.stop} by {ax.step} is not countable")
+    if span < -RANGE_TOL:
+        raise SuiteError(f"{where}: a step of {ax.step} never goes from {ax.start} to {ax.stop}")
+    n = math.floor(span + RANGE_TOL) + 1
+    if n > MAX_POINTS:
+        raise SuiteError(f"{where}: {n} values, more than {MAX_POINTS}")
+    return n
+
+
+def axis_size(spec: Any, where: str) -> int:
+    """How many values a sweep field gives at most, without making them (a random field: its draws, or
+    fewer when it has fewer distinct values)."""
+    ax = _axis(spec, where)
+    if isinstance(ax, Values):
+        return len(ax.values)
+    if isinstance(ax, Range):
+        return _range_size(ax, where)
+    r = ax.random
+    if isinstance(r, Choices):
+        return min(ax.samples, len(r.choices))
+    if isinstance(r.low, int) and isinstance(r.high, int):
+        return min(ax.samples, max(r.high - r.low + 1, 0))
+    return ax.samples
+
+
+def axis_values(spec: Any, where: str) -> tuple[str | None, list[Any]]:
+    """A sweep field's label (``as:``) and values, from a list, ``{values}``, ``{start, stop, step}`` or
+    ``{random, samples, seed}``."""
+    ax = _axis(spec, where)
     if isinstance(ax, Values):
         values = list(ax.values)
     elif isinstance(ax, Range):
-        if ax.step == 0:
-            raise SuiteError(f"{where}: step is 0")
-        span = (ax.stop - ax.start) / ax.step
-        if span < -RANGE_TOL:
-            raise SuiteError(f"{where}: a step of {ax.step} never goes from {ax.start} to {ax.stop}")
-        n = math.floor(span + RANGE_TOL) + 1
-        if n > MAX_POINTS:
-            raise SuiteError(f"{where}: {n} values, more than {MAX_POINTS}")
+        n = _range_size(ax, where)
         ints = all(isinstance(x, int) for x in (ax.start, ax.stop, ax.step))
         # start + i*step, not a running sum: no drift; 12 digits drop the float noise (0.30000000000000004)
         values = [ax.start + i * ax.step if ints else float(f"{ax.start + i * ax.step:.12g}") for i in range(n)]
@@ -413,7 +449,17 @@ def axis_values(spec: Any, where: str) -> tuple[str | None, list[Any]]:
     return ax.label, _distinct(values)
 
 
-def _sweep_jobs(sw: Sweep, root: Path, out: Path, where: str) -> list[Job]:
+def _sweep_size(sw: Sweep, where: str) -> int:
+    size = 1
+    for path_, spec in sw.vary.items():
+        size *= axis_size(spec, f"{where}: sweep field {path_!r}")
+    if size > MAX_POINTS:
+        raise SuiteError(f"{where}: the sweep has {size} points, more than {MAX_POINTS}")
+    return size
+
+
+def _sweep_jobs(sw: Sweep, root: Path, out: Path, where: str, stop: Callable[[], None]) -> list[Job]:
+    _sweep_size(sw, where)  # before the base is read or a value drawn
     base_files = _files(sw.base, root, where)
     if len(base_files) != 1:
         raise SuiteError(f"{where}: sweep base must be one file, {sw.base!r} matches {len(base_files)}")
@@ -431,13 +477,11 @@ def _sweep_jobs(sw: Sweep, root: Path, out: Path, where: str) -> list[Job]:
     for label in labels:
         if labels.count(label) > 1:
             raise SuiteError(f"{where}: two sweep fields are both labelled {label!r} in the names; give one an as: label")
-    size = math.prod(len(v) for _p, _l, v in axes)
-    if size > MAX_POINTS:
-        raise SuiteError(f"{where}: the sweep has {size} points, more than {MAX_POINTS}")
     base_name = str(base.get("name", base_file.stem))
     ov = _overrides(sw)
     jobs = []
     for combo in itertools.product(*[list(enumerate(v)) for _p, _l, v in axes]):
+        stop()
         data = base
         for (path_, _l, _v), (_i, value) in zip(axes, combo):
             data = set_field(data, path_, value)
@@ -448,21 +492,45 @@ def _sweep_jobs(sw: Sweep, root: Path, out: Path, where: str) -> list[Job]:
     return jobs
 
 
-def load_suite(path: str | Path, out: str | Path) -> Suite:
-    """Read and expand a suite; variant scenario files are written under ``out``."""
-    path, out = Path(path), Path(out)
-    try:
-        raw = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise SuiteError(f"{path}: cannot read: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise SuiteError(f"{path}: not valid YAML: {exc}") from None
+def _entry_size(e: str | FileEntry | MatrixEntry | SweepEntry, root: Path, where: str) -> int:
+    """The jobs an entry makes, counted without reading a scenario or drawing a value."""
+    if isinstance(e, SweepEntry):
+        return _sweep_size(e.sweep, where)
+    if isinstance(e, MatrixEntry):
+        m = e.matrix
+        return math.prod(len(ax) for ax in (m.paths, m.disturbances, m.controllers) if ax)
+    return len(_files(e if isinstance(e, str) else e.file, root, where))
+
+
+def read_suite_spec(path: str | Path) -> SuiteSpec:
+    """A suite file's entries, validated and counted (at most ``MAX_JOBS``) without reading a scenario,
+    drawing a value or writing anything."""
+    path = Path(path)
+    raw = load_yaml(path, SuiteError, what="suite")
     try:
         spec = SuiteSpec.model_validate(raw)
     except ValidationError as exc:
         lines = [f"{path}: {len(exc.errors())} problem(s):"]
         lines += [f"  field {'.'.join(str(x) for x in e['loc'])}: {e['msg']}" for e in exc.errors()]
         raise SuiteError("\n".join(lines)) from None
+    sizes = [_entry_size(e, path.parent, f"{path}: scenarios.{i}") for i, e in enumerate(spec.scenarios)]
+    if sum(sizes) > MAX_JOBS:
+        big = sorted(range(len(sizes)), key=lambda i: -sizes[i])[:3]
+        raise SuiteError(f"{path}: {sum(sizes)} scenarios, more than the {MAX_JOBS} a suite may have (the largest "
+                         f"entries: {', '.join(f'scenarios.{i} with {sizes[i]}' for i in big)}); split it into suites")
+    return spec
+
+
+def load_suite(path: str | Path, out: str | Path, interrupt: threading.Event | None = None) -> Suite:
+    """Read and expand a suite (``read_suite_spec`` first); variant scenario files are written under ``out``;
+    ``interrupt`` (set by SIGINT/SIGTERM) stops the expansion with ``Interrupted``."""
+    path, out = Path(path), Path(out)
+
+    def stop() -> None:
+        if interrupt is not None and interrupt.is_set():
+            raise Interrupted(f"{path}: stopped by a signal while its scenarios were being expanded; nothing ran")
+
+    spec = read_suite_spec(path)
     root = path.parent
     jobs: list[Job] = []
     for i, e in enumerate(spec.scenarios):
@@ -470,11 +538,11 @@ def load_suite(path: str | Path, out: str | Path) -> Suite:
         if isinstance(e, str):
             e = FileEntry(file=e)
         if isinstance(e, MatrixEntry):
-            jobs += _matrix_jobs(e.matrix, root, out, where)
+            jobs += _matrix_jobs(e.matrix, root, out, where, stop)
         elif isinstance(e, SweepEntry):
-            jobs += _sweep_jobs(e.sweep, root, out, where)
+            jobs += _sweep_jobs(e.sweep, root, out, where, stop)
         else:
-            jobs += _file_jobs(e, root, out, where)
+            jobs += _file_jobs(e, root, out, where, stop)
     seen: dict[str, str] = {}
     for j in jobs:
         if j.id in seen:

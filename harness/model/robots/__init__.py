@@ -37,6 +37,7 @@ import mujoco
 import numpy as np
 
 from harness.contract.errors import RobotError
+from harness.contract.files import ROBOT_LIMIT, read_user_bytes
 from harness.contract.robot_file import RobotFile, RobotSpec, is_robot_path, robot_file
 from harness.model.robots import mjcf, serial
 from harness.model.robots.mjcf_source import custom_numeric, custom_text
@@ -80,10 +81,10 @@ def load_robot(spec: RobotSpec | dict) -> Robot:
         return _builtin(spec)
     rf = robot_file(spec)
     path = Path(rf.file).resolve()
-    try:  # the content is part of the key: a file edited while a process lives is read again
-        content = hashlib.sha256(path.read_bytes()).hexdigest()
-    except OSError as exc:
-        raise RobotError(f"no robot file at {path}" if not path.exists() else f"{path}: cannot read: {exc.strerror}") from None
+    if not path.exists():
+        raise RobotError(f"no robot file at {path}")
+    # the content is part of the key: a file edited while a process lives is read again
+    content = hashlib.sha256(read_user_bytes(path, RobotError, limit=ROBOT_LIMIT, what="robot file")).hexdigest()
     return _from_file(rf.model_copy(update={"file": str(path)}).model_dump_json(), content)
 
 

@@ -23,12 +23,14 @@ import mujoco
 import numpy as np
 
 from harness.contract.errors import RobotError
+from harness.contract.files import ROBOT_LIMIT, read_user_bytes
 from harness.contract.robot_file import RobotFile
 from harness.model.robots import mjcf
 from harness.model.robots.mjcf_source import custom_text, read_mjcf
 from harness.model.robots.tree import HINGES, Arm, Tree, arm_joints, default_ee, write_mjcf
 from harness.model.robots.urdf import read_urdf
 
+MAX_JOINTS = 64  # driven joints: an arm has 6 or 7; a chain of thousands is a generated file, not a robot
 HOME_SAMPLES = 2048
 HOME_SEED = 0
 
@@ -43,10 +45,11 @@ class Imported:
 
 
 def read_description(path: Path) -> tuple[Tree, str]:
-    if not path.is_file():
+    if not path.exists():
         raise RobotError(f"no robot file at {path}")
     if path.suffix.lower() == ".urdf":
         return read_urdf(path), "urdf"
+    read_user_bytes(path, RobotError, limit=ROBOT_LIMIT, what="MJCF file")  # MuJoCo reads it by name: not a FIFO
     return read_mjcf(path), "mjcf"
 
 
@@ -77,6 +80,9 @@ def import_robot(spec: RobotFile) -> Imported:
     for j in spec.limits:
         if j not in joints:
             raise RobotError(f"{src}: limits: {j!r} is not one of the driven joints ({', '.join(joints)})")
+    if len(joints) > MAX_JOINTS:
+        raise RobotError(f"{src}: {len(joints)} driven joints from the root to {ee!r}; the harness drives at most "
+                         f"{MAX_JOINTS}: name the arm's joints in a robot mapping (joints: [...])")
     locked = [j for j in movable if j not in joints]
     if locked:
         notes.append(f"locked: {', '.join(locked)}")

@@ -67,6 +67,18 @@ class Tree:
     ee_site: str | None = None  # the end effector the file names (this project's MJCF files do)
     sites: dict[str, tuple[str, np.ndarray]] = field(default_factory=dict)  # MJCF site -> (its body, body -> site)
     notes: list[str] = field(default_factory=list)  # what was read but left out, for `hil info`
+    # by parent and by joint, made on the first question (the links are settled by then): a file of 100k links
+    # asked per link must not scan them all each time
+    _kids: dict[str, list[Link]] | None = field(default=None, init=False, repr=False, compare=False)
+    _by_joint: dict[str, Link] | None = field(default=None, init=False, repr=False, compare=False)
+
+    def _index(self) -> None:
+        self._kids, self._by_joint = {}, {}
+        for lk in self.links.values():
+            if lk.parent is not None:
+                self._kids.setdefault(lk.parent, []).append(lk)
+            if lk.joint is not None:
+                self._by_joint.setdefault(lk.joint, lk)
 
     def frame(self, name: str) -> tuple[str, np.ndarray]:
         """A link or site by name: (the link it is on, link -> frame)."""
@@ -80,7 +92,9 @@ class Tree:
         return [*self.links, *self.sites]
 
     def children(self, name: str) -> list[Link]:
-        return [lk for lk in self.links.values() if lk.parent == name]
+        if self._kids is None:
+            self._index()
+        return list(self._kids.get(name, []))
 
     def path(self, name: str) -> list[Link]:
         """Root -> `name`, both included."""
@@ -95,10 +109,9 @@ class Tree:
         return [lk.joint for lk in self.links.values() if lk.kind in MOVABLE]
 
     def link_of_joint(self, joint: str) -> Link:
-        for lk in self.links.values():
-            if lk.joint == joint:
-                return lk
-        raise KeyError(joint)
+        if self._by_joint is None:
+            self._index()
+        return self._by_joint[joint]
 
 
 # ---------------------------------------------------------------- choosing the arm in the tree
@@ -114,12 +127,14 @@ def default_ee(tree: Tree) -> str:
     if tree.ee_site is not None:
         return tree.ee_site
     best, best_n = None, -1
+    # one pass, parents first: each link's hinge count from its parent's (None: a prismatic joint on the way),
+    # not a walk to the root per link, which is quadratic in a long chain
+    hinges: dict[str, int | None] = {}
     for lk in tree.links.values():
-        path = tree.path(lk.name)
-        if any(p.kind == "prismatic" for p in path):
-            continue
-        n = sum(p.kind in HINGES for p in path)
-        if n > best_n:
+        above = 0 if lk.parent is None else hinges[lk.parent]
+        n = None if above is None or lk.kind == "prismatic" else above + (lk.kind in HINGES)
+        hinges[lk.name] = n
+        if n is not None and n > best_n:
             best, best_n = lk, n
     if best is None or best_n == 0:
         raise RobotError(f"{tree.source}: no revolute or continuous joint: not an arm the harness can drive")

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from harness.contract.errors import RobotError
-from harness.model.robots.tree import CONTINUOUS_RANGE, MOVABLE, Limits, Link, Tree, transform
+from harness.contract.files import ROBOT_LIMIT, read_user_bytes
+from harness.model.robots.tree import CONTINUOUS_RANGE, MOVABLE, Limits, Link, Tree
 
 
 def rpy_matrix(r: float, p: float, y: float) -> np.ndarray:
@@ -31,28 +32,36 @@ def rpy_matrix(r: float, p: float, y: float) -> np.ndarray:
 
 def read_urdf(path: Path) -> Tree:
     src = str(path)
+    data = read_user_bytes(path, RobotError, limit=ROBOT_LIMIT, what="URDF")
     try:
-        root = ET.parse(path).getroot()
-    except (OSError, ET.ParseError) as exc:
+        root = ET.fromstring(data)
+    except ET.ParseError as exc:
         raise RobotError(f"{src}: not a readable URDF: {exc}") from None
     if root.tag != "robot":
         raise RobotError(f"{src}: the top element is <{root.tag}>, a URDF's is <robot>")
 
-    def floats(el: ET.Element | None, attr: str, n: int, where: str) -> np.ndarray:
+    # plain floats, and numpy only where a matrix is made: a file of 100k links spends its time here
+    def floats(el: ET.Element | None, attr: str, n: int, where: str) -> tuple[float, ...]:
         text = None if el is None else el.get(attr)
         if text is None:
-            return np.zeros(n)
+            return (0.0,) * n
         try:
-            v = np.array([float(x) for x in text.split()])
+            v = tuple(float(x) for x in text.split())
         except ValueError:
             raise RobotError(f"{src}: {where}: {attr}={text!r} is not {n} numbers") from None
-        if v.shape != (n,) or not np.all(np.isfinite(v)):
+        if len(v) != n or not all(math.isfinite(x) for x in v):
             raise RobotError(f"{src}: {where}: {attr}={text!r} is not {n} finite numbers")
         return v
 
     def origin(el: ET.Element | None, where: str) -> np.ndarray:
         o = None if el is None else el.find("origin")
-        return transform(rpy_matrix(*floats(o, "rpy", 3, where)), floats(o, "xyz", 3, where))
+        t = np.eye(4)
+        if o is not None:
+            rpy = floats(o, "rpy", 3, where)
+            if any(rpy):
+                t[:3, :3] = rpy_matrix(*rpy)
+            t[:3, 3] = floats(o, "xyz", 3, where)
+        return t
 
     links: dict[str, Link] = {}
     for el in root.findall("link"):
@@ -66,7 +75,7 @@ def read_urdf(path: Path) -> Tree:
             mass_el = inertial.find("mass")
             if mass_el is None or mass_el.get("value") is None:
                 raise RobotError(f"{src}: {where} has no <mass value=...>")
-            lk.mass = float(floats(mass_el, "value", 1, where)[0])
+            lk.mass = floats(mass_el, "value", 1, where)[0]
             if lk.mass < 0:
                 raise RobotError(f"{src}: {where}: negative mass {lk.mass}")
             i = inertial.find("inertia")
@@ -113,7 +122,7 @@ def read_urdf(path: Path) -> Tree:
         lk.parent, lk.joint, lk.kind, lk.element = parent, name, kind, where
         lk.origin = origin(el, where)
         if kind in MOVABLE:
-            axis = floats(el.find("axis"), "xyz", 3, where) if el.find("axis") is not None else np.array([1.0, 0, 0])
+            axis = np.array(floats(el.find("axis"), "xyz", 3, where) if el.find("axis") is not None else (1.0, 0, 0))
             norm = float(np.linalg.norm(axis))
             if norm < 1e-9:
                 raise RobotError(f"{src}: {where}: <axis xyz> is zero")
