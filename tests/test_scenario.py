@@ -48,6 +48,17 @@ def test_every_shipped_scenario_loads(path):
         ({"disturbances": [{"kind": "joint_torque", "torque": float("nan")}]}, "disturbances.0.torque", "finite number"),
         ({"disturbances": [{"kind": "ee_force", "force": [0, float("inf"), 0]}]}, "disturbances.0.force.1", "finite number"),
         ({"controller": {"kind": "computed_torque", "kp": float("inf")}}, "controller.kp", "finite number"),
+        # no wait longer than a timer holds (threading.TIMEOUT_MAX): lockstep_timeout_s 1e10 overflowed in the plant
+        ({"lockstep_timeout_s": 1e10}, "lockstep_timeout_s", "less than or equal to 86400"),
+        ({"watchdog_ms": 1e12}, "watchdog_ms", "less than or equal to 86400000"),
+        ({"controller": {"kind": "external", "external_timeout_s": 1e10}}, "controller.external_timeout_s",
+         "less than or equal to 86400"),
+        ({"jitter": {"partitions": [{"onset_s": 1, "duration_s": 1e12}]}}, "jitter.partitions.0.duration_s",
+         "less than or equal to 86400"),
+        ({"criteria": [{"metric": "ee_error", "success": "<= 5 mm", "window": {"for_s": 1, "eventually_within_s": 2}}]},
+         "criteria.0.window", "not under for_s"),
+        ({"criteria": [{"metric": "ee_error", "success": "<= 5 mm", "window": {"after": 0, "delay_s": 1}}],
+          "disturbances": [{"kind": "joint_torque", "onset_s": 9.5}]}, "(top level)", "starts at 10.5 s at the earliest"),
     ],
 )
 def test_bad_fields_name_file_field_and_reason(tmp_path, change, field, reason):
