@@ -19,7 +19,6 @@ from pathlib import Path
 from typing import Annotated, Any, Callable, ClassVar, Literal, Protocol, Union
 
 import numpy as np
-import yaml
 from pydantic import Field, SerializeAsAny, ValidationError, ValidationInfo, field_validator, model_validator
 
 from harness.contract.controllers import (
