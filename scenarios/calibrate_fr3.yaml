@@ -1,31 +1,26 @@
-# Excitation for calibrating the sim to an FR3 (hil calibrate): every joint through its speed range, both
-# ways, safe on a real arm: targets in the middle half of each joint's range, torques within half the
-# limits, the bridge's torque-rate and joint-limit guards never reached (a run that reaches one shows it as
-# an event). Run it on the arm (--plant fr3 --robot-ip IP), then `hil calibrate` its logs.
+# Excitation for calibrating the sim to an FR3 (hil calibrate): every joint swings both ways at its own
+# frequency (no two alike, so the fit can tell the joints apart), from rest (a 2 s ramp), within a quarter of
+# each joint's range either side of the home pose, tracked by computed torque with soft gains: torques,
+# torque rates and joint ranges stay well inside the arm's limits and the bridge's guards. Run it on the arm
+# (--plant fr3 --robot-ip IP), then `hil calibrate` its logs (README, "Calibrating the sim to your arm").
 name: calibrate_fr3
-description: FR3 calibration excitation, 200 Hz, realtime, seeded smooth random motion around random targets
+description: FR3 calibration excitation, 200 Hz, realtime, joint sines from rest, computed torque
 robot: fr3
 plant: sim
 clock: realtime
-duration_s: 30
+duration_s: 20
 control_rate_hz: 200
 physics_rate_hz: 1000
 seed: 1
 controller:
-  kind: excitation
-  kp: 15
-  kd: 6
-  noise: 6               # rad/s^2: the random acceleration's std, for speed in both directions
-  noise_corr_s: 0.2
-  hold_min_s: 0.6
-  hold_max_s: 1.5
-  target_margin: 0.25    # targets in the middle half of each joint's range
-  torque_fraction: 0.5   # never more than half of any joint's torque limit
-path:                    # only the start pose: the excitation does not track a path
-  kind: hypotrochoid
-  c: 0.001
-  period_s: 30
-  plane: xy
+  kind: computed_torque
+  kp: 100
+  kd: 20
+path:
+  kind: joint_sine
+  amp: [0.6, 0.45, 0.6, 0.4, 0.8, 0.6, 0.8]          # rad, about the home pose
+  freq_hz: [0.15, 0.19, 0.23, 0.27, 0.31, 0.37, 0.41]  # peak speeds 0.57 .. 2.06 rad/s
+  ramp_s: 2.0
 watchdog_ms: 100
 checks:
   allow_error_events: false

@@ -270,3 +270,19 @@ def test_a_scenarios_path_is_solved_once_per_process_and_each_caller_gets_its_ow
     assert solved == ["hypotrochoid"] * 2
     assert np.array_equal(reference.compute_reference(longer).q[: len(expected)], expected)
     assert solved == ["hypotrochoid"] * 2
+
+
+def test_a_ramped_joint_sine_starts_at_rest_and_its_closed_forms_are_its_derivatives():
+    from harness.contract.paths import JointSine
+    from harness.model.ik import _joint_sine
+    from harness.model.robots import load_robot
+
+    robot = load_robot("serial_3r")
+    t = np.arange(0.0, 3.0, 1e-4)
+    q, dq, ddq = _joint_sine(robot, JointSine(amp=[0.3, 0.2, 0.1], freq_hz=[0.7, 0.9, 1.1], ramp_s=1.0), t,
+                             np.asarray(robot.q_home))
+    assert np.allclose(q[0], robot.q_home) and not dq[0].any() and not ddq[0].any()
+    assert np.abs(np.gradient(q, t, axis=0) - dq)[2:-2].max() < 1e-6
+    assert np.abs(np.gradient(dq, t, axis=0) - ddq)[2:-2].max() < 1e-2  # no jump in ddq where the ramp ends
+    full, *_ = _joint_sine(robot, JointSine(amp=[0.3, 0.2, 0.1], freq_hz=[0.7, 0.9, 1.1]), t, np.asarray(robot.q_home))
+    assert np.allclose(q[t >= 1.0], full[t >= 1.0])  # past the ramp: the sine at full amplitude

@@ -50,6 +50,8 @@ class JointSine(Strict):
     kind: Literal["joint_sine"] = "joint_sine"
     amp: float | list[float] = Field(0.2, description="amplitude, rad: one for all joints or one per joint")
     freq_hz: float | list[float] = Field(0.2, description="frequency, Hz: one for all joints or one per joint")
+    ramp_s: float = Field(0.0, ge=0, le=3600, description="the amplitude grows from 0 over this long (a quintic smoothstep), "
+                          "so the motion starts at rest; 0: at full amplitude from the start")
 
     @field_validator("amp")
     @classmethod

@@ -23,7 +23,8 @@ Kinds (the scenario's `path:` field, a union on `kind`):
   hypotrochoid 0.10 (xy, xz) / 0.2 (yz), tricuspid 0.10-0.15, petal >= 0.15.
   The figures are moving at t = 0: start the plant at (q[0], dq[0]).
 - `hold`: stay at the start pose.
-- `joint_sine`: q = q_start + amp sin(2 pi freq_hz t), per joint or one value.
+- `joint_sine`: q = q_start + amp sin(2 pi freq_hz t), per joint or one value; with `ramp_s` the amplitude
+  grows from 0 over that long (a quintic smoothstep: the motion starts at rest).
 
 `joint_reference` turns any of them into joint positions, velocities and
 accelerations on a given time grid. IK is damped least squares on the
@@ -275,7 +276,18 @@ def _joint_sine(robot: Robot, spec: JointSine, t: np.ndarray, q0: np.ndarray):
             f"outside its limits [{robot.q_min[j]:.3f}, {robot.q_max[j]:.3f}]"
         )
     s, c = np.sin(np.outer(t, w)), np.cos(np.outer(t, w))
-    return q0 + amp * s, amp * w * c, -amp * w * w * s
+    if not spec.ramp_s:
+        return q0 + amp * s, amp * w * c, -amp * w * w * s
+    # a quintic smoothstep e(t) on the amplitude (e, e', e'' continuous, e' = e'' = 0 at both ends): the motion
+    # starts at rest, as an arm at its start pose is, so a tracker's first command answers no velocity error
+    # with a torque step, and the torque has no step where the ramp ends
+    r = spec.ramp_s
+    x = np.clip(t / r, 0.0, 1.0)[:, None]
+    e = x ** 3 * (10 - 15 * x + 6 * x ** 2)
+    de = 30 * x ** 2 * (1 - x) ** 2 / r
+    dde = 60 * x * (1 - x) * (1 - 2 * x) / r ** 2
+    return (q0 + amp * e * s, amp * (de * s + e * w * c),
+            amp * (dde * s + 2 * de * w * c - e * w * w * s))
 
 
 def _central_differences(q: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
