@@ -31,6 +31,7 @@ EPILOG = """examples:
   hil check runs/default-20261212-101500/run.mcap --rules rules.yaml
   hil replay runs/default-20261212-101500/run.mcap --speed 2 --port 7450
   hil audit runs/default-20261212-101500/run.mcap
+  hil compare runs/fr3-sim/run.mcap runs/fr3-arm/run.mcap
   hil collect --robot serial_3r --trajectories 100 --kind actuated --jobs 2 --out data/3r
   hil train --data data/3r --model momentum --out models/3r_momentum.npz
 """
@@ -137,6 +138,9 @@ def build_parser() -> argparse.ArgumentParser:
     from harness.cli.tools import add_commands  # suite, check, replay, audit
 
     add_commands(sub)
+    from harness.cli.compare import add_compare_command  # hil compare (two runs; a replay through the sim)
+
+    add_compare_command(sub)
     return p
 
 
