@@ -174,3 +174,24 @@ def test_replay_through_the_plants_own_model_is_exact_and_through_another_drifts
     assert 'class="model1 j2"' in (tmp / "replay" / "replay.svg").read_text()
     other = _hil("--replay", logs["plain"], "--robot", "serial_4r", cwd=tmp)
     assert other.returncode == 2 and "different robots" in other.stderr and len(other.stderr.splitlines()) == 1
+
+
+LAB = {"file": "serial_3r", "name": "serial_3r_lab",  # a drive and a load the plain arm's description lacks
+       "dynamics": {"armature": [0.05, 0.04, 0.03], "damping": [0.8, 0.6, 0.4], "frictionloss": [0.3, 0.2, 0.1],
+                    "payload": {"mass": 0.5, "com": [0.0, 0.0, 0.02]}, "delay_ms": 3.0}}
+
+
+def test_an_arm_with_a_dynamics_block_replays_its_own_log_better_than_the_plain_arm(runs, tmp_path):
+    """The "arm" is the sim plant stepping a robot file with a dynamics block; the replay through that file is
+    the calibrated twin (exact, as above: the torque in force switches 3 ms into each period, where the plant's
+    applied-command reports say), through the plain serial_3r the uncalibrated one."""
+    r = run_scenario(_write(tmp_path, "lab", robot=LAB, checks={}), out=tmp_path / "runs")
+    assert r.outcome == vocab.FINISHED, r.problems
+    log = read_log(r.log_path)
+    lab_file = tmp_path / "serial_3r_lab.yaml"
+    lab_file.write_text(yaml.safe_dump(LAB))
+    twin = replay_errors(log, load_robot(str(lab_file)))
+    plain = replay_errors(log, load_robot("serial_3r"))
+    assert np.nanmax(twin.median) < 1e-9
+    # measured: plain 12, 32, 436 mrad median at 0.1 s; 0.3..4.8 rad at 0.5 s
+    assert np.all(plain.median[0] > 1e-3) and np.all(plain.median[1] > 0.1)

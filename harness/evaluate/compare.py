@@ -19,8 +19,10 @@ one row's interval is the next row's (a state's ``effort`` is the torque in forc
 it: the plant reports what it applied, as the Koopman loader reads it). The bridge's 1 kHz ``state_raw``
 is used when the log has it: its ``effort`` is the robot's ``tau_J_d``, gravity excluded (the arm
 compensates its own), so the log's robot's gravity at the logged pose is added back, as the FCI does.
-A state at the control rate holds one sample of the torque per period: exact for the sim plant in
-lockstep (the command is in force from its state's instant), an approximation on a realtime plant.
+At the control rate the torque of an interval switches from the one the state before saw in force to the
+next state's where the plant's applied-command report says (a command delay, injected latency): exact for
+the sim plant in lockstep, to a physics step on a realtime one; two switches inside one period are not in
+the log, which is what ``state_raw`` is for.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from harness.contract import wire
 from harness.contract.errors import LogError
 from harness.contract.scenario import Scenario
 from harness.evaluate.checks import check_log, scenario_of
-from harness.evaluate.metrics import pair_states_references
+from harness.evaluate.metrics import applied_commands, pair_states_references
 from harness.evaluate.verdict import SKIP, Check
 from harness.log.reader import RunLog, StateSeries
 from harness.model.dynamics import ee_position, gravity, pin_robot
@@ -252,8 +254,21 @@ class Replay:
     curve_p95: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
 
 
-def replay_rows(log: RunLog, own: Robot, scenario: Scenario) -> tuple[str, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(source, row interval s, seq, q, dq, torque in force while moving to each row, gravity included)."""
+@dataclass
+class ReplayRows:
+    """What a replay drives the model with: per row its seq, q, dq, and the torque in force while the arm
+    moved to it (gravity included), which took over ``switch_s`` after the row before (0: the whole interval)."""
+
+    source: str  # state_raw or state
+    dt_s: float  # one row's interval
+    seq: np.ndarray
+    q: np.ndarray
+    dq: np.ndarray
+    tau: np.ndarray
+    switch_s: np.ndarray
+
+
+def replay_rows(log: RunLog, own: Robot, scenario: Scenario) -> ReplayRows:
     if len(log.states_raw) > 1:
         st, source = log.states_raw, wire.STATE_RAW
         dt = float(np.median(np.diff(np.sort(st.stamp_ns)))) / 1e9
@@ -268,7 +283,18 @@ def replay_rows(log: RunLog, own: Robot, scenario: Scenario) -> tuple[str, float
     keep = np.ones(len(seq), bool)
     keep[:-1] = seq[1:] != seq[:-1]  # a repeated seq: the last copy
     order = order[keep]
-    return source, dt, st.seq[order], st.q[order], st.dq[order], tau[order]
+    stamps = st.stamp_ns[order]
+    switch = np.zeros(len(order))
+    if source == wire.STATE:
+        # a command takes effect inside a period (a command delay, the link's latency): the plant reports when
+        # (applied_at); the torque before it is the one the previous state saw in force. The last report in
+        # [t_k, t_k+1) is the switch of that interval (earlier ones in it are lost at this rate)
+        at = np.sort(applied_commands(log).at_ns)
+        if len(at) and len(stamps) > 1:
+            last = np.searchsorted(at, stamps[1:], side="left") - 1  # the last report before t_k+1
+            ok = (last >= 0) & (at[np.maximum(last, 0)] >= stamps[:-1])
+            switch[1:][ok] = (at[last[ok]] - stamps[:-1][ok]) / 1e9
+    return ReplayRows(source, dt, st.seq[order], st.q[order], st.dq[order], tau[order], switch)
 
 
 def replay_errors(log: RunLog, robot: Robot, *, horizons_s: tuple[float, ...] = HORIZONS_S, starts: int = 40,
@@ -279,9 +305,11 @@ def replay_errors(log: RunLog, robot: Robot, *, horizons_s: tuple[float, ...] = 
     scenario = _scenario(log)
     own = log_robot(log)
     same_robot(log.path, own, f"--robot {robot.name}", robot)
-    source, dt, seq, q, dq, tau = replay_rows(log, own, scenario)
+    rows = replay_rows(log, own, scenario)
+    source, dt, seq, q, dq, tau = rows.source, rows.dt_s, rows.seq, rows.q, rows.dq, rows.tau
     rate = physics_rate_hz or scenario.physics_rate_hz
     sub = max(1, round(dt * rate))
+    before = np.clip(np.round(rows.switch_s / (dt / sub)), 0, sub).astype(int)  # steps on the row before's torque
     model = mujoco_model(robot)
     model.opt.timestep = dt / sub
     data = mujoco.MjData(model)
@@ -304,8 +332,13 @@ def replay_errors(log: RunLog, robot: Robot, *, horizons_s: tuple[float, ...] = 
         data.qvel[:nq] = dq[s]
         mujoco.mj_forward(model, data)
         for m in range(1, min(longest, run_end[s] - s) + 1):
-            data.ctrl[:nq] = tau[s + m]
-            mujoco.mj_step(model, data, sub)
+            k = before[s + m]
+            if k:
+                data.ctrl[:nq] = tau[s + m - 1]
+                mujoco.mj_step(model, data, k)
+            if k < sub:
+                data.ctrl[:nq] = tau[s + m]
+                mujoco.mj_step(model, data, sub - k)
             errs[r, m - 1] = data.qpos[:nq] - q[s + m]
     absd = np.abs(errs)
     with warnings.catch_warnings():  # a horizon no start reached is NaN ("n/a" in the table), not a warning
