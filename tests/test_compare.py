@@ -21,7 +21,8 @@ from harness.contract import wire
 from harness.contract.scenario import parse_scenario
 from harness.evaluate.compare import compare_logs, replay_errors
 from harness.log.reader import read_log
-from harness.model.robots import load_robot
+from harness.model.dynamics import gravity, pin_robot
+from harness.model.robots import load_robot, mujoco_model
 from harness.run.runner import run_scenario
 from tests.conftest import write_wire_log
 
@@ -195,3 +196,30 @@ def test_an_arm_with_a_dynamics_block_replays_its_own_log_better_than_the_plain_
     assert np.nanmax(twin.median) < 1e-9
     # measured: plain 12, 32, 436 mrad median at 0.1 s; 0.3..4.8 rad at 0.5 s
     assert np.all(plain.median[0] > 1e-3) and np.all(plain.median[1] > 0.1)
+
+
+def test_a_bridge_log_replays_its_1khz_state_raw_with_the_arms_gravity_added(tmp_path):
+    """A log as the FR3 bridge writes it: state_raw every 1 ms with tau_J_d (the torque less the gravity the
+    arm adds itself, at the pose its command was written from), states at 100 Hz. Made here by stepping the
+    arm in MuJoCo; replayed through the same model it is retraced, so the gravity went back in."""
+    robot = load_robot("serial_3r")
+    m = mujoco_model(robot)
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.q_home
+    mujoco.mj_forward(m, d)
+    pr = pin_robot(robot)
+    items, names = [], robot.joint_names
+    for i in range(1500):
+        q, dq = d.qpos.copy(), d.qvel.copy()
+        excitation = 0.5 * np.sin(2 * np.pi * np.array([0.7, 1.1, 1.9]) * i / 1000)
+        if i:
+            items.append(("state_raw", i, wire.JointState(i * 1_000_000, names, q, dq, applied)))
+            if i % 10 == 0:
+                items.append(("state", i // 10, wire.JointState(i * 1_000_000, names, q, dq, applied + gravity(pr, q))))
+        applied = excitation  # tau_J_d of the next row
+        d.ctrl[:] = excitation + gravity(pr, q)
+        mujoco.mj_step(m, d)
+    log = read_log(write_wire_log(tmp_path / "bridge.mcap", items, scenario=_scenario(clock="realtime")))
+    r = replay_errors(log, robot)
+    assert r.source == "state_raw" and r.dt_s == pytest.approx(1e-3) and r.counts[0] == 40
+    assert np.nanmax(r.median) < 1e-9, r.median

@@ -272,8 +272,7 @@ def replay_rows(log: RunLog, own: Robot, scenario: Scenario) -> ReplayRows:
     if len(log.states_raw) > 1:
         st, source = log.states_raw, wire.STATE_RAW
         dt = float(np.median(np.diff(np.sort(st.stamp_ns)))) / 1e9
-        pr = pin_robot(own)
-        tau = st.effort + np.array([gravity(pr, q) for q in st.q])  # tau_J_d excludes the gravity the arm adds
+        tau = st.effort  # tau_J_d: the arm adds its gravity (below)
     else:
         st, source = log.states, wire.STATE
         dt = 1.0 / scenario.control_rate_hz
@@ -284,6 +283,11 @@ def replay_rows(log: RunLog, own: Robot, scenario: Scenario) -> ReplayRows:
     keep[:-1] = seq[1:] != seq[:-1]  # a repeated seq: the last copy
     order = order[keep]
     stamps = st.stamp_ns[order]
+    q, tau = st.q[order], tau[order]
+    if source == wire.STATE_RAW:  # the arm's gravity at the pose each cycle's command was written from
+        pr = pin_robot(own)
+        g = np.array([gravity(pr, x) for x in q])
+        tau = tau + np.vstack([g[:1], g[:-1]])
     switch = np.zeros(len(order))
     if source == wire.STATE:
         # a command takes effect inside a period (a command delay, the link's latency): the plant reports when
@@ -294,7 +298,7 @@ def replay_rows(log: RunLog, own: Robot, scenario: Scenario) -> ReplayRows:
             last = np.searchsorted(at, stamps[1:], side="left") - 1  # the last report before t_k+1
             ok = (last >= 0) & (at[np.maximum(last, 0)] >= stamps[:-1])
             switch[1:][ok] = (at[last[ok]] - stamps[:-1][ok]) / 1e9
-    return ReplayRows(source, dt, st.seq[order], st.q[order], st.dq[order], tau[order], switch)
+    return ReplayRows(source, dt, st.seq[order], q, st.dq[order], tau, switch)
 
 
 def replay_errors(log: RunLog, robot: Robot, *, horizons_s: tuple[float, ...] = HORIZONS_S, starts: int = 40,
