@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import textwrap
 import time
 from pathlib import Path
 
@@ -56,18 +57,22 @@ def _replay(args: argparse.Namespace, log) -> int:
     return PASSED
 
 
+def _paragraphs(*texts: str) -> str:
+    return "\n\n".join(textwrap.fill(t, 100) for t in texts)  # the epilog's examples keep their lines
+
+
 def add_compare_command(sub) -> None:
     c = sub.add_parser(
         "compare", help="two runs of one scenario side by side (sim and arm, two arms, two commits), or an arm's log "
         "replayed through the sim",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        description="A.mcap B.mcap: aligned by state number, per-joint q, dq and torque differences (RMS, max, the "
+        description=_paragraphs("A.mcap B.mcap: aligned by state number, per-joint q, dq and torque differences (RMS, max, the "
         "joint and time of the max), the end effector's difference, and every check's and criterion's verdict on "
         "both; OUT/compare.svg. Exits 1 when a verdict differs, 0 when all agree, 2 for logs of different scenarios "
-        "(path, duration, rate) or robots (joints), or logs that cannot be read.\n"
+        "(path, duration, rate) or robots (joints), or logs that cannot be read.",
         "--replay ARM.mcap [--robot ROBOT]: the arm's applied torques (state_raw when logged, else state effort) "
         "replayed open loop through MuJoCo with ROBOT's model (and the log's own robot beside it) from states along "
-        "the log: the joint error at 0.1, 0.5 and 1 s, median and p95 per joint; OUT/replay.svg.",
+        "the log: the joint error at 0.1, 0.5 and 1 s, median and p95 per joint; OUT/replay.svg."),
         epilog="examples:\n"
         "  hil compare runs/fr3-sim/run.mcap runs/fr3-arm/run.mcap --out runs/sim-vs-arm\n"
         "  hil compare --replay runs/fr3-arm/run.mcap --robot fr3_lab.yaml")
