@@ -5,7 +5,6 @@ through a perturbed one (drifts)."""
 
 from __future__ import annotations
 
-import shutil
 import subprocess
 import sys
 from pathlib import Path
