@@ -18,7 +18,10 @@ is how far the model's dynamics are from the arm's: a calibration's figure of me
 one row's interval is the next row's (a state's ``effort`` is the torque in force while the arm moved to
 it: the plant reports what it applied, as the Koopman loader reads it). The bridge's 1 kHz ``state_raw``
 is used when the log has it: its ``effort`` is the robot's ``tau_J_d``, gravity excluded (the arm
-compensates its own), so the log's robot's gravity at the logged pose is added back, as the FCI does.
+compensates its own and that of the load it was told of), so the replayed model's gravity at the pose the
+cycle's command was written from is added back: the arm cancels the weight of the arm and the load it
+knows, so only their inertia is left to tell models apart (a load the arm does not compensate would have to
+be in the model's gravity and not in the arm's: not what franka-sim and a configured FR3 do).
 At the control rate the torque of an interval switches from the one the state before saw in force to the
 next state's where the plant's applied-command report says (a command delay, injected latency): exact for
 the sim plant in lockstep, to a physics step on a realtime one; two switches inside one period are not in
@@ -268,7 +271,7 @@ class ReplayRows:
     switch_s: np.ndarray
 
 
-def replay_rows(log: RunLog, own: Robot, scenario: Scenario) -> ReplayRows:
+def replay_rows(log: RunLog, model: Robot, scenario: Scenario) -> ReplayRows:
     if len(log.states_raw) > 1:
         st, source = log.states_raw, wire.STATE_RAW
         dt = float(np.median(np.diff(np.sort(st.stamp_ns)))) / 1e9
@@ -284,8 +287,8 @@ def replay_rows(log: RunLog, own: Robot, scenario: Scenario) -> ReplayRows:
     order = order[keep]
     stamps = st.stamp_ns[order]
     q, tau = st.q[order], tau[order]
-    if source == wire.STATE_RAW:  # the arm's gravity at the pose each cycle's command was written from
-        pr = pin_robot(own)
+    if source == wire.STATE_RAW:  # the model's gravity at the pose each cycle's command was written from
+        pr = pin_robot(model)
         g = np.array([gravity(pr, x) for x in q])
         tau = tau + np.vstack([g[:1], g[:-1]])
     switch = np.zeros(len(order))
@@ -309,7 +312,7 @@ def replay_errors(log: RunLog, robot: Robot, *, horizons_s: tuple[float, ...] = 
     scenario = _scenario(log)
     own = log_robot(log)
     same_robot(log.path, own, f"--robot {robot.name}", robot)
-    rows = replay_rows(log, own, scenario)
+    rows = replay_rows(log, robot, scenario)
     source, dt, seq, q, dq, tau = rows.source, rows.dt_s, rows.seq, rows.q, rows.dq, rows.tau
     rate = physics_rate_hz or scenario.physics_rate_hz
     sub = max(1, round(dt * rate))
