@@ -44,6 +44,7 @@ from fr3_bridge.safety import TorqueGuard
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import NOT_MADE
+from harness.contract.robot_file import builtin_base
 from harness.model.dynamics import pin_robot
 from harness.model.monitor import CriterionMonitor
 from harness.model.reference import load_reference
@@ -441,8 +442,10 @@ def main(argv: list[str] | None = None) -> int:
 
     args, scenario = parse_node_command("python -m fr3_bridge", "FR3 bridge (pylibfranka) speaking the HIL wire.", argv,
                                         bridge_arguments, robots=load_robot, resolve_controller=False)
-    if scenario.robot != ROBOT or scenario.clock != "realtime":
-        print(f"fr3_bridge: scenario {scenario.name} needs robot: fr3 and clock: realtime "
+    # the FR3, or the FR3 with its drives measured (a robot file over fr3): the controller's model may know
+    # them, the bridge's gravity is the arm's own (what the FCI compensates; a payload's is the controller's)
+    if builtin_base(scenario.robot) != ROBOT or scenario.clock != "realtime":
+        print(f"fr3_bridge: scenario {scenario.name} needs robot: fr3 (or a robot file over it) and clock: realtime "
               f"(has {scenario.robot}, {scenario.clock}); a real arm has no lockstep", file=sys.stderr)
         return NOT_MADE
     ref = load_reference(args.reference, scenario)

@@ -548,3 +548,16 @@ def test_the_emulator_builds_an_arm_with_chosen_friction_and_payload_and_serves_
         assert len(state.q) == 7
     finally:
         emu.stop()
+
+
+def test_a_robot_file_over_the_fr3_runs_on_the_bridge_and_another_arm_is_refused(tmp_path, lenient_emulator):
+    """The calibrated twin's scenario (robot: a file over fr3 with its drives measured) runs on the arm as it
+    is: the controller's model knows the armature, the bridge's gravity is the arm's own."""
+    lab = {"file": "fr3", "name": "fr3_lab", "dynamics": {"armature": [0.3] * 7, "damping": [5.0] * 7}}
+    sc = fr3_scenario(tmp_path, duration_s=3.0, watchdog_ms=400, robot=lab)
+    r = run_scenario(sc, plant="fr3", robot_ip=lenient_emulator.ip, out=tmp_path / "fr3")
+    assert r.outcome == vocab.FINISHED and r.verdict == "success", (r.outcome, r.problems)
+    assert r.metrics["ee_rmse_m"] < 0.005  # the emulator's own drives known to the controller: tracks closely
+    other = fr3_scenario(tmp_path, "other", duration_s=1.0, robot="serial_7r")
+    with pytest.raises(RunError, match="needs robot: fr3"):
+        run_scenario(other, plant="fr3", robot_ip=lenient_emulator.ip, out=tmp_path / "other")

@@ -107,6 +107,15 @@ def robot_label(spec: RobotSpec | dict) -> str:
     return Path(spec).stem if is_robot_path(spec) else spec
 
 
+def builtin_base(spec: RobotSpec | dict) -> str | None:
+    """The built-in arm a spec stands on: its name, or a mapping's ``file`` when that is one (``fr3_lab.yaml``:
+    ``{file: fr3, dynamics: ...}`` is the FR3 with its drives measured); None for an arm from a file."""
+    if isinstance(spec, str) and not is_robot_path(spec):
+        return spec
+    rf = robot_file(spec)
+    return None if is_robot_path(rf.file) else rf.file
+
+
 def anchor_robot(value: object, folder: Path) -> object:
     """A scenario's ``robot`` value with a relative file path made absolute against ``folder``."""
     if isinstance(value, str) and is_robot_path(value) and not Path(value).is_absolute():
