@@ -54,9 +54,14 @@ def signed_attachment(key: bytes, key_expr: str, seq: int, payload: bytes) -> by
     return _SEQ.pack(seq) + mac(key, key_expr, seq, payload)
 
 
+def plausible(attachment: bytes | None) -> bool:
+    """Whether an attachment could carry a MAC at all: what fails this is refused before its payload is read."""
+    return attachment is not None and len(attachment) == SEQ_BYTES + MAC_BYTES
+
+
 def verify(key: bytes, key_expr: str, payload: bytes, attachment: bytes | None) -> int | None:
     """The sequence number of an authentic message, else None (unsigned, wrong key, altered, moved)."""
-    if attachment is None or len(attachment) != SEQ_BYTES + MAC_BYTES:
+    if not plausible(attachment):
         return None
     seq = _SEQ.unpack_from(attachment)[0]
     if not hmac.compare_digest(attachment[SEQ_BYTES:], mac(key, key_expr, seq, payload)):

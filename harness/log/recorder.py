@@ -161,6 +161,7 @@ class Recorder:
         self._lock = threading.Lock()
         self._closed = False  # set under _lock; the callback checks it under _lock
         self._late = 0
+        self._refused: dict[str, int] = {}  # key -> samples refused in the callback (counted with the writer's)
         self._last_rx_ns = 0
         self._started = False
         self._subscribers: list = []
@@ -268,8 +269,16 @@ class Recorder:
         t = time.time_ns()
         if sample.kind != zenoh.SampleKind.PUT:
             return
-        att = sample.attachment
-        item = (t, str(sample.key_expr), sample.payload.to_bytes(), att.to_bytes() if att is not None else None)
+        att = sample.attachment.to_bytes() if sample.attachment is not None else None
+        if self.key is not None and not auth.plausible(att):
+            # a stranger's, by its attachment alone: counted, its payload never copied, queued or sized; and it
+            # does not count as the wire's life (a flood cannot hide a hung run from the silence rule)
+            key_expr = str(sample.key_expr)
+            with self._lock:
+                if not self._closed:
+                    self._refused[key_expr] = self._refused.get(key_expr, 0) + 1
+            return
+        item = (t, str(sample.key_expr), sample.payload.to_bytes(), att)
         with self._lock:
             if self._closed:
                 self._late += 1
@@ -377,6 +386,9 @@ class _WriterThread(threading.Thread):
                 pass
 
     def _finish(self) -> None:
+        with self.rec._lock:  # closed: the callback adds no more
+            for k, n in self.rec._refused.items():
+                self.unauthenticated[k] = self.unauthenticated.get(k, 0) + n
         extra = {
             "namespace": self.rec.ns,
             "samples_skipped": str(sum(self.skipped.values())),

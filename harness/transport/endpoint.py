@@ -53,7 +53,7 @@ class Opened:
     cmd: wire.TorqueCommand | None = None
     error: str = ""  # authentic but undecodable
     problem: str | None = None  # decoded, but not one finite value per joint (command_problem)
-    raw: tuple[bytes, bytes] | None = None  # not authentic: (payload, attachment) as they came
+    keep: bool = False  # not authentic, and the recorder did not hear it: counted from this node's batch
 
 
 def _now(fn: Callable[..., None], *args) -> None:
@@ -79,8 +79,8 @@ class PlantEndpoint:
         ``applied_live`` False: the applied statuses are for the log only (``Node.publish``'s record_only), as
         when no controller could learn a latency from them (lockstep with none injected: always 0).
         ``keep_refused``: the recorder does not hear commands live (lockstep, the controller the runner started
-        sends its own in its batches), so a command that is not authentic goes to it in this node's batches,
-        as it came, and is counted there as if heard (``samples_unauthenticated``)."""
+        sends its own in its batches), so a command that is not authentic goes to it in this node's batches as
+        an empty record (``Node.keep_refused``), counted there as if heard (``samples_unauthenticated``)."""
         self.node = node
         self.applied_live = applied_live
         self.keep_refused = keep_refused
@@ -123,7 +123,7 @@ class PlantEndpoint:
             except wire.WireError as exc:
                 opened.error = str(exc)
         elif self.keep_refused:
-            opened.raw = (sample.payload.to_bytes(), att)
+            opened.keep = True
         return opened
 
     def receive(self, sample, now_ns: int) -> tuple[Command | None, int | None]:
@@ -134,8 +134,8 @@ class PlantEndpoint:
         """``receive`` for a sample already opened."""
         if opened.seq is None:
             self.counters.commands_unauthenticated += 1
-            if opened.raw is not None:  # for the recorder, which does not hear commands live (keep_refused)
-                self._defer(self.node.keep_record, wire.COMMAND, *opened.raw)
+            if opened.keep:  # for the recorder, which does not hear commands live (keep_refused): a count only
+                self._defer(self.node.keep_refused, wire.COMMAND)
             self.event(vocab.COMMAND_UNAUTHENTICATED, vocab.ERROR,
                        f"refused a command on {opened.key_expr} that does not carry this run's MAC "
                        f"({opened.attachment_bytes}-byte attachment): not from the run's controller", now_ns, throttle=True)

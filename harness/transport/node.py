@@ -83,6 +83,8 @@ def verify_sample(key: bytes | None, sample: zenoh.Sample, payload: bytes | None
     """(sequence number, payload) of a sample that carries ``key``'s MAC (any readable one when ``key`` is None),
     else None. The payload is copied out of Zenoh once (or handed in), for both the MAC and the decoder."""
     att = sample.attachment.to_bytes() if sample.attachment is not None else None
+    if key is not None and not auth.plausible(att):  # a stranger's: its payload is not even copied out
+        return None
     payload = sample.payload.to_bytes() if payload is None else payload
     seq = wire.seq_from_attachment(att) if key is None else auth.verify(key, str(sample.key_expr), payload, att)
     return None if seq is None else (seq, payload)
@@ -201,11 +203,13 @@ class Node:
             self._batch(channel, payload, att)
         return seq
 
-    def keep_record(self, channel: str, payload: bytes, attachment: bytes) -> None:
-        """With records in batches: a sample heard from another sender joins the batch as it came (the
-        recorder verifies it like any record). Without: nothing, the recorder heard it itself."""
+    def keep_refused(self, channel: str) -> None:
+        """With records in batches: a sample refused as not authentic, which the recorder did not hear, joins the
+        batch as an empty record (no payload, no attachment), which the recorder counts as unauthenticated
+        (``samples_unauthenticated``) like one it heard. Nothing of what a stranger sent is kept or sized, so no
+        size of it can fail a batch. Without batches: nothing, the recorder heard it itself."""
         if self._heard_live is not None:
-            self._batch(channel, payload, attachment)
+            self._batch(channel, b"", b"")
 
     def _batch(self, channel: str, payload: bytes, att: bytes) -> None:
         with self._lock:
