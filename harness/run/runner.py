@@ -46,7 +46,7 @@ from harness.model.feasibility import shortfalls
 from harness.model.reference import compute_reference
 from harness.model.robots import Robot, load_robot
 from harness.present.plot import plot_run
-from harness.run.processes import tail
+from harness.run.processes import process_env, tail
 from harness.run.warm import can_start_warm, start_warm, wait_listening
 from harness.transport.node import verify_sample
 from harness.transport.session import ZenohConfigs, free_port, node_configs, open_session, read_config, wait_unlinked
@@ -238,6 +238,7 @@ class Launched:
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     logs: dict[str, Path] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
+    key_fd: int | None = None  # the memfd an external controller reads the run key from (_hold_key_file)
     _seq: int = 0
 
     def tell(self, state: str) -> None:
@@ -304,10 +305,30 @@ CONNECT_FILE = "connect.json"
 KEY_FILE = "run.key"
 
 
+def _hold_key_file(run: "Launched") -> Path:
+    """A file with the run key for an external controller to read: on Linux a memfd of this process, read as
+    /proc/<pid>/fd/<n> (mode 0600, and readable only by this user while this process lives), so it vanishes
+    when the run stops or the runner dies, even by SIGKILL; elsewhere a 0600 file in the run folder, removed
+    when the run stops."""
+    if hasattr(os, "memfd_create") and os.path.isdir(f"/proc/{os.getpid()}/fd"):
+        fd = os.memfd_create(KEY_FILE, os.MFD_CLOEXEC)
+        try:
+            os.fchmod(fd, 0o600)
+            os.write(fd, run.key)
+            path = Path(f"/proc/{os.getpid()}/fd/{fd}")
+            if auth.read_key_file(path) == run.key:
+                run.key_fd = fd
+                return path
+        except (OSError, HilError):
+            pass
+        os.close(fd)
+    return auth.write_key_file(run.key, run.run_dir / KEY_FILE).resolve()
+
+
 def write_connect_file(run: "Launched", port: int, plant_port: int, scenario_copy: Path, ref_path: Path) -> Path:
     """What an external controller needs to join the run (docs/wire.md), and the run key in a 0600 file beside
     it; the key file is removed when the run stops."""
-    key_path = auth.write_key_file(run.key, run.run_dir / KEY_FILE)
+    key_path = _hold_key_file(run)
     zenoh_cfg = run.plan.zenoh_configs.get(vocab.CONTROLLER)
     doc = {
         "wire_version": wire.WIRE_VERSION,
@@ -315,13 +336,13 @@ def write_connect_file(run: "Launched", port: int, plant_port: int, scenario_cop
         "node": vocab.CONTROLLER,
         "connect": [] if zenoh_cfg else [f"tcp/127.0.0.1:{port}", f"tcp/127.0.0.1:{plant_port}"],
         "zenoh_config": zenoh_cfg,
-        "key_file": str(key_path.resolve()),
+        "key_file": str(key_path),  # absolute; not resolved: /proc/<pid>/fd/<n> is a link to no path
         "scenario": str(scenario_copy.resolve()),
         "reference": str(ref_path.resolve()),
         "control_rate_hz": run.plan.scenario.control_rate_hz,
         "clock": run.plan.scenario.clock,
         "command_line": (f"python -m controller --scenario SCENARIO --reference {ref_path.resolve()} --ns {run.ns} "
-                         f"--port {port} --connect-port {plant_port} --key-file {key_path.resolve()}"
+                         f"--port {port} --connect-port {plant_port} --key-file {key_path}"
                          + (f" --zenoh-config {zenoh_cfg}" if zenoh_cfg else "")),
     }
     path = run.run_dir / CONNECT_FILE
@@ -369,7 +390,7 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
     def zenoh_args(node: str) -> list[str]:
         return ["--zenoh-config", configs[node]] if configs else []
 
-    env = dict(os.environ)
+    env = process_env()  # nothing of the runner's secrets (HIL_SIGN_KEY, ...): the key comes on its pipe
     try:
         where = f"tcp/127.0.0.1:{port} (plant: tcp/127.0.0.1:{plant_port})"
         if configs:
@@ -392,7 +413,7 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
         else:
             run.procs[vocab.CONTROLLER] = _spawn(CONTROLLER_MODULE, [*common, *zenoh_args(vocab.CONTROLLER),
                                                                      "--connect-port", str(plant_port), *batches],
-                                                 run.logs[vocab.CONTROLLER], {**env, **(controller_env or {})}, key,
+                                                 run.logs[vocab.CONTROLLER], process_env(controller_env), key,
                                                  warm)
         ready_by = time.monotonic() + ready_s
         # a process that exits says nothing on the wire, so the exit is polled, not waited for
@@ -496,7 +517,11 @@ def stop(run: Launched) -> None:
             p.kill()
             p.wait()
             run.problems.append(f"{name} did not exit within {EXIT_TIMEOUT_S:.0f} s of the stop and was killed")
-    (run.run_dir / KEY_FILE).unlink(missing_ok=True)  # an external controller's copy of the key: the run is over
+    # an external controller's copy of the key: the run is over
+    if run.key_fd is not None:
+        os.close(run.key_fd)
+        run.key_fd = None
+    (run.run_dir / KEY_FILE).unlink(missing_ok=True)
     # every process of the run has exited: once their links to us are closed nothing of theirs is in flight
     # (the usual case, a few ms); with a router in between, or a stranger still linked, wait for silence
     if not wait_unlinked(run.session, UNLINK_WAIT_S):

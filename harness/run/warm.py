@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 from harness.contract import auth
+from harness.run.processes import process_env
 
 # imported by the server before it serves: the plant's and the controller's modules (by name, as the runner
 # names them to start them cold), then every registered controller kind (PIQP for the Koopman MPC)
@@ -171,12 +172,14 @@ class WarmProcess:
 
 
 class WarmServer:
-    """This process's warm server: started on first use, with this process's environment."""
+    """This process's warm server: started on first use, with this process's environment less its secrets
+    (``process_env``)."""
 
     def __init__(self) -> None:
         self.env = {k: os.environ.get(k) for k in STARTUP_ENV}
+        # its children are forks: what the server's environment holds, /proc/<child>/environ shows
         self._proc = subprocess.Popen([sys.executable, "-m", "harness.run.warm"], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, start_new_session=True)
+                                      stdout=subprocess.PIPE, start_new_session=True, env=process_env())
         self._lock = threading.Lock()
         self._next = 0
         self._forked: dict[int, tuple[threading.Event, list]] = {}
