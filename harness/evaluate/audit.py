@@ -2,12 +2,15 @@
 
 Steps, each one ``Check`` (pass / fail / skip with the reason; harness.evaluate.checks):
 
-1. ``file``: the MCAP is complete and every chunk passes its CRC. The file is
-   always salvaged first (``harness.log.recover``) and everything below runs on
-   what survived, so a truncated or corrupt log still gets every check its
-   remains allow, and the report says what could not be verified.
+1. ``file``: the log is sound, as every log tool diagnoses it
+   (``harness.log.integrity``: framing, footer and summary CRC, indexes, chunk
+   and attachment CRCs). The file is always salvaged first
+   (``harness.log.recover``) and everything below runs on what survived, so a
+   truncated or corrupt log still gets every check its remains allow, and the
+   report says what could not be verified.
 2. ``messages``: each channel's message count and SHA-256 against the ``seal``
-   record written when the run was scored (``harness.log.seal``).
+   record written when the run was scored (``harness.log.seal``); a log with no
+   seal, or one that does not read, fails: nothing vouches for its messages.
    ``signature``: with a public key, the seal's Ed25519 signature over the seal,
    every metadata record and every attachment (``harness.log.signing``): the
    step that tells tampering from damage, since anyone can re-seal a log.
@@ -43,7 +46,7 @@ import yaml
 
 from harness.contract import wire
 from harness.contract.controllers import file_attachment_name
-from harness.contract.errors import LogError, ScenarioError
+from harness.contract.errors import ScenarioError
 from harness.contract.reference import JointReference, read_reference
 from harness.contract.scenario import Scenario, anchor_files, parse_scenario
 from harness.evaluate.checks import check_log
@@ -52,7 +55,7 @@ from harness.evaluate.verdict import FAIL, PASS, SKIP, Check, Verdict
 from harness.log import signing
 from harness.log.reader import RunLog, read_log
 from harness.log.recover import recover
-from harness.log.seal import message_digests, parse_metrics_record, sha256
+from harness.log.seal import SEAL_VERSION, message_digests, parse_metrics_record, sha256
 from harness.model.reference import compute_reference
 from harness.model.robots import Robot, load_robot
 
@@ -113,35 +116,42 @@ def _file(report: AuditReport, src: Path, tmp: Path) -> Path | None:
     except (OSError, ValueError) as exc:
         report.add("file", FAIL, f"not readable as MCAP: {exc}")
         return None
-    problems = []
+    if rs.damage is None:  # the diagnosis every log tool gives (harness.log.integrity)
+        report.add("file", PASS, f"sound: complete, {rs.chunks} chunk(s) pass their CRC, {rs.messages} messages")
+        return fixed
+    lost = []
     if not rs.complete:
-        problems.append(f"truncated ({rs.stopped_because}; {rs.bytes_lost} bytes lost)")
+        lost.append(f"truncated ({rs.stopped_because}; {rs.bytes_lost} bytes lost)")
     if rs.chunks_corrupt:
-        problems.append(f"{rs.chunks_corrupt} chunk(s) fail their CRC or do not decompress (tampered or damaged); their messages are lost")
+        lost.append(f"{rs.chunks_corrupt} chunk(s) fail their CRC or do not decompress; their messages are lost")
+    if rs.records_damaged or rs.resyncs:
+        lost.append(f"{rs.records_damaged + rs.resyncs} damaged record(s) dropped")
     if rs.orphan_messages:
-        problems.append(f"{rs.orphan_messages} message(s) without a channel")
-    if not problems:
-        try:  # the stream salvages past a broken index or footer; the tools that seek do not: say it as they do
-            read_log(src)
-        except LogError as exc:
-            problems.append(f"does not read as a log ({str(exc).removeprefix(f'{src}: ')})")
-    if problems:
-        report.add("file", FAIL, "; ".join(problems) + f"; checking the {rs.messages} messages that survive")
-    else:
-        report.add("file", PASS, f"complete, {rs.chunks} chunk(s) pass their CRC, {rs.messages} messages")
+        lost.append(f"{rs.orphan_messages} message(s) without a channel")
+    report.add("file", FAIL, f"damaged: {rs.damage}" + "".join(f"; {x}" for x in lost)
+               + f"; checking the {rs.messages} messages that survive")
     return fixed
 
 
 def _messages(report: AuditReport, log: RunLog, salvaged: Path) -> None:
     seal = log.metadata.get("seal")
-    if not seal:
-        report.add("messages", SKIP, "no seal record (the run was not scored, or the log was cut before it)")
+    if not seal:  # nothing vouches for the messages: never a pass
+        report.add("messages", FAIL, "no seal record (the run was not scored, the log was cut before it, or the "
+                   "record is damaged): nothing vouches for the messages")
+        return
+    want_topics = {k.split(":", 1)[1] for k in seal if k.startswith("digest:")}
+    try:
+        counts = {t: int(seal.get(f"count:{t}", 0)) for t in want_topics}
+    except ValueError:
+        counts = None
+    if seal.get("version") != SEAL_VERSION or not want_topics or counts is None:
+        report.add("messages", FAIL, f"the seal record is unreadable (version {seal.get('version')!r}, "
+                   f"{len(want_topics)} digest(s)): nothing vouches for the messages")
         return
     now = message_digests(salvaged)
-    want_topics = {k.split(":", 1)[1] for k in seal if k.startswith("digest:")}
     bad = []
     for topic in sorted(want_topics | set(now.counts)):
-        n_want = int(seal.get(f"count:{topic}", 0))
+        n_want = counts.get(topic, 0)
         n_have = now.counts.get(topic, 0)
         if n_have != n_want:
             bad.append(f"{topic}: {n_have} messages, sealed {n_want}")
@@ -227,14 +237,23 @@ def _scenario(report: AuditReport, log: RunLog, resolve: bool) -> Scenario | Non
     return effective
 
 
-def _attached_reference(log: RunLog) -> JointReference | None:
+def _attached_reference(log: RunLog) -> JointReference | str | None:
+    """The attached reference; what is wrong with it when it does not read; None without one."""
     data = log.attachments.get("reference.npz")
-    return None if data is None else read_reference(data)
+    if data is None:
+        return None
+    try:
+        return read_reference(data)
+    except Exception as exc:  # numpy and zipfile raise several types for bytes that are not a reference
+        return f"{type(exc).__name__}: {exc}"
 
 
-def _reference(report: AuditReport, log: RunLog, ref: JointReference | None) -> None:
+def _reference(report: AuditReport, log: RunLog, ref: JointReference | str | None) -> None:
     if ref is None:
         report.add("reference", SKIP, "no reference.npz attachment")
+        return
+    if isinstance(ref, str):
+        report.add("reference", FAIL, f"the attached reference.npz does not read ({ref})")
         return
     r = log.references
     if len(r) == 0:
@@ -368,8 +387,9 @@ def audit_log(path: str | Path, recompute: Recompute | None = None, public_key=N
     scenario = _scenario(report, log, resolve=recompute is not None)
     if scenario is None:
         return report
-    ref = _attached_reference(log)
-    _reference(report, log, ref)
+    attached = _attached_reference(log)
+    _reference(report, log, attached)
+    ref = attached if isinstance(attached, JointReference) else None
     _commands(report, log, scenario, ref, recompute)
     metrics = compute_metrics(log, load_robot(scenario.robot))  # once, for both steps below
     _metrics(report, log, scenario, metrics)

@@ -21,7 +21,8 @@ from mcap.reader import SeekingReader
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import LogError
-from harness.log.reader import channels_of, check_complete
+from harness.log.integrity import diagnose
+from harness.log.reader import channels_of
 
 MAX_EVENTS = 8
 WIDTH = 100
@@ -42,17 +43,9 @@ def describe(path: str | Path) -> Description:
     """A summary of any log; a damaged one (cut short, a chunk failing its CRC, a broken index) is summarised
     from what ``hil recover`` salvages, under a warning that names the damage, as check and replay name it."""
     path = Path(path)
-    try:
-        check_complete(path)
-        with open(path, "rb") as f:
-            for _ in SeekingReader(f, validate_crcs=True).iter_messages():  # every chunk, as check reads them
-                pass
-    except LogError as exc:
-        if "not an MCAP" in str(exc) or "no such file" in str(exc) or "cannot read" in str(exc):
-            raise
-        return _describe_damaged(path, str(exc))
-    except Exception as exc:  # mcap raises several types for a damaged file
-        return _describe_damaged(path, f"{path}: unreadable MCAP ({type(exc).__name__}: {exc})")
+    damage = diagnose(path)  # LogError when there is no log at all: no such file, not an MCAP
+    if damage is not None:
+        return _describe_damaged(path, damage)
     try:
         with open(path, "rb") as f:
             return Description(_describe(path, f))
@@ -75,7 +68,7 @@ def _describe_damaged(path: Path, damage: str) -> Description:
             body = _describe(path, f)
     lost = f"{rs.bytes_lost} bytes at the end are lost" if not rs.complete else "the end is intact"
     bad = f", {rs.chunks_corrupt} chunk(s) fail their CRC" if rs.chunks_corrupt else ""
-    warn = (f"WARNING: {path} is damaged ({damage.removeprefix(f'{path}: ')}){bad}; shown is what is readable, "
+    warn = (f"WARNING: {path} is damaged: {damage}{bad}; shown is what is readable, "
             f"{lost}. Make a valid copy with: hil recover {path}")
     return Description("\n".join(textwrap.wrap(warn, WIDTH)) + "\n" + body, damage)
 

@@ -14,22 +14,19 @@ from __future__ import annotations
 
 import io
 import struct
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, NamedTuple
 
 import numpy as np
-import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Chunk
-from mcap.stream_reader import MAGIC_SIZE, CRCValidationError
-from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 
 from harness.contract import wire
 from harness.contract.errors import LogError
+from harness.log.integrity import chunk_data, diagnose
 from harness.log.seal import RECORD_FRAME, Digests
 
 
@@ -196,23 +193,10 @@ def namespace_of(path: Path, infos: list[ChannelInfo], wanted: str | None, how: 
 
 
 def check_complete(path: Path) -> None:
-    try:
-        size = path.stat().st_size
-        with open(path, "rb") as f:
-            head = f.read(MAGIC_SIZE)
-            if size >= 2 * MAGIC_SIZE:
-                f.seek(-MAGIC_SIZE, 2)
-                tail = f.read(MAGIC_SIZE)
-            else:
-                tail = b""
-    except FileNotFoundError:
-        raise LogError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise LogError(f"{path}: cannot read: {exc}") from None
-    if head != MCAP_MAGIC:
-        raise LogError(f"{path}: not an MCAP file (it does not start with the MCAP magic)")
-    if tail != MCAP_MAGIC:
-        raise LogError(f"{path}: truncated MCAP file (no footer; the recording did not finish); {_recover_hint(path)}")
+    """LogError unless ``path`` is a sound log (``harness.log.integrity.diagnose``), with the way out."""
+    damage = diagnose(path)
+    if damage is not None:
+        raise LogError(f"{path}: {damage}; {_recover_hint(path)}")
 
 
 def read_log(path: str | Path, ns: str | None = None) -> RunLog:
@@ -299,20 +283,9 @@ def _file_order(reader: SeekingReader, f, summary) -> Iterator[tuple[int, int, i
         return
     for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
         f.seek(index.chunk_start_offset)
-        raw = f.read(index.chunk_length)  # the summary's length (CRC-checked): a damaged one inside reads no further
+        raw = f.read(index.chunk_length)  # the summary's length, which diagnose found to be the record's own
         chunk = Chunk.read(ReadDataStream(io.BytesIO(raw[RECORD_FRAME.size:])))
-        if chunk.compression == "zstd":
-            data = zstandard.decompress(chunk.data, chunk.uncompressed_size)
-        elif chunk.compression == "":
-            data = bytes(chunk.data)
-        elif chunk.compression == "lz4":  # not the recorder's; mcap's optional dependency, as mcap reads it
-            import lz4.frame
-
-            data = lz4.frame.decompress(chunk.data)
-        else:
-            raise ValueError(f"chunk at {index.chunk_start_offset}: unknown compression {chunk.compression!r}")
-        if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
-            raise CRCValidationError(expected=chunk.uncompressed_crc, actual=zlib.crc32(data), record=chunk)
+        data = chunk_data(chunk, index.chunk_start_offset)
         at, end, head = 0, len(data), _MESSAGE.size
         while at < end:
             op, length = RECORD_FRAME.unpack_from(data, at)

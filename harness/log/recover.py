@@ -27,6 +27,8 @@ from mcap.summary import Summary
 from mcap.writer import MCAP0_MAGIC as MCAP_MAGIC
 from mcap.writer import CompressionType, Writer
 
+from harness.contract.errors import LogError
+from harness.log.integrity import attachment_damage, diagnose
 from harness.log.seal import CHUNK_BYTES, RECORD_FRAME
 
 _EOF = "end of file"
@@ -52,6 +54,7 @@ class RecoverSummary:
     bytes_read: int = 0  # of the source, up to the end of the last complete record
     bytes_lost: int = 0  # after it: the cut record and anything behind it
     stopped_because: str = ""
+    damage: str | None = None  # what every log tool says is wrong with the source (integrity.diagnose)
     first_log_time_ns: int = 0
     last_log_time_ns: int = 0
 
@@ -59,6 +62,7 @@ class RecoverSummary:
         lines = [
             f"recovered {self.src} -> {self.dst}",
             f"  source: {'complete (had a footer)' if self.complete else 'incomplete: ' + self.stopped_because}",
+            f"  damage: {self.damage or 'none found'}",
             f"  kept: {self.messages} messages on {self.channels} channels ({self.schemas} schemas), "
             f"{self.metadata} metadata, {self.attachments} attachments, {self.chunks} chunks",
         ]
@@ -170,6 +174,10 @@ def _records(f, size: int, summary: RecoverSummary) -> Iterator[object]:
             summary.records_damaged += 1
             pos = end
             continue
+        if isinstance(record, Attachment) and attachment_damage(frame[RECORD_FRAME.size:], pos):
+            summary.records_damaged += 1  # damage is not data: an attachment failing its CRC is not kept
+            pos = end
+            continue
         summary.bytes_read = end
         yield record
         pos = end
@@ -188,6 +196,10 @@ def recover(src: str | Path, dst: str | Path) -> RecoverSummary:
         raise ValueError(f"recover: source and destination are the same file ({src})")
     total = os.path.getsize(src)
     summary = RecoverSummary(src=src, dst=dst, complete=False)
+    try:
+        summary.damage = diagnose(src)
+    except LogError as exc:  # not an MCAP at all: said below, as recover says it
+        summary.damage = str(exc)
     with open(src, "rb") as fin:
         head = fin.read(8)
         if head != MCAP_MAGIC:

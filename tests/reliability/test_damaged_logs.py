@@ -34,8 +34,16 @@ def _chunk_offsets(path: Path) -> list[int]:
         return [c.chunk_start_offset for c in make_reader(f).get_summary().chunk_indexes]
 
 
+def _summary(path: Path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return make_reader(f).get_summary()
+
+
 def _damaged(good: Path, tmp: Path, how: str) -> Path:
     data = bytearray(good.read_bytes())
+    s = _summary(good)
     if how == "chunk":  # one byte inside the compressed data of a chunk in the middle
         start = _chunk_offsets(good)[len(_chunk_offsets(good)) // 2]
         data[start + 200] ^= 0xFF
@@ -43,19 +51,43 @@ def _damaged(good: Path, tmp: Path, how: str) -> Path:
         data = data[: len(data) * 2 // 3]
     elif how == "footer":  # the summary's start in the footer
         data[-25] ^= 0xFF
-    out = tmp / f"{how}.mcap"
+    elif how == "summary offset":  # the footer's summary offset start
+        data[-17] ^= 0xFF
+    elif how == "seal length":  # the length field of the seal's metadata record
+        data[next(m.offset for m in s.metadata_indexes if m.name == "seal") + 1] ^= 0x01
+    elif how == "chunk length":  # the length field of a chunk in the middle
+        data[_chunk_offsets(good)[len(_chunk_offsets(good)) // 2] + 1] ^= 0x01
+    elif how == "reference attachment":  # inside reference.npz: its zip directory
+        att = next(a for a in s.attachment_indexes if a.name == "reference.npz")
+        data[att.offset + att.length - 30] ^= 0xFF
+    out = tmp / f"{how.replace(' ', '_')}.mcap"
     out.write_bytes(bytes(data))
     return out
 
 
-@pytest.mark.parametrize("how", ["chunk", "truncated", "footer"])
-def test_every_tool_diagnoses_a_damaged_log_without_a_traceback(good_log, tmp_path, how):
+DAMAGES = ["chunk", "truncated", "footer", "summary offset", "seal length", "chunk length", "reference attachment"]
+
+
+def _flat(text: str) -> str:
+    return " ".join(text.split())
+
+
+@pytest.mark.parametrize("how", DAMAGES)
+def test_every_tool_diagnoses_a_damaged_log_the_same_way_without_a_traceback(good_log, tmp_path, how):
+    from harness.log.integrity import diagnose
+
     bad = _damaged(good_log, tmp_path, how)
+    assert diagnose(good_log) is None
+    damage = diagnose(bad)
+    assert damage, f"{how}: not found"
     results = {}
-    for tool in (["info"], ["check"], ["replay", "--wait", "0", "--speed", "0"], ["audit"]):
-        r = subprocess.run([*HIL, *tool, str(bad)], capture_output=True, text=True, timeout=120)
+    for tool in (["info"], ["check"], ["replay", "--wait", "0", "--speed", "0"], ["audit"],
+                 ["recover", str(bad), str(tmp_path / "fixed.mcap")]):
+        args = [*HIL, *tool] if tool[0] == "recover" else [*HIL, *tool, str(bad)]
+        r = subprocess.run(args, capture_output=True, text=True, timeout=120)
         assert "Traceback" not in r.stderr, f"{tool}: {r.stderr}"
         results[tool[0]] = r
+        assert _flat(damage) in _flat(r.stdout + r.stderr), f"{tool[0]} does not say {damage!r}: {r.stdout} {r.stderr}"
     for tool in ("info", "check", "replay"):  # they read messages: a damaged log is an unusable one
         assert results[tool].returncode == 2, f"{tool}: {results[tool].stdout} {results[tool].stderr}"
         said = results[tool].stderr + results[tool].stdout
@@ -63,9 +95,47 @@ def test_every_tool_diagnoses_a_damaged_log_without_a_traceback(good_log, tmp_pa
     assert "WARNING" in results["info"].stdout  # and it shows what can still be read
     audit = results["audit"]
     assert audit.returncode == 1 and "AUDIT FAIL" in audit.stdout  # it salvages and says what still holds
-    rec = subprocess.run([*HIL, "recover", str(bad), str(tmp_path / "fixed.mcap")], capture_output=True, text=True,
-                         timeout=120)
-    assert rec.returncode == 0 and "Traceback" not in rec.stderr, rec.stderr
+    assert results["recover"].returncode == 0, results["recover"].stderr
+    assert diagnose(tmp_path / "fixed.mcap") is None  # what recover writes is sound
+
+
+def _without_seal(good: Path, dst: Path, seal: dict[str, str] | None) -> Path:
+    """``good`` rewritten without its seal record (``seal`` None) or with ``seal`` in its place."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(good, "rb") as fin, open(dst, "wb") as fout:
+        reader = make_reader(fin)
+        w = Writer(fout)
+        w.start(profile=reader.get_header().profile, library="tests")
+        for m in reader.iter_metadata():
+            if m.name != "seal":
+                w.add_metadata(m.name, dict(m.metadata))
+            elif seal is not None:
+                w.add_metadata("seal", seal)
+        for a in reader.iter_attachments():
+            w.add_attachment(create_time=a.create_time, log_time=a.log_time, name=a.name, media_type=a.media_type,
+                             data=a.data)
+        summary = reader.get_summary()
+        sids = {i: w.register_schema(x.name, x.encoding, x.data) for i, x in summary.schemas.items()}
+        cids = {i: w.register_channel(c.topic, c.message_encoding, sids[c.schema_id], dict(c.metadata))
+                for i, c in summary.channels.items()}
+        for _s, _c, m in reader.iter_messages(log_time_order=False):
+            w.add_message(cids[m.channel_id], log_time=m.log_time, data=m.data, publish_time=m.publish_time,
+                          sequence=m.sequence)
+        w.finish()
+    return dst
+
+
+@pytest.mark.parametrize("seal", [None, {}, {"version": "1", "outcome": "finished"}, {"version": "1", "count:/x": "many",
+                                                                                        "digest:/x": "00"}],
+                         ids=["missing", "empty", "no digests", "unreadable count"])
+def test_a_log_without_a_readable_seal_never_passes_audit(good_log, tmp_path, seal):
+    bad = _without_seal(good_log, tmp_path / "unsealed.mcap", seal)
+    r = subprocess.run([*HIL, "audit", str(bad)], capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in r.stderr, r.stderr
+    assert r.returncode == 1 and "AUDIT FAIL" in r.stdout, r.stdout
+    assert "FAIL  messages" in r.stdout, r.stdout
 
 
 def test_a_closed_pipe_is_not_a_traceback(good_log):
