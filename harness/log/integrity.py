@@ -80,6 +80,8 @@ def _damage(data, f) -> str | None:
     op, length, summary_start, offsets_start, crc = _FOOTER.unpack_from(data, footer_at)
     if op != Opcode.FOOTER or length != _FOOTER.size - RECORD_FRAME.size:
         return "its footer is damaged (no footer record before the closing magic)"
+    if summary_start == 0:
+        return "it has no summary section (its footer says so)"
     if not (0 < summary_start <= footer_at) or not (offsets_start == 0 or summary_start <= offsets_start <= footer_at):
         return f"its footer is damaged (it points at bytes {summary_start} and {offsets_start}, outside the summary)"
     if crc != 0 and zlib.crc32(data[summary_start:footer_at + _FOOTER.size - 4]) != crc:

@@ -288,6 +288,9 @@ class Node:
             self.stopped.set()
 
     def _on_status(self, sample: zenoh.Sample) -> None:
+        att = sample.attachment
+        if self.key is not None and not auth.plausible(att.to_bytes() if att is not None else None):
+            return  # a stranger's: not even its payload is read
         payload = sample.payload.to_bytes()
         try:
             st = wire.Status.decode(payload)

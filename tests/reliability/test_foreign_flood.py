@@ -47,29 +47,42 @@ class _Running:
         return None
 
 
-def _flood(messages: list[tuple[str, int, int | None]], stop: threading.Event, sent: list[int]):
+def _stranger(ns: str, port: int, plant_port: int, messages: list[tuple[str, int, int | None]],
+              stop: threading.Event, sent: list[int]) -> None:
+    """Linked to the runner and to the plant once it listens; puts ``messages`` over and over until ``stop``,
+    from the moment the plant's subscription is known here (what is put then reaches it)."""
+    wait_listening(plant_port, _Running(), 30.0)
+    session = open_session(port, connect_ports=(plant_port,))
+    try:
+        pubs = {c: session.declare_publisher(wire.key(ns, c)) for c in wire.KEYS}
+        deadline = time.monotonic() + 20
+        while not pubs[wire.COMMAND].matching_status.matching and time.monotonic() < deadline and not stop.is_set():
+            time.sleep(0.005)
+        seq = 0
+        while not stop.is_set():
+            for channel, size, att_size in messages:
+                att = None if att_size is None else (seq.to_bytes(8, "little") + bytes(att_size))[:att_size]
+                pubs[channel].put(bytes(size), attachment=att)
+                seq += 1
+                sent[0] += 1
+                if stop.wait(0.002):
+                    break
+    finally:
+        session.close()
+
+
+def _flood(messages: list[tuple[str, int, int | None]], stop: threading.Event, sent: list[int], errors: list[str]):
     """The ``say`` of a run that starts a stranger on its namespace as soon as the runner names it."""
     def say(line: str) -> None:
         m = re.search(r" on (hil/\S+) via tcp/127\.0\.0\.1:(\d+) \(plant: tcp/127\.0\.0\.1:(\d+)\)", line)
         if m is None:
             return
-        ns, port, plant_port = m.group(1), int(m.group(2)), int(m.group(3))
 
         def run() -> None:
-            wait_listening(plant_port, _Running(), 30.0)
-            session = open_session(port, connect_ports=(plant_port,))  # linked to the runner and to the plant
             try:
-                seq = 0
-                while not stop.is_set():
-                    for channel, size, att_size in messages:
-                        att = None if att_size is None else (seq.to_bytes(8, "little") + bytes(att_size))[:att_size]
-                        session.put(wire.key(ns, channel), bytes(size), attachment=att)
-                        seq += 1
-                        sent[0] += 1
-                        if stop.wait(0.002):
-                            break
-            finally:
-                session.close()
+                _stranger(m.group(1), int(m.group(2)), int(m.group(3)), messages, stop, sent)
+            except Exception as exc:  # a stranger that could not flood proves nothing: the test says so
+                errors.append(repr(exc))
 
         threading.Thread(target=run, daemon=True).start()
 
@@ -84,12 +97,12 @@ def test_a_flood_of_foreign_messages_of_any_size_is_counted_and_the_run_still_sc
     @given(MESSAGES)
     def one_run(messages):
         with tempfile.TemporaryDirectory(prefix="hil-flood-") as tmp:
-            data = {**yaml.safe_load(CT.read_text()), "clock": clock, "duration_s": 1.5, "watchdog_ms": 200}
+            data = {**yaml.safe_load(CT.read_text()), "clock": clock, "duration_s": 3.0, "watchdog_ms": 200}
             sc = Path(tmp) / "s.yaml"
             sc.write_text(yaml.safe_dump(data))
-            stop, sent = threading.Event(), [0]
+            stop, sent, errors = threading.Event(), [0], []
             try:
-                r = run_scenario(sc, out=Path(tmp) / "runs", say=_flood(messages, stop, sent))
+                r = run_scenario(sc, out=Path(tmp) / "runs", say=_flood(messages, stop, sent, errors))
             finally:
                 stop.set()
             logs = {n: (r.run_dir / f"{n}.log").read_text() for n in ("plant", "controller")}
@@ -97,7 +110,7 @@ def test_a_flood_of_foreign_messages_of_any_size_is_counted_and_the_run_still_sc
             for name, text in logs.items():
                 assert "Traceback" not in text, f"{name}:\n{text[-3000:]}"
             assert r.outcome == vocab.FINISHED, r.problems
-            assert sent[0] > 0
+            assert sent[0] > 0 and not errors, errors
             log = read_log(r.log_path)  # scored and sealed: every tool reads it
             assert "seal" in log.metadata and r.metrics
             assert len(log.states) == r.scenario.n_steps
