@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 from harness.contract import auth
+from harness.run.processes import process_env
 
 # imported by the server before it serves: the plant's and the controller's modules (by name, as the runner
 # names them to start them cold), then every registered controller kind (PIQP for the Koopman MPC)
@@ -52,7 +53,9 @@ def _child(req: dict) -> None:
     os.dup2(fd, 1)
     os.dup2(fd, 2)
     os.close(fd)
-    os.dup2(os.open(os.devnull, os.O_RDONLY), 0)
+    null = os.open(os.devnull, os.O_RDONLY)
+    os.dup2(null, 0)
+    os.close(null)  # nothing inherited but the three and the key pipe
     for sig in (signal.SIGCHLD, signal.SIGINT, signal.SIGTERM, signal.SIGPIPE):
         signal.signal(sig, signal.SIG_DFL)
     signal.set_wakeup_fd(-1)
@@ -171,12 +174,14 @@ class WarmProcess:
 
 
 class WarmServer:
-    """This process's warm server: started on first use, with this process's environment."""
+    """This process's warm server: started on first use, with this process's environment less its secrets
+    (``process_env``)."""
 
     def __init__(self) -> None:
         self.env = {k: os.environ.get(k) for k in STARTUP_ENV}
+        # its children are forks: what the server's environment holds, /proc/<child>/environ shows
         self._proc = subprocess.Popen([sys.executable, "-m", "harness.run.warm"], stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, start_new_session=True)
+                                      stdout=subprocess.PIPE, start_new_session=True, env=process_env())
         self._lock = threading.Lock()
         self._next = 0
         self._forked: dict[int, tuple[threading.Event, list]] = {}
