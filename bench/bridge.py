@@ -13,7 +13,7 @@ In one emulator session, one after the other:
 core, normal priority) and prints the loaded figures beside the quiet ones. The emulator stands for the
 arm's own controller, which a busy PC does not slow down: it gets the bridge's priority (SCHED_FIFO where
 allowed, fr3_bridge.priority; else it is the emulator that stalls, for up to seconds, and both loops
-measure that). The targets (issue 12):
+measure that). The targets:
 bridge compute p99 <= 0.15 ms, period p99 <= 1.15x the bare loop's, success rate min >= 0.95.
 Needs the emulator's venv (``make fr3-emulator-env``). Prints the JSON, then a table of the targets per
 condition; exits 1, saying why, when a closed loop did not run to its end (its figures would cover only the
