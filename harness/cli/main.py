@@ -47,7 +47,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         try:
             result = run_scenario(args.scenario, plant=args.plant, clock=args.clock, seed=args.seed, out=args.out,
                                   zenoh_config=args.zenoh_config, say=lambda s: print(s, file=sys.stderr),
-                                  robot_ip=args.robot_ip, interrupt=stop.event, sign_key=args.sign_key)
+                                  robot_ip=args.robot_ip, interrupt=stop.event, sign_key=args.sign_key,
+                                  live=_live_address(args.live))
         except Interrupted as exc:
             raise Interrupted(str(exc), stop.signum or signal.SIGINT) from None
         except HilError as exc:
@@ -61,6 +62,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if result.passed:
         return PASSED
     return NOT_MADE if result.verdict == "error" else CHECK_FAILED
+
+
+def _live_address(text: str | None) -> tuple[str, int] | None:
+    if text is None:
+        return None
+    from harness.present.live import parse_address  # the Foxglove SDK only for a run that is watched
+
+    return parse_address(text)
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -112,6 +121,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--robot-ip", help="plant fr3: the FR3's (or franka-sim's) address, passed to python -m fr3_bridge")
     r.add_argument("--sign-key", type=Path, help="sign the sealed log with this Ed25519 key (hil keygen; default: "
                    "$HIL_SIGN_KEY, else unsigned)")
+    r.add_argument("--live", nargs="?", const="", metavar="HOST:PORT",
+                   help="show the run in Foxglove as it happens: a WebSocket server on HOST:PORT (default "
+                   "127.0.0.1:8765; layout docs/foxglove/hil.json)")
     r.set_defaults(fn=_cmd_run)
 
     i = sub.add_parser("info", help="summarise a run log, or what the harness reads of an arm",

@@ -120,8 +120,21 @@ def _cmd_check(args: argparse.Namespace) -> int:
 def _cmd_replay(args: argparse.Namespace) -> int:
     from harness.log.replay import replay_log
 
-    stats = replay_log(args.log, speed=args.speed, ns=args.ns, port=args.port, zenoh_config=args.zenoh_config,
-                       wait_s=args.wait, say=lambda s: print(s, file=sys.stderr, flush=True))
+    say = lambda s: print(s, file=sys.stderr, flush=True)  # noqa: E731
+    if args.live is None:
+        stats = replay_log(args.log, speed=args.speed, ns=args.ns, port=args.port, zenoh_config=args.zenoh_config,
+                           wait_s=args.wait, say=say)
+        print(stats)
+        return PASSED
+    from harness.present.live import parse_address, view_of_log
+
+    host, port = parse_address(args.live)
+    with view_of_log(args.log, host, port) as view:
+        say(f"live view: ws://{host}:{view.port} (Foxglove); waiting up to {args.wait:g} s for a viewer ...")
+        view.wait_viewer(args.wait)
+        stats = replay_log(args.log, speed=args.speed, ns=args.ns, port=args.port, zenoh_config=args.zenoh_config,
+                           wait_s=0, say=say, tap=view.feed)
+        view.flush()
     print(stats)
     return PASSED
 
@@ -252,7 +265,10 @@ def add_commands(sub) -> None:
     r.add_argument("--ns", help="namespace to publish under (default: the log's)")
     r.add_argument("--port", type=int, help="loopback port to listen on (default: a free one, printed)")
     r.add_argument("--zenoh-config", help="zenoh config file instead of the loopback listener")
-    r.add_argument("--wait", type=float, default=10.0, help="seconds to wait for subscribers before starting (default 10)")
+    r.add_argument("--wait", type=float, default=10.0, help="seconds to wait for subscribers (with --live: for a "
+                   "viewer) before starting (default 10)")
+    r.add_argument("--live", nargs="?", const="", metavar="HOST:PORT",
+                   help="also show it in Foxglove: a WebSocket server on HOST:PORT (default 127.0.0.1:8765)")
     r.set_defaults(fn=_cmd_replay)
 
     a = sub.add_parser("audit", help="re-derive a run from its log: hashes, controller recompute, metrics",

@@ -80,7 +80,10 @@ def _from_runner(data: bytes) -> bool:
 
 def replay_log(path: str | Path, *, speed: float = 1.0, ns: str | None = None, port: int | None = None,
                zenoh_config: str | None = None, wait_s: float = 10.0,
-               say: Callable[[str], None] = lambda s: None) -> ReplayStats:
+               say: Callable[[str], None] = lambda s: None,
+               tap: Callable[[str, bytes, int, int], None] | None = None) -> ReplayStats:
+    """``tap(channel, payload, seq, time_ns)``: called with each message as it is put (``hil replay --live``
+    hands a live view's ``feed``, which never blocks)."""
     path = Path(path)
     read_log(path, ns)  # the same diagnosis as hil check and hil info: a damaged log is refused before anything is put
     with open(path, "rb") as f:
@@ -126,6 +129,8 @@ def replay_log(path: str | Path, *, speed: float = 1.0, ns: str | None = None, p
                 if wait > 0:
                     time.sleep(wait)
                 pubs[suffix].put(bytes(msg.data), attachment=wire.seq_attachment(msg.sequence))
+                if tap is not None:
+                    tap(suffix, bytes(msg.data), msg.sequence, time.time_ns())
                 late.append((time.monotonic_ns() - target) / 1e6)
                 counts[suffix] = counts.get(suffix, 0) + 1
             wall = (time.monotonic_ns() - t0) / 1e9

@@ -25,7 +25,7 @@ import time
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
@@ -51,6 +51,9 @@ from harness.run.processes import tail
 from harness.run.warm import can_start_warm, start_warm, wait_listening
 from harness.transport.node import verify_sample
 from harness.transport.session import ZenohConfigs, free_port, node_configs, open_session, read_config, wait_unlinked
+
+if TYPE_CHECKING:
+    from harness.present.live import LiveView
 
 READY_TIMEOUT_S = 60.0
 EXIT_TIMEOUT_S = 5.0
@@ -236,6 +239,7 @@ class Launched:
     starter: object
     key: bytes = b""
     token: object = None  # the runner's liveliness token: its processes stop when it vanishes
+    live: LiveView | None = None  # hil run --live: a Foxglove server beside the recorder
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
     logs: dict[str, Path] = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
@@ -342,7 +346,25 @@ def write_connect_file(run: "Launched", port: int, plant_port: int, scenario_cop
 
 
 def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | None = None, warm: bool = False,
-           interrupt: threading.Event | None = None) -> Launched:
+           interrupt: threading.Event | None = None, live: tuple[str, int] | None = None) -> Launched:
+    """``live`` (host, port): a Foxglove server shows the run as it happens (harness.present.live); it listens
+    before anything is written, so a taken port is refused with nothing made."""
+    view = None
+    if live is not None:
+        from harness.present.live import LiveView  # the Foxglove SDK only for a run that is watched
+
+        view = LiveView(plan.robot, plan.reference.ee, host=live[0], port=live[1], name=plan.scenario.name)
+        say(f"live view: ws://{live[0]}:{view.port} (Foxglove; layout docs/foxglove/hil.json)")
+    try:
+        return _launch(plan, view, say=say, controller_env=controller_env, warm=warm, interrupt=interrupt)
+    except BaseException:
+        if view is not None:
+            view.close()
+        raise
+
+
+def _launch(plan: RunPlan, view: LiveView | None, *, say: Say, controller_env: dict | None, warm: bool,
+            interrupt: threading.Event | None) -> Launched:
     sc = plan.scenario
     run_dir = _run_dir(plan.out, sc.name)
     scenario_copy = run_dir / "scenario.yaml"
@@ -367,12 +389,14 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
                         heard_live=heard_live)
     try:
         recorder.start()
+        if view is not None:  # the recorder's keys on the recorder's session, off the run's path
+            view.attach(session, ns, heard_live, key)
     except BaseException:  # e.g. the disk is full: nothing may move without a log, and nothing may be left open
         session.close()
         raise
     starter = session.declare_publisher(wire.key(ns, wire.STATUS))
     token = session.liveliness().declare_token(wire.liveliness_key(ns, vocab.RUNNER))
-    run = Launched(plan, run_dir, log_path, ns, session, recorder, watch, status_sub, starter, key, token,
+    run = Launched(plan, run_dir, log_path, ns, session, recorder, watch, status_sub, starter, key, token, view,
                    logs={vocab.PLANT: run_dir / "plant.log", vocab.CONTROLLER: run_dir / "controller.log"})
 
     plant_port = free_port()
@@ -514,6 +538,8 @@ def stop(run: Launched) -> None:
     if not wait_unlinked(run.session, UNLINK_WAIT_S):
         run.recorder.wait_idle(0.2, 2.0)  # last in-flight samples reach the recorder
     run.status_sub.undeclare()
+    if run.live is not None:
+        run.live.close()
     try:
         run.recorder.close()
     finally:
@@ -564,16 +590,18 @@ def run_scenario(
     robot_ip: str | None = None,
     interrupt: threading.Event | None = None,
     sign_key: str | Path | None = None,
+    live: tuple[str, int] | None = None,
 ) -> RunResult:
     """prepare, launch, supervise, score. ``warm``: start the processes from the warm fork server
     (harness.run.warm; a suite's long-lived workers do). ``interrupt`` (set by a signal handler, see harness.cli.main) ends the
-    run in order: processes stopped, the log closed, scored and sealed with outcome ``interrupted``."""
+    run in order: processes stopped, the log closed, scored and sealed with outcome ``interrupted``. ``live``
+    (host, port): show the run in Foxglove as it happens (``launch``)."""
     sign_key = sign_key or os.environ.get(signing.ENV_SIGN_KEY) or None
     private_key = signing.load_private_key(sign_key) if sign_key else None  # a bad key file fails before the run
     plan = prepare(path, plant=plant, clock=clock, seed=seed, out=out, zenoh_config=zenoh_config, robot_ip=robot_ip,
                    say=say)
     if interrupt is not None and interrupt.is_set():
         raise Interrupted("interrupted before the run started")
-    run = launch(plan, say=say, controller_env=controller_env, warm=warm, interrupt=interrupt)
+    run = launch(plan, say=say, controller_env=controller_env, warm=warm, interrupt=interrupt, live=live)
     outcome = supervise(run, say=say, interrupt=interrupt)
     return score(run.run_dir, run.log_path, plan.scenario, plan.robot, outcome, run.problems, private_key)

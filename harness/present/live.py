@@ -1,0 +1,431 @@
+"""The live view: a Foxglove WebSocket server fed from a run as it happens (``hil run --live``) or from a
+replayed log (``hil replay --live``).
+
+What a viewer gets (topics fixed, the run's namespace left out, so one layout serves every run:
+``docs/foxglove/hil.json``):
+
+- ``/hil/<channel>`` for every wire channel (``state``, ``command``, ``reference``, ...): the CDR bytes as
+  they crossed Zenoh, with the ``ros2msg`` schemas of ``wire.SCHEMAS``; in lockstep the records that reach
+  the recorder in signed batches are unpacked (``wire.unpack_records``) and each is relayed on its channel;
+- ``/robot_description`` (``std_msgs/msg/String``): a URDF made from the arm's model (a cylinder per
+  link), and ``/tf`` (``foxglove.FrameTransforms``): each link's pose from the state's q, so the 3D panel
+  draws the arm moving;
+- ``/hil/ee_paths`` (``foxglove.SceneUpdate``): the end effector's reference path and its actual path;
+- ``/hil/ee_error`` (JSON): the distance between the two at each answered state, mm;
+- ``/hil/torque`` (JSON): each joint's torque in force, its limit and their ratio;
+- ``/hil/log`` (``foxglove.Log``): the events and the plant's end.
+
+Off the run's path: the runner's session already hears every channel the recorder records; the view
+declares its own subscribers on exactly those keys (so nothing new crosses the wire) with Zenoh ring
+buffers (no Python runs on Zenoh's threads for it, and a full buffer drops the view's oldest samples,
+never the recorder's), drained by a thread of its own. Each viewer has a bounded backlog in the SDK
+(``BACKLOG``): a slow one loses its own oldest messages, a vanished one nothing but its connection.
+Only samples that carry the run key's MAC are shown, as only those are recorded.
+"""
+
+from __future__ import annotations
+
+import collections
+import queue
+import struct
+import threading
+import time
+from typing import Iterable
+
+import foxglove
+import numpy as np
+import pinocchio as pin
+from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
+from foxglove.messages import (
+    Color,
+    FrameTransform,
+    FrameTransforms,
+    LinePrimitive,
+    Log,
+    LogLevel,
+    Point3,
+    Pose,
+    Quaternion,
+    SceneEntity,
+    SceneUpdate,
+    SpherePrimitive,
+    Timestamp,
+    Vector3,
+)
+
+from harness.contract import auth, wire
+from harness.contract import vocabulary as vocab
+from harness.contract.errors import ConfigError, LogError, RunError
+from harness.model.dynamics import pin_robot
+from harness.model.robots import Robot
+
+DEFAULT_ADDRESS = "127.0.0.1:8765"
+PREFIX = "/hil/"
+ROBOT_DESCRIPTION = "/robot_description"
+TF = "/tf"
+EE_PATHS = PREFIX + "ee_paths"
+EE_ERROR = PREFIX + "ee_error"
+TORQUE = PREFIX + "torque"
+LOG = PREFIX + "log"
+WORLD = "world"  # the root frame of the URDF and of the paths
+
+RING_SAMPLES = 4096  # per subscriber: what the view may fall behind before its oldest samples go
+QUEUE_SAMPLES = 4096  # fed samples (replay) likewise
+BACKLOG = 1024  # per viewer, in the SDK: the oldest data message goes when it is full
+PATH_POINTS = 2000  # of the actual path shown (20 s at 100 Hz); the reference is drawn whole
+SCENE_PERIOD_S = 0.1  # the actual path is redrawn this often
+RESEND_PERIOD_S = 1.0  # the description and the reference path again, for viewers that joined late
+POLL_S = 0.005
+LINK_RADIUS_M = 0.02
+
+_LEVELS = {"info": LogLevel.Info, "warn": LogLevel.Warning, "error": LogLevel.Error}
+_STRING_SCHEMA = foxglove.Schema(name="std_msgs/msg/String", encoding="ros2msg", data=b"string data")
+
+
+def topic(channel: str) -> str:
+    """The live topic of a wire channel."""
+    return PREFIX + channel
+
+
+def topics() -> list[str]:
+    """Every topic a live view advertises."""
+    return [*(topic(c) for c in wire.CHANNELS), ROBOT_DESCRIPTION, TF, EE_PATHS, EE_ERROR, TORQUE, LOG]
+
+
+def parse_address(text: str, flag: str = "--live") -> tuple[str, int]:
+    """(host, port) of ``HOST:PORT``; the empty text (a bare ``--live``) is DEFAULT_ADDRESS."""
+    host, sep, port = (text or DEFAULT_ADDRESS).rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ConfigError(f"{flag} {text}: not HOST:PORT (e.g. {DEFAULT_ADDRESS})")
+    return host, int(port)
+
+
+def cdr_string(text: str) -> bytes:
+    """A ``std_msgs/msg/String`` in XCDR1 little endian (docs/wire.md: a string counts its NUL)."""
+    data = text.encode() + b"\x00"
+    return b"\x00\x01\x00\x00" + struct.pack("<I", len(data)) + data
+
+
+def _stamp(ns: int) -> Timestamp:
+    return Timestamp(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
+
+
+def _json_schema(properties: dict) -> dict:
+    """A JSON schema: the SDK sends such a channel's messages as JSON, which the Plot panel reads."""
+    return {"type": "object", "properties": properties}
+
+
+# ------------------------------------------------------------------ the arm for the 3D panel
+
+
+class Arm:
+    """The arm's links for the 3D panel: a URDF with a cylinder per link and, per q, each link's pose in
+    its parent's frame (what robot_state_publisher would put on /tf)."""
+
+    def __init__(self, robot: Robot) -> None:
+        self.pr = pin_robot(robot)
+        m = self.pr.model
+        self.links = [WORLD, *(f"{name}_link" for name in m.names[1:])]
+        self.parents = list(m.parents)
+        self.ee_frame = robot.ee_frame
+
+    def urdf(self) -> str:
+        m = self.pr.model
+        ends: dict[int, list[np.ndarray]] = collections.defaultdict(list)  # joint -> where its link reaches
+        for i in range(1, m.njoints):
+            ends[self.parents[i]].append(m.jointPlacements[i].translation)
+        ee = m.frames[self.pr.ee_frame_id]
+        ends[ee.parentJoint].append(ee.placement.translation)
+        lines = ['<?xml version="1.0"?>', f'<robot name="{self.pr.robot.name}">', f'  <link name="{WORLD}"/>']
+        for i in range(1, m.njoints):
+            lines.append(f'  <link name="{self.links[i]}">')
+            lines.append(_visual(np.zeros(3), None))
+            lines += [_visual(np.zeros(3), end) for end in ends[i] if np.linalg.norm(end) > 1e-6]
+            lines.append("  </link>")
+            place = m.jointPlacements[i]
+            axis = {"X": "1 0 0", "Y": "0 1 0"}.get(m.joints[i].shortname()[-1], "0 0 1")
+            lines += [f'  <joint name="{m.names[i]}" type="revolute">',
+                      f'    <parent link="{self.links[self.parents[i]]}"/><child link="{self.links[i]}"/>',
+                      f'    <origin xyz="{_xyz(place.translation)}" rpy="{_xyz(pin.rpy.matrixToRpy(place.rotation))}"/>',
+                      f'    <axis xyz="{axis}"/><limit lower="-6.3" upper="6.3" effort="0" velocity="0"/>',
+                      "  </joint>"]
+        lines.append("</robot>")
+        return "\n".join(lines) + "\n"
+
+    def transforms(self, q: np.ndarray, stamp_ns: int) -> tuple[FrameTransforms, np.ndarray]:
+        """Each link in its parent's frame at ``q``, and the end effector's position."""
+        m, d = self.pr.model, self.pr.data
+        pin.forwardKinematics(m, d, q)
+        ts = _stamp(stamp_ns)
+        out = []
+        for i in range(1, m.njoints):
+            place = d.liMi[i]
+            x, y, z, w = pin.Quaternion(place.rotation).coeffs()
+            t = place.translation
+            out.append(FrameTransform(timestamp=ts, parent_frame_id=self.links[self.parents[i]],
+                                      child_frame_id=self.links[i], translation=Vector3(x=t[0], y=t[1], z=t[2]),
+                                      rotation=Quaternion(x=x, y=y, z=z, w=w)))
+        ee = pin.updateFramePlacement(m, d, self.pr.ee_frame_id).translation.copy()
+        return FrameTransforms(transforms=out), ee
+
+
+def _xyz(v) -> str:
+    return " ".join(f"{float(x):.6g}" for x in v)
+
+
+def _visual(start: np.ndarray, end: np.ndarray | None) -> str:
+    """A sphere at the joint (``end`` None), or a cylinder from ``start`` to ``end`` in the link's frame."""
+    if end is None:
+        return f'    <visual><geometry><sphere radius="{1.5 * LINK_RADIUS_M:g}"/></geometry></visual>'
+    v = end - start
+    length = float(np.linalg.norm(v))
+    z = v / length
+    # a rotation taking the cylinder's z axis onto the link
+    x = np.cross([0.0, 1.0, 0.0] if abs(z[1]) < 0.9 else [1.0, 0.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    rot = np.column_stack([x, np.cross(z, x), z])
+    rpy = pin.rpy.matrixToRpy(rot)
+    return (f'    <visual><origin xyz="{_xyz(start + v / 2)}" rpy="{_xyz(rpy)}"/>'
+            f'<geometry><cylinder radius="{LINK_RADIUS_M:g}" length="{length:.6g}"/></geometry></visual>')
+
+
+# ------------------------------------------------------------------ the view
+
+
+class LiveView:
+    """A Foxglove WebSocket server on ``host:port`` showing one run of ``robot``; ``reference_ee`` (T, 3)
+    is the end effector's reference path, drawn whole from the start. Samples come from ``attach`` (the
+    runner's session) or ``feed`` (a replay). ``close`` stops the server; idempotent."""
+
+    def __init__(self, robot: Robot, reference_ee: np.ndarray | None, *, host: str = "127.0.0.1", port: int = 8765,
+                 name: str = "hil") -> None:
+        self.key: bytes | None = None
+        self.arm = Arm(robot)
+        self.tau_max = [float(t) for t in robot.tau_max]
+        self.urdf = self.arm.urdf()
+        step = max(1, len(reference_ee) // PATH_POINTS) if reference_ee is not None else 1
+        self.reference_ee = None if reference_ee is None else np.asarray(reference_ee)[::step]
+        self.context = foxglove.Context()
+        self._viewer = threading.Event()  # a viewer subscribed to the states
+        try:
+            self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
+                                                message_backlog_size=BACKLOG, server_listener=_Listener(self._viewer))
+        except Exception as exc:  # the SDK's own error, e.g. the port is taken
+            raise RunError(f"--live {host}:{port}: cannot listen: {exc}") from None
+        ctx = self.context
+        self.wire_channels = {
+            c: foxglove.Channel(topic(c), message_encoding="cdr", context=ctx,
+                                schema=foxglove.Schema(name=t.SCHEMA, encoding="ros2msg", data=wire.SCHEMAS[t.SCHEMA].encode()))
+            for c, t in wire.CHANNEL_TYPES.items()}
+        self.description = foxglove.Channel(ROBOT_DESCRIPTION, message_encoding="cdr", schema=_STRING_SCHEMA, context=ctx)
+        self.tf = FrameTransformsChannel(TF, context=ctx)
+        self.paths = SceneUpdateChannel(EE_PATHS, context=ctx)
+        self.error = foxglove.Channel(EE_ERROR, context=ctx, schema=_json_schema(
+            {"state_seq": {"type": "integer"}, "error_mm": {"type": "number"}}))
+        self.torque = foxglove.Channel(TORQUE, context=ctx, schema=_json_schema(
+            {"effort": {"type": "array"}, "limit": {"type": "array"}, "ratio": {"type": "array"}}))
+        self.log = LogChannel(LOG, context=ctx)
+        self.ns = ""
+        self.dropped = 0  # fed samples the view had no room for
+        self.shown: collections.Counter[str] = collections.Counter()  # channel -> messages relayed
+        self._subs: list = []
+        self._queue: queue.Queue = queue.Queue(maxsize=QUEUE_SAMPLES)
+        self._actual: collections.deque = collections.deque(maxlen=PATH_POINTS)
+        self._ee_by_seq: collections.OrderedDict[int, np.ndarray] = collections.OrderedDict()
+        self._drawn = 0
+        self._last_scene = self._last_resend = 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
+        self._thread.start()
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    # ------------------------------------------------------------------ sources
+
+    def attach(self, session, ns: str, channels: Iterable[str] | None, key: bytes | None = None) -> None:
+        """Hear ``ns`` on ``session``: the keys of ``channels`` and the batches of records, or the whole
+        namespace when ``channels`` is None, as the recorder does (so the session's interest, and with it
+        what the plant and controller put, stays the same); only what carries ``key``'s MAC is shown."""
+        import zenoh
+
+        self.ns, self.key = ns, key
+        keys = [f"{ns}/**"] if channels is None else [wire.key(ns, c) for c in (*channels, wire.RECORDS)]
+        self._subs = [session.declare_subscriber(k, zenoh.handlers.RingChannel(RING_SAMPLES)) for k in keys]
+
+    def feed(self, channel: str, payload: bytes, seq: int, log_time_ns: int) -> None:
+        """One message to show (a replay's): never blocks; when the view is behind it is dropped."""
+        try:
+            self._queue.put_nowait((channel, payload, seq, log_time_ns))
+        except queue.Full:
+            self.dropped += 1
+
+    def wait_viewer(self, timeout_s: float) -> bool:
+        """Wait until a viewer has subscribed to the states (True), or ``timeout_s`` passed."""
+        return self._viewer.wait(timeout_s)
+
+    def flush(self, timeout_s: float = 5.0) -> None:
+        """Wait until every fed message has been shown (the end of a replay)."""
+        deadline = time.monotonic() + timeout_s
+        while not self._queue.empty() and time.monotonic() < deadline:
+            time.sleep(POLL_S)
+        time.sleep(0.1)  # the last one is being shown; the SDK sends it on its own threads
+
+    def close(self) -> None:
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        self._thread.join(2.0)
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:  # the session may be closed first; nothing more arrives then
+                pass
+        self._subs = []
+        self.server.stop()
+
+    def __enter__(self) -> "LiveView":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ the view's thread
+
+    def _run(self) -> None:
+        while True:
+            busy = self._drain()
+            self._redraw()
+            if self._stop.is_set():
+                self._drain()
+                return
+            if not busy:
+                self._stop.wait(POLL_S)
+
+    def _drain(self) -> bool:
+        busy = False
+        for sub in self._subs:
+            while (sample := sub.try_recv()) is not None:
+                busy = True
+                att = sample.attachment
+                self._heard(str(sample.key_expr), sample.payload.to_bytes(), att.to_bytes() if att else None)
+        while True:
+            try:
+                channel, payload, seq, t = self._queue.get_nowait()
+            except queue.Empty:
+                return busy
+            busy = True
+            self._show(channel, payload, seq, t)
+
+    def _heard(self, key_expr: str, payload: bytes, att: bytes | None) -> None:
+        now = time.time_ns()
+        seq = wire.seq_from_attachment(att) if self.key is None else auth.verify(self.key, key_expr, payload, att)
+        if seq is None:
+            return
+        if key_expr == wire.key(self.ns, wire.RECORDS):
+            try:
+                records = wire.unpack_records(payload)
+            except wire.WireError:
+                return
+            for channel, data, rec_att in records:
+                self._heard(wire.key(self.ns, channel), data, rec_att)
+            return
+        channel = wire.channel_of(self.ns, key_expr)
+        if channel is not None:
+            self._show(channel, payload, seq, now)
+
+    def _show(self, channel: str, payload: bytes, seq: int, t: int) -> None:
+        ch = self.wire_channels.get(channel)
+        if ch is None:
+            return
+        ch.log(payload, log_time=t)
+        self.shown[channel] += 1
+        try:  # derived channels: a message that does not decode is still relayed as it came
+            msg = wire.decode(channel, payload)
+        except wire.WireError:
+            return
+        if channel == wire.STATE:
+            self._state(msg, seq, t)
+        elif channel == wire.REFERENCE:
+            ee = self._ee_by_seq.get(msg.state_seq)
+            if ee is not None:
+                err = float(np.linalg.norm(ee - msg.ee_position)) * 1e3
+                self.error.log({"state_seq": msg.state_seq, "error_mm": err}, log_time=t)
+        elif channel == wire.EVENT:
+            self.log.log(Log(timestamp=_stamp(t), level=_LEVELS.get(msg.severity, LogLevel.Unknown),
+                             message=f"{msg.kind}: {msg.detail}" if msg.detail else msg.kind, name=msg.source),
+                         log_time=t)
+        elif channel == wire.STATUS and msg.node == vocab.PLANT and msg.state in vocab.ENDED:
+            level = LogLevel.Info if msg.state == vocab.FINISHED else LogLevel.Error
+            self.log.log(Log(timestamp=_stamp(t), level=level, message=f"{msg.state}: {msg.detail}", name=msg.node),
+                         log_time=t)
+
+    def _state(self, msg: wire.JointState, seq: int, t: int) -> None:
+        q = np.asarray(msg.position)
+        if q.shape != (self.arm.pr.model.nq,) or not np.all(np.isfinite(q)):
+            return
+        frames, ee = self.arm.transforms(q, t)
+        self.tf.log(frames, log_time=t)
+        self._actual.append(ee)
+        self._ee_by_seq[seq] = ee  # the reference answering this state names it by its seq
+        while len(self._ee_by_seq) > 256:
+            self._ee_by_seq.popitem(last=False)
+        effort = [float(e) for e in msg.effort]
+        self.torque.log({"effort": effort, "limit": self.tau_max,
+                         "ratio": [e / m if m else 0.0 for e, m in zip(effort, self.tau_max)]}, log_time=t)
+
+    def _redraw(self) -> None:
+        now = time.monotonic()
+        if now - self._last_resend >= RESEND_PERIOD_S:
+            self._last_resend = now
+            self.description.log(cdr_string(self.urdf))
+            if self.reference_ee is not None:
+                self.paths.log(SceneUpdate(entities=[_path("reference", self.reference_ee, Color(r=0.2, g=0.5, b=1.0, a=1.0))]))
+        if now - self._last_scene >= SCENE_PERIOD_S and len(self._actual) and self._drawn != self._total():
+            self._last_scene = now
+            self._drawn = self._total()
+            pts = np.asarray(self._actual)
+            tip = pts[-1]
+            entity = _path("actual", pts, Color(r=1.0, g=0.4, b=0.1, a=1.0))
+            here = SceneEntity(frame_id=WORLD, id="ee", spheres=[SpherePrimitive(
+                pose=Pose(position=Vector3(x=tip[0], y=tip[1], z=tip[2]), orientation=Quaternion(w=1.0)),
+                size=Vector3(x=0.02, y=0.02, z=0.02), color=Color(r=1.0, g=0.4, b=0.1, a=1.0))])
+            self.paths.log(SceneUpdate(entities=[entity, here]))
+
+    def _total(self) -> int:
+        return self.shown[wire.STATE]
+
+
+class _Listener:
+    """Tells when a viewer subscribes to the states (``hil replay --live`` waits for one)."""
+
+    def __init__(self, viewer: threading.Event) -> None:
+        self.viewer = viewer
+
+    def on_subscribe(self, client, channel) -> None:
+        if channel.topic == topic(wire.STATE):
+            self.viewer.set()
+
+
+def view_of_log(path, host: str, port: int) -> LiveView:
+    """A live view for replaying the log at ``path``: its arm and reference path as the log records them."""
+    from harness.contract.reference import read_reference
+    from harness.evaluate.checks import scenario_of
+    from harness.log.reader import read_log
+    from harness.model.robots import load_robot
+
+    log = read_log(path)
+    try:
+        scenario = scenario_of(log)
+    except ValueError as exc:
+        raise LogError(str(exc)) from None
+    ref = log.attachments.get("reference.npz")
+    return LiveView(load_robot(scenario.robot), read_reference(ref).ee if ref else None, host=host, port=port,
+                    name=scenario.name)
+
+
+def _path(name: str, pts: np.ndarray, color: Color) -> SceneEntity:
+    return SceneEntity(frame_id=WORLD, id=name, lines=[LinePrimitive(
+        pose=Pose(position=Vector3(), orientation=Quaternion(w=1.0)), thickness=3.0, scale_invariant=True,
+        points=[Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts], color=color)])
