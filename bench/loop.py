@@ -5,7 +5,10 @@ Each figure stands beside the raw limit measured in the same run:
   MuJoCo stepping of the same model in one process;
 - realtime state->command latency p50/p99 (from the log), beside a raw Zenoh
   ping-pong between two processes with the same session settings, and the p50
-  split into its parts (``latency_parts``) beside what each part's raw limit is.
+  split into its parts (``latency_parts``) beside what each part's raw limit is;
+- the same realtime run watched (``hil run --live``: a Foxglove client of its own
+  subscribed to every channel, reading all of it) beside the unwatched one; the
+  target is within 10 % (the view is off the run's path: harness.present.live).
 
 The ping-pong runs twice: one ping every 2 ms (processes kept awake: the wire's
 best) and one ping per control period (the loop's own rhythm: both
@@ -63,6 +66,49 @@ def realtime_latency(scenario: Path, out: Path) -> tuple[float, float, dict[str,
     """(p50, p99, the p50 of each part, ms) of a realtime run's state->torque latency."""
     res = run_scenario(scenario, clock="realtime", out=out)
     return res.metrics["latency_p50_ms"], res.metrics["latency_p99_ms"], latency_parts(read_log(res.log_path), res)
+
+
+def watched_latency(scenario: Path, out: Path) -> tuple[float, float, int, int]:
+    """(p50, p99 ms, states the viewer got, states in the log) of a realtime run with a live viewer connected
+    for the whole run: a WebSocket client speaking the Foxglove protocol, subscribed to every channel."""
+    import json
+    import threading
+
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    port = free_port()
+    got = {"states": 0}
+
+    def viewer() -> None:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"])
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    return
+                time.sleep(0.02)
+        state_ids = set()
+        try:
+            for frame in ws:
+                if isinstance(frame, str):
+                    op = json.loads(frame)
+                    if op["op"] == "advertise":
+                        subs = [{"id": c["id"], "channelId": c["id"]} for c in op["channels"]]
+                        state_ids |= {c["id"] for c in op["channels"] if c["topic"] == "/hil/state"}
+                        ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                elif frame[0] == 1 and int.from_bytes(frame[1:5], "little") in state_ids:
+                    got["states"] += 1
+        except ConnectionClosed:
+            pass
+
+    t = threading.Thread(target=viewer, daemon=True)
+    t.start()
+    res = run_scenario(scenario, clock="realtime", out=out, live=("127.0.0.1", port))
+    t.join(10)
+    return res.metrics["latency_p50_ms"], res.metrics["latency_p99_ms"], got["states"], len(read_log(res.log_path).states)
 
 
 def latency_parts(log, res) -> dict[str, float]:
@@ -180,6 +226,11 @@ def main() -> int:
                 rows.append((f"realtime {label} p50 vs {what} + step + half a tick (ms)", f"{p50:8.3f}",
                              f"{bound:10.3f}", f"{p50 / bound:8.2f}",
                              f"step {parts['step']:.3f}, half tick {parts['tick']:.3f}"))
+            w50, w99, seen, n = watched_latency(path, out)
+            for what, watched, plain in (("p50", w50, p50), ("p99", w99, p99)):
+                rows.append((f"realtime {label} state->command {what} with a live viewer (ms)", f"{watched:8.3f}",
+                             f"{plain:10.3f}", f"{watched / plain:8.2f}",
+                             f"raw: the same without a viewer; target <= 1.10; viewer got {seen} of {n} states"))
             rows.append((f"realtime {label} state -> controller p50 (ms)", f"{parts['to_controller']:8.3f}",
                          f"{rtt50 / 2:10.3f}", f"{parts['to_controller'] / (rtt50 / 2):8.2f}", "raw: half the RTT"))
             rows.append((f"realtime {label} command -> in force p50 (ms)", f"{parts['back']:8.3f}",

@@ -204,3 +204,41 @@ def test_in_lockstep_the_batched_records_are_unpacked_for_the_viewer(tmp_path):
         got = seen.messages[live.topic(channel)]
         assert len(got) >= 0.95 * n > 150, channel
         assert set(got) <= set(_payloads(log_path, channel)), channel
+
+
+def test_a_viewer_that_stops_reading_costs_the_run_nothing(tmp_path):
+    """A viewer that subscribes to everything and then reads nothing (its TCP window fills, the server's
+    backlog for it overflows) and one that vanishes: the realtime run passes, every state in its log."""
+    data = yaml.safe_load((ROOT / "scenarios/computed_torque.yaml").read_text())
+    data.update(name="stalled", clock="realtime", duration_s=2.0, watchdog_ms=200)
+    data.pop("checks")
+    sc = tmp_path / "stalled.yaml"
+    sc.write_text(yaml.safe_dump(data))
+    port = free_port()
+    proc = _hil("run", str(sc), "--out", str(tmp_path), "--live", f"127.0.0.1:{port}")
+
+    async def stall() -> None:
+        while True:
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS, max_queue=1)
+                gone = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=SUBPROTOCOLS)
+                break
+            except OSError:
+                assert proc.poll() is None, proc.communicate()[1][-2000:]
+                await asyncio.sleep(0.02)
+        while True:
+            op = json.loads(await ws.recv())
+            if op["op"] == "advertise":
+                subs = [{"id": c["id"], "channelId": c["id"]} for c in op["channels"]]
+                await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                await gone.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                break
+        await gone.close()
+        while proc.poll() is None:  # reads nothing more
+            await asyncio.sleep(0.1)
+
+    asyncio.run(stall())
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, out + err
+    (log_path,) = tmp_path.glob("stalled-*/run.mcap")
+    assert len(read_log(log_path).states) == 200

@@ -26,6 +26,7 @@ Only samples that carry the run key's MAC are shown, as only those are recorded.
 from __future__ import annotations
 
 import collections
+import math
 import queue
 import struct
 import threading
@@ -36,6 +37,7 @@ import foxglove
 import numpy as np
 import pinocchio as pin
 from foxglove.channels import FrameTransformsChannel, LogChannel, SceneUpdateChannel
+from foxglove.websocket import ServerListener
 from foxglove.messages import (
     Color,
     FrameTransform,
@@ -350,7 +352,7 @@ class LiveView:
         elif channel == wire.REFERENCE:
             ee = self._ee_by_seq.get(msg.state_seq)
             if ee is not None:
-                err = float(np.linalg.norm(ee - msg.ee_position)) * 1e3
+                err = math.dist(ee, msg.ee_position) * 1e3  # not numpy's norm: BLAS for three numbers
                 self.error.log({"state_seq": msg.state_seq, "error_mm": err}, log_time=t)
         elif channel == wire.EVENT:
             self.log.log(Log(timestamp=_stamp(t), level=_LEVELS.get(msg.severity, LogLevel.Unknown),
@@ -397,7 +399,7 @@ class LiveView:
         return self.shown[wire.STATE]
 
 
-class _Listener:
+class _Listener(ServerListener):
     """Tells when a viewer subscribes to the states (``hil replay --live`` waits for one)."""
 
     def __init__(self, viewer: threading.Event) -> None:
