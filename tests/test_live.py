@@ -176,6 +176,20 @@ def test_a_bad_live_address_is_one_line_and_nothing_made(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
+def test_a_taken_live_port_is_refused_before_anything_is_made(tmp_path):
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        proc = _hil("run", str(ROOT / "scenarios/computed_torque.yaml"), "--out", str(tmp_path / "runs"),
+                    "--live", f"127.0.0.1:{port}")
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and f"error: --live 127.0.0.1:{port}: cannot listen" in err, err
+    assert "Traceback" not in err and not list((tmp_path / "runs").glob("*"))
+
+
 def _payloads(log_path: Path, channel: str) -> list[bytes]:
     from mcap.reader import make_reader
 
