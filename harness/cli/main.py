@@ -39,15 +39,22 @@ EPILOG = """examples:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from harness.contract.scenario import declared_expectation
+    from harness.contract.scenario import MAX_REPEAT
+    from harness.contract.scenario import declared_repeat as repeats
     from harness.present.summary import format_summary
     from harness.run.runner import run_scenario
     from harness.run.signals import stop_on_signals
 
+    if args.repeat is not None and not 1 <= args.repeat <= MAX_REPEAT:
+        raise ConfigError(f"--repeat {args.repeat}: the number of runs must be 1 to {MAX_REPEAT}")
     with stop_on_signals() as stop:
         try:
-            result = run_scenario(args.scenario, plant=args.plant, clock=args.clock, seed=args.seed, out=args.out,
-                                  zenoh_config=args.zenoh_config, say=lambda s: print(s, file=sys.stderr),
-                                  robot_ip=args.robot_ip, interrupt=stop.event, sign_key=args.sign_key)
+            options = dict(plant=args.plant, clock=args.clock, seed=args.seed, out=args.out,
+                           zenoh_config=args.zenoh_config, say=lambda s: print(s, file=sys.stderr),
+                           robot_ip=args.robot_ip, interrupt=stop.event, sign_key=args.sign_key)
+            if args.repeat is not None or repeats(args.scenario) > 1:
+                return _run_repeated(args, options, stop)
+            result = run_scenario(args.scenario, **options)
         except Interrupted as exc:
             raise Interrupted(str(exc), stop.signum or signal.SIGINT) from None
         except HilError as exc:
@@ -61,6 +68,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if result.passed:
         return PASSED
     return NOT_MADE if result.verdict == "error" else CHECK_FAILED
+
+
+def _run_repeated(args: argparse.Namespace, options: dict, stop) -> int:
+    """``--repeat N`` or a scenario's ``repeat``: N runs, the pass rate and its interval (harness.run.repeat)."""
+    from harness.present.summary import format_repeat
+    from harness.run.repeat import run_repeated
+
+    res = run_repeated(args.scenario, repeat=args.repeat, **options)
+    print(format_repeat(res))
+    if res.outcome == vocab.INTERRUPTED:
+        return stop.exit_status
+    if res.passed:
+        return PASSED
+    return NOT_MADE if res.verdict == "error" else CHECK_FAILED
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -112,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--robot-ip", help="plant fr3: the FR3's (or franka-sim's) address, passed to python -m fr3_bridge")
     r.add_argument("--sign-key", type=Path, help="sign the sealed log with this Ed25519 key (hil keygen; default: "
                    "$HIL_SIGN_KEY, else unsigned)")
+    r.add_argument("--repeat", type=int, metavar="N", help="run it N times (default: the scenario's repeat): the "
+                   "pass rate with its 95 %% interval, each metric's median and range; PASS at min_pass_rate")
     r.set_defaults(fn=_cmd_run)
 
     i = sub.add_parser("info", help="summarise a run log, or what the harness reads of an arm",

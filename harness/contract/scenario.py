@@ -459,6 +459,7 @@ class RobotFacts(Protocol):
 RobotOf = Callable[[RobotSpec], RobotFacts]  # a robot by name or file; ValueError (saying why) when unusable
 
 
+MAX_REPEAT = 1000  # runs of one scenario: a night of 10 s runs
 NAME_MAX = 200  # characters of a scenario's name: the run folder adds a stamp, a suite job an override suffix
 WATCHDOG_PERIODS = 5  # the default watchdog, in control periods: 50 ms at 100 Hz, 25 ms at 200 Hz
 WATCHDOG_MIN_MS = 20.0  # and never less than this
@@ -499,6 +500,13 @@ class Scenario(Strict):
     allow_infeasible: bool = Field(False, description="run even when the reference needs more torque (or torque "
                                    "rate) than the arm has, after faults and loads (harness.model.feasibility): a "
                                    "warning instead of an error")
+    repeat: int = Field(1, ge=1, le=MAX_REPEAT, description="runs of the scenario (harness.run.repeat): more than "
+                        "one gives a pass rate with its 95 % Wilson interval, and the verdict is min_pass_rate's")
+    repeat_seeds: Literal["derived", "same"] = Field(
+        "derived", description="the repeats' seeds: derived (run i has seed + i: a sample over the seeded faults and "
+        "noise) or same (every run the scenario's seed: in lockstep a determinism check, the runs must be identical)")
+    min_pass_rate: float = Field(1.0, gt=0, le=1, description="of repeated runs, the share that must pass for the "
+                                 "scenario to pass")
 
     @field_validator("controller", mode="before")
     @classmethod
@@ -693,3 +701,14 @@ def declared_expectation(path: str | Path) -> str:
         return "success"
     v = data.get("expect") if isinstance(data, dict) else None
     return v if v in ("success", "failure", "error") else "success"
+
+
+def declared_repeat(path: str | Path) -> int:
+    """The ``repeat`` a scenario file declares, read without validating it (1 when it says none, or the file
+    does not read: the run that follows says why)."""
+    try:
+        data = parse_yaml(read_user_text(path, ScenarioError), str(path), ScenarioError)
+    except ScenarioError:
+        return 1
+    v = data.get("repeat") if isinstance(data, dict) else None
+    return v if isinstance(v, int) and not isinstance(v, bool) and v > 1 else 1

@@ -6,6 +6,7 @@ from collections import Counter
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:  # type names only: present never imports run (harness/__init__.py)
+    from harness.run.repeat import RepeatResult
     from harness.run.runner import RunResult
 
 
@@ -41,4 +42,42 @@ def format_summary(r: RunResult) -> str:
     lines.append(f"  log              {r.log_path}")
     if r.plot_path:
         lines.append(f"  plot             {r.plot_path}")
+    return "\n".join(lines)
+
+
+REPEAT_METRICS = [("ee_rmse_m", "ee RMSE", 1e3, "mm"), ("ee_max_err_m", "ee max error", 1e3, "mm"),
+                  ("joint_rmse_rad", "joint RMSE", 1.0, "rad"), ("latency_p99_ms", "latency p99", 1.0, "ms"),
+                  ("drops", "drops", 1.0, "")]
+
+
+def pass_rate_text(passes: int, runs: int, interval: tuple[float, float]) -> str:
+    """'2/3 passed (67 %, 95 % interval 21-94 %)': the rate with how much N says beside it."""
+    lo, hi = interval
+    return f"{passes}/{runs} passed ({100 * passes / runs:.0f} %, 95 % interval {100 * lo:.0f}-{100 * hi:.0f} %)"
+
+
+def format_repeat(res: RepeatResult) -> str:
+    """The repeats' screen: the pass rate and its interval, the verdict against min_pass_rate, each key metric's
+    median and range, one line per run, whether one seed's lockstep runs were identical."""
+    sc = res.scenario
+    word = "PASS" if res.passed else "FAIL"
+    seeds = f"seeds {res.seeds[0]}..{res.seeds[-1]}" if sc.repeat_seeds == "derived" else f"seed {res.seeds[0]} each"
+    lines = [f"{word}  {sc.name}  x{res.n} ({sc.clock}, {seeds}, controller {sc.controller.kind})",
+             f"  pass rate        {pass_rate_text(res.passes, res.n, res.interval)}; needs {100 * sc.min_pass_rate:g} %",
+             f"  verdict          {res.verdict.upper()}"]
+    if res.identical is not None:
+        lines.append("  identical        " + ("yes: every channel's content digest is the same in every run"
+                                            if res.identical else f"NO: {', '.join(res.differing)} differ"))
+    spread = res.spread()
+    for key, title, scale, unit in REPEAT_METRICS:
+        s = spread.get(key)
+        if s is not None:
+            lines.append(f"  {title:16} median {s.median * scale:.4g} {unit} (range {s.low * scale:.4g}..{s.high * scale:.4g})")
+    for i, (r, seed) in enumerate(zip(res.runs, res.seeds)):
+        failed = next((c.line() for c in r.checks if not c.passed), "")
+        lines.append(f"  run {i + 1:<3} seed {seed:<6} {'pass' if r.passed else 'FAIL'}  {r.verdict:10} {r.run_dir}"
+                     + (f"\n                   {failed}" if failed else ""))
+    for p in res.problems:
+        lines.append("  problem          " + p.replace("\n", "\n                   "))
+    lines.append(f"  runs             {res.run_dir}")
     return "\n".join(lines)
