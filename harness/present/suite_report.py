@@ -1,10 +1,11 @@
 """A suite's reports: ``index.html`` for people, ``junit.xml`` for CI, ``summary.json`` for tools.
 
 The page is the one a lab reads in the morning, in this order: what needs attention (errors, failures,
-regressions, retries), the matrix view (path x disturbance rows, a column per controller, each cell
+regressions, retries, FLAKY scenarios: harness.present.history.flaky), the matrix view (path x disturbance rows, a column per controller, each cell
 coloured by ``MATRIX_METRIC`` on one scale per matrix), each scenario's key metrics over the last nights
-(``--history``: inline SVG, nights that were not ok in red, a dashed line where the baseline changed), then
-every scenario, not-ok ones first.
+(``--history``: inline SVG, nights that were not ok in red, a dashed line where the baseline changed) and
+its pass rate per night, then every scenario, not-ok ones first (a repeated one with its pass rate, 95 %
+interval and each metric's median and range).
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from typing import TYPE_CHECKING
 
 from harness.evaluate.verdict import ERROR, FAIL, SKIP
 from harness.present import svg
+from harness.present.history import flaky, pass_rates
+from harness.present.summary import pass_rate_text
 
 if TYPE_CHECKING:  # type names only: present never imports run (harness/__init__.py)
     from harness.run.executor import JobResult, SuiteResult
@@ -60,6 +63,31 @@ def _verdict(r: JobResult) -> tuple[str, str]:
     return "PASS", "pass"
 
 
+def tonight(res: SuiteResult) -> list[dict]:
+    """The nights the report judges flakiness on: the history (tonight last), or tonight alone without one."""
+    return res.history or [{"started_at": res.started_at, "scenarios": [asdict(r) for r in res.results]}]
+
+
+def flaky_reasons(res: SuiteResult) -> dict[str, str]:
+    """Scenario id -> why it is FLAKY (harness.present.history.flaky), for those that are."""
+    nights = tonight(res)
+    return {r.id: why for r in res.results if (why := flaky(nights, r.id))}
+
+
+def _repeat_note(r: JobResult) -> str:
+    """A repeated job's pass rate and interval, what it needed, its seeds and, where checked, the identity."""
+    rep = r.repeat
+    seeds = rep.get("seeds") or [0]
+    text = (f"{pass_rate_text(rep['passes'], rep['runs'], tuple(rep['interval']))}, needs "
+            f"{100 * rep['min_pass_rate']:g} %; seeds " + (f"{seeds[0]}..{seeds[-1]}" if rep.get("repeat_seeds") ==
+                                                           "derived" else f"{seeds[0]} each"))
+    if rep.get("identical") is not None:
+        text += "; identical runs" if rep["identical"] else f"; runs DIFFER on {', '.join(rep.get('differing', []))}"
+    ranges = [f"{t} {m['median'] * sc:.4g} ({m['min'] * sc:.4g}..{m['max'] * sc:.4g})" for k, t, sc, _f in COLUMNS
+              if isinstance(m := rep.get("metrics", {}).get(k), dict)]
+    return html.escape(text) + (f"<br><small>median (range): {html.escape(', '.join(ranges))}</small>" if ranges else "")
+
+
 def _grade(r: JobResult) -> str:
     """The run's own verdict beside the job's: FAILURE, expected."""
     if not r.run_verdict:
@@ -83,19 +111,26 @@ h2{font-size:1.1em;margin:1.2em 0 .4em} #attention li{margin:.15em 0} #attention
 table.matrix td.cell{text-align:center;min-width:6em} table.matrix td.cell.bad{outline:2px solid #7a1010}
 table.matrix td.cell a{color:#222;text-decoration:none} .legend{font-size:.8em;color:#555}
 table.history td{padding:2px 6px} svg.spark{display:block}
+.flaky{background:#f5e1ff;color:#5b1a7a;font-size:.8em;padding:0 4px;border-radius:3px}
+.rate{font-size:.8em;padding:0 3px} .rate.some{background:#f5e1ff} .rate.none-passed{background:#f8d7d7}
 """
 
 
-def _row(r: JobResult, out: Path) -> str:
+def _row(r: JobResult, out: Path, flaky_why: str = "") -> str:
     label, cls = _verdict(r)
     retry = (f' <span class="retry" title="a worker died while running it; run again on another">RETRIED: '
              f'attempt {r.attempts}</span>' if r.attempts > 1 else "")
+    if flaky_why:
+        retry += f' <span class="flaky" title="{html.escape(flaky_why)}">FLAKY</span>'
+    rate = f" {r.repeat['passes']}/{r.repeat['runs']}" if r.repeat else ""
     where = f" on {html.escape(r.worker)}" if r.worker and r.worker != "local" else ""
     cells = [f'<td data-scenario="{html.escape(r.id)}"><b>{html.escape(r.id)}</b>{retry}<br><small>'
              f"{html.escape(r.outcome or '')} {r.wall_s:.1f} s{where}</small></td>",
-             f'<td class="v">{label}<br><small>{_grade(r)}</small></td>']
+             f'<td class="v">{label}{rate}<br><small>{_grade(r)}</small></td>']
     cells += [f'<td class="num">{_metric(r, k, s, f)}</td>' for k, _t, s, f in COLUMNS]
-    notes = []
+    notes = [f'<li class="repeat">{_repeat_note(r)}</li>'] if r.repeat else []
+    if flaky_why:
+        notes.append(f'<li class="flaky">FLAKY: {html.escape(flaky_why)}</li>')
     for c in r.failed_checks:
         notes.append(f"<li>check: {html.escape(c['message'])}</li>")
     for g in r.regressions:
@@ -104,7 +139,7 @@ def _row(r: JobResult, out: Path) -> str:
         notes.append(f"<li>problem: <pre>{html.escape(p)}</pre></li>")
     if r.error:
         notes.append(f"<li>could not run:<pre>{html.escape(r.error)}</pre></li>")
-    if not notes:
+    if len(notes) == bool(r.repeat) + bool(flaky_why):
         n = len(r.checks)
         base = {"compared": "matches the baseline", "new": "not in the baseline yet", "none": "no baseline"}[r.baseline]
         notes.append(f"<li>{n} check(s) passed; {base}</li>")
@@ -142,17 +177,20 @@ def _why(r: JobResult) -> str:
     return reasons[0] if reasons else f"ran {r.attempts} times"
 
 
-def _attention(res: SuiteResult) -> str:
-    bad = sorted((r for r in res.results if not r.ok or r.attempts > 1), key=_rank)
+def _attention(res: SuiteResult, flakes: dict[str, str]) -> str:
+    bad = sorted((r for r in res.results if not r.ok or r.attempts > 1 or r.id in flakes), key=_rank)
     if not bad:
         return '<section id="attention"><h2>Needs attention</h2><p>nothing: every scenario passed</p></section>'
     items = []
     for r in bad:
         label, cls = _verdict(r)
-        if r.ok:
+        why = _why(r)
+        if r.ok and r.attempts > 1:
             label, cls = f"RETRIED ({r.attempts} attempts)", "retried"
+        if r.id in flakes:  # a verdict that flips says little, whichever way it went tonight
+            label, cls, why = f"FLAKY ({label})", cls + " flaky", flakes[r.id]
         items.append(f'<li class="{cls}" data-scenario="{html.escape(r.id)}"><span class="tag">{label}</span> '
-                     f"<b>{html.escape(r.id)}</b>: {html.escape(_why(r)[:240])}</li>")
+                     f"<b>{html.escape(r.id)}</b>: {html.escape(why[:240])}</li>")
     return (f'<section id="attention"><h2>Needs attention ({len(bad)})</h2><ul>{"".join(items)}</ul>'
             "</section>")
 
@@ -258,15 +296,30 @@ def _spark(nights: list[dict], sid: str, key: str, scale: float, unit: str) -> s
             f"<small>{pts[-1][1]:.4g} {unit} (range {lo:.4g}..{hi:.4g})</small></td>")
 
 
+def _rates(nights: list[dict], sid: str) -> str:
+    """Each night's runs that passed, k/n, oldest first: a repeated scenario's rate, or 1/1 and 0/1."""
+    cells = []
+    for night in pass_rates(nights, sid):
+        if night is None:
+            cells.append('<span class="rate none">&ndash;</span>')
+            continue
+        when, k, n = night
+        cls = "all" if k == n else "none-passed" if k == 0 else "some"
+        cells.append(f'<span class="rate {cls}" data-passes="{k}" data-runs="{n}" title="{html.escape(when)}">'
+                     f"{k}/{n}</span>")
+    return f'<td class="rates">{" ".join(cells)}</td>'
+
+
 def _history(res: SuiteResult) -> str:
     nights = res.history
     if not nights:
         return ""
     changes = sum(nights[i].get("baseline_digest") != nights[i - 1].get("baseline_digest") for i in range(1, len(nights)))
-    head = "<tr><th>scenario</th>" + "".join(f"<th>{t} ({u})</th>" for _k, t, _s, u in HISTORY_METRICS) + "</tr>"
+    head = ("<tr><th>scenario</th>" + "".join(f"<th>{t} ({u})</th>" for _k, t, _s, u in HISTORY_METRICS)
+            + "<th>passed per night</th></tr>")
     rows = [f'<tr data-scenario="{html.escape(r.id)}"><td>{html.escape(r.id)}</td>'
-            + "".join(_spark(nights, r.id, k, sc, u) for k, _t, sc, u in HISTORY_METRICS) + "</tr>"
-            for r in sorted(res.results, key=_rank)]
+            + "".join(_spark(nights, r.id, k, sc, u) for k, _t, sc, u in HISTORY_METRICS) + _rates(nights, r.id)
+            + "</tr>" for r in sorted(res.results, key=_rank)]
     return (f'<section id="history"><h2>the last {len(nights)} night(s)</h2><div class="legend">oldest left, '
             f"tonight right; red: not ok that night; dashed: the baseline changed ({changes} time(s))</div>"
             f'<table class="history">{head}{"".join(rows)}</table></section>')
@@ -280,6 +333,7 @@ def write_html(res: SuiteResult) -> Path:
     if res.baseline_written:
         base += " (rewritten by this run)"
     verdict = "INTERRUPTED" if res.interrupted else "PASSED" if res.passed else "FAILED"
+    flakes = flaky_reasons(res)
     if res.interrupted:
         base += f"; stopped by a signal: {res.not_run} scenario(s) not run"
     if res.lost:
@@ -292,14 +346,14 @@ def write_html(res: SuiteResult) -> Path:
     doc = f"""<!doctype html><html><head><meta charset="utf-8"><title>suite {html.escape(res.name)}: {verdict}</title>
 <style>{CSS}</style></head><body>
 <h1>suite {html.escape(res.name)}: {verdict}</h1>
-<div class="sub">{c['passed']}/{c['total']} passed, {c['failed']} failed checks, {c['regressed']} regressed, {c['errors']} could not run;
+<div class="sub">{c['passed']}/{c['total']} passed, {c['failed']} failed checks, {c['regressed']} regressed, {c['errors']} could not run, {len(flakes)} flaky;
 {res.wall_s:.0f} s wall time with {res.jobs} worker(s); started {html.escape(res.started_at)}; {base}</div>
-{_attention(res)}
+{_attention(res, flakes)}
 {_matrices(res)}
 {_history(res)}
 <h2>every scenario</h2>
 <table id="scenarios"><tr>{head}</tr>
-{''.join(_row(r, res.out) for r in sorted(res.results, key=_rank))}
+{''.join(_row(r, res.out, flakes.get(r.id, "")) for r in sorted(res.results, key=_rank))}
 </table></body></html>
 """
     p = res.out / "index.html"
@@ -323,7 +377,8 @@ def _job_suite(root: ET.Element, res: SuiteResult, r: JobResult) -> None:
     properties), one for the scenario's expectation, one for the baseline when compared."""
     ts = ET.SubElement(root, "testsuite", name=r.id, time=f"{r.wall_s:.3f}", timestamp=res.started_at)
     _properties(ts, {"verdict": r.run_verdict, "expect": r.expect, "outcome": r.outcome, "log": r.log_path or "",
-                     "scenario": r.scenario_path, "attempts": r.attempts, "worker": r.worker})
+                     "scenario": r.scenario_path, "attempts": r.attempts, "worker": r.worker,
+                     **({"pass_rate": f"{r.repeat['passes']}/{r.repeat['runs']}"} if r.repeat else {})})
     cls = f"suite.{res.name}.{r.id}"
     counts = {"tests": 0, "failures": 0, "errors": 0, "skipped": 0}
 
@@ -385,7 +440,7 @@ def write_summary(res: SuiteResult) -> Path:
     doc = {"suite": res.name, "passed": res.passed, "counts": res.counts(), "wall_s": res.wall_s, "jobs": res.jobs,
            "started_at": res.started_at, "baseline": res.baseline_path, "baseline_written": res.baseline_written,
            "interrupted": res.interrupted, "not_run": res.not_run, "cluster": res.cluster, "lost": res.lost,
-           "resumed_from": res.resumed_from, "baseline_digest": res.baseline_digest,
+           "resumed_from": res.resumed_from, "baseline_digest": res.baseline_digest, "flaky": flaky_reasons(res),
            "scenarios": [asdict(r) for r in res.results]}
     p = res.out / "summary.json"
     p.write_text(json.dumps(doc, indent=2))

@@ -64,6 +64,9 @@ class JobResult:
     attempts: int = 1  # times the job was started: 2 when a worker died running it and another ran it again
     worker: str = ""  # where it ran: "local", or the name of the Dask worker
     axes: dict = field(default_factory=dict)  # a matrix variant's labels by axis (Job.axes)
+    repeat: dict = field(default_factory=dict)  # repeated runs: harness.run.repeat.RepeatResult.as_dict; {} for one run
+    scenario_digest: str = ""  # of the scenario file and the entry's overrides: the history tells a flip from a change
+    baseline_entry_digest: str = ""  # of the baseline's entry for this job ("" without one)
 
     @classmethod
     def from_dict(cls, d: dict) -> "JobResult":
@@ -110,8 +113,8 @@ class SuiteResult:
 
 
 def job_budget_s(job: Job) -> float:
-    """Wall time a job may take before it is killed: the runner's own budget plus start-up slack."""
-    return job.duration_s * (1.0 if job.clock == "realtime" else 5.0) + 180.0
+    """Wall time a job may take before it is killed: the runner's own budget plus start-up slack, per run."""
+    return job.repeat * (job.duration_s * (1.0 if job.clock == "realtime" else 5.0) + 180.0)
 
 
 class Workers:
@@ -261,7 +264,8 @@ def run_job(job: Job, out: Path, workers: Workers | None = None, robot_ip: str |
     workers = workers or Workers()
     t0 = time.monotonic()
     base = JobResult(job.id, ERROR, 0.0, str(job.scenario_path), dict(job.overrides), run_verdict=ERROR,
-                     expect=declared_expectation(job.scenario_path), worker="local", axes=dict(job.axes))
+                     expect=declared_expectation(job.scenario_path), worker="local", axes=dict(job.axes),
+                     scenario_digest=scenario_digest(job))
     if job.error:
         if base.expect == ERROR:  # refused before it could run, as the scenario asks
             base.verdict, base.outcome, base.problems = PASS, vocab.REFUSED, [f"refused as expected: {job.error}"]
@@ -297,7 +301,17 @@ def run_job(job: Job, out: Path, workers: Workers | None = None, robot_ip: str |
     return JobResult(job.id, verdict, base.wall_s, str(job.scenario_path), dict(job.overrides),
                      doc["outcome"], doc["run_dir"], doc["log_path"], doc["plot_path"], doc["metrics"], doc["checks"],
                      doc["problems"], doc.get("error", "") if verdict == ERROR else "", run_verdict=doc["verdict"],
-                     expect=doc["expect"], worker="local", axes=dict(job.axes))
+                     expect=doc["expect"], worker="local", axes=dict(job.axes), repeat=doc.get("repeat", {}),
+                     scenario_digest=base.scenario_digest)
+
+
+def scenario_digest(job: Job) -> str:
+    """What defines the job's scenario: its file's bytes and the suite entry's overrides ("" when unreadable)."""
+    try:
+        data = job.scenario_path.read_bytes()
+    except OSError:
+        return ""
+    return hashlib.sha256(data + json.dumps(job.overrides, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def _run_in_own_process(argv: list[str], log: Path, job: Job, workers: Workers) -> int | None | str:
@@ -349,6 +363,7 @@ class Progress:
             if not r.ok:
                 self.failed += 1
             what = ("XFAIL" if r.verdict == PASS and r.expect == "failure" else r.verdict.upper()) + (
+                f" {r.repeat['passes']}/{r.repeat['runs']}" if r.repeat else "") + (
                 " +REGRESSED" if r.regressions else "") + (f" (attempt {r.attempts}, {r.worker})" if r.attempts > 1 else "")
             first = ""
             if r.verdict == ERROR:
@@ -372,6 +387,9 @@ class Progress:
 
 
 def _attach_regressions(r: JobResult, base: Baseline, tol: dict) -> None:
+    entry = base.scenarios.get(r.id)
+    r.baseline_entry_digest = "" if entry is None else hashlib.sha256(
+        json.dumps(entry, sort_keys=True).encode()).hexdigest()[:16]
     if r.verdict == ERROR:
         return
     regs = compare(r.id, r.metrics, base, tol)

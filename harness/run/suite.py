@@ -7,6 +7,7 @@ A suite is YAML::
       - default.yaml                      # a file or a glob, relative to the suite file
       - file: default_d*.yaml             # the same, with overrides
         seed: 3                           # seed / clock / plant: run_scenario's overrides
+        repeat: 5                         # runs of each, judged together (harness.run.repeat; id unchanged)
         set: {duration_s: 4}              # any scenario fields (mappings merge), written as a new file
         id: d-short                       # the job's name (default: the scenario's name)
       - matrix:                           # base x paths x disturbances x controllers
@@ -73,7 +74,7 @@ from pydantic import Field, ValidationError
 
 from harness.contract.errors import Interrupted, ScenarioError, SuiteError
 from harness.contract.files import load_yaml
-from harness.contract.scenario import anchor_files, load_scenario, parse_scenario
+from harness.contract.scenario import MAX_REPEAT, anchor_files, load_scenario, parse_scenario
 from harness.contract.strict import Strict
 from harness.model.robots import load_robot
 
@@ -82,6 +83,8 @@ class _Overrides(Strict):
     seed: int | None = Field(None, ge=0)
     clock: str | None = None
     plant: str | None = None
+    repeat: int | None = Field(None, ge=1, le=MAX_REPEAT, description="runs of each of the entry's scenarios "
+                               "(harness.run.repeat); default: the scenario's repeat")
     set: dict[str, Any] = {}
 
 
@@ -165,6 +168,7 @@ class Job:
     error: str | None = None  # the scenario does not validate: the job fails without running
     source: str = ""  # which suite entry made it
     plant: str = "sim"  # the validated scenario's plant: an arm plant (fr3) needs a worker that owns such an arm
+    repeat: int = 1  # the validated scenario's runs (the entry's repeat, else its own): the job's time budget
     # a matrix variant's base name and labels by axis (path, disturbance, controller): the report's matrix view reads these,
     # not the name, which a label with a dash would make ambiguous
     axes: dict[str, str] = field(default_factory=dict)
@@ -197,11 +201,13 @@ def _files(pattern: str, root: Path, where: str) -> list[Path]:
 
 
 def _overrides(e: _Overrides) -> dict[str, Any]:
-    return {k: v for k, v in (("seed", e.seed), ("clock", e.clock), ("plant", e.plant)) if v is not None}
+    return {k: v for k, v in (("seed", e.seed), ("clock", e.clock), ("plant", e.plant), ("repeat", e.repeat))
+            if v is not None}
 
 
 def _suffix(ov: dict[str, Any]) -> str:
-    return "".join(f"@{k}={v}" for k, v in sorted(ov.items()))
+    # repeats of a scenario are that scenario: its history goes on under the same id
+    return "".join(f"@{k}={v}" for k, v in sorted(ov.items()) if k != "repeat")
 
 
 def _validated(job: Job, data: dict | None) -> Job:
@@ -212,7 +218,7 @@ def _validated(job: Job, data: dict | None) -> Job:
         else:
             sc = parse_scenario(yaml.safe_dump(data, sort_keys=False), str(job.scenario_path), job.overrides,
                                 robots=load_robot, folder=job.scenario_path.parent)
-        job.duration_s, job.clock, job.plant = sc.duration_s, sc.clock, sc.plant
+        job.duration_s, job.clock, job.plant, job.repeat = sc.duration_s, sc.clock, sc.plant, sc.repeat
     except ScenarioError as exc:
         job.error = str(exc)
     return job

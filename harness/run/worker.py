@@ -25,8 +25,9 @@ from pathlib import Path
 
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import HilError, Interrupted, exit_status
-from harness.contract.scenario import declared_expectation
+from harness.contract.scenario import declared_expectation, declared_repeat
 from harness.evaluate.metrics import json_safe
+from harness.run.repeat import run_repeated
 from harness.run.runner import run_scenario
 from harness.run.signals import stop_on_signals
 from harness.transport.node import die_with_parent
@@ -41,6 +42,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--clock")
     p.add_argument("--plant")
     p.add_argument("--robot-ip", help="the arm's address, for plant fr3 (the suite's --arm, or the Dask worker's)")
+    p.add_argument("--repeat", type=int, help="runs of the scenario (default: its repeat): harness.run.repeat")
     return p
 
 
@@ -83,8 +85,11 @@ def serve() -> int:
 def run_job(a: argparse.Namespace, stop, warm: bool = False) -> int:
     """The job ``a`` asks for, its R.json written; the exit status ``main`` gives it."""
     try:
-        r = run_scenario(a.scenario, plant=a.plant, clock=a.clock, seed=a.seed, out=a.out, robot_ip=a.robot_ip,
-                         say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event, warm=warm)
+        options = dict(plant=a.plant, clock=a.clock, seed=a.seed, out=a.out, robot_ip=a.robot_ip,
+                       say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event, warm=warm)
+        if (a.repeat or declared_repeat(a.scenario)) > 1:
+            return _run_repeated(a, stop, options)
+        r = run_scenario(a.scenario, **options)
     except HilError as exc:
         print(f"error: {exc}", file=sys.stderr)
         if declared_expectation(a.scenario) == "error" and not isinstance(exc, Interrupted):
@@ -105,6 +110,21 @@ def run_job(a: argparse.Namespace, stop, warm: bool = False) -> int:
     }
     a.result.write_text(json.dumps(doc, indent=2))
     return stop.exit_status if r.outcome == vocab.INTERRUPTED else 0
+
+
+def _run_repeated(a: argparse.Namespace, stop, options: dict) -> int:
+    """A job of repeats: R.json describes the run a one-run report shows (the first that did not pass), with the
+    repeats' verdict, the metrics' medians, and the ``repeat`` block (RepeatResult.as_dict)."""
+    res = run_repeated(a.scenario, repeat=a.repeat, **options)
+    r = res.shown
+    doc = {
+        "outcome": res.outcome, "passed": res.passed, "verdict": res.verdict, "expect": res.scenario.expect,
+        "run_dir": str(res.run_dir), "log_path": str(r.log_path), "plot_path": str(r.plot_path) if r.plot_path else None,
+        "metrics": res.medians(), "checks": [c.as_dict() for c in r.checks], "problems": res.problems,
+        "repeat": res.as_dict(),
+    }
+    a.result.write_text(json.dumps(doc, indent=2))
+    return stop.exit_status if res.outcome == vocab.INTERRUPTED else 0
 
 
 if __name__ == "__main__":
