@@ -48,6 +48,10 @@ def _cmd_suite(args: argparse.Namespace) -> int:
     for r in res.results:
         if r.attempts > 1:
             print(f"  RETRY {r.id}: {r.problems[-1] if r.problems else f'ran {r.attempts} times'}")
+    from harness.present.suite_report import flaky_reasons
+
+    for sid, why in flaky_reasons(res).items():
+        print(f"  FLAKY {sid}: {why}")
     if res.baseline_written:
         print(f"  baseline written: {res.baseline_written}")
     print(f"  report: {res.out / 'index.html'}  (junit.xml, summary.json next to it)")

@@ -35,6 +35,7 @@ import numpy as np
 
 from harness.contract import vocabulary as vocab
 from harness.contract.criteria import FAILURE
+from harness.contract.errors import Interrupted
 from harness.contract.scenario import Scenario, load_scenario
 from harness.evaluate.verdict import RunVerdict
 from harness.log.fingerprint import content_digests
@@ -78,6 +79,7 @@ class RepeatResult:
     seeds: list[int]
     runs: list[RunResult] = field(default_factory=list)
     digests: list[dict[str, str]] = field(default_factory=list)  # per run, when the identity is checked
+    stopped: bool = False  # a signal came between two runs: the rest were not made
 
     @property
     def n(self) -> int:
@@ -98,7 +100,8 @@ class RepeatResult:
     @property
     def outcome(self) -> str:
         """interrupted when a run was stopped, else finished (each run's own outcome is in ``runs``)."""
-        return vocab.INTERRUPTED if any(r.outcome == vocab.INTERRUPTED for r in self.runs) else vocab.FINISHED
+        stopped = self.stopped or any(r.outcome == vocab.INTERRUPTED for r in self.runs)
+        return vocab.INTERRUPTED if stopped else vocab.FINISHED
 
     @property
     def differing(self) -> list[str]:
@@ -186,7 +189,14 @@ def run_repeated(path: str | Path, *, repeat: int | None = None, plant: str | No
     res = RepeatResult(sc, group, seeds)
     for i, s in enumerate(seeds):
         say(f"repeat {i + 1}/{n}: seed {s}")
-        r = run_scenario(path, plant=plant, clock=clock, seed=s, out=group, say=say, interrupt=interrupt, **run_options)
+        try:
+            r = run_scenario(path, plant=plant, clock=clock, seed=s, out=group, say=say, interrupt=interrupt,
+                             **run_options)
+        except Interrupted:
+            if not res.runs:
+                raise
+            res.stopped = True  # between two runs: what ran is reported, as a suite reports what finished
+            break
         res.runs.append(r)
         if r.outcome == vocab.INTERRUPTED:
             break
