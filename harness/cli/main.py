@@ -39,16 +39,23 @@ EPILOG = """examples:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from harness.contract.scenario import declared_expectation
+    from harness.contract.scenario import MAX_REPEAT
+    from harness.contract.scenario import declared_repeat as repeats
     from harness.present.summary import format_summary
     from harness.run.runner import run_scenario
     from harness.run.signals import stop_on_signals
 
+    if args.repeat is not None and not 1 <= args.repeat <= MAX_REPEAT:
+        raise ConfigError(f"--repeat {args.repeat}: the number of runs must be 1 to {MAX_REPEAT}")
     with stop_on_signals() as stop:
         try:
-            result = run_scenario(args.scenario, plant=args.plant, clock=args.clock, seed=args.seed, out=args.out,
-                                  zenoh_config=args.zenoh_config, say=lambda s: print(s, file=sys.stderr),
-                                  robot_ip=args.robot_ip, interrupt=stop.event, sign_key=args.sign_key,
-                                  live=_live_address(args.live))
+            options = dict(plant=args.plant, clock=args.clock, seed=args.seed, out=args.out,
+                           zenoh_config=args.zenoh_config, say=lambda s: print(s, file=sys.stderr),
+                           robot_ip=args.robot_ip, interrupt=stop.event, sign_key=args.sign_key,
+                           live=_live_address(args.live))
+            if args.repeat is not None or repeats(args.scenario) > 1:
+                return _run_repeated(args, options, stop)
+            result = run_scenario(args.scenario, **options)
         except Interrupted as exc:
             raise Interrupted(str(exc), stop.signum or signal.SIGINT) from None
         except HilError as exc:
@@ -70,6 +77,20 @@ def _live_address(text: str | None) -> tuple[str, int] | None:
     from harness.present.live import parse_address  # the Foxglove SDK only for a run that is watched
 
     return parse_address(text)
+
+
+def _run_repeated(args: argparse.Namespace, options: dict, stop) -> int:
+    """``--repeat N`` or a scenario's ``repeat``: N runs, the pass rate and its interval (harness.run.repeat)."""
+    from harness.present.summary import format_repeat
+    from harness.run.repeat import run_repeated
+
+    res = run_repeated(args.scenario, repeat=args.repeat, **options)
+    print(format_repeat(res))
+    if res.outcome == vocab.INTERRUPTED:
+        return stop.exit_status
+    if res.passed:
+        return PASSED
+    return NOT_MADE if res.verdict == "error" else CHECK_FAILED
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
@@ -124,6 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--live", nargs="?", const="", metavar="HOST:PORT",
                    help="show the run in Foxglove as it happens: a WebSocket server on HOST:PORT (default "
                    "127.0.0.1:8765; layout docs/foxglove/hil.json)")
+    r.add_argument("--repeat", type=int, metavar="N", help="run it N times (default: the scenario's repeat): the "
+                   "pass rate with its 95 %% interval, each metric's median and range; PASS at min_pass_rate")
     r.set_defaults(fn=_cmd_run)
 
     i = sub.add_parser("info", help="summarise a run log, or what the harness reads of an arm",
