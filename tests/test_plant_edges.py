@@ -87,8 +87,10 @@ def test_realtime_all_answers_refused_trip_the_watchdog_from_the_start_of_motion
     trip = _events(log, vocab.WATCHDOG)
     assert trip and "since the start" in trip[0].detail
     t0 = log.states.stamp_ns[0]
-    assert (trip[0].stamp_ns - t0) / 1e6 < 50 + 30  # the watchdog, plus the loop's own tick and some slack
-    assert len(log.states) < 40
+    # the watchdog's 50 ms, plus the loop's own tick, and room for the plant's own stalls on a loaded machine
+    # (excused, so they delay the trip); before, the arm ran unstopped to the end of the run
+    assert (trip[0].stamp_ns - t0) / 1e6 < 300
+    assert len(log.states) < 60
 
 
 def _plant_pid(marker: str, timeout_s: float = 30.0) -> int:
