@@ -134,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     from harness.cli.active import add_active_command  # hil active (RAL's model)
 
     add_active_command(sub)
+    from harness.cli.calibrate import add_calibrate_command  # hil calibrate (the sim fitted to an arm's logs)
+
+    add_calibrate_command(sub)
     from harness.cli.tools import add_commands  # suite, check, replay, audit
 
     add_commands(sub)
