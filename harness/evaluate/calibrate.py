@@ -58,6 +58,7 @@ FRICTION_MAX = 10.0  # N m, and at most a quarter of the joint's torque limit
 MASS_MAX = 5.0  # kg
 COM_MAX = 0.2  # m, each axis
 DELAY_MAX_MS = 10.0
+MIN_SPREAD = 1e-3  # rad, rad/s: the residual's scale for a signal that hardly moves
 AXES = "xyz"
 PAYLOAD_NAMES = {"payload[0]": "payload_mass", **{f"payload[{i + 1}]": f"payload_com_{a}" for i, a in enumerate(AXES)}}
 
@@ -240,6 +241,7 @@ class Windows:
     initial: np.ndarray  # (W, nstate) mjSTATE_FULLPHYSICS
     seq: "object" = None  # its sysid.ModelSequences entry
     measured: "object" = None  # sysid.TimeSeries of q, dq at the windows' samples
+    scale: np.ndarray = field(default_factory=lambda: np.ones(0))  # per column of ``measured``
     times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the rollout's step times
 
     @property
@@ -289,6 +291,17 @@ class Windows:
         return out
 
 
+    def residual(self, params, pred, measured, model, return_pred_all, state=None):
+        """sysid's ModifyResidualFn: logged less rolled-out q and dq at the logged samples, each over the log's
+        spread of that signal (sysid's default divides by the column's norm, which a joint held still makes 0)."""
+        from mujoco import sysid
+
+        n = self.record.q.shape[1]  # hinges only (harness.model.robots): qpos and qvel are n wide each
+        rolled = sysid.TimeSeries(state[:, 0], state[:, 1:1 + 2 * n]).resample(self.measured.times)
+        res = sysid.weighted_diff(predicted_data=rolled.data, measured_data=self.measured.data) / self.scale
+        return res, sysid.TimeSeries(self.measured.times, rolled.data, self.measured.signal_mapping), self.measured
+
+
 def windows_of(record: Record, model: mujoco.MjModel, window_s: float) -> Windows | None:
     """The log's windows: ``window_s`` of contiguous samples each (none across a gap), one after another,
     each with the torques of ``pre`` periods before it for the delay; None when not one fits."""
@@ -320,8 +333,11 @@ def windows_of(record: Record, model: mujoco.MjModel, window_s: float) -> Window
     win.times = np.concatenate([record.k[a] * record.period + steps * record.dt for a in starts])
     samples = np.concatenate([np.arange(a + 1, a + w + 1) for a in starts])
     names = [f"{j}_qpos" for j in record_joint_names(model, n)] + [f"{j}_qvel" for j in record_joint_names(model, n)]
-    win.measured = sysid.TimeSeries.from_names(record.k[samples] * record.period,
-                                               np.hstack([record.q[samples], record.dq[samples]]), model, names)
+    q, dq = record.q[samples], record.dq[samples]
+    win.measured = sysid.TimeSeries.from_names(record.k[samples] * record.period, np.hstack([q, dq]), model, names)
+    spread_q = max(float(np.sqrt(np.mean((q - q.mean(axis=0)) ** 2))), MIN_SPREAD)
+    spread_dq = max(float(np.sqrt(np.mean(dq ** 2))), MIN_SPREAD)
+    win.scale = np.array([spread_q] * n + [spread_dq] * n)
     return win
 
 
@@ -383,13 +399,13 @@ class Calibration:
                 else:
                     values.append(_round(float(self.base[kind][i])))
                     ivs.append(None)
-                    notes.append(f"{kind} of {j} not identified ({est.why}): the description's {values[-1]:g} kept")
+                    notes.append(f"{kind} of {j} not identified, {est.why}: the description's {values[-1]:g} kept")
             if any_ok:
                 out[kind], intervals[kind] = values, ivs
         if "payload" in self.kinds:
             mass = e["payload_mass"]
             if not mass.identified:
-                notes.append(f"payload not identified ({mass.why}): left out")
+                notes.append(f"payload not identified, {mass.why}: left out")
             else:
                 com, civ = [], []
                 for a in AXES:
@@ -400,7 +416,7 @@ class Calibration:
                     else:
                         com.append(0.0)
                         civ.append(None)
-                        notes.append(f"payload com {a} not identified ({est.why}): 0 (at the site) kept")
+                        notes.append(f"payload com {a} not identified, {est.why}: 0 (at the site) kept")
                 out["payload"] = {"mass": _round(mass.value), "com": com}
                 intervals["payload_mass"] = [_round(max(mass.value - mass.half, 0.0)), _round(mass.value + mass.half)]
                 intervals["payload_com"] = civ
@@ -410,7 +426,7 @@ class Calibration:
                 out["delay_ms"] = _round(d.value)
                 intervals["delay_ms"] = [_round(max(d.value - d.half, 0.0)), _round(d.value + d.half)]
             else:
-                notes.append(f"delay not identified ({d.why}): left out")
+                notes.append(f"delay not identified, {d.why}: left out")
         return Dynamics(**out, intervals=intervals, fitted_from=self.fitted_from), notes
 
 
@@ -456,7 +472,6 @@ def fit(fit_records: list[Record], val_records: list[Record], robot: Robot, kind
 
     fit_w = cut(fit_records, "fitting")
     val_w = cut(val_records, "validation") if val_records else []
-    obs = [(n, t) for n, (t, _) in fit_w[0].measured.signal_mapping.items()]
     n_threads = max(1, min(os.cpu_count() or 1, 4))
 
     def build(params, spec=None):  # model_residual passes the parameters, the report the spec too
@@ -467,8 +482,8 @@ def fit(fit_records: list[Record], val_records: list[Record], robot: Robot, kind
             res, preds, recs = [], [], []
             for w in windows:
                 r, p, m = sysid.model_residual(x, params, build, w.seq.measured_rollout[0],
-                                               custom_rollout=w.rollout, n_threads=n_threads,
-                                               return_pred_all=return_pred_all, enabled_observations=obs)
+                                               modify_residual=w.residual, custom_rollout=w.rollout,
+                                               n_threads=n_threads, return_pred_all=return_pred_all)
                 res.append(r)
                 preds.append(p)
                 recs.append(m)
@@ -513,7 +528,12 @@ def fit(fit_records: list[Record], val_records: list[Record], robot: Robot, kind
     jac = np.asarray(mjmin.jacobian_fd(residual=flat, x=x.reshape(-1, 1), r=r0, eps=np.finfo(float).eps ** 0.5,
                                        n_res=0, bounds=[lo.reshape(-1, 1), hi.reshape(-1, 1)])[0], dtype=float)
     opt_params.update_from_vector(x)
-    _, half = sysid.calculate_intervals(residuals, jac)
+    half = np.full(x.size, np.inf)
+    if np.all(np.isfinite(jac)) and np.any(jac):
+        try:
+            _, half = sysid.calculate_intervals(residuals, jac)
+        except np.linalg.LinAlgError:  # no covariance at all: nothing is identified
+            pass
     after = _rms_q(fit_fn, x, opt_params, fit_w)
     val_after = _rms_q(val_fn, x, opt_params, val_w) if val_w else None
     say(f"calibrate: fitted: rollout error {after * 1e3:.3g} mrad rms on the fitting logs"
