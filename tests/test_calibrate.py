@@ -23,17 +23,19 @@ from harness.run.runner import run_scenario
 TRUTH = {"armature": [0.05, 0.05, 0.05], "damping": [0.8, 0.8, 0.8], "frictionloss": [0.3, 0.3, 0.3],
          "payload": {"mass": 0.5, "com": [0.03, 0.0, 0.0]}, "delay_ms": 2.0}
 ARM = {"file": "serial_3r", "name": "arm_3r", "dynamics": TRUTH}
+NOISE = {"kind": "sensor_noise", "q_std": 2e-4, "dq_std": 5e-3}
 
 
 @pytest.fixture(scope="module")
 def arm_logs(tmp_path_factory):
-    """Three 4 s lockstep runs of the calibration scenario on the perturbed arm, seeds 0..2."""
+    """Three 4 s lockstep runs of the calibration scenario on the perturbed arm, seeds 0..2, with encoder-like
+    noise on the measured q and dq (the torques in the log are exact, as a drive's are not either)."""
     tmp = tmp_path_factory.mktemp("arm")
     base = yaml.safe_load((ROOT / "scenarios" / "calibrate_3r.yaml").read_text())
     logs = []
     for seed in range(3):
         p = tmp / f"cal_{seed}.yaml"
-        p.write_text(yaml.safe_dump({**base, "name": f"cal_{seed}", "seed": seed, "robot": ARM}))
+        p.write_text(yaml.safe_dump({**base, "name": f"cal_{seed}", "seed": seed, "robot": ARM, "disturbances": [NOISE]}))
         r = run_scenario(p, out=tmp / "runs")
         assert r.outcome == "finished" and r.passed, r.problems
         logs.append(r.log_path)

@@ -34,17 +34,20 @@ import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import mujoco
 import numpy as np
 import yaml
 
 from harness.contract import wire
-from harness.contract.errors import LogError, ModelError
+from harness.contract.errors import LogError, ModelError, RobotError
 from harness.contract.robot_file import Dynamics, RobotSpec, is_robot_path, robot_file
-from harness.log.reader import RunLog, read_log
+from harness.log.reader import read_log
 from harness.model.robots import PAYLOAD_BODY, PAYLOAD_RADIUS_M, Robot, load_robot
+
+if TYPE_CHECKING:
+    from mujoco.sysid import ModelSequences, ParameterDict, TimeSeries
 
 KINDS = ("armature", "damping", "frictionloss", "payload", "delay")
 WINDOW_S = 0.3
@@ -107,6 +110,8 @@ def log_paths(items: Sequence[str | Path]) -> list[Path]:
 def read_record(path: Path, robot: Robot) -> Record:
     """A log's samples for ``robot``; LogError for a damaged log or one without states, ModelError for one of
     another arm."""
+    from harness.evaluate.checks import scenario_of
+
     log = read_log(path)
     raw = len(log.states_raw) > 0
     states = log.states_raw if raw else log.states
@@ -118,35 +123,31 @@ def read_record(path: Path, robot: Robot) -> Record:
     if names != robot.joint_names:
         raise ModelError(f"{path}: a log of an arm with joints {list(names)}, not {robot.name}'s "
                          f"{list(robot.joint_names)} (--robot)")
-    period, dt = _rates(log, raw)
+    try:
+        sc = scenario_of(log)
+    except ValueError as exc:
+        raise LogError(str(exc)) from None
+    period = RAW_PERIOD_S if raw else 1.0 / sc.control_rate_hz
+    dt = RAW_PERIOD_S if raw else 1.0 / sc.physics_rate_hz
     k = np.rint((states.stamp_ns - states.stamp_ns.min()) / (period * 1e9)).astype(np.int64)
     order = np.argsort(k, kind="stable")
     k = k[order]
     keep = np.concatenate([[True], np.diff(k) > 0])  # a second copy of a sample: the first one counts
     idx = order[keep]
     q, dq, tau = states.q[idx], states.dq[idx], states.effort[idx]
-    if raw:  # tau_J_d is without gravity: add the bridge's own model of it back
+    if raw:  # tau_J_d is without gravity: add back the bridge's own model of it, its run's arm (else --robot)
         from harness.model.dynamics import gravity, pin_robot
 
-        pr = pin_robot(robot)
+        try:
+            arm = load_robot(sc.robot)
+        except RobotError:
+            arm = robot
+        pr = pin_robot(arm)
         tau = tau + np.array([gravity(pr, qi) for qi in q])
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq)) and np.all(np.isfinite(tau))):
         raise LogError(f"{path}: {channel} holds NaN or infinite values")
     return Record(path.parent.name if path.name == "run.mcap" else path.stem, path, k[keep], q, dq, tau, period, dt,
                   channel)
-
-
-def _rates(log: RunLog, raw: bool) -> tuple[float, float]:
-    """(sampling period, physics step) of a log, from its effective scenario."""
-    from harness.evaluate.checks import scenario_of
-
-    try:
-        sc = scenario_of(log)
-    except ValueError as exc:
-        raise LogError(str(exc)) from None
-    if raw:
-        return RAW_PERIOD_S, RAW_PERIOD_S
-    return 1.0 / sc.control_rate_hz, 1.0 / sc.physics_rate_hz
 
 
 # ------------------------------------------------------------------------------ the model and its parameters
@@ -182,7 +183,7 @@ class Problem:
 
     robot: Robot
     spec: mujoco.MjSpec
-    params: "object"  # sysid.ParameterDict
+    params: ParameterDict
     kinds: tuple[str, ...]
     base: dict[str, np.ndarray]  # what the description has, per kind
 
@@ -198,9 +199,9 @@ def problem(robot: Robot, kinds: Sequence[str], dt: float) -> Problem:
     dofs = [int(m.jnt_dofadr[j]) for j in jids]
     base = {"armature": m.dof_armature[dofs].copy(), "damping": m.dof_damping[dofs].copy(),
             "frictionloss": m.dof_frictionloss[dofs].copy()}
-    pb = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, PAYLOAD_BODY)
-    base["payload_mass"] = np.array([m.body_mass[pb] if pb >= 0 else 0.0])
-    base["payload_com"] = np.zeros(3)  # where the description's own payload sits is not re-derived
+    held = robot.dynamics.payload if robot.dynamics is not None else None  # a calibrated arm's, recalibrated
+    base["payload_mass"] = np.array([held.mass if held else 0.0])
+    base["payload_com"] = np.asarray(held.com if held else [0.0, 0.0, 0.0], float)
     base["delay_ms"] = np.array([robot.command_delay_s * 1e3])
     params = sysid.ParameterDict()
     upper = {"armature": np.full(n, ARMATURE_MAX), "damping": np.full(n, DAMPING_MAX),
@@ -219,8 +220,9 @@ def problem(robot: Robot, kinds: Sequence[str], dt: float) -> Problem:
     if "payload" in kinds:  # one parameter, [mass, com x, y, z]: its modifier places the whole body
         def payload(s, p):
             _set_payload(s, robot, float(p.value[0]), np.asarray(p.value[1:], float))
-        params.add(sysid.Parameter("payload", [base["payload_mass"][0], 0.0, 0.0, 0.0], [0.0, -COM_MAX, -COM_MAX, -COM_MAX],
-                                   [MASS_MAX, COM_MAX, COM_MAX, COM_MAX], modifier=payload))
+        params.add(sysid.Parameter("payload", [base["payload_mass"][0], *base["payload_com"]],
+                                   [0.0, -COM_MAX, -COM_MAX, -COM_MAX], [MASS_MAX, COM_MAX, COM_MAX, COM_MAX],
+                                   modifier=payload))
     if "delay" in kinds:  # not a model parameter: the rollout shifts the torques (Windows.rollout)
         params.add(sysid.Parameter("delay_ms", base["delay_ms"][0], 0.0, DELAY_MAX_MS))
     return Problem(robot, spec, params, tuple(kinds), base)
@@ -239,8 +241,8 @@ class Windows:
     sub: int  # physics steps per period
     pre: int  # periods of torque before a window's start that a delay may pull in
     initial: np.ndarray  # (W, nstate) mjSTATE_FULLPHYSICS
-    seq: "object" = None  # its sysid.ModelSequences entry
-    measured: "object" = None  # sysid.TimeSeries of q, dq at the windows' samples
+    seq: ModelSequences | None = None  # its sysid entry (the report's sequence)
+    measured: TimeSeries | None = None  # q, dq at the windows' samples
     scale: np.ndarray = field(default_factory=lambda: np.ones(0))  # per column of ``measured``
     times: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the rollout's step times
 
@@ -332,17 +334,14 @@ def windows_of(record: Record, model: mujoco.MjModel, window_s: float) -> Window
     steps = np.arange(1, win.steps + 1)
     win.times = np.concatenate([record.k[a] * record.period + steps * record.dt for a in starts])
     samples = np.concatenate([np.arange(a + 1, a + w + 1) for a in starts])
-    names = [f"{j}_qpos" for j in record_joint_names(model, n)] + [f"{j}_qvel" for j in record_joint_names(model, n)]
+    joints = [model.joint(i).name for i in range(n)]
+    names = [f"{j}_qpos" for j in joints] + [f"{j}_qvel" for j in joints]
     q, dq = record.q[samples], record.dq[samples]
     win.measured = sysid.TimeSeries.from_names(record.k[samples] * record.period, np.hstack([q, dq]), model, names)
     spread_q = max(float(np.sqrt(np.mean((q - q.mean(axis=0)) ** 2))), MIN_SPREAD)
     spread_dq = max(float(np.sqrt(np.mean(dq ** 2))), MIN_SPREAD)
     win.scale = np.array([spread_q] * n + [spread_dq] * n)
     return win
-
-
-def record_joint_names(model: mujoco.MjModel, n: int) -> list[str]:
-    return [model.joint(i).name for i in range(n)]
 
 
 # ------------------------------------------------------------------------------ the fit
@@ -512,8 +511,9 @@ def fit(fit_records: list[Record], val_records: list[Record], robot: Robot, kind
         iterations[0] = len(trace)
         say(f"calibrate: iteration {len(trace)}: objective {float(trace[-1].objective):.4g}")
 
-    opt_params, result = sysid.optimize(params, fit_fn, optimizer="mujoco", verbose=False, max_iters=max_iters,
-                                        iter_callback=progress, output=open(os.devnull, "w"))
+    with open(os.devnull, "w") as quiet:  # its own per-iteration table: progress() says it in a line
+        opt_params, result = sysid.optimize(params, fit_fn, optimizer="mujoco", verbose=False, max_iters=max_iters,
+                                            iter_callback=progress, output=quiet)
     x = opt_params.as_vector()
     residuals, _, _ = fit_fn(x, opt_params)
     # the Jacobian at the optimum itself (the optimizer's last one may be of the point before), MuJoCo's finite
