@@ -18,8 +18,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
           f"{cal.iterations} iteration(s)")
     print(f"  {'parameter':24} {'value':>10} {'95 % interval':>22}  start")
     for e in cal.estimates.values():
-        iv = f"[{e.value - e.half:.4g}, {e.value + e.half:.4g}]" if e.identified else "not identified"
-        print(f"  {e.name:24} {e.value:10.4g} {iv:>22}  {e.start:.4g}")
+        iv = "[{:.4g}, {:.4g}]".format(*e.interval) if e.identified else "not identified"
+        print(f"  {e.name:24} {e.rounded:10.4g} {iv:>22}  {e.start:.4g}")
     print(f"  rollout error, rms of q: fitting {cal.rms_fit[0] * 1e3:.3g} -> {cal.rms_fit[1] * 1e3:.3g} mrad"
           + (f", validation {cal.rms_val[0] * 1e3:.3g} -> {cal.rms_val[1] * 1e3:.3g} mrad" if cal.rms_val else ""))
     print(f"  robot file: {args.out}  (report: {report_path(Path(args.out))})")

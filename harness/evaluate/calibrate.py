@@ -357,6 +357,15 @@ class Estimate:
     start: float
 
     @property
+    def rounded(self) -> float:
+        return _round(self.value)
+
+    @property
+    def interval(self) -> list[float]:
+        """The 95 % interval within the bounds, rounded as the output file has it."""
+        return [_round(max(self.value - self.half, self.lo)), _round(min(self.value + self.half, self.hi))]
+
+    @property
     def identified(self) -> bool:
         return bool(np.isfinite(self.half)) and 2 * self.half <= self.hi - self.lo
 
@@ -393,7 +402,7 @@ class Calibration:
                 est = e[f"{kind}_{j}"]
                 if est.identified:
                     values.append(_round(est.value))
-                    ivs.append([_round(max(est.value - est.half, 0.0)), _round(est.value + est.half)])
+                    ivs.append(est.interval)
                     any_ok = True
                 else:
                     values.append(_round(float(self.base[kind][i])))
@@ -411,19 +420,19 @@ class Calibration:
                     est = e[f"payload_com_{a}"]
                     if est.identified:
                         com.append(_round(est.value))
-                        civ.append([_round(est.value - est.half), _round(est.value + est.half)])
+                        civ.append(est.interval)
                     else:
                         com.append(0.0)
                         civ.append(None)
                         notes.append(f"payload com {a} not identified, {est.why}: 0 (at the site) kept")
                 out["payload"] = {"mass": _round(mass.value), "com": com}
-                intervals["payload_mass"] = [_round(max(mass.value - mass.half, 0.0)), _round(mass.value + mass.half)]
+                intervals["payload_mass"] = mass.interval
                 intervals["payload_com"] = civ
         if "delay" in self.kinds:
             d = e["delay_ms"]
             if d.identified:
                 out["delay_ms"] = _round(d.value)
-                intervals["delay_ms"] = [_round(max(d.value - d.half, 0.0)), _round(d.value + d.half)]
+                intervals["delay_ms"] = d.interval
             else:
                 notes.append(f"delay not identified, {d.why}: left out")
         return Dynamics(**out, intervals=intervals, fitted_from=self.fitted_from), notes
