@@ -6,7 +6,7 @@ must give back each value it was built with."""
 
 from __future__ import annotations
 
-import shutil
+import json
 
 import mujoco
 import numpy as np
@@ -16,7 +16,10 @@ from mcap.writer import Writer
 
 from conftest import ROOT
 from harness.cli.main import run_command
+from harness.contract import wire
+from harness.contract.scenario import Scenario
 from harness.evaluate.calibrate import Record, fit
+from harness.log.recorder import MESSAGE_ENCODING, SCHEMA_ENCODING
 from harness.model.robots import load_robot
 from harness.run.runner import run_scenario
 
@@ -135,3 +138,55 @@ def test_bad_input_is_one_line_and_exit_2(arm_logs, tmp_path, capsys):
         assert len(err) == 1 and err[0].startswith("error: ") and why in err[0], (why, err)
         assert "Traceback" not in err[0]
         assert not out.exists() and not list(tmp_path.glob("*.report.html")), why
+
+
+def _raw_log(path, arm, seconds: float) -> None:
+    """An FR3-bridge-like log: ``state_raw`` every 1 ms with tau_J_d, the torque without gravity, of an arm that
+    holds its own weight (MuJoCo's gravcomp on every body, as franka-sim does), under a PD pull around its home
+    pose plus sines; the scenario in the metadata, as hil run writes it."""
+    robot = load_robot(arm)
+    spec = mujoco.MjSpec.from_file(str(robot.model_path))
+    for body in spec.bodies:
+        body.gravcomp = 1.0
+    m = spec.compile()
+    m.opt.timestep = 1e-3
+    d = mujoco.MjData(m)
+    d.qpos[:] = robot.q_home
+    mujoco.mj_forward(m, d)
+    sc = yaml.safe_load((ROOT / "scenarios" / "calibrate_3r.yaml").read_text())
+    sc.update(plant="fr3", clock="realtime", robot="serial_3r")
+    effective = Scenario.model_validate(sc, context={"resolve_controller": False}).model_dump(mode="json")
+    amp, freq = np.array([4.0, 3.0, 1.5]), np.array([[0.7, 1.9], [1.1, 2.3], [1.3, 2.9]])
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2")
+        sid = w.register_schema(wire.JointState.SCHEMA, SCHEMA_ENCODING, wire.SCHEMAS[wire.JointState.SCHEMA].encode())
+        cid = w.register_channel("/hil/run_raw/state_raw", MESSAGE_ENCODING, sid)
+        w.add_metadata("scenario", {"effective": json.dumps(effective)})
+        tau = np.zeros(3)
+        for i in range(int(seconds * 1000)):
+            t_ns = i * 1_000_000
+            msg = wire.JointState(t_ns, robot.joint_names, d.qpos.copy(), d.qvel.copy(), tau.copy())
+            w.add_message(cid, log_time=t_ns + 1, publish_time=t_ns, sequence=i, data=msg.encode())
+            t = i * 1e-3
+            tau = (-20.0 * (d.qpos - robot.q_home) - 2.0 * d.qvel
+                   + amp * (np.sin(2 * np.pi * freq[:, 0] * t) + np.sin(2 * np.pi * freq[:, 1] * t + 1.0)))
+            d.ctrl[:] = tau
+            mujoco.mj_step(m, d)
+        w.finish()
+
+
+def test_bridge_state_raw_tau_j_d_on_a_gravity_compensated_arm(tmp_path):
+    """The FR3 bridge's input: 1 kHz state_raw, torques without gravity, the arm holding its weight (and its
+    payload's): the payload's mass is found in the arm's inertia alone."""
+    truth = {"armature": [0.05, 0.04, 0.03], "damping": [0.8, 0.6, 0.4], "frictionloss": [0.3, 0.2, 0.1],
+             "payload": {"mass": 0.5, "com": [0.0, 0.0, 0.0]}}
+    log = tmp_path / "raw.mcap"
+    _raw_log(log, {"file": "serial_3r", "dynamics": truth}, 3.0)
+    out = tmp_path / "raw_lab.yaml"
+    assert run_command(["calibrate", str(log), "--robot", "serial_3r", "--out", str(out),
+                        "--params", "armature,damping,frictionloss,payload"]) == 0
+    dyn = yaml.safe_load(out.read_text())["dynamics"]
+    for kind in ("armature", "damping", "frictionloss"):
+        assert np.allclose(dyn[kind], truth[kind], rtol=0.1), (kind, dyn[kind])
+    assert dyn["payload"]["mass"] == pytest.approx(0.5, rel=0.1)

@@ -20,7 +20,9 @@ The torque a log says reached the joints (what a state's ``effort`` means, docs/
 - ``state`` (the sim plant; the FR3 bridge at the control rate): ``effort`` of state k is the torque in force
   up to its instant, so it acted over (t[k-1], t[k]]; gravity included.
 - ``state_raw`` (the FR3 bridge, every 1 kHz cycle): ``tau_J_d``, the torque the robot was sent, without
-  gravity (the robot adds it): the bridge's pinocchio gravity of the same model is added back.
+  gravity: the robot compensates the weight of the arm and of its configured load itself, continuously, so
+  the candidate models do too (MuJoCo's ``gravcomp`` on every body, the payload's included, as franka-sim
+  does) and the payload shows in the arm's inertia only.
 
 A log with ``state_raw`` is read from it (1 kHz), else from ``state``. Sample times are the stamps put on
 the sampling period's grid (exact in lockstep; the wall clock's jitter stays below half a period).
@@ -41,7 +43,7 @@ import numpy as np
 import yaml
 
 from harness.contract import wire
-from harness.contract.errors import LogError, ModelError, RobotError
+from harness.contract.errors import LogError, ModelError
 from harness.contract.robot_file import Dynamics, RobotSpec, is_robot_path, robot_file
 from harness.log.reader import read_log
 from harness.model.robots import PAYLOAD_BODY, PAYLOAD_RADIUS_M, Robot, load_robot
@@ -135,15 +137,6 @@ def read_record(path: Path, robot: Robot) -> Record:
     keep = np.concatenate([[True], np.diff(k) > 0])  # a second copy of a sample: the first one counts
     idx = order[keep]
     q, dq, tau = states.q[idx], states.dq[idx], states.effort[idx]
-    if raw:  # tau_J_d is without gravity: add back the bridge's own model of it, its run's arm (else --robot)
-        from harness.model.dynamics import gravity, pin_robot
-
-        try:
-            arm = load_robot(sc.robot)
-        except RobotError:
-            arm = robot
-        pr = pin_robot(arm)
-        tau = tau + np.array([gravity(pr, qi) for qi in q])
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq)) and np.all(np.isfinite(tau))):
         raise LogError(f"{path}: {channel} holds NaN or infinite values")
     return Record(path.parent.name if path.name == "run.mcap" else path.stem, path, k[keep], q, dq, tau, period, dt,
@@ -162,7 +155,7 @@ def _payload_body(spec: mujoco.MjSpec, robot: Robot):
     body = next((b for b in spec.bodies if b.name == PAYLOAD_BODY), None)
     if body is None:
         site = next(s for s in spec.sites if s.name == robot.ee_frame)
-        body = site.parent.add_body(name=PAYLOAD_BODY, explicitinertial=True)
+        body = site.parent.add_body(name=PAYLOAD_BODY, explicitinertial=True, gravcomp=site.parent.gravcomp)
     return body
 
 
@@ -188,11 +181,15 @@ class Problem:
     base: dict[str, np.ndarray]  # what the description has, per kind
 
 
-def problem(robot: Robot, kinds: Sequence[str], dt: float) -> Problem:
+def problem(robot: Robot, kinds: Sequence[str], dt: float, gravcomp: bool = False) -> Problem:
+    """``gravcomp``: the arm holds its own weight (an FR3's ``state_raw`` torques are without gravity)."""
     from mujoco import sysid
 
     spec = mujoco.MjSpec.from_file(str(robot.model_path))
     spec.option.timestep = dt
+    if gravcomp:
+        for body in spec.bodies:
+            body.gravcomp = 1.0
     m = spec.compile()
     n = robot.nq
     jids = [m.joint(j).id for j in robot.joint_names]
@@ -460,10 +457,11 @@ def fit(fit_records: list[Record], val_records: list[Record], robot: Robot, kind
     from mujoco import sysid
 
     logging.getLogger("absl").setLevel(logging.ERROR)  # sysid's own warnings: the lines below say what counts
-    dt = fit_records[0].dt
-    if any(abs(r.dt - dt) > 1e-12 for r in fit_records + val_records):
-        raise LogError("the logs were stepped at different physics rates: calibrate them separately")
-    prob = problem(robot, kinds, dt)
+    dt, channel = fit_records[0].dt, fit_records[0].channel
+    if any(abs(r.dt - dt) > 1e-12 or r.channel != channel for r in fit_records + val_records):
+        raise LogError(f"the logs differ in their physics rate or their channel ({wire.STATE} or {wire.STATE_RAW}): "
+                       "calibrate them separately")
+    prob = problem(robot, kinds, dt, gravcomp=channel == wire.STATE_RAW)
     model0 = prob.spec.compile()
 
     def cut(records: list[Record], what: str) -> list[Windows]:
