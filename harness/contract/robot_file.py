@@ -22,10 +22,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
 from pydantic import Field, ValidationError, field_validator
 
 from harness.contract.errors import RobotError
+from harness.contract.files import load_yaml
 from harness.contract.strict import Strict
 
 DESCRIPTION_SUFFIXES = (".urdf", ".xml", ".mjcf")
@@ -107,6 +107,15 @@ def robot_label(spec: RobotSpec | dict) -> str:
     return Path(spec).stem if is_robot_path(spec) else spec
 
 
+def builtin_base(spec: RobotSpec | dict) -> str | None:
+    """The built-in arm a spec stands on: its name, or a mapping's ``file`` when that is one (``fr3_lab.yaml``:
+    ``{file: fr3, dynamics: ...}`` is the FR3 with its drives measured); None for an arm from a file."""
+    if isinstance(spec, str) and not is_robot_path(spec):
+        return spec
+    rf = robot_file(spec)
+    return None if is_robot_path(rf.file) else rf.file
+
+
 def anchor_robot(value: object, folder: Path) -> object:
     """A scenario's ``robot`` value with a relative file path made absolute against ``folder``."""
     if isinstance(value, str) and is_robot_path(value) and not Path(value).is_absolute():
@@ -129,12 +138,7 @@ def robot_file(spec: RobotSpec | dict) -> RobotFile:
     path = Path(spec)
     if path.suffix.lower() not in MAPPING_SUFFIXES:
         return RobotFile(file=str(path))
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as exc:
-        raise RobotError(f"{path}: cannot read the robot mapping: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise RobotError(f"{path}: not valid YAML: {exc}") from None
+    data = load_yaml(path, RobotError, what="robot mapping")
     if not isinstance(data, dict):
         raise RobotError(f"{path}: expected a robot mapping (file, ee_frame, joints, ...), got {type(data).__name__}")
     try:
