@@ -38,7 +38,8 @@ def arm_logs(tmp_path_factory):
     logs = []
     for seed in range(3):
         p = tmp / f"cal_{seed}.yaml"
-        p.write_text(yaml.safe_dump({**base, "name": f"cal_{seed}", "seed": seed, "robot": ARM, "disturbances": [NOISE]}))
+        sc = {**base, "name": f"cal_{seed}", "seed": seed, "robot": ARM, "disturbances": [NOISE]}
+        p.write_text(yaml.safe_dump(sc))
         r = run_scenario(p, out=tmp / "runs")
         assert r.outcome == "finished" and r.passed, r.problems
         logs.append(r.log_path)
@@ -79,6 +80,22 @@ def test_3r_round_trip_recovers_every_parameter(arm_logs, tmp_path, capsys):
     assert report.exists() and "Parameters" in report.read_text()
     twin = load_robot(str(out))  # the calibrated twin, as hil run loads it
     assert twin.command_delay_s == pytest.approx(0.002, abs=1e-4)
+
+
+def test_recalibrating_part_of_a_lab_file_keeps_the_rest(arm_logs, tmp_path):
+    """--robot a lab file, --params payload: the payload is fitted from the lab file's drives, and the drives
+    stay in the output as that file had them."""
+    folder, _ = arm_logs
+    lab = tmp_path / "lab.yaml"
+    drives = {k: v for k, v in TRUTH.items() if k != "payload"}
+    lab.write_text(yaml.safe_dump({"file": "serial_3r", "dynamics": {**drives, "fitted_from": ["earlier.mcap"]}}))
+    out = tmp_path / "lab2.yaml"
+    assert run_command(["calibrate", str(folder), "--robot", str(lab), "--out", str(out), "--params", "payload"]) == 0
+    dyn = yaml.safe_load(out.read_text())["dynamics"]
+    assert {k: dyn[k] for k in drives} == drives
+    assert dyn["payload"]["mass"] == pytest.approx(0.5, rel=0.1)
+    assert dyn["fitted_from"][-1] == "earlier.mcap" and len(dyn["fitted_from"]) == 3
+    assert set(dyn["intervals"]) == {"payload_mass", "payload_com"}
 
 
 def test_a_static_arm_excites_nothing_and_nothing_of_it_is_written():
@@ -129,6 +146,7 @@ def test_bad_input_is_one_line_and_exit_2(arm_logs, tmp_path, capsys):
         "not serial_4r's": [str(logs[0]), "--robot", "serial_4r"],
         "--params: stiffness": [str(logs[0]), "--robot", "serial_3r", "--params", "armature,stiffness"],
         "a robot mapping file ends in .yaml": [str(logs[0]), "--robot", "serial_3r", "--out", str(tmp_path / "x.txt")],
+        "--window -1": [str(logs[0]), "--robot", "serial_3r", "--window", "-1"],
     }
     for why, args in cases.items():
         if "--out" not in args:

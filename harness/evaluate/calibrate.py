@@ -13,7 +13,12 @@ windows, ``sysid_rollout``). ``sysid.optimize`` (MuJoCo's box-bounded least squa
 the fitting logs, ``sysid.calculate_intervals`` gives each a 95 % interval from the Jacobian at the optimum,
 and ``sysid.default_report`` writes the HTML report (the rollouts before and after). A parameter whose interval
 is wider than its bounds (or infinite: the covariance is singular in it) is not identified by these data: it
-is reported so and not written (the description's own value stays).
+is reported so and not written (the description's own value stays). The intervals take the residuals as
+independent; along one rollout they are not (an error in its first state stays in all of it), so on noisy
+logs they come out narrower than the errors are, about 2x on the 3R with encoder-like noise.
+
+The residual of a sample is logged less rolled-out q and dq, each over the log's spread of that signal
+(``Windows.residual``: sysid's default divides by a column's norm, which a joint held still makes zero).
 
 The torque a log says reached the joints (what a state's ``effort`` means, docs/wire.md):
 
@@ -53,6 +58,7 @@ if TYPE_CHECKING:
 
 KINDS = ("armature", "damping", "frictionloss", "payload", "delay")
 WINDOW_S = 0.3
+MAX_WINDOW_S = 5.0  # an open-loop rollout much longer than this diverges whatever the parameters
 VALIDATION_FRACTION = 0.25  # one log only: its last quarter validates
 RAW_PERIOD_S = 1e-3  # state_raw: one FR3 cycle
 MAX_ITERS = 60
@@ -89,7 +95,8 @@ class Record:
         """The samples in the fraction [lo, hi) of the log."""
         n = len(self.k)
         s = slice(int(lo * n), int(hi * n))
-        return Record(name, self.path, self.k[s], self.q[s], self.dq[s], self.tau[s], self.period, self.dt, self.channel)
+        return Record(name, self.path, self.k[s], self.q[s], self.dq[s], self.tau[s], self.period, self.dt,
+                      self.channel)
 
 
 def log_paths(items: Sequence[str | Path]) -> list[Path]:
@@ -587,6 +594,7 @@ def split(paths: list[Path], validate: list[Path] | None) -> tuple[list[Path], l
 
 def output_mapping(robot_spec: RobotSpec | str, out: Path, dynamics: Dynamics) -> dict:
     """The robot file to write: the --robot's own mapping (or ``file:`` the arm) with the fitted dynamics."""
+    held: dict = {}
     if isinstance(robot_spec, str) and not is_robot_path(robot_spec):
         data: dict = {"file": robot_spec}
     else:
@@ -594,10 +602,19 @@ def output_mapping(robot_spec: RobotSpec | str, out: Path, dynamics: Dynamics) -
         data = rf.model_dump(exclude_defaults=True, exclude={"dynamics"})
         if is_robot_path(rf.file):
             data["file"] = str(Path(rf.file).resolve())
+        if rf.dynamics is not None:  # a recalibration: what it did not fit again stays as it was
+            held = rf.dynamics.model_dump(exclude_defaults=True)
     name = out.stem if re.fullmatch(r"[A-Za-z0-9_.-]+", out.stem) else None
     if name:
         data["name"] = name
-    data["dynamics"] = dynamics.model_dump(exclude_defaults=True)
+    new = dynamics.model_dump(exclude_defaults=True)
+    merged = {k: v for k, v in held.items() if k not in ("intervals", "fitted_from")}
+    merged.update({k: v for k, v in new.items() if k not in ("intervals", "fitted_from")})
+    intervals = {**held.get("intervals", {}), **new.get("intervals", {})}
+    if intervals:
+        merged["intervals"] = intervals
+    merged["fitted_from"] = list(dict.fromkeys([*new.get("fitted_from", []), *held.get("fitted_from", [])]))
+    data["dynamics"] = merged
     return data
 
 
@@ -606,6 +623,8 @@ def calibrate(logs: Sequence[str | Path], robot_spec: str, out: str | Path, *, p
               say: Callable[[str], None] = lambda s: None) -> Calibration:
     """``hil calibrate``: fit, write ``out`` (a robot mapping) and the report beside it (``.report.html``)."""
     kinds = parse_kinds(params)
+    if not (math.isfinite(window_s) and 0 < window_s <= MAX_WINDOW_S):
+        raise ModelError(f"--window {window_s:g}: a rollout window is a length in seconds in (0, {MAX_WINDOW_S:g}]")
     out = Path(out)
     if out.suffix.lower() not in (".yaml", ".yml"):
         raise ModelError(f"--out {out}: a robot mapping file ends in .yaml")
@@ -627,7 +646,8 @@ def calibrate(logs: Sequence[str | Path], robot_spec: str, out: str | Path, *, p
             f"# rollout error ({window_s:g} s windows, rms of q): fitting logs {cal.rms_fit[0] * 1e3:.3g} -> "
             f"{cal.rms_fit[1] * 1e3:.3g} mrad"]
     if cal.rms_val:
-        head.append(f"# validation logs ({len(val_records)}): {cal.rms_val[0] * 1e3:.3g} -> {cal.rms_val[1] * 1e3:.3g} mrad")
+        head.append(f"# validation logs ({len(val_records)}): {cal.rms_val[0] * 1e3:.3g} -> "
+                    f"{cal.rms_val[1] * 1e3:.3g} mrad")
     head += [f"# {line}" for line in notes]
     text = "\n".join(head) + "\n" + yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
     out.parent.mkdir(parents=True, exist_ok=True)
