@@ -563,6 +563,9 @@ def fit(fit_records: list[Record], val_records: list[Record], robot: Robot, kind
         initial = params.copy()
         initial.update_from_vector(x0)
         result.jac = jac
+        # the objective's trace, not every parameter's path: plotly's subplots for those took 7 s of each of the
+        # report's two builds (default_report's own and save's)
+        result.extras = {"objective": result.extras.get("objective")}
         cal.report = sysid.default_report([w.seq for w in fit_w], initial, opt_params, fit_fn, result,
                                           title=f"hil calibrate: {robot.name}", build_model=build,
                                           generate_videos=False)
