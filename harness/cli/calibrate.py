@@ -31,7 +31,7 @@ def add_calibrate_command(sub) -> None:
                        "to an arm's run logs",
                        description="Fit per joint armature, viscous damping and Coulomb friction, an end-effector "
                        "payload and the command-to-torque delay by open-loop rollouts of the logged states under the "
-                       "logged torques (mujoco.sysid), and write a robot file with a dynamics: block (95 %% intervals; "
+                       "logged torques (mujoco.sysid), and write a robot file with a dynamics: block (95 % intervals; "
                        "what the data do not excite is reported, not written) and its HTML report beside it.")
     c.add_argument("logs", nargs="+", metavar="LOG_OR_FOLDER", help="run logs (.mcap) or folders holding them")
     c.add_argument("--robot", required=True, help="the arm the logs are of: a built-in name (serial_3r .. serial_7r, "
