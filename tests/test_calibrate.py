@@ -138,8 +138,12 @@ def test_bad_input_is_one_line_and_exit_2(arm_logs, tmp_path, capsys):
     cut.write_bytes(logs[0].read_bytes()[:-4000])
     bare = tmp_path / "bare.mcap"
     _empty_mcap(bare)
+    heavier = tmp_path / "heavier_3r.xml"  # the 3R's joints, names and all, on heavier links
+    heavier.write_text(load_robot("serial_3r").model_path.read_text().replace('mass="0.6"', 'mass="0.7"'))
     out = tmp_path / "lab.yaml"
     cases = {
+        "whose links (masses, inertias, joint places) are not those of heavier_3r": [str(logs[0]), "--robot",
+                                                                                    str(heavier)],
         "no run logs": [str(empty), "--robot", "serial_3r"],
         "truncated": [str(cut), "--robot", "serial_3r"],
         "no state or state_raw messages": [str(bare), "--robot", "serial_3r"],

@@ -48,8 +48,8 @@ import numpy as np
 import yaml
 
 from harness.contract import wire
-from harness.contract.errors import LogError, ModelError
-from harness.contract.robot_file import Dynamics, RobotSpec, is_robot_path, robot_file
+from harness.contract.errors import HilError, LogError, ModelError
+from harness.contract.robot_file import Dynamics, RobotSpec, is_robot_path, robot_file, robot_label
 from harness.log.reader import read_log
 from harness.model.robots import PAYLOAD_BODY, PAYLOAD_RADIUS_M, Robot, load_robot
 
@@ -116,9 +116,31 @@ def log_paths(items: Sequence[str | Path]) -> list[Path]:
     return out
 
 
-def read_record(path: Path, robot: Robot) -> Record:
+def base_arm(spec) -> Robot:
+    """The arm a robot spec describes without its dynamics block: the rigid bodies a calibration starts from."""
+    rf = robot_file(spec) if not (isinstance(spec, str) and not is_robot_path(spec)) else None
+    if rf is not None and rf.dynamics is not None:
+        spec = rf.model_copy(update={"dynamics": None})
+    return load_robot(spec)
+
+
+def same_bodies(a: Robot, b: Robot) -> bool:
+    """Whether two arms have the same rigid bodies: masses, inertias and where bodies and joints sit."""
+    if a.model_path == b.model_path:
+        return True
+    ma, mb = (mujoco.MjModel.from_xml_path(str(r.model_path)) for r in (a, b))
+    if (ma.nbody, ma.njnt) != (mb.nbody, mb.njnt):
+        return False
+    pairs = [(ma.body_mass, mb.body_mass), (ma.body_pos, mb.body_pos), (ma.body_ipos, mb.body_ipos),
+             (ma.body_inertia, mb.body_inertia), (ma.jnt_axis, mb.jnt_axis), (ma.jnt_pos, mb.jnt_pos)]
+    return all(np.allclose(x, y, rtol=1e-6, atol=1e-9) for x, y in pairs)
+
+
+def read_record(path: Path, robot: Robot, bodies: Robot | None = None,
+                say: Callable[[str], None] = lambda s: None) -> Record:
     """A log's samples for ``robot``; LogError for a damaged log or one without states, ModelError for one of
-    another arm."""
+    another arm: its run's robot without its dynamics has not the rigid bodies of ``bodies`` (default:
+    ``robot``'s, which carry no dynamics block)."""
     from harness.evaluate.checks import scenario_of
 
     log = read_log(path)
@@ -136,6 +158,14 @@ def read_record(path: Path, robot: Robot) -> Record:
         sc = scenario_of(log)
     except ValueError as exc:
         raise LogError(str(exc)) from None
+    try:
+        arm = base_arm(sc.robot)
+    except HilError as exc:  # its robot file is not on this machine: the joints are all that can be compared
+        say(f"calibrate: {path}: its robot cannot be loaded here ({str(exc).splitlines()[0]}); its joints match")
+    else:
+        if not same_bodies(arm, bodies or robot):
+            raise ModelError(f"{path}: a log of {robot_label(sc.robot)}, whose links (masses, inertias, joint "
+                             f"places) are not those of {robot.name} (--robot)")
     period = RAW_PERIOD_S if raw else 1.0 / sc.control_rate_hz
     dt = RAW_PERIOD_S if raw else 1.0 / sc.physics_rate_hz
     k = np.rint((states.stamp_ns - states.stamp_ns.min()) / (period * 1e9)).astype(np.int64)
@@ -634,8 +664,9 @@ def calibrate(logs: Sequence[str | Path], robot_spec: str, out: str | Path, *, p
     robot = load_robot(robot_spec)
     fit_paths, val_paths = split(log_paths(logs), log_paths(validate) if validate else None)
     say(f"calibrate: reading {len(fit_paths) + len(val_paths)} log(s)")
-    fit_records = [read_record(p, robot) for p in fit_paths]
-    val_records = [read_record(p, robot) for p in val_paths]
+    bodies = base_arm(robot_spec)
+    fit_records = [read_record(p, robot, bodies, say) for p in fit_paths]
+    val_records = [read_record(p, robot, bodies, say) for p in val_paths]
     if not val_records:  # one log, no --validate: its last part validates
         r = fit_records[0]
         fit_records = [r.part(0.0, 1 - VALIDATION_FRACTION, r.name)]
