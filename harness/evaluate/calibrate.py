@@ -326,7 +326,6 @@ class Windows:
                                               state=sysid.TimeSeries(self.times, rows, kw["rollout_state_mapping"])))
         return out
 
-
     def residual(self, params, pred, measured, model, return_pred_all, state=None):
         """sysid's ModifyResidualFn: logged less rolled-out q and dq at the logged samples, each over the log's
         spread of that signal (sysid's default divides by the column's norm, which a joint held still makes 0)."""
