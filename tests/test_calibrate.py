@@ -84,17 +84,18 @@ def test_3r_round_trip_recovers_every_parameter(arm_logs, tmp_path, capsys):
 
 def test_recalibrating_part_of_a_lab_file_keeps_the_rest(arm_logs, tmp_path):
     """--robot a lab file, --params payload: the payload is fitted from the lab file's drives, and the drives
-    stay in the output as that file had them."""
-    folder, _ = arm_logs
+    stay in the output as that file had them; --validate names the validation log, the others all fit."""
+    _, logs = arm_logs
     lab = tmp_path / "lab.yaml"
     drives = {k: v for k, v in TRUTH.items() if k != "payload"}
     lab.write_text(yaml.safe_dump({"file": "serial_3r", "dynamics": {**drives, "fitted_from": ["earlier.mcap"]}}))
     out = tmp_path / "lab2.yaml"
-    assert run_command(["calibrate", str(folder), "--robot", str(lab), "--out", str(out), "--params", "payload"]) == 0
+    assert run_command(["calibrate", str(logs[0]), str(logs[1]), "--validate", str(logs[2]), "--robot", str(lab),
+                        "--out", str(out), "--params", "payload"]) == 0
     dyn = yaml.safe_load(out.read_text())["dynamics"]
     assert {k: dyn[k] for k in drives} == drives
     assert dyn["payload"]["mass"] == pytest.approx(0.5, rel=0.1)
-    assert dyn["fitted_from"][-1] == "earlier.mcap" and len(dyn["fitted_from"]) == 3
+    assert dyn["fitted_from"] == [str(logs[0]), str(logs[1]), "earlier.mcap"]
     assert set(dyn["intervals"]) == {"payload_mass", "payload_com"}
 
 
