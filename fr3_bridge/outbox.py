@@ -127,7 +127,7 @@ class Outbox:
 
     def _send_row(self, s: int) -> None:
         self._audit(self.tau_J_d[s], float(self.robot_t[s]))
-        stamp, frame = int(self.stamp[s]), f"robot_time_ns={int(round(float(self.robot_t[s]) * 1e9))}"
+        stamp, frame = int(self.stamp[s]), wire.robot_time_frame(int(round(float(self.robot_t[s]) * 1e9)))
         payload = wire.JointState(stamp, self.names, self.q[s], self.dq[s], self.tau_J_d[s], frame_id=frame).encode()
         # the 1 kHz stream's publisher drops rather than blocks when Zenoh's queue is full
         self._raw_pub.put(payload, attachment=auth.signed_attachment(self.node.key, self._raw_key, self._raw_seq, payload))

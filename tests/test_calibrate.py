@@ -189,8 +189,12 @@ def _raw_log(path, arm, seconds: float) -> None:
         tau = np.zeros(3)
         for i in range(int(seconds * 1000)):
             t_ns = i * 1_000_000
-            msg = wire.JointState(t_ns, robot.joint_names, d.qpos.copy(), d.qvel.copy(), tau.copy())
-            w.add_message(cid, log_time=t_ns + 1, publish_time=t_ns, sequence=i, data=msg.encode())
+            # the wall clock of an arm slower than real time (1.1 ms a cycle, jittered) stamps it; the robot's own
+            # clock, in the frame_id as the bridge writes it, is the one its physics stepped on
+            wall = i * 1_100_000 + (i * 7919 % 300_000)
+            msg = wire.JointState(wall, robot.joint_names, d.qpos.copy(), d.qvel.copy(), tau.copy(),
+                                  frame_id=wire.robot_time_frame(t_ns))
+            w.add_message(cid, log_time=wall + 1, publish_time=wall, sequence=i, data=msg.encode())
             t = i * 1e-3
             tau = (-20.0 * (d.qpos - robot.q_home) - 2.0 * d.qvel
                    + amp * (np.sin(2 * np.pi * freq[:, 0] * t) + np.sin(2 * np.pi * freq[:, 1] * t + 1.0)))

@@ -212,13 +212,18 @@ def test_a_bridge_log_replays_its_1khz_state_raw_with_the_arms_gravity_added(tmp
         q, dq = d.qpos.copy(), d.qvel.copy()
         excitation = 0.5 * np.sin(2 * np.pi * np.array([0.7, 1.1, 1.9]) * i / 1000)
         if i:
-            items.append(("state_raw", i, wire.JointState(i * 1_000_000, names, q, dq, applied)))
+            # stamped by the wall clock of an arm slower than real time (1.1 ms a cycle, jittered); the robot's
+            # own clock, in the frame_id as the bridge writes it, is the one the physics stepped on
+            wall = i * 1_100_000 + (i * 7919 % 200_000)
+            items.append(("state_raw", i, wire.JointState(wall, names, q, dq, applied,
+                                                          frame_id=wire.robot_time_frame(i * 1_000_000))))
             if i % 10 == 0:
                 items.append(("state", i // 10, wire.JointState(i * 1_000_000, names, q, dq, applied + gravity(pr, q))))
         applied = excitation  # tau_J_d of the next row
         d.ctrl[:] = excitation + gravity(pr, q)
         mujoco.mj_step(m, d)
     log = read_log(write_wire_log(tmp_path / "bridge.mcap", items, scenario=_scenario(clock="realtime")))
+    assert log.states_raw.robot_time_ns[:2].tolist() == [1_000_000, 2_000_000]
     r = replay_errors(log, robot)
     assert r.source == "state_raw" and r.dt_s == pytest.approx(1e-3) and r.counts[0] == 40
     assert np.nanmax(r.median) < 1e-9, r.median

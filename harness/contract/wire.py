@@ -60,6 +60,23 @@ def parse_handshake(detail: str) -> tuple[str | None, list[str]]:
 # One suffix per channel. Keys are NS/<suffix>.
 STATE = "state"
 STATE_RAW = "state_raw"  # the FR3 bridge's 1 kHz stream, for the log only
+# a state_raw sample's header frame_id: the robot's own clock at that cycle (libfranka's RobotState.time), which
+# advances exactly one cycle per sample where the wall clock stamps jitter (franka-sim runs slower than real time)
+ROBOT_TIME_PREFIX = "robot_time_ns="
+
+
+def robot_time_frame(t_ns: int) -> str:
+    return f"{ROBOT_TIME_PREFIX}{t_ns}"
+
+
+def robot_time_of(frame_id: str) -> int | None:
+    """The robot time a state_raw frame_id carries, ns; None for any other frame_id."""
+    if not frame_id.startswith(ROBOT_TIME_PREFIX):
+        return None
+    try:
+        return int(frame_id[len(ROBOT_TIME_PREFIX):])
+    except ValueError:
+        return None
 COMMAND = "command"
 REFERENCE = "reference"
 ESTIMATE = "estimate"

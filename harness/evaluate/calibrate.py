@@ -29,8 +29,9 @@ The torque a log says reached the joints (what a state's ``effort`` means, docs/
   the candidate models do too (MuJoCo's ``gravcomp`` on every body, the payload's included, as franka-sim
   does) and the payload shows in the arm's inertia only.
 
-A log with ``state_raw`` is read from it (1 kHz), else from ``state``. Sample times are the stamps put on
-the sampling period's grid (exact in lockstep; the wall clock's jitter stays below half a period).
+A log with ``state_raw`` is read from it (1 kHz, on the robot's own clock, which its samples carry), else from
+``state``. Sample times are the stamps put on the sampling period's grid (exact in lockstep; the wall clock's
+jitter stays below half a period).
 """
 
 from __future__ import annotations
@@ -168,7 +169,11 @@ def read_record(path: Path, robot: Robot, bodies: Robot | None = None,
                              f"places) are not those of {robot.name} (--robot)")
     period = RAW_PERIOD_S if raw else 1.0 / sc.control_rate_hz
     dt = RAW_PERIOD_S if raw else 1.0 / sc.physics_rate_hz
-    k = np.rint((states.stamp_ns - states.stamp_ns.min()) / (period * 1e9)).astype(np.int64)
+    # the robot's own clock where the log has it (state_raw): one cycle per sample, where the wall-clock stamps
+    # of an arm (or emulator) that runs slower than real time would put gaps between them
+    clock = states.robot_time_ns if raw and len(states.robot_time_ns) and (states.robot_time_ns >= 0).all() \
+        else states.stamp_ns
+    k = np.rint((clock - clock.min()) / (period * 1e9)).astype(np.int64)
     order = np.argsort(k, kind="stable")
     k = k[order]
     keep = np.concatenate([[True], np.diff(k) > 0])  # a second copy of a sample: the first one counts

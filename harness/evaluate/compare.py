@@ -274,7 +274,10 @@ class ReplayRows:
 def replay_rows(log: RunLog, model: Robot, scenario: Scenario) -> ReplayRows:
     if len(log.states_raw) > 1:
         st, source = log.states_raw, wire.STATE_RAW
-        dt = float(np.median(np.diff(np.sort(st.stamp_ns)))) / 1e9
+        # one robot cycle: on the robot's own clock where the samples carry it (an arm or emulator slower than
+        # real time stretches the wall clock's), else the stamps' median interval
+        clock = st.robot_time_ns if len(st.robot_time_ns) and (st.robot_time_ns >= 0).all() else st.stamp_ns
+        dt = float(np.median(np.diff(np.sort(clock)))) / 1e9
         tau = st.effort  # tau_J_d: the arm adds its gravity (below)
     else:
         st, source = log.states, wire.STATE

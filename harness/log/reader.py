@@ -63,6 +63,8 @@ class StateSeries:
     dq: np.ndarray
     effort: np.ndarray  # torque applied by the plant, Nm
     names: tuple[str, ...] = ()
+    # state_raw: the robot's own clock at each sample, ns (wire.robot_time_of its frame_id); -1 where none
+    robot_time_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def __len__(self) -> int:
         return len(self.seq)
@@ -311,6 +313,7 @@ def _states(rows: list, path: Path) -> StateSeries:
         dq=_rows([m.velocity for _, _, m in rows], path, "state velocity"),
         effort=_rows([m.effort for _, _, m in rows], path, "state effort"),
         names=rows[0][2].name if rows else (),
+        robot_time_ns=_i64([-1 if (t := wire.robot_time_of(m.frame_id)) is None else t for _, _, m in rows]),
     )
 
 
