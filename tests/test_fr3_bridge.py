@@ -561,3 +561,38 @@ def test_a_robot_file_over_the_fr3_runs_on_the_bridge_and_another_arm_is_refused
     other = fr3_scenario(tmp_path, "other", duration_s=1.0, robot="serial_7r")
     with pytest.raises(RunError, match="needs robot: fr3"):
         run_scenario(other, plant="fr3", robot_ip=lenient_emulator.ip, out=tmp_path / "other")
+
+
+def test_calibrating_the_sim_from_bridge_runs_on_an_emulated_arm_with_a_known_truth(tmp_path):
+    """Sim to real, against a truth: franka-sim built with other drives than the default (rotor inertia 0.5 kg
+    m^2, damping 3 N m s/rad, Coulomb friction 0.2 N m on every joint) stands for the arm; the calibration
+    excitation runs on it through the bridge, `hil calibrate` fits the sim's FR3 to its log, and the fitted
+    drives replay the arm's log through the sim far closer than the plain FR3 model does."""
+    from fr3_bridge.emulator_process import EMU_PYTHON, LAUNCHER
+    from harness.contract.robot_file import robot_file
+    from harness.evaluate.compare import replay_errors
+
+    truth = tmp_path / "truth.xml"
+    subprocess.run([str(EMU_PYTHON), str(LAUNCHER), "build-mjcf", "--out", str(truth), "--armature", "0.5",
+                    "--damping", "3", "--frictionloss", "0.2"], check=True, capture_output=True, timeout=120)
+    emu = Emulator(tmp_path / "franka-sim.log", comm_constraints=False, mjcf=truth)
+    try:
+        sc = tmp_path / "calibrate_fr3.yaml"
+        sc.write_text((ROOT / "scenarios" / "calibrate_fr3.yaml").read_text())
+        run = run_scenario(sc, plant="fr3", robot_ip=emu.ip, out=tmp_path / "arm")
+    finally:
+        emu.stop()
+    assert run.outcome == vocab.FINISHED and run.verdict == "success", (run.outcome, run.problems)
+    lab = tmp_path / "fr3_lab.yaml"
+    assert hil_main(["calibrate", str(run.log_path), "--robot", "fr3", "--out", str(lab),
+                     "--params", "armature,damping,frictionloss"]) == 0
+    fitted = robot_file(str(lab)).dynamics
+    print("fitted", fitted.armature, fitted.damping, fitted.frictionloss)
+    assert np.allclose(fitted.damping, 3.0, rtol=0.1), fitted.damping  # within 10 % (measured: 3 %)
+    assert np.allclose(fitted.frictionloss, 0.2, rtol=0.15), fitted.frictionloss  # (measured: 10 %)
+    # the rotor inertia comes out low (0.32-0.42 against 0.5 here): not asserted, an open finding (the note)
+    log = read_log(run.log_path)
+    plain = replay_errors(log, load_robot("fr3"), horizons_s=(0.5,)).median[0].max()
+    calibrated = replay_errors(log, load_robot(str(lab)), horizons_s=(0.5,)).median[0].max()
+    print(f"replay at 0.5 s, worst joint median: plain {plain * 1e3:.1f} mrad, calibrated {calibrated * 1e3:.1f} mrad")
+    assert calibrated * 10 <= plain, (plain, calibrated)
