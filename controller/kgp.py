@@ -45,7 +45,7 @@ class KgpConfig(KoopmanMpcConfig):
                                                  "(plan), or once at the current state, held over the horizon")
 
     def preflight(self, robot, dt: float) -> None:
-        model = load_model(self.model, robot=robot.name, dt=dt)
+        model = load_model(self.model, robot=robot.arm, dt=dt)
         _check_kgp(model, self.model)
         load_gp(self.model, model.n, model.m)
 
@@ -61,7 +61,7 @@ class KgpController(KoopmanMpcController):
 
     def __init__(self, spec: KgpConfig, pr: PinRobot, ref: JointReference, dt: float,
                  model: KoopmanModel | None = None, gp: SparseGp | None = None) -> None:
-        model = model or load_model(spec.model, robot=pr.robot.name, dt=dt)
+        model = model or load_model(spec.model, robot=pr.robot.arm, dt=dt)
         _check_kgp(model, spec.model)
         self.gp = gp or load_gp(spec.model, model.n, model.m)
         super().__init__(spec, pr, ref, dt, model=model)

@@ -54,7 +54,7 @@ class KoopmanMpcSettings(ControllerConfig):
     max_iter: int = Field(50, ge=1)
 
     def preflight(self, robot, dt: float) -> None:
-        model = load_model(self.model, robot=robot.name, dt=dt)  # ModelFileError names the file and the mismatch
+        model = load_model(self.model, robot=robot.arm, dt=dt)  # ModelFileError names the file and the mismatch
         if model.bilinear:
             raise ModelFileError(f"{self.model}: an NBK (bilinear) model cannot drive a linear MPC; use momentum or nlk")
 
@@ -127,7 +127,7 @@ class KoopmanMpcController:
     def __init__(self, spec: KoopmanMpcConfig, pr: PinRobot, ref: JointReference, dt: float,
                  model: KoopmanModel | None = None) -> None:
         robot = pr.robot
-        self.model = model or load_model(spec.model, robot=robot.name, dt=dt)
+        self.model = model or load_model(spec.model, robot=robot.arm, dt=dt)
         if self.model.bilinear:
             raise ValueError(f"{spec.model}: an NBK (bilinear) model cannot drive a linear MPC; use momentum or nlk")
         self.pr = pr

@@ -53,7 +53,7 @@ class RalConfig(KoopmanMpcSettings):
         "robot", description="the filter's rate limit, Nm/s; robot: the arm's own, or 1000 where it states none")
 
     def preflight(self, robot, dt: float) -> None:
-        model = load_model(self.model, robot=robot.name, dt=dt)  # ModelFileError names the file and the mismatch
+        model = load_model(self.model, robot=robot.arm, dt=dt)  # ModelFileError names the file and the mismatch
         if model.state != "explicit" or model.bilinear:
             raise ModelFileError(f"{self.model}: RAL needs an explicit-state linear (nlk) model, "
                                  f"this one is {model.kind}")

@@ -77,3 +77,14 @@ def test_a_built_in_arm_takes_only_a_name_and_dynamics(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "armature      0.3 0.3 0.3 0.3 0.3 0.3 0.3 kg m^2" in out.stdout
+
+
+def test_a_model_trained_on_the_arm_serves_its_calibrated_twin_and_no_other_arm():
+    """A lab file over the arm is the same arm with its drives measured: the arm's Koopman model loads for it."""
+    from controller.koopman.model import ModelFileError, load_model
+
+    lab = load_robot(LAB)
+    assert lab.name == "serial_3r_lab" and lab.arm == "serial_3r"
+    assert load_model(ROOT / "models" / "3r_momentum.npz", robot=lab.arm, dt=0.01) is not None
+    with pytest.raises(ModelFileError, match="trained for robot 'serial_3r'"):
+        load_model(ROOT / "models" / "3r_momentum.npz", robot=load_robot("serial_4r").arm, dt=0.01)

@@ -68,6 +68,13 @@ class Robot:
     notes: tuple[str, ...] = ()  # what reading the source left out or chose (hil info prints them)
     command_delay_s: float = 0.0  # the dynamics block's command-to-torque delay: the sim plant adds it
     dynamics: Dynamics | None = None  # the robot file's dynamics block, as applied to model_path
+    base_name: str | None = None  # with a dynamics block: the arm it was applied to (``arm``)
+
+    @property
+    def arm(self) -> str:
+        """The arm's own name, under any dynamics block: what a model trained on it was trained for (a lab's
+        ``fr3_lab`` is the ``fr3`` with its drives measured)."""
+        return self.base_name or self.name
 
     @property
     def nq(self) -> int:
@@ -99,7 +106,8 @@ def load_robot(spec: RobotSpec | dict) -> Robot:
         content = hashlib.sha256(read_user_bytes(path, RobotError, limit=ROBOT_LIMIT, what="robot file")).hexdigest()
         robot = _from_file(rf.model_copy(update={"file": str(path), "dynamics": None}).model_dump_json(), content)
     if rf.dynamics is None:
-        return robot if rf.name is None or rf.name == robot.name else dataclasses.replace(robot, name=rf.name)
+        return robot if rf.name is None or rf.name == robot.name else dataclasses.replace(robot, name=rf.name,
+                                                                                          base_name=robot.arm)
     return _with_dynamics(robot, rf.dynamics.model_dump_json(), rf.label)
 
 
@@ -146,7 +154,7 @@ def _with_dynamics(robot: Robot, dynamics_json: str, label: str) -> Robot:
         raise RobotError(f"robot {label}: MuJoCo refuses its dynamics ({path}): {str(exc).strip().splitlines()[0]}") from None
     out = _from_model(label, path, m, source=robot.source, notes=robot.notes)
     check_written(path, out.joint_names, out.q_min, out.q_max, out.dq_max, out.tau_max)
-    return dataclasses.replace(out, command_delay_s=dyn.delay_ms / 1e3, dynamics=dyn)
+    return dataclasses.replace(out, command_delay_s=dyn.delay_ms / 1e3, dynamics=dyn, base_name=robot.arm)
 
 
 @functools.lru_cache(maxsize=None)
