@@ -7,7 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
-from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, Interrupted, LogError, SuiteError
+from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, Interrupted, LogError, SearchError, SuiteError
 from harness.evaluate.verdict import ERROR
 
 
@@ -71,15 +71,25 @@ def _cmd_search(args: argparse.Namespace) -> int:
 
     command = "hil search " + shlex.join([str(args.scenario), *[f"--vary={v}" for v in args.vary],
                                           f"--budget={args.budget}", f"--seed={args.seed}"])
+    if args.cluster and args.jobs:
+        raise SearchError("--jobs is for worker slots here; on a cluster the workers' threads are the slots")
+    cluster = None
+    if args.cluster:  # only then: a search here imports and starts no Dask
+        from harness.run.cluster import ClusterRun
+
+        cluster = ClusterRun(args.cluster)  # an unreachable scheduler fails here, before anything is written
     with stop_on_signals() as stop:
         try:
             res = search(args.scenario, args.vary, budget=args.budget, out=args.out, seed=args.seed,
-                         say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event, command=command)
+                         say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event, command=command,
+                         jobs=args.jobs, cluster=cluster)
         except Interrupted as exc:  # the signal's own exit status, as hil run gives
             raise Interrupted(str(exc), stop.signum or signal.SIGINT) from None
     n = len(res.points)
     errors = sum(p.verdict == "error" for p in res.points)
     tail = f" ({errors} point(s) did not validate)" if errors else ""
+    if res.speculative:
+        tail += f" (+{len(res.speculative)} run(s) ahead of the search it did not ask for)"
     if res.worst is None:
         print(f"PASS  search {Path(res.scenario).name}: no failing scenario in {n} run(s) within "
               f"{'; '.join(v.text for v in res.varies)}, {res.wall_s:.0f} s{tail}")
@@ -235,6 +245,11 @@ def add_commands(sub) -> None:
     h.add_argument("--out", type=Path, help="output folder (default runs/search-NAME-STAMP)")
     h.add_argument("--seed", type=int, default=0, help="hypothesis's random seed: the same seed asks for the same "
                    "points (the scenario's own seed is a field to --vary)")
+    h.add_argument("--jobs", type=int, metavar="N", help="run points N at a time on worker slots, as hil suite does "
+                   "(default: one at a time in this process); the same search, the points it will ask next run "
+                   "meanwhile")
+    h.add_argument("--cluster", metavar="tcp://HOST:PORT", help="run the points on the workers of this Dask scheduler "
+                   "(hil worker), as many at a time as they have threads")
     h.set_defaults(fn=_cmd_search)
 
     c = sub.add_parser("check", help="check a log's properties (limits, sequence, latency, settling, RMSE)",
