@@ -67,6 +67,37 @@ def test_search_finds_a_failing_command_latency_and_shrinks_it_to_near_the_thres
     print(f"search: {report['runs']} runs, {wall:.1f} s; first failure {first} ms, shrunk to {worst} ms")
 
 
+def test_a_search_on_two_worker_slots_is_the_serial_search_and_finds_the_same_threshold(tmp_path):
+    # --jobs 2 runs, beside the point hypothesis asks for, the one it will ask next if the nearest run's verdict
+    # holds: the points, their order, verdicts and the shrunk threshold must be the serial search's all the same
+    sc = _scenario(tmp_path, checks={"ee_rmse_max_m": 0.001})
+    reports, walls = {}, {}
+    for how in ([], ["--jobs", "2"]):
+        out = tmp_path / ("serial" if not how else "jobs2")
+        t0 = time.monotonic()
+        cli = _hil("search", str(sc), "--vary", f"{FIELD}=0:60", "--budget", "10", "--out", str(out), *how)
+        walls[bool(how)] = time.monotonic() - t0
+        assert cli.returncode == 1, cli.stdout + cli.stderr
+        reports[bool(how)] = json.loads((out / "search.json").read_text())
+    serial, parallel = reports[False], reports[True]
+    assert parallel["jobs"] == 2 and serial["jobs"] == 1
+    assert [(p["values"], p["verdict"], p["why"]) for p in parallel["points"]] == \
+        [(p["values"], p["verdict"], p["why"]) for p in serial["points"]]
+    assert parallel["worst"]["values"] == serial["worst"]["values"]
+    assert parallel["first_failure"]["values"] == serial["first_failure"]["values"]
+    worst = parallel["worst"]
+    assert _latency(Path(parallel["worst_path"])) == worst["values"][FIELD]
+    assert Path(worst["run_dir"]).parent == Path(worst["scenario_path"]).parent / "runs"  # a worker slot's run
+    # every run the search made, ahead of it or not, is a whole log that audits: the runs ahead are no lesser runs
+    for p in parallel["points"] + parallel["speculative"]:
+        log = Path(p["run_dir"]) / "run.mcap"
+        assert log.is_file(), p
+    audit = _hil("audit", str(Path(worst["run_dir"]) / "run.mcap"))
+    assert audit.returncode == 0, audit.stdout + audit.stderr
+    print(f"search budget 10: serial {walls[False]:.1f} s, --jobs 2 {walls[True]:.1f} s, "
+          f"{len(parallel['speculative'])} run(s) ahead not asked for")
+
+
 def test_search_without_a_failure_exits_0_and_bad_input_exits_2_naming_the_flag(tmp_path):
     sc = _scenario(tmp_path)
     out = tmp_path / "calm"
