@@ -1,4 +1,5 @@
-"""hil search: hypothesis finds a failing command latency for computed torque and shrinks it; real runs throughout."""
+"""hil search: hypothesis finds a failing command latency for computed torque and shrinks it, here or on the suite's
+executors (worker slots, Dask workers) alike; real runs throughout."""
 
 from __future__ import annotations
 
@@ -16,7 +17,6 @@ from harness.run.search import parse_vary
 
 ROOT = Path(__file__).resolve().parent.parent
 FIELD = "jitter.command_latency.constant_ms"
-MARGIN_MS = 3.0  # below the written value by this much the run must pass: the shrink got near the threshold
 
 
 def _hil(*args: str, timeout: float = 200) -> subprocess.CompletedProcess:
@@ -36,66 +36,61 @@ def _latency(path: Path) -> float:
     return yaml.safe_load(path.read_text())["jitter"]["command_latency"]["constant_ms"]
 
 
-def test_search_finds_a_failing_command_latency_and_shrinks_it_to_near_the_threshold(tmp_path):
+def test_search_shrinks_to_the_threshold_and_on_worker_slots_or_dask_workers_is_the_same_search(tmp_path):
     # lockstep applies a command its latency after the state it answers: from ~32 ms (3 periods at 100 Hz) computed
-    # torque with kp 400 / kd 40 starts to oscillate; within 1 s that passes a 1 mm RMSE bound, far from 5 mm
+    # torque with kp 400 / kd 40 starts to oscillate; within 1 s that passes a 1 mm RMSE bound, far from 5 mm.
+    # Within 20..40 ms hypothesis reaches the threshold (a whole millisecond that fails, the one below passing) well
+    # inside the budget. --jobs 2 runs, beside the point hypothesis asks for, the one it will ask next if the nearest
+    # run's verdict holds; --cluster does so on two Dask workers: the points, their order, their verdicts and the
+    # threshold must be the serial search's all the same.
+    from tests.test_cluster import LoopbackCluster
+
     sc = _scenario(tmp_path, checks={"ee_rmse_max_m": 0.001})
-    out = tmp_path / "search"
-    t0 = time.monotonic()
-    cli = _hil("search", str(sc), "--vary", f"{FIELD}=0:60", "--budget", "18", "--out", str(out))
-    wall = time.monotonic() - t0
-    assert cli.returncode == 1, cli.stdout + cli.stderr
-    report = json.loads((out / "search.json").read_text())
-    worst_path = Path(report["worst_path"])
-    assert str(worst_path) in cli.stdout and worst_path == out / "ct-worst.yaml"
-    assert 0 < report["runs"] <= 18 and "[1/18]" in cli.stderr and FIELD in cli.stderr  # progress per run
-    first, worst = report["first_failure"]["values"][FIELD], report["worst"]["values"][FIELD]
+    cluster = LoopbackCluster(tmp_path)
+    clis, reports, walls = {}, {}, {}
+    try:
+        for way, how in (("serial", []), ("jobs2", ["--jobs", "2"]), ("dask", ["--cluster", cluster.address])):
+            if way == "dask":
+                cluster.worker("w1")
+                cluster.worker("w2")
+            t0 = time.monotonic()
+            clis[way] = _hil("search", str(sc), "--vary", f"{FIELD}=20:40", "--budget", "10", "--out",
+                             str(tmp_path / way), *how)
+            walls[way] = time.monotonic() - t0
+            assert clis[way].returncode == 1, clis[way].stdout + clis[way].stderr
+            reports[way] = json.loads((tmp_path / way / "search.json").read_text())
+    finally:
+        cluster.close()
+
+    serial, cli = reports["serial"], clis["serial"]
+    worst_path = Path(serial["worst_path"])
+    assert str(worst_path) in cli.stdout and worst_path == tmp_path / "serial" / "ct-worst.yaml"
+    assert 0 < serial["runs"] < 10 and "[1/10]" in cli.stderr and FIELD in cli.stderr  # hypothesis ended, not the budget
+    first, worst = serial["first_failure"]["values"][FIELD], serial["worst"]["values"][FIELD]
     assert worst < first  # shrunk
     assert worst == _latency(worst_path) and worst == int(worst)  # hypothesis prefers whole numbers
-    assert all(p["verdict"] == "pass" for p in report["points"] if p["values"][FIELD] < worst)
+    assert all(p["verdict"] == "pass" for p in serial["points"] if p["values"][FIELD] < worst)
+    assert any(p["values"][FIELD] == worst - 1 for p in serial["points"])  # the threshold: the one below passed
     assert worst_path.read_text().startswith("# Found by hil search")
-
     run = _hil("run", str(worst_path), "--out", str(tmp_path / "runs"))
     assert run.returncode == 1, run.stdout + run.stderr  # the written scenario fails on its own
-    assert "FAIL  ee_rmse" in run.stdout
-    lower = yaml.safe_load(worst_path.read_text())
-    lower["jitter"]["command_latency"]["constant_ms"] = worst - MARGIN_MS
-    lower["name"] = "ct-lower"
-    (tmp_path / "lower.yaml").write_text(yaml.safe_dump(lower))
-    below = _hil("run", str(tmp_path / "lower.yaml"), "--out", str(tmp_path / "runs"))
-    assert below.returncode == 0, below.stdout  # a margin lower passes: the written value is near the threshold
-    print(f"search: {report['runs']} runs, {wall:.1f} s; first failure {first} ms, shrunk to {worst} ms")
+    assert serial["worst"]["why"].split()[1] in run.stdout  # the check the search saw fail
 
-
-def test_a_search_on_two_worker_slots_is_the_serial_search_and_finds_the_same_threshold(tmp_path):
-    # --jobs 2 runs, beside the point hypothesis asks for, the one it will ask next if the nearest run's verdict
-    # holds: the points, their order, verdicts and the shrunk threshold must be the serial search's all the same
-    sc = _scenario(tmp_path, checks={"ee_rmse_max_m": 0.001})
-    reports, walls = {}, {}
-    for how in ([], ["--jobs", "2"]):
-        out = tmp_path / ("serial" if not how else "jobs2")
-        t0 = time.monotonic()
-        cli = _hil("search", str(sc), "--vary", f"{FIELD}=0:60", "--budget", "10", "--out", str(out), *how)
-        walls[bool(how)] = time.monotonic() - t0
-        assert cli.returncode == 1, cli.stdout + cli.stderr
-        reports[bool(how)] = json.loads((out / "search.json").read_text())
-    serial, parallel = reports[False], reports[True]
-    assert parallel["jobs"] == 2 and serial["jobs"] == 1
-    assert [(p["values"], p["verdict"], p["why"]) for p in parallel["points"]] == \
-        [(p["values"], p["verdict"], p["why"]) for p in serial["points"]]
-    assert parallel["worst"]["values"] == serial["worst"]["values"]
-    assert parallel["first_failure"]["values"] == serial["first_failure"]["values"]
-    worst = parallel["worst"]
-    assert _latency(Path(parallel["worst_path"])) == worst["values"][FIELD]
-    assert Path(worst["run_dir"]).parent == Path(worst["scenario_path"]).parent / "runs"  # a worker slot's run
-    # every run the search made, ahead of it or not, is a whole log that audits: the runs ahead are no lesser runs
-    for p in parallel["points"] + parallel["speculative"]:
-        log = Path(p["run_dir"]) / "run.mcap"
-        assert log.is_file(), p
-    audit = _hil("audit", str(Path(worst["run_dir"]) / "run.mcap"))
+    assert (reports["jobs2"]["jobs"], reports["dask"]["cluster"]) == (2, cluster.address)
+    for way in ("jobs2", "dask"):
+        r = reports[way]
+        assert [(p["values"], p["verdict"], p["why"]) for p in r["points"]] == \
+            [(p["values"], p["verdict"], p["why"]) for p in serial["points"]], way
+        assert r["worst"]["values"] == serial["worst"]["values"] and _latency(Path(r["worst_path"])) == worst
+        assert r["first_failure"]["values"] == serial["first_failure"]["values"]
+        # every run it made, ahead of the search or not, is a whole log in the point's folder (runs/, as a suite's)
+        for p in r["points"] + r["speculative"]:
+            assert Path(p["run_dir"]).parent == Path(p["scenario_path"]).parent / "runs"
+            assert (Path(p["run_dir"]) / "run.mcap").is_file(), p
+    audit = _hil("audit", str(Path(reports["jobs2"]["worst"]["run_dir"]) / "run.mcap"))
     assert audit.returncode == 0, audit.stdout + audit.stderr
-    print(f"search budget 10: serial {walls[False]:.1f} s, --jobs 2 {walls[True]:.1f} s, "
-          f"{len(parallel['speculative'])} run(s) ahead not asked for")
+    print(f"search from {first} to {worst} ms in {serial['runs']} points: " + ", ".join(
+        f"{w} {walls[w]:.1f} s (+{len(reports[w]['speculative'])} ahead)" for w in walls))
 
 
 def test_search_without_a_failure_exits_0_and_bad_input_exits_2_naming_the_flag(tmp_path):
