@@ -229,15 +229,17 @@ def add_commands(sub) -> None:
         description="Hypothesis picks points within the --vary bounds; each is a real run of SCENARIO with those "
         "fields set (OUT/NNN-NAME/). A failing one is shrunk toward the simplest values (floats toward 0 or the bound "
         "nearest it, whole numbers first; ints likewise; choices toward the first), and the smallest failing "
-        "scenario is written to OUT/NAME-worst.yaml, which hil run accepts and which fails. Exits 1 when a failing "
-        "scenario was found, 0 when none was within the budget, 2 on bad input.",
+        "scenario is written to OUT/NAME-worst.yaml, which hil run accepts and which fails. With --jobs or --cluster "
+        "the points run on a suite's executors, the point hypothesis asks for beside those it will ask next: the "
+        "same search as one point at a time. Exits 1 when a failing scenario was found, 0 when none was within the "
+        "budget, 2 on bad input.",
         epilog="RANGE:\n"
         "  LOW:HIGH   floats in [LOW, HIGH]; integers when both ends are integers (seed=0:100)\n"
         "  A,B,...    one of these values, each read as YAML (computed_torque,koopman_mpc)\n"
         "FIELD is a dotted path into the scenario, defaults included (disturbances.0.gain: list index 0).\n\n"
         "example:\n"
         "  hil search scenarios/computed_torque.yaml --vary jitter.command_latency.constant_ms=0:60 --budget 16\n"
-        "  hil search scenarios/ct_d1.yaml --vary disturbances.0.gain=-0.9:0 --vary seed=0:100 --budget 30")
+        "  hil search scenarios/ct_d1.yaml --vary disturbances.0.gain=-0.9:0 --vary seed=0:100 --budget 30 --jobs 2")
     h.add_argument("scenario", type=Path, help="scenario YAML file")
     h.add_argument("--vary", action="append", required=True, metavar="FIELD=RANGE",
                    help="a field and its bounds (repeat for several); RANGE is LOW:HIGH or A,B,...")

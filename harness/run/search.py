@@ -17,7 +17,12 @@ unit of the field, and a range narrower than a unit shrinks coarsely (to "simple
 scale it (ms rather than s). Integers go toward 0 or the bound nearest it; choices toward the first listed.
 Several fields shrink together, each toward its simplest value.
 
-What counts as failing is ``failed(result)``: one function, so a richer verdict can be switched in there. A
+``jobs`` / ``cluster``: the points run as suite jobs, several at once (the executor's worker slots, warm; or a
+ClusterRun's Dask workers), in ``OUT/NNN-<name>/runs/``, and the search is the serial one point for point: see
+``_Search``. Runs made ahead that the search then did not ask for are listed under ``speculative``; they do not
+count against the budget, which stays the serial search's.
+
+What counts as failing is ``failed(verdict)``: one function, so a richer verdict can be switched in there. A
 point that cannot be made (it does not validate, or prepare refuses it as infeasible) ends the search as an
 error (exit 2, ``SearchError`` naming the point and why): counted as passing it would steer hypothesis away
 from it and end in "none found", which is not what was learnt. The base scenario must validate before any run.
