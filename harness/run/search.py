@@ -399,7 +399,10 @@ class _Slots:
         sc = plan.scenario
         job = Job(path.parent.name, path, duration_s=sc.duration_s, clock=sc.clock, plant=sc.plant)
         if self.cluster is not None:
-            got = [r for _j, r in self.cluster.results([job], path.parent, self.stop)]
+            try:
+                got = [r for _j, r in self.cluster.results([job], path.parent, self.stop)]
+            except HilError as exc:  # the scheduler lost, or without workers: the search stops if it needs this point
+                return exc
             if not got:  # cancelled before a worker took it
                 return None
             r = got[0]
