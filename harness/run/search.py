@@ -306,6 +306,7 @@ class _Points:
     def __init__(self, base: dict, base_name: str, varies: list[Vary], labels: list[str], out: Path) -> None:
         self.base, self.base_name, self.varies, self.labels, self.out = base, base_name, varies, labels, out
         self.made = 0
+        self.folders: dict[int, Path] = {}
 
     def make(self, values: dict[str, Any]) -> tuple[int, str, Path]:
         data = self.base
@@ -315,6 +316,7 @@ class _Points:
         self.made += 1
         folder = self.out / f"{self.made:03d}-{name}"
         folder.mkdir(parents=True, exist_ok=True)
+        self.folders[self.made] = folder
         path = folder / f"{name}.yaml"
         path.write_text(yaml.safe_dump({**data, "name": name}, sort_keys=False))
         return self.made, name, path
@@ -413,13 +415,17 @@ class _Slots:
             r = run_job(job, path.parent, self.workers, serving=self.local.worker)
         return _from_job(n, values, name, path, r, time.monotonic() - t0)
 
-    def close(self) -> None:
+    def close(self) -> dict[tuple, Outcome]:
+        """Stop what still runs (nobody asks for it) and end the workers; what those runs came to, by point."""
         self.stop.set()
         self.pool.shutdown(wait=True)
         for w in self.serving:
             w.close()
         if self.cluster is not None:
             self.cluster.close()
+        left = {key: fut.result() for fut, key in self.futures.items() if fut.exception() is None}
+        self.futures.clear()
+        return left
 
 
 def _header(res: SearchResult, worst: Point, command: str) -> str:
@@ -520,15 +526,18 @@ def search(scenario: str | Path, varies: list[str], *, budget: int = 20, out: st
     srch = _Search(strategy, conf, seed, parsed, budget)
     slots = _Slots(n_slots, cluster, interrupt) if cluster is not None or jobs else None
     t0 = time.monotonic()
+    made = _Points(base, base_name, parsed, labels, out)
     try:
         with _same_search():
-            final = _drive(srch, _Points(base, base_name, parsed, labels, out), slots, interrupt, say)
+            final = _drive(srch, made, slots, interrupt, say)
     finally:
-        if slots is not None:
-            slots.close()  # a speculative run still going is stopped in order: nobody asks for it
+        if slots is not None:  # a run ahead still going is stopped in order; one that finished is kept
+            srch.results.update({k: got for k, got in slots.close().items() if isinstance(got, Point)})
     asked = set(final.asked)
     pts = [replace(srch.results[k], n=i) for i, k in enumerate(final.asked, 1)]
     spare = sorted((p for k, p in srch.results.items() if k not in asked and isinstance(p, Point)), key=lambda p: p.run)
+    answered = {p.run for p in srch.results.values() if isinstance(p, Point)}
+    cancelled = [str(f) for n, f in made.folders.items() if n not in answered]  # stopped (or failed) unasked for
     found = final.found if final.stopped is None else None  # no worst file of a search that could not be finished
     res = SearchResult(str(scenario), out, parsed, budget, seed, pts,
                        first_failure=next((p for p in pts if p.verdict == FAIL), None),
@@ -546,7 +555,7 @@ def search(scenario: str | Path, varies: list[str], *, budget: int = 20, out: st
         "worst": asdict(res.worst) if res.worst else None, "worst_path": str(res.worst_path) if res.worst_path else None,
         "first_failure": asdict(res.first_failure) if res.first_failure else None,
         "points": [asdict(p) for p in res.points],
-        "speculative": [asdict(p) for p in res.speculative],
+        "speculative": [asdict(p) for p in res.speculative], "not_finished": cancelled,
         "stopped": str(final.stopped) if final.stopped is not None else None}, indent=2, default=str))
     if final.stopped is not None:
         raise final.stopped
