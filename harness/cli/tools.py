@@ -7,7 +7,7 @@ import signal
 import sys
 from pathlib import Path
 
-from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, Interrupted, LogError, SuiteError
+from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, Interrupted, LogError, SearchError, SuiteError
 from harness.evaluate.verdict import ERROR
 
 
@@ -75,15 +75,25 @@ def _cmd_search(args: argparse.Namespace) -> int:
 
     command = "hil search " + shlex.join([str(args.scenario), *[f"--vary={v}" for v in args.vary],
                                           f"--budget={args.budget}", f"--seed={args.seed}"])
+    if args.cluster and args.jobs:
+        raise SearchError("--jobs is for worker slots here; on a cluster the workers' threads are the slots")
+    cluster = None
+    if args.cluster:  # only then: a search here imports and starts no Dask
+        from harness.run.cluster import ClusterRun
+
+        cluster = ClusterRun(args.cluster)  # an unreachable scheduler fails here, before anything is written
     with stop_on_signals() as stop:
         try:
             res = search(args.scenario, args.vary, budget=args.budget, out=args.out, seed=args.seed,
-                         say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event, command=command)
+                         say=lambda s: print(s, file=sys.stderr, flush=True), interrupt=stop.event, command=command,
+                         jobs=args.jobs, cluster=cluster)
         except Interrupted as exc:  # the signal's own exit status, as hil run gives
             raise Interrupted(str(exc), stop.signum or signal.SIGINT) from None
     n = len(res.points)
     errors = sum(p.verdict == "error" for p in res.points)
     tail = f" ({errors} point(s) did not validate)" if errors else ""
+    if res.speculative:
+        tail += f" (+{len(res.speculative)} run(s) ahead of the search it did not ask for)"
     if res.worst is None:
         print(f"PASS  search {Path(res.scenario).name}: no failing scenario in {n} run(s) within "
               f"{'; '.join(v.text for v in res.varies)}, {res.wall_s:.0f} s{tail}")
@@ -236,15 +246,17 @@ def add_commands(sub) -> None:
         description="Hypothesis picks points within the --vary bounds; each is a real run of SCENARIO with those "
         "fields set (OUT/NNN-NAME/). A failing one is shrunk toward the simplest values (floats toward 0 or the bound "
         "nearest it, whole numbers first; ints likewise; choices toward the first), and the smallest failing "
-        "scenario is written to OUT/NAME-worst.yaml, which hil run accepts and which fails. Exits 1 when a failing "
-        "scenario was found, 0 when none was within the budget, 2 on bad input.",
+        "scenario is written to OUT/NAME-worst.yaml, which hil run accepts and which fails. With --jobs or --cluster "
+        "the points run on a suite's executors, the point hypothesis asks for beside those it will ask next: the "
+        "same search as one point at a time. Exits 1 when a failing scenario was found, 0 when none was within the "
+        "budget, 2 on bad input.",
         epilog="RANGE:\n"
         "  LOW:HIGH   floats in [LOW, HIGH]; integers when both ends are integers (seed=0:100)\n"
         "  A,B,...    one of these values, each read as YAML (computed_torque,koopman_mpc)\n"
         "FIELD is a dotted path into the scenario, defaults included (disturbances.0.gain: list index 0).\n\n"
         "example:\n"
         "  hil search scenarios/computed_torque.yaml --vary jitter.command_latency.constant_ms=0:60 --budget 16\n"
-        "  hil search scenarios/ct_d1.yaml --vary disturbances.0.gain=-0.9:0 --vary seed=0:100 --budget 30")
+        "  hil search scenarios/ct_d1.yaml --vary disturbances.0.gain=-0.9:0 --vary seed=0:100 --budget 30 --jobs 2")
     h.add_argument("scenario", type=Path, help="scenario YAML file")
     h.add_argument("--vary", action="append", required=True, metavar="FIELD=RANGE",
                    help="a field and its bounds (repeat for several); RANGE is LOW:HIGH or A,B,...")
@@ -252,6 +264,11 @@ def add_commands(sub) -> None:
     h.add_argument("--out", type=Path, help="output folder (default runs/search-NAME-STAMP)")
     h.add_argument("--seed", type=int, default=0, help="hypothesis's random seed: the same seed asks for the same "
                    "points (the scenario's own seed is a field to --vary)")
+    h.add_argument("--jobs", type=int, metavar="N", help="run points N at a time on worker slots, as hil suite does "
+                   "(default: one at a time in this process); the same search, the points it will ask next run "
+                   "meanwhile")
+    h.add_argument("--cluster", metavar="tcp://HOST:PORT", help="run the points on the workers of this Dask scheduler "
+                   "(hil worker), as many at a time as they have threads")
     h.set_defaults(fn=_cmd_search)
 
     c = sub.add_parser("check", help="check a log's properties (limits, sequence, latency, settling, RMSE)",
