@@ -213,6 +213,14 @@ class WarmServer:
     def alive(self) -> bool:
         return self._proc.poll() is None
 
+    def stop(self, timeout_s: float) -> None:
+        try:
+            self._proc.stdin.close()
+            self._proc.wait(timeout_s)
+        except (OSError, subprocess.TimeoutExpired):
+            self._proc.kill()
+            self._proc.wait()
+
     def start(self, module: str, args: list[str], log: Path, env: dict[str, str], key: bytes) -> WarmProcess:
         ev, slot = threading.Event(), []
         with self._lock:
@@ -287,6 +295,16 @@ def start_warm(module: str, args: list[str], log: Path, env: dict[str, str], key
             _server = WarmServer()
         server = _server
     return server.start(module, args, log, env, key)
+
+
+def stop_warm(timeout_s: float = 10.0) -> None:
+    """End this process's warm server, if it has one (it ends with its stdin), and wait for it: for a process
+    that used it once and goes on without it (a test)."""
+    global _server
+    with _server_lock:
+        server, _server = _server, None
+    if server is not None:
+        server.stop(timeout_s)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ from conftest import ROOT
 from harness.log import signing
 from harness.log.reader import read_log
 from harness.run.runner import run_scenario
+from harness.run.warm import stop_warm
 
 CT = ROOT / "scenarios" / "computed_torque.yaml"
 HIL = [sys.executable, "-m", "harness.cli.main"]
@@ -90,6 +91,7 @@ def test_the_signing_key_reaches_no_process_under_test(tmp_path, monkeypatch, wa
         done.set()
         t.join(5)
         os.close(held)
+        stop_warm()  # this test process goes on without it: later tests count its children
     assert r.passed, r.problems
     assert read_log(r.log_path).metadata["seal"].get("signature")  # the runner still signs with it
     logs = {Path(target).name for _env, fds in seen.values() for fd, target in fds.items() if fd == 1}
