@@ -13,7 +13,7 @@ Each figure stands beside the raw limit measured in the same run:
 The ping-pong runs twice: one ping every 2 ms (processes kept awake: the wire's
 best) and one ping per control period (the loop's own rhythm: both
 processes wake from idle for each round trip, as plant and controller do). The
-issue-12 bound (ping-pong + step + half a physics tick) is shown against both.
+bound (ping-pong + step + half a physics tick) is shown against both.
 
     .venv/bin/python bench/loop.py [--duration 10] [--pings 2000]
 """
