@@ -9,7 +9,7 @@ GESO as its scenario sets it, with ``delay_ms``:
 - ``hand``: the injected latency, what a user who knows their network would write.
 
 It prints the EE RMSE (median and worst over the seeds), the watchdog trips, the latency the log
-measured, and the ratio to the jitter-free run with the default settings (the issue's bar: within 2x).
+measured, and the ratio to the jitter-free run with the default settings (the bar: within 2x).
 
     .venv/bin/python bench/latency_aware.py [--seconds 6] [--seeds 3] [--out bench/latency_aware.md]
 """

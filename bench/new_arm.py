@@ -38,7 +38,7 @@ ARMS = {
     "ur5": ERD / "ur_description/urdf/ur5_gripper.urdf",
     "kinova": ERD / "kinova_description/robots/kinova.urdf",
 }
-TARGET_M = 0.010  # the bar: 10 mm under a 10 Nm joint torque
+TARGET_M = 0.010  # the bar: 10 mm under a 10 Nm joint torque
 
 
 def hil(*args: str, cwd: Path) -> tuple[float, subprocess.CompletedProcess]:
@@ -97,7 +97,7 @@ def table(rows: list[dict], trajectories: int) -> str:
     lines = [f"# A new arm with default settings ({trajectories} trajectories)", "",
              "`bench/new_arm.py`: `hil collect`, `hil train`, `hil run` with nothing but the arm and the folders "
              "(see its docstring). EE RMSE of a 10 s hypotrochoid (c 0.03 m) around the home pose; d2: 10 Nm on "
-             f"every joint from 2 s. The issue's bar: {TARGET_M * 1e3:g} mm under d2.", "",
+             f"every joint from 2 s. The bar: {TARGET_M * 1e3:g} mm under d2.", "",
              "| arm | URDF | collect (s) | train + fitness (s) | fitness | gain ratio per joint | EE RMSE d0 (mm) | "
              "EE RMSE d2 (mm) | d2 <= 10 mm |",
              "|---|---|---|---|---|---|---|---|---|"]

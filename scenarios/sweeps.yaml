@@ -1,4 +1,4 @@
-# The issue's example: command latency 0-5 ms x a payload of 0.5-2 kg at the end effector from 2 s, on the
+# The example: command latency 0-5 ms x a payload of 0.5-2 kg at the end effector from 2 s, on the
 # computed-torque baseline; 3 x 3 = 9 scenarios, named computed_torque-lat_<ms>-kg_<mass>.
 #   hil suite scenarios/sweeps.yaml --jobs 2
 name: sweeps

@@ -145,8 +145,8 @@ def wait_unlinked(session: zenoh.Session, timeout_s: float) -> bool:
     """Wait until ``session`` has no peer and no router linked (True) or ``timeout_s`` passed (False).
 
     Zenoh reads a link in order and closes it after the last message on it (a peer's close, or the end of the
-    stream of a process that exited), so once the processes that were linked to this session have exited and
-    their links are gone, every sample they sent has reached this session's subscribers."""
+    stream of a process that exited), so once the processes that were linked to this Zenoh session have exited
+    and their links are gone, every sample they sent has reached its subscribers."""
     deadline = time.monotonic() + timeout_s
     while True:
         if not any(True for _ in session.info.peers_zid()) and not any(True for _ in session.info.routers_zid()):
