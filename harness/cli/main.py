@@ -64,6 +64,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
             print(f"PASS  refused, as the scenario expects (expect: error): {exc}")
             return PASSED
     print(format_summary(result))
+    return _run_status(result, stop)
+
+
+def _run_status(result, stop) -> int:
+    """A run's (or a repeated run's) exit status: interrupted, passed, the harness's error, or a failure."""
     if result.outcome == vocab.INTERRUPTED:
         return stop.exit_status
     if result.passed:
@@ -86,11 +91,7 @@ def _run_repeated(args: argparse.Namespace, options: dict, stop) -> int:
 
     res = run_repeated(args.scenario, repeat=args.repeat, **options)
     print(format_repeat(res))
-    if res.outcome == vocab.INTERRUPTED:
-        return stop.exit_status
-    if res.passed:
-        return PASSED
-    return NOT_MADE if res.verdict == "error" else CHECK_FAILED
+    return _run_status(res, stop)
 
 
 def _cmd_info(args: argparse.Namespace) -> int:

@@ -18,7 +18,7 @@ from mcap.reader import SeekingReader
 
 from harness.contract import wire
 from harness.contract.errors import LogError
-from harness.log.reader import channels_of, check_complete, namespace_of
+from harness.log.reader import check_complete, namespace_of, summary_channels
 
 LEFT_OUT = frozenset({wire.STATUS})  # channels whose content carries the wall clock
 _SEQ = struct.Struct("<QI")
@@ -34,10 +34,7 @@ def content_digests(path: str | Path) -> dict[str, str]:
     try:
         with open(path, "rb") as f:
             reader = SeekingReader(f, validate_crcs=True)
-            summary = reader.get_summary()
-            if summary is None:
-                raise LogError(f"{path}: MCAP file without a summary section")
-            infos = channels_of(summary)
+            infos = summary_channels(reader, path, "MCAP file without a summary section")
             ns = namespace_of(path, infos, None)
             wanted = {c.id: c.channel for c in infos if c.namespace == ns and c.channel not in LEFT_OUT}
             for _schema, channel, m in reader.iter_messages(log_time_order=False):

@@ -185,6 +185,14 @@ def channels_of(summary) -> list[ChannelInfo]:
     return out
 
 
+def summary_channels(reader: SeekingReader, path: Path, missing: str) -> list[ChannelInfo]:
+    """The channels of an opened log's summary; LogError with ``missing`` (why, what to do) when it has none."""
+    summary = reader.get_summary()
+    if summary is None:
+        raise LogError(f"{path}: {missing}")
+    return channels_of(summary)
+
+
 def namespace_of(path: Path, infos: list[ChannelInfo], wanted: str | None, how: str = "ns=") -> str | None:
     """The run namespace to read: ``wanted``, else the only one the log holds (LogError when it holds several)."""
     if wanted is not None:

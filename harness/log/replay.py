@@ -29,7 +29,7 @@ from mcap.reader import SeekingReader
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import ConfigError, LogError, RunError
-from harness.log.reader import channels_of, namespace_of, read_log
+from harness.log.reader import namespace_of, read_log, summary_channels
 from harness.transport.session import free_port, open_session
 
 
@@ -88,10 +88,7 @@ def replay_log(path: str | Path, *, speed: float = 1.0, ns: str | None = None, p
     read_log(path, ns)  # the same diagnosis as hil check and hil info: a damaged log is refused before anything is put
     with open(path, "rb") as f:
         reader = SeekingReader(f, validate_crcs=True)
-        summary = reader.get_summary()
-        if summary is None:
-            raise LogError(f"{path}: no summary section; run hil recover first")
-        infos = channels_of(summary)
+        infos = summary_channels(reader, path, "no summary section; run hil recover first")
         routes = {c.id: c.channel for c in infos if c.channel is not None}  # channel id -> wire channel suffix
         skipped = {c.topic: 0 for c in infos if c.channel is None}
         ns = namespace_of(path, infos, ns, "--ns")
