@@ -93,7 +93,79 @@ def _exit_with_parent() -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def serve(host: str, mjcf: Path, comm_constraints: bool) -> int:
+def step_with_the_stream() -> None:
+    """Step franka-sim's physics once per state it sends, as a real FR3's states are its controller's clock.
+
+    franka-sim paces its physics loop and its state stream as two loops of their own, each to 1 kHz of wall
+    time. They do not keep together: measured here, the stream sent 876 states a second while the physics
+    took 1000 steps, so 21 % of consecutive states were two physics steps apart and 1 % none, and a state's
+    time (its message id, which libfranka reads as the robot's time) ran 14 % slower than the arm it
+    describes. A real FR3's state time is the clock its joints move on; a calibration fitted on the stock
+    emulator measures the stream's pacing as if it were the arm (rotor inertia came out 15-40 % low).
+
+    So: while a client's state stream runs, each state it takes from the physics first steps the physics
+    once under the latest command (and publishes the result), in the stream's thread; franka-sim's own
+    loop steps the arm only while no stream runs (before a client connects, after it leaves), so its idle
+    hold still catches an arm a client left moving. The emulator then runs as fast as its stream, one
+    physics step per state; the command answering state k acts from state k + 2 on (it arrives after the
+    step that state k + 1 is made of), a fixed 1 ms command-to-torque delay.
+    """
+    import threading
+    import time
+
+    import mujoco
+    from franka_sim.mujoco_franka_sim import MujocoFrankaSim
+    from franka_sim.server.state_stream import StateStreamMixin
+
+    lock = threading.Lock()
+    streams = [0]  # state streams running (one per connected client)
+    here = threading.local()
+
+    def one_step(sim: MujocoFrankaSim) -> None:
+        sim._apply_control()
+        mujoco.mj_step(sim.model, sim.data)
+        sim._read_and_publish_state()
+
+    transmit = StateStreamMixin.start_robot_state_transmission
+
+    def start_robot_state_transmission(self, *args, **kwargs):
+        with lock:
+            streams[0] += 1
+        here.stream = True
+        try:
+            return transmit(self, *args, **kwargs)
+        finally:
+            here.stream = False
+            with lock:
+                streams[0] -= 1
+
+    snapshot = MujocoFrankaSim.get_robot_state
+
+    def get_robot_state(self):
+        if getattr(here, "stream", False):  # the stream's own read, once per state: the motion's other reads see it
+            with lock:
+                one_step(self)
+        return snapshot(self)
+
+    def run_simulation(self) -> None:
+        next_step = time.perf_counter()
+        while self.running:
+            with lock:
+                if streams[0] == 0:
+                    one_step(self)
+            next_step += self.dt
+            now = time.perf_counter()
+            if next_step > now:
+                time.sleep(next_step - now)
+            elif now - next_step > self.dt:
+                next_step = now
+
+    StateStreamMixin.start_robot_state_transmission = start_robot_state_transmission
+    MujocoFrankaSim.get_robot_state = get_robot_state
+    MujocoFrankaSim.run_simulation = run_simulation
+
+
+def serve(host: str, mjcf: Path, comm_constraints: bool, physics: str = "stream") -> int:
     if not mjcf.is_file():
         print(f"emulator: no FR3 MJCF at {mjcf}; run `make fr3-emulator-env` (or build-mjcf) first", file=sys.stderr)
         return 2
@@ -111,6 +183,9 @@ def serve(host: str, mjcf: Path, comm_constraints: bool) -> int:
 
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     from franka_sim.franka_sim_server import FrankaSimServer
+
+    if physics == "stream":
+        step_with_the_stream()
 
     # SIGTERM (a test stopping us by PID) takes the same orderly path as Ctrl-C
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
@@ -142,6 +217,9 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--mjcf", type=Path, default=Path(os.environ.get("FR3_MJCF") or DEFAULT_MJCF))
     s.add_argument("--no-comm-constraints", action="store_true",
                    help="do not trip communication_constraints_violation when commands stop")
+    s.add_argument("--physics", choices=("stream", "free"), default="stream",
+                   help="stream (default): one physics step per state sent, so a state's time is the arm's; "
+                        "free: franka-sim's own physics loop, paced apart from its state stream")
     s.add_argument("--exit-with-parent", action="store_true", help="stop when the process that started us is gone")
     args = p.parse_args(argv)
     if args.cmd == "build-mjcf":
@@ -151,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.exit_with_parent:
         _exit_with_parent()
-    return serve(args.host, args.mjcf, not args.no_comm_constraints)
+    return serve(args.host, args.mjcf, not args.no_comm_constraints, args.physics)
 
 
 if __name__ == "__main__":

@@ -38,19 +38,23 @@ def _free_loopback_ip() -> str:
 
 
 class Emulator:
-    def __init__(self, log: Path, comm_constraints: bool = True, fifo: bool = False, mjcf: Path | None = None) -> None:
+    def __init__(self, log: Path, comm_constraints: bool = True, fifo: bool = False, mjcf: Path | None = None,
+                 physics: str = "stream") -> None:
         """``fifo``: the emulator at the bridge's real-time priority (bench/bridge.py: the arm keeps its time
         whatever the bridge does, and no controller needs the CPU); by default nice -10, above the run's
         processes but never starving them: franka-sim needs about a core on a 2-core machine, and at
         SCHED_FIFO beside the bridge's it left the controller the kernel's throttling gaps only (closed-loop
         runs then saw 10-190 ms of latency and hit joint limits). ``mjcf``: another arm than the default
-        (``build_mjcf``: other armature, damping, friction, a payload), e.g. a truth to calibrate against."""
+        (``build_mjcf``: other armature, damping, friction, a payload), e.g. a truth to calibrate against.
+        ``physics``: ``stream`` (one physics step per state, emulator.step_with_the_stream) or ``free``
+        (franka-sim's own loops)."""
         mjcf = EMU_MJCF if mjcf is None else mjcf
         if not EMU_PYTHON.is_file() or not mjcf.is_file():
             raise RuntimeError(f"franka-sim's venv is missing ({EMU_PYTHON}, {mjcf}): run `make fr3-emulator-env`")
         self.ip = _free_loopback_ip()
         self.log = log
-        args = [str(EMU_PYTHON), str(LAUNCHER), "serve", "--host", self.ip, "--mjcf", str(mjcf), "--exit-with-parent"]
+        args = [str(EMU_PYTHON), str(LAUNCHER), "serve", "--host", self.ip, "--mjcf", str(mjcf), "--exit-with-parent",
+                "--physics", physics]
         if not comm_constraints:
             args.append("--no-comm-constraints")
         with open(log, "wb") as f:

@@ -565,16 +565,18 @@ def test_a_robot_file_over_the_fr3_runs_on_the_bridge_and_another_arm_is_refused
 
 def test_calibrating_the_sim_from_bridge_runs_on_an_emulated_arm_with_a_known_truth(tmp_path):
     """Sim to real, against a truth: franka-sim built with other drives than the default (rotor inertia 0.5 kg
-    m^2, damping 3 N m s/rad, Coulomb friction 0.2 N m on every joint) stands for the arm; the calibration
-    excitation runs on it through the bridge, `hil calibrate` fits the sim's FR3 to its log, and the fitted
-    drives replay the arm's log through the sim far closer than the plain FR3 model does."""
+    m^2, damping 3 N m s/rad, Coulomb friction 0.2 N m on every joint) and a 1 kg payload 5 cm beyond the
+    flange stands for the arm; the calibration excitation runs on it through the bridge, `hil calibrate` fits
+    the sim's FR3 to its log (every parameter: drives, payload, delay), recovers each value, and the fitted
+    file replays the arm's log through the sim far closer than the plain FR3 model does."""
     from fr3_bridge.emulator_process import EMU_PYTHON, LAUNCHER
     from harness.contract.robot_file import robot_file
     from harness.evaluate.compare import replay_errors
 
     truth = tmp_path / "truth.xml"
     subprocess.run([str(EMU_PYTHON), str(LAUNCHER), "build-mjcf", "--out", str(truth), "--armature", "0.5",
-                    "--damping", "3", "--frictionloss", "0.2"], check=True, capture_output=True, timeout=120)
+                    "--damping", "3", "--frictionloss", "0.2", "--payload-mass", "1", "--payload-com", "0", "0",
+                    "0.05"], check=True, capture_output=True, timeout=120)
     emu = Emulator(tmp_path / "franka-sim.log", comm_constraints=False, mjcf=truth)
     try:
         sc = tmp_path / "calibrate_fr3.yaml"
@@ -584,13 +586,18 @@ def test_calibrating_the_sim_from_bridge_runs_on_an_emulated_arm_with_a_known_tr
         emu.stop()
     assert run.outcome == vocab.FINISHED and run.verdict == "success", (run.outcome, run.problems)
     lab = tmp_path / "fr3_lab.yaml"
-    assert hil_main(["calibrate", str(run.log_path), "--robot", "fr3", "--out", str(lab),
-                     "--params", "armature,damping,frictionloss"]) == 0
+    assert hil_main(["calibrate", str(run.log_path), "--robot", "fr3", "--out", str(lab)]) == 0
     fitted = robot_file(str(lab)).dynamics
-    print("fitted", fitted.armature, fitted.damping, fitted.frictionloss)
-    assert np.allclose(fitted.damping, 3.0, rtol=0.1), fitted.damping  # within 10 % (measured: 3 %)
-    assert np.allclose(fitted.frictionloss, 0.2, rtol=0.15), fitted.frictionloss  # (measured: 10 %)
-    # the rotor inertia comes out low (0.32-0.42 against 0.5 here): not asserted, an open finding (the note)
+    print("fitted", fitted.armature, fitted.damping, fitted.frictionloss, fitted.payload, fitted.delay_ms)
+    # each within 10 % of the truth (measured on the three truths of bench/sim_to_real.py: within 0.3 %)
+    assert np.allclose(fitted.armature, 0.5, rtol=0.1), fitted.armature
+    assert np.allclose(fitted.damping, 3.0, rtol=0.1), fitted.damping
+    assert np.allclose(fitted.frictionloss, 0.2, rtol=0.1), fitted.frictionloss
+    assert fitted.payload is not None and fitted.payload.mass == pytest.approx(1.0, rel=0.1), fitted.payload
+    assert np.allclose(fitted.payload.com, [0.0, 0.0, 0.05], atol=0.005), fitted.payload.com
+    # the emulator's command answering state k acts from state k + 2 (fr3_bridge.emulator.step_with_the_stream):
+    # 1 ms, or less when an answer came before the step (measured 0.92-0.95 ms)
+    assert 0.5 <= fitted.delay_ms <= 1.1, fitted.delay_ms
     log = read_log(run.log_path)
     plain = replay_errors(log, load_robot("fr3"), horizons_s=(0.5,)).median[0].max()
     calibrated = replay_errors(log, load_robot(str(lab)), horizons_s=(0.5,)).median[0].max()
