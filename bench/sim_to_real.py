@@ -127,6 +127,24 @@ def one_config(name: str, truth: dict, out: Path) -> dict:
     return row
 
 
+def recovery(truth: dict, fitted: dict) -> dict[str, str]:
+    """Per fitted kind, the worst joint's error against the truth (relative; the payload's centre in mm)."""
+    out = {}
+    for key in ("armature", "damping", "frictionloss"):
+        true = float(truth.get(key, 0.0))
+        values = fitted.get(key) or []
+        if values:
+            err = max(abs(v - true) for v in values)
+            out[key] = f"{100 * err / true:.2g} %" if true else f"{err:.2g} (truth 0)"
+    mass = float(truth.get("payload_mass", 0.0))
+    pay = fitted.get("payload") or {"mass": 0.0, "com": [0.0, 0.0, 0.0]}
+    out["payload mass"] = f"{100 * abs(pay['mass'] - mass) / mass:.2g} %" if mass else f"{pay['mass']:.2g} kg (truth 0)"
+    if mass:
+        com = truth.get("payload_com", (0.0, 0.0, 0.0))
+        out["payload com"] = f"{1e3 * max(abs(a - b) for a, b in zip(pay['com'], com)):.2g} mm"
+    return out
+
+
 def table(row: dict) -> str:
     lines = [f"== {row['config']}: truth {row['truth']}"]
     fitted = row.get("fitted", {})
@@ -136,6 +154,8 @@ def table(row: dict) -> str:
     if fitted.get("payload"):
         lines.append(f"  fitted payload       {fitted['payload']}")
     lines.append(f"  fitted delay_ms      {fitted.get('delay_ms')}")
+    worst = recovery(row["truth"], fitted)
+    lines.append("  worst error against the truth: " + ", ".join(f"{k} {v}" for k, v in worst.items()))
     rep = row["replay_worst_median_mrad"]
     ratio = rep["plain"] / rep["calibrated"] if rep["calibrated"] else float("inf")
     lines.append(f"  replay at {HORIZON_S:g} s, worst joint median: plain {rep['plain']:.1f} mrad -> calibrated "

@@ -40,6 +40,7 @@ def shipped_urdf() -> Path:
 
 
 FLANGE_IN_LINK7 = (0.0, 0.0, 0.107)  # m: the URDF's joint8 (fixed), which MuJoCo fuses into link7
+PAYLOAD_NUMERIC = "hil_payload"  # custom numeric: [mass, position in link7's frame] of the payload fused into link7
 PAYLOAD_RADIUS_M = 0.01  # the payload is a small solid sphere: a point mass for what a calibration fits
 
 
@@ -47,8 +48,8 @@ def build_mjcf(urdf: Path, out: Path, armature: float = ARMATURE, damping: float
                payload_mass: float = 0.0, payload_com: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Path:
     """The shipped FR3 URDF without meshes (not shipped), as MJCF with armature, damping and Coulomb friction on
     every joint, and a payload at the flange (``payload_com`` in the flange's frame): an arm whose truth a
-    calibration can be checked against. franka-sim compensates the weight of every body (as the FCI does the
-    arm's and a configured load's), so a payload shows in the arm's inertia, not in a static torque."""
+    calibration can be checked against. The launcher's emulator compensates the weight of the links and of
+    the load a client configures, not the payload's own (``compensate_the_configured_load``)."""
     import mujoco
 
     tree = ET.parse(urdf)
@@ -72,6 +73,11 @@ def build_mjcf(urdf: Path, out: Path, armature: float = ARMATURE, damping: float
         body.name = "payload"
         body.pos = [a + b for a, b in zip(FLANGE_IN_LINK7, payload_com)]
         body.mass, body.ipos, body.inertia, body.explicitinertial = payload_mass, [0.0, 0.0, 0.0], [inertia] * 3, True
+        # MuJoCo fuses the payload into link7 (a body without a joint): what it was is kept for the launcher,
+        # which lets its weight act (compensate_the_configured_load)
+        numeric = spec.add_numeric()
+        numeric.name = PAYLOAD_NUMERIC
+        numeric.data = [payload_mass, *body.pos]
     spec.compile()  # fail here, with MuJoCo's message, rather than inside the server
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(spec.to_xml())
@@ -165,6 +171,71 @@ def step_with_the_stream() -> None:
     MujocoFrankaSim.run_simulation = run_simulation
 
 
+def compensate_the_configured_load() -> None:
+    """Cancel a payload's weight only as far as the client configured it (libfranka's ``setLoad``), as the FCI does.
+
+    franka-sim cancels the weight of every body of its model (MuJoCo ``gravcomp``), a payload's included,
+    whatever load the client set. A real FR3 compensates its links and the load it was told of (in Desk, or
+    with ``setLoad`` as the bridge does from the robot file): an arm carrying a payload nobody configured
+    feels its weight at the joints. So every step adds the payload's weight (``build_mjcf`` fuses it into
+    link7 and notes it in a custom numeric) and takes off the configured load's (its mass at its centre in
+    the flange's frame), as joint torques.
+    """
+    import mujoco
+    import numpy as np
+    from franka_sim.mujoco_franka_sim import MujocoFrankaSim
+    from franka_sim.server.set_commands import SetCommandsMixin
+
+    load = {"mass": 0.0, "at": np.zeros(3)}  # the configured load, its centre in link7's frame
+    handle = SetCommandsMixin.handle_set_load_command
+
+    def handle_set_load_command(self, client_socket, header, payload):
+        handle(self, client_socket, header, payload)
+        state = self.robot_state.state
+        load["mass"] = float(state["m_load"])
+        load["at"] = np.asarray(FLANGE_IN_LINK7) + np.asarray(state["F_x_Cload"], float)
+
+    initialize = MujocoFrankaSim.initialize_simulation
+
+    def initialize_simulation(self) -> None:
+        initialize(self)
+        m = self.model
+        self._link7 = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "link7")
+        self._jacp = np.zeros((3, m.nv))
+        self._payload = (0.0, np.zeros(3))
+        i = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_NUMERIC, PAYLOAD_NUMERIC)
+        if i >= 0:
+            data = m.numeric_data[m.numeric_adr[i]:m.numeric_adr[i] + m.numeric_size[i]]
+            self._payload = (float(data[0]), np.array(data[1:4], float))
+
+    def weight_torque(self, mass: float, at: np.ndarray) -> np.ndarray:
+        """The joint torques of ``mass``'s weight at ``at`` (link7's frame): J^T m g."""
+        m, d = self.model, self.data
+        point = d.xpos[self._link7] + d.xmat[self._link7].reshape(3, 3) @ at
+        mujoco.mj_jac(m, d, self._jacp, None, point, self._link7)
+        return mass * (self._jacp[:, self.arm_dofs_idx].T @ m.opt.gravity)
+
+    apply = MujocoFrankaSim._apply_control
+
+    def _apply_control(self) -> None:
+        apply(self)
+        mass, at = getattr(self, "_payload", (0.0, None))  # none yet while franka-sim settles its initial pose
+        if (mass <= 0.0 and load["mass"] <= 0.0) or self._link7 < 0:
+            return
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        arm = self.arm_dofs_idx
+        # gravcomp holds link7 up payload and all: the payload weighs again, the configured load is held
+        if mass > 0.0:
+            self.data.qfrc_applied[arm] += weight_torque(self, mass, at)
+        if load["mass"] > 0.0:
+            self.data.qfrc_applied[arm] -= weight_torque(self, load["mass"], load["at"])
+
+    SetCommandsMixin.handle_set_load_command = handle_set_load_command
+    MujocoFrankaSim.initialize_simulation = initialize_simulation
+    MujocoFrankaSim._apply_control = _apply_control
+
+
 def serve(host: str, mjcf: Path, comm_constraints: bool, physics: str = "stream") -> int:
     if not mjcf.is_file():
         print(f"emulator: no FR3 MJCF at {mjcf}; run `make fr3-emulator-env` (or build-mjcf) first", file=sys.stderr)
@@ -184,6 +255,7 @@ def serve(host: str, mjcf: Path, comm_constraints: bool, physics: str = "stream"
     logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     from franka_sim.franka_sim_server import FrankaSimServer
 
+    compensate_the_configured_load()
     if physics == "stream":
         step_with_the_stream()
 

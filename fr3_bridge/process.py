@@ -16,8 +16,9 @@ Mirrors plant_sim's realtime clock: state k is sampled at run cycle k*sub
 newly applied command gets a Status(running, applied_command_seq,
 applied_state_seq, applied_at_ns), and the last Status carries the same
 summary keys. Wire torques include gravity; the FCI adds gravity itself, so
-the bridge subtracts its pinocchio gravity model (the same MJCF the controller
-uses) before the safety guard and ``writeOnce``.
+the bridge subtracts its pinocchio gravity model (the arm's, with the robot
+file's payload, which it tells the FCI of with setLoad) before the safety guard
+and ``writeOnce``.
 """
 
 from __future__ import annotations
@@ -44,11 +45,11 @@ from fr3_bridge.safety import TorqueGuard
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import NOT_MADE
-from harness.contract.robot_file import builtin_base
+from harness.contract.robot_file import Payload, builtin_base, payload_of
 from harness.model.dynamics import pin_robot
 from harness.model.monitor import CriterionMonitor
 from harness.model.reference import load_reference
-from harness.model.robots import load_robot
+from harness.model.robots import PAYLOAD_RADIUS_M, load_robot
 from harness.transport.endpoint import PlantEndpoint
 from harness.transport.node import EVENT_GAP_NS, Node, parse_node_command
 
@@ -91,11 +92,25 @@ class _Motion:
         self.phase, self.stop_reason, self.outcome, self.t_phase = "stop", reason, outcome, t_robot
 
 
+def configure_load(robot, payload: Payload | None) -> None:
+    """Tell the FCI the payload (libfranka setLoad: mass, centre in the flange frame, inertia): it then
+    compensates its weight as it does the links', and the bridge's gravity (which holds it too) is the one
+    the FCI adds. Every run sets it, so a payload of an earlier run is not left configured; the end
+    effector configured in Desk is another, separate load."""
+    mass = payload.mass if payload is not None else 0.0
+    com = list(payload.com) if payload is not None else [0.0, 0.0, 0.0]
+    inertia = 0.4 * mass * PAYLOAD_RADIUS_M ** 2  # the small solid sphere harness.model.robots welds on
+    robot.set_load(mass, com, [inertia, 0.0, 0.0, 0.0, inertia, 0.0, 0.0, 0.0, inertia])
+
+
 class Bridge:
     def __init__(self, node: Node, scenario, ref, args: argparse.Namespace) -> None:
         self.node, self.sc, self.ref, self.args = node, scenario, ref, args
         self.robot = load_robot(ROBOT)
-        self.pin = pin_robot(self.robot)
+        # the gravity the FCI compensates: the arm's and the load it is told of (configure_load), the robot
+        # file's payload; the robot file's drives do not change it
+        self.payload = payload_of(scenario.robot)
+        self.pin = pin_robot(load_robot(scenario.robot) if self.payload is not None else self.robot)
         self.monitor = CriterionMonitor(scenario, self.robot, ref)
         self.names = self.robot.joint_names
         nq = self.robot.nq
@@ -443,7 +458,7 @@ def main(argv: list[str] | None = None) -> int:
     args, scenario = parse_node_command("python -m fr3_bridge", "FR3 bridge (pylibfranka) speaking the HIL wire.", argv,
                                         bridge_arguments, robots=load_robot, resolve_controller=False)
     # the FR3, or the FR3 with its drives measured (a robot file over fr3): the controller's model may know
-    # them, the bridge's gravity is the arm's own (what the FCI compensates; a payload's is the controller's)
+    # them; the bridge's gravity is what the FCI compensates, the arm's and the file's payload (configure_load)
     if builtin_base(scenario.robot) != ROBOT or scenario.clock != "realtime":
         print(f"fr3_bridge: scenario {scenario.name} needs robot: fr3 (or a robot file over it) and clock: realtime "
               f"(has {scenario.robot}, {scenario.clock}); a real arm has no lockstep", file=sys.stderr)
@@ -468,6 +483,15 @@ def main(argv: list[str] | None = None) -> int:
         if scenario.disturbances or scenario.jitter != type(scenario.jitter)():
             bridge.event(vocab.SCENARIO_IGNORED, vocab.WARN, "disturbances and injected jitter are plant_sim features: "
                          "a real arm gets neither from the bridge")
+        import pylibfranka as pf
+
+        try:
+            configure_load(robot, bridge.payload)
+        except (pf.CommandException, pf.NetworkException, RuntimeError) as exc:
+            msg = f"robot {args.robot_ip}: setLoad refused: {exc}"
+            print(f"fr3_bridge: {msg}", file=sys.stderr)
+            node.status(vocab.ABORTED, detail=msg)
+            return NOT_MADE
         state = robot.read_once()
         q0 = np.asarray(state.q)
         far = np.abs(ref.q[0] - q0)
@@ -478,8 +502,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"fr3_bridge: {msg}", file=sys.stderr)
             node.status(vocab.ABORTED, detail=msg)
             return NOT_MADE
-        import pylibfranka as pf
-
         if not args.realtime:
             print(f"fr3_bridge: {raise_priority()}", file=sys.stderr, flush=True)
         # the loop waits for the GIL whenever the publisher or a Zenoh thread holds it; a switch interval
@@ -506,6 +528,10 @@ def main(argv: list[str] | None = None) -> int:
                     bridge.event(vocab.ERROR_RECOVERY, vocab.INFO, f"automatic error recovery done; {_errors(robot)}")
                 except Exception as rexc:  # recovery can fail (e.g. the stop button is pressed)
                     bridge.event(vocab.ERROR_RECOVERY, vocab.ERROR, f"automatic error recovery failed: {rexc}")
+        try:  # what the robot says it held up (a state read right after setLoad may be one queued before it)
+            bridge.x["robot_load_kg"] = round(float(robot.read_once().m_load), 6)
+        except Exception:  # the connection itself may be gone: the summary goes without it
+            pass
         bridge.finish(outcome)
         time.sleep(0.05)  # let the last samples leave before the session closes
         return 0 if outcome == vocab.FINISHED else 1

@@ -163,21 +163,24 @@ def test_bad_input_is_one_line_and_exit_2(arm_logs, tmp_path, capsys):
         assert not out.exists() and not list(tmp_path.glob("*.report.html")), why
 
 
-def _raw_log(path, arm, seconds: float) -> None:
+def _raw_log(path, arm, seconds: float, configured: bool = False) -> None:
     """An FR3-bridge-like log: ``state_raw`` every 1 ms with tau_J_d, the torque without gravity, of an arm that
-    holds its own weight (MuJoCo's gravcomp on every body, as franka-sim does), under a PD pull around its home
-    pose plus sines; the scenario in the metadata, as hil run writes it."""
+    holds up its links' weight (MuJoCo's gravcomp) and a payload's only when its run configured it (the run's
+    robot file has it, which the bridge tells the FCI), under a PD pull around its home pose plus sines; the
+    scenario in the metadata, as hil run writes it."""
+    from harness.model.robots import PAYLOAD_BODY
+
     robot = load_robot(arm)
     spec = mujoco.MjSpec.from_file(str(robot.model_path))
     for body in spec.bodies:
-        body.gravcomp = 1.0
+        body.gravcomp = 1.0 if configured or body.name != PAYLOAD_BODY else 0.0
     m = spec.compile()
     m.opt.timestep = 1e-3
     d = mujoco.MjData(m)
     d.qpos[:] = robot.q_home
     mujoco.mj_forward(m, d)
     sc = yaml.safe_load((ROOT / "scenarios" / "calibrate_3r.yaml").read_text())
-    sc.update(plant="fr3", clock="realtime", robot="serial_3r")
+    sc.update(plant="fr3", clock="realtime", robot=arm if configured else "serial_3r")
     effective = Scenario.model_validate(sc, context={"resolve_controller": False}).model_dump(mode="json")
     amp, freq = np.array([4.0, 3.0, 1.5]), np.array([[0.7, 1.9], [1.1, 2.3], [1.3, 2.9]])
     with open(path, "wb") as f:
@@ -203,13 +206,15 @@ def _raw_log(path, arm, seconds: float) -> None:
         w.finish()
 
 
-def test_bridge_state_raw_tau_j_d_on_a_gravity_compensated_arm(tmp_path):
-    """The FR3 bridge's input: 1 kHz state_raw, torques without gravity, the arm holding its weight (and its
-    payload's): the payload's mass is found in the arm's inertia alone."""
+@pytest.mark.parametrize("configured", [False, True], ids=["payload unconfigured", "payload configured"])
+def test_bridge_state_raw_tau_j_d_on_a_gravity_compensated_arm(tmp_path, configured):
+    """The FR3 bridge's input: 1 kHz state_raw, torques without gravity, the arm holding up its links' weight.
+    A payload nobody told the arm of weighs, and is found in its weight and inertia; one its run's robot file
+    configured is held up by the arm, and is found from its inertia and the torques that held it."""
     truth = {"armature": [0.05, 0.04, 0.03], "damping": [0.8, 0.6, 0.4], "frictionloss": [0.3, 0.2, 0.1],
              "payload": {"mass": 0.5, "com": [0.0, 0.0, 0.0]}}
     log = tmp_path / "raw.mcap"
-    _raw_log(log, {"file": "serial_3r", "dynamics": truth}, 3.0)
+    _raw_log(log, {"file": "serial_3r", "dynamics": truth}, 3.0, configured)
     out = tmp_path / "raw_lab.yaml"
     assert run_command(["calibrate", str(log), "--robot", "serial_3r", "--out", str(out),
                         "--params", "armature,damping,frictionloss,payload"]) == 0

@@ -127,8 +127,9 @@ def test_sim_and_fr3_give_logs_of_the_same_shape_and_both_track(tmp_path, reques
     sim_only = {"watchdog_silence_ms", "plant_stalls", "plant_stall_max_ms", "plant_stall_windows_ns", "periods_held"}
     assert set(plant_summary(sim.log_path)) - sim_only <= set(summary)
     assert summary["stop_reason"] == "end of run"
+    assert summary["robot_load_kg"] == 0.0  # robot: fr3 has no payload, and the bridge told the robot so
     raw = read_log(real.log_path).states_raw
-    assert len(raw) >= 0.8 * 1000 * real.scenario.duration_s  # the emulator paces at ~930 Hz
+    assert len(raw) >= 0.8 * 1000 * real.scenario.duration_s  # the emulator sends ~880-930 states a second
     assert hil_main(["info", str(sim.log_path)]) == 0
     assert hil_main(["info", str(real.log_path)]) == 0
 
@@ -551,13 +552,18 @@ def test_the_emulator_builds_an_arm_with_chosen_friction_and_payload_and_serves_
 
 
 def test_a_robot_file_over_the_fr3_runs_on_the_bridge_and_another_arm_is_refused(tmp_path, lenient_emulator):
-    """The calibrated twin's scenario (robot: a file over fr3 with its drives measured) runs on the arm as it
-    is: the controller's model knows the armature, the bridge's gravity is the arm's own."""
-    lab = {"file": "fr3", "name": "fr3_lab", "dynamics": {"armature": [0.3] * 7, "damping": [5.0] * 7}}
+    """The calibrated twin's scenario (robot: a file over fr3 with its drives and a payload measured) runs on
+    the arm as it is: the controller's model knows the armature, the bridge tells the robot of the payload
+    (setLoad), whose weight the robot then holds up as it does the links'; the bridge's gravity is that one."""
+    lab = {"file": "fr3", "name": "fr3_lab",
+           "dynamics": {"armature": [0.3] * 7, "damping": [5.0] * 7, "payload": {"mass": 0.5, "com": [0, 0, 0.05]}}}
     sc = fr3_scenario(tmp_path, duration_s=3.0, watchdog_ms=400, robot=lab)
     r = run_scenario(sc, plant="fr3", robot_ip=lenient_emulator.ip, out=tmp_path / "fr3")
     assert r.outcome == vocab.FINISHED and r.verdict == "success", (r.outcome, r.problems)
-    assert r.metrics["ee_rmse_m"] < 0.005  # the emulator's own drives known to the controller: tracks closely
+    assert plant_summary(r.log_path)["robot_load_kg"] == 0.5  # read back from the robot's state
+    # the emulator's own drives known to the controller: tracks closely (its arm carries no payload, so the
+    # configured 0.5 kg is held up where none hangs, and the controller's feedback takes that out)
+    assert r.metrics["ee_rmse_m"] < 0.005
     other = fr3_scenario(tmp_path, "other", duration_s=1.0, robot="serial_7r")
     with pytest.raises(RunError, match="needs robot: fr3"):
         run_scenario(other, plant="fr3", robot_ip=lenient_emulator.ip, out=tmp_path / "other")

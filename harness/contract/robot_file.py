@@ -116,6 +116,14 @@ def builtin_base(spec: RobotSpec | dict) -> str | None:
     return None if is_robot_path(rf.file) else rf.file
 
 
+def payload_of(spec: RobotSpec | dict) -> Payload | None:
+    """The payload a spec's dynamics block carries (None: none, or a massless one)."""
+    if isinstance(spec, str) and not is_robot_path(spec):
+        return None
+    dyn = robot_file(spec).dynamics
+    return dyn.payload if dyn is not None and dyn.payload is not None and dyn.payload.mass > 0 else None
+
+
 def anchor_robot(value: object, folder: Path) -> object:
     """A scenario's ``robot`` value with a relative file path made absolute against ``folder``."""
     if isinstance(value, str) and is_robot_path(value) and not Path(value).is_absolute():

@@ -25,9 +25,11 @@ The torque a log says reached the joints (what a state's ``effort`` means, docs/
 - ``state`` (the sim plant; the FR3 bridge at the control rate): ``effort`` of state k is the torque in force
   up to its instant, so it acted over (t[k-1], t[k]]; gravity included.
 - ``state_raw`` (the FR3 bridge, every 1 kHz cycle): ``tau_J_d``, the torque the robot was sent, without
-  gravity: the robot compensates the weight of the arm and of its configured load itself, continuously, so
-  the candidate models do too (MuJoCo's ``gravcomp`` on every body, the payload's included, as franka-sim
-  does) and the payload shows in the arm's inertia only.
+  gravity: the robot compensates the weight of its links and of the load it was told of (the bridge sets
+  the run's robot file's payload with setLoad) itself, continuously. So the candidate models hold their
+  links up (MuJoCo's ``gravcomp``) and let a payload weigh, and the torques that held a configured load up
+  are added to the logged ones (``configured_load_torques``): a payload nobody configured shows in its
+  weight and its inertia both.
 
 A log with ``state_raw`` is read from it (1 kHz, on the robot's own clock, which its samples carry), else from
 ``state``. Sample times are the stamps put on the sampling period's grid (exact in lockstep; the wall clock's
@@ -70,6 +72,7 @@ FRICTION_MAX = 10.0  # N m, and at most a quarter of the joint's torque limit
 MASS_MAX = 5.0  # kg
 COM_MAX = 0.2  # m, each axis
 DELAY_MAX_MS = 10.0
+DEAD_COLUMN = 1e-7  # a Jacobian column this small against the largest: the parameter moves nothing
 MIN_SPREAD = 1e-3  # rad, rad/s: the residual's scale for a signal that hardly moves
 AXES = "xyz"
 PAYLOAD_NAMES = {"payload[0]": "payload_mass", **{f"payload[{i + 1}]": f"payload_com_{a}" for i, a in enumerate(AXES)}}
@@ -181,8 +184,30 @@ def read_record(path: Path, robot: Robot, bodies: Robot | None = None,
     q, dq, tau = states.q[idx], states.dq[idx], states.effort[idx]
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq)) and np.all(np.isfinite(tau))):
         raise LogError(f"{path}: {channel} holds NaN or infinite values")
+    if raw:
+        tau = tau + configured_load_torques(sc.robot, q)
     return Record(path.parent.name if path.name == "run.mcap" else path.stem, path, k[keep], q, dq, tau, period, dt,
                   channel)
+
+
+def configured_load_torques(spec, q: np.ndarray) -> np.ndarray:
+    """(N, nq): the torques with which an FR3 held up the payload its run's robot file configured (the bridge
+    tells the FCI of it, which compensates its weight beside the links'), at the logged joints; zeros
+    without one. ``state_raw``'s tau_J_d lacks them as it lacks the links' weight; the candidate models
+    compensate the links (gravcomp) but let a payload weigh, so these are added back."""
+    from harness.contract.robot_file import payload_of
+    from harness.model.dynamics import gravity, pin_robot
+
+    out = np.zeros_like(q)
+    load = payload_of(spec)
+    if load is None:
+        return out
+    rf = robot_file(spec)
+    held = pin_robot(load_robot(rf.model_copy(update={"dynamics": Dynamics(payload=load)})))
+    bare = pin_robot(load_robot(rf.model_copy(update={"dynamics": None})))
+    for k in range(len(q)):
+        out[k] = gravity(held, q[k]) - gravity(bare, q[k])
+    return out
 
 
 # ------------------------------------------------------------------------------ the model and its parameters
@@ -197,7 +222,7 @@ def _payload_body(spec: mujoco.MjSpec, robot: Robot):
     body = next((b for b in spec.bodies if b.name == PAYLOAD_BODY), None)
     if body is None:
         site = next(s for s in spec.sites if s.name == robot.ee_frame)
-        body = site.parent.add_body(name=PAYLOAD_BODY, explicitinertial=True, gravcomp=site.parent.gravcomp)
+        body = site.parent.add_body(name=PAYLOAD_BODY, explicitinertial=True, gravcomp=0.0)
     return body
 
 
@@ -229,9 +254,9 @@ def problem(robot: Robot, kinds: Sequence[str], dt: float, gravcomp: bool = Fals
 
     spec = mujoco.MjSpec.from_file(str(robot.model_path))
     spec.option.timestep = dt
-    if gravcomp:
+    if gravcomp:  # the links' weight; a payload's weighs (read_record adds what the arm was told to hold)
         for body in spec.bodies:
-            body.gravcomp = 1.0
+            body.gravcomp = 0.0 if body.name == PAYLOAD_BODY else 1.0
     m = spec.compile()
     n = robot.nq
     jids = [m.joint(j).id for j in robot.joint_names]
@@ -256,11 +281,18 @@ def problem(robot: Robot, kinds: Sequence[str], dt: float, gravcomp: bool = Fals
                 else:
                     setattr(j, kind, float(p.value[0]))
             params.add(sysid.Parameter(f"{kind}_{name}", base[kind][i], 0.0, upper[kind][i], modifier=modify))
-    if "payload" in kinds:  # one parameter, [mass, com x, y, z]: its modifier places the whole body
+    if "payload" in kinds:
+        # one parameter, [mass, its first moment m c (x, y, z)]: the payload's weight is linear in these (in
+        # mass and centre it is a product, and a fit from a light guess at the site walked the centre to its
+        # bounds and the mass to 0); its modifier places the whole body, at c = m c / m (estimates_of)
         def payload(s, p):
-            _set_payload(s, robot, float(p.value[0]), np.asarray(p.value[1:], float))
-        params.add(sysid.Parameter("payload", [base["payload_mass"][0], *base["payload_com"]],
-                                   [0.0, -COM_MAX, -COM_MAX, -COM_MAX], [MASS_MAX, COM_MAX, COM_MAX, COM_MAX],
+            mass = float(p.value[0])
+            com = np.clip(np.asarray(p.value[1:], float) / max(mass, 1e-6), -COM_MAX, COM_MAX)
+            _set_payload(s, robot, mass, com)
+        m0 = base["payload_mass"][0]
+        moment = MASS_MAX * COM_MAX
+        params.add(sysid.Parameter("payload", [m0, *(m0 * base["payload_com"])],
+                                   [0.0, -moment, -moment, -moment], [MASS_MAX, moment, moment, moment],
                                    modifier=payload))
     if "delay" in kinds:  # not a model parameter: the rollout shifts the torques (Windows.rollout)
         params.add(sysid.Parameter("delay_ms", base["delay_ms"][0], 0.0, DELAY_MAX_MS))
@@ -491,6 +523,44 @@ def _rms_q(residual_fn, x, params, windows: list[Windows]) -> float:
     return float(np.sqrt(np.mean(e ** 2)))
 
 
+def intervals(residuals: list[np.ndarray], jac: np.ndarray) -> np.ndarray:
+    """Each parameter's 95 % half-width (sysid.calculate_intervals), inf for one that does not move the
+    residual at all (a payload's centre when its mass is 0): such a column makes the covariance singular,
+    and sysid then gives inf to parameters the data determine well too (measured: a joint's damping and the
+    delay, on an arm without a payload)."""
+    from mujoco import sysid
+
+    half = np.full(jac.shape[1], np.inf)
+    if not np.all(np.isfinite(jac)):
+        return half
+    norms = np.linalg.norm(jac, axis=0)
+    live = norms > DEAD_COLUMN * norms.max() if norms.max() > 0 else np.zeros(len(norms), bool)
+    if live.any():
+        try:
+            _, half[live] = sysid.calculate_intervals(residuals, jac[:, live])
+        except np.linalg.LinAlgError:  # no covariance at all: nothing is identified
+            pass
+    return half
+
+
+def estimates_of(names: list[str], x, half, lo, hi, x0) -> dict[str, Estimate]:
+    """The estimates by name; the payload's first moment turned into its centre, c = (m c) / m, its interval
+    the moment's over the mass (the mass's own uncertainty left out: it is the better determined)."""
+    out = {}
+    for i, raw in enumerate(names):
+        name = PAYLOAD_NAMES.get(raw, raw)
+        out[name] = Estimate(name, float(x[i]), float(half[i]), float(lo[i]), float(hi[i]), float(x0[i]))
+    mass = out.get("payload_mass")
+    if mass is not None:
+        for a in AXES:
+            e = out[f"payload_com_{a}"]
+            light = mass.value <= 1e-6
+            out[e.name] = Estimate(e.name, 0.0 if light else e.value / mass.value,
+                                   math.inf if light else e.half / mass.value, -COM_MAX, COM_MAX,
+                                   e.start / mass.start if mass.start > 0 else 0.0)
+    return out
+
+
 def fit(fit_records: list[Record], val_records: list[Record], robot: Robot, kinds: Sequence[str], *,
         window_s: float = WINDOW_S, say: Callable[[str], None] = lambda s: None, report: bool = True,
         max_iters: int = MAX_ITERS) -> Calibration:
@@ -576,20 +646,12 @@ def fit(fit_records: list[Record], val_records: list[Record], robot: Robot, kind
     jac = np.asarray(mjmin.jacobian_fd(residual=flat, x=x.reshape(-1, 1), r=r0, eps=np.finfo(float).eps ** 0.5,
                                        n_res=0, bounds=[lo.reshape(-1, 1), hi.reshape(-1, 1)])[0], dtype=float)
     opt_params.update_from_vector(x)
-    half = np.full(x.size, np.inf)
-    if np.all(np.isfinite(jac)) and np.any(jac):
-        try:
-            _, half = sysid.calculate_intervals(residuals, jac)
-        except np.linalg.LinAlgError:  # no covariance at all: nothing is identified
-            pass
+    half = intervals(residuals, jac)
     after = _rms_q(fit_fn, x, opt_params, fit_w)
     val_after = _rms_q(val_fn, x, opt_params, val_w) if val_w else None
     say(f"calibrate: fitted: rollout error {after * 1e3:.3g} mrad rms on the fitting logs"
         + (f", {val_after * 1e3:.3g} mrad on the validation logs" if val_w else ""))
-    names = [PAYLOAD_NAMES.get(n, n) for n in opt_params.get_non_frozen_parameter_names()]
-    estimates = {}
-    for i, name in enumerate(names):
-        estimates[name] = Estimate(name, float(x[i]), float(half[i]), float(lo[i]), float(hi[i]), float(x0[i]))
+    estimates = estimates_of(opt_params.get_non_frozen_parameter_names(), x, half, lo, hi, x0)
     cal = Calibration(robot, prob.kinds, estimates, prob.base, [str(r.path) for r in fit_records],
                       [str(r.path) for r in val_records], (before, after),
                       (val_before, val_after) if val_w else None, iterations[0])
