@@ -130,10 +130,14 @@ def test_the_derived_channels_draw_the_arm_its_paths_its_error_and_the_events(wa
     (urdf, *_) = seen.messages[live.ROBOT_DESCRIPTION]
     text = TYPES.deserialize_cdr(urdf, "std_msgs/msg/String").data
     assert text.startswith("<?xml") and text.count("<joint ") == 3 and 'type="revolute"' in text
-    assert len(seen.messages[live.TF]) >= 0.95 * len(read_log(log_path).states)
+    # the pose, torques and error at most 50 a second (the run's 100 states a second: every second or third)
+    st = read_log(log_path).states
+    most = min(len(st), (st.stamp_ns[-1] - st.stamp_ns[0]) / live.DERIVED_PERIOD_NS + 2)
+    assert most / 2 <= len(seen.messages[live.TF]) <= most, (len(seen.messages[live.TF]), len(st))
+    assert len(seen.messages[live.TORQUE]) == len(seen.messages[live.TF])
     assert len(seen.messages[live.EE_PATHS]) >= 5  # the reference once a second, the actual path at 10 Hz
     errors = [json.loads(p)["error_mm"] for p in seen.messages[live.EE_ERROR]]
-    assert len(errors) > 150 and 0 <= np.median(errors) < 20
+    assert len(errors) > 0.9 * most / 2 and 0 <= np.median(errors) < 20
     torque = json.loads(seen.messages[live.TORQUE][-1])
     assert torque["limit"] and len(torque["ratio"]) == 3
     logs = seen.messages[live.LOG]

@@ -271,7 +271,10 @@ class ReplayRows:
     switch_s: np.ndarray
 
 
-def replay_rows(log: RunLog, model: Robot, scenario: Scenario) -> ReplayRows:
+def replay_rows(log: RunLog, held: Robot, scenario: Scenario) -> ReplayRows:
+    """The rows to replay; ``held``: the arm the run drove (its robot), whose gravity, the links' and its
+    configured payload's, the arm itself added to ``state_raw``'s tau_J_d (a payload it was not told of weighs
+    on the replayed model as on the arm)."""
     if len(log.states_raw) > 1:
         st, source = log.states_raw, wire.STATE_RAW
         # one robot cycle: on the robot's own clock where the samples carry it (an arm or emulator slower than
@@ -290,8 +293,8 @@ def replay_rows(log: RunLog, model: Robot, scenario: Scenario) -> ReplayRows:
     order = order[keep]
     stamps = st.stamp_ns[order]
     q, tau = st.q[order], tau[order]
-    if source == wire.STATE_RAW:  # the model's gravity at the pose each cycle's command was written from
-        pr = pin_robot(model)
+    if source == wire.STATE_RAW:  # the arm's own gravity at the pose each cycle's command was written from
+        pr = pin_robot(held)
         g = np.array([gravity(pr, x) for x in q])
         tau = tau + np.vstack([g[:1], g[:-1]])
     switch = np.zeros(len(order))
@@ -315,7 +318,7 @@ def replay_errors(log: RunLog, robot: Robot, *, horizons_s: tuple[float, ...] = 
     scenario = _scenario(log)
     own = log_robot(log)
     same_robot(log.path, own, f"--robot {robot.name}", robot)
-    rows = replay_rows(log, robot, scenario)
+    rows = replay_rows(log, own, scenario)
     source, dt, seq, q, dq, tau = rows.source, rows.dt_s, rows.seq, rows.q, rows.dq, rows.tau
     rate = physics_rate_hz or scenario.physics_rate_hz
     sub = max(1, round(dt * rate))

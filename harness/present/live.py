@@ -18,7 +18,9 @@ What a viewer gets (topics fixed, the run's namespace left out, so one layout se
 Off the run's path: the runner's session already hears every channel the recorder records; the view
 declares its own subscribers on exactly those keys (so nothing new crosses the wire) with Zenoh ring
 buffers (no Python runs on Zenoh's threads for it, and a full buffer drops the view's oldest samples,
-never the recorder's), drained by a thread of its own. Each viewer has a bounded backlog in the SDK
+never the recorder's), drained by a thread of its own; that thread and the SDK's run at the lowest
+priority, and the derived channels (``/tf``, ``/hil/torque``, ``/hil/ee_error``) come at most 50 times a
+second, whatever the control rate. Each viewer has a bounded backlog in the SDK
 (``BACKLOG``): a slow one loses its own oldest messages, a vanished one nothing but its connection.
 Only samples that carry the run key's MAC are shown, as only those are recorded.
 """
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import collections
 import math
+import os
 import queue
 import struct
 import threading
@@ -76,6 +79,9 @@ QUEUE_SAMPLES = 4096  # fed samples (replay) likewise
 BACKLOG = 1024  # per viewer, in the SDK: the oldest data message goes when it is full
 PATH_POINTS = 2000  # of the actual path shown (20 s at 100 Hz); the reference is drawn whole
 SCENE_PERIOD_S = 0.1  # the actual path is redrawn this often
+# the arm's pose, torques and tracking error at most this often (a screen draws 60 frames a second): at the
+# control rate, their FK and JSON were most of the view's CPU, taken from the run's processes on a small host
+DERIVED_PERIOD_NS = 20_000_000
 RESEND_PERIOD_S = 1.0  # the description and the reference path again, for viewers that joined late
 POLL_S = 0.005
 LINK_RADIUS_M = 0.02
@@ -209,11 +215,14 @@ class LiveView:
         self.reference_ee = None if reference_ee is None else np.asarray(reference_ee)[::step]
         self.context = foxglove.Context()
         self._viewer = threading.Event()  # a viewer subscribed to the states
+        before = _threads()
         try:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context,
                                                 message_backlog_size=BACKLOG, server_listener=_Listener(self._viewer))
         except Exception as exc:  # the SDK's own error, e.g. the port is taken
             raise RunError(f"--live {host}:{port}: cannot listen: {exc}") from None
+        for tid in _threads() - before:  # the SDK's own threads (those they start inherit it)
+            _yield_cpu(tid)
         ctx = self.context
         self.wire_channels = {
             c: foxglove.Channel(topic(c), message_encoding="cdr", context=ctx,
@@ -236,6 +245,7 @@ class LiveView:
         self._ee_by_seq: collections.OrderedDict[int, np.ndarray] = collections.OrderedDict()
         self._drawn = 0
         self._last_scene = self._last_resend = 0.0
+        self._last_derived = -DERIVED_PERIOD_NS
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
         self._thread.start()
@@ -296,6 +306,7 @@ class LiveView:
     # ------------------------------------------------------------------ the view's thread
 
     def _run(self) -> None:
+        _yield_cpu(threading.get_native_id())
         while True:
             busy = self._drain()
             self._redraw()
@@ -364,6 +375,9 @@ class LiveView:
                          log_time=t)
 
     def _state(self, msg: wire.JointState, seq: int, t: int) -> None:
+        if t - self._last_derived < DERIVED_PERIOD_NS:
+            return
+        self._last_derived = t
         q = np.asarray(msg.position)
         if q.shape != (self.arm.pr.model.nq,) or not np.all(np.isfinite(q)):
             return
@@ -425,6 +439,22 @@ def view_of_log(path, host: str, port: int) -> LiveView:
     ref = log.attachments.get("reference.npz")
     return LiveView(load_robot(scenario.robot), read_reference(ref).ee if ref else None, host=host, port=port,
                     name=scenario.name)
+
+
+def _threads() -> set[int]:
+    try:
+        return {int(t) for t in os.listdir("/proc/self/task")}
+    except OSError:  # not Linux: no per-thread priorities to set either
+        return set()
+
+
+def _yield_cpu(tid: int) -> None:
+    """The lowest priority for one of the view's threads: they serve a person's eyes, and on a small host
+    the run's plant and controller processes must not wait for them (Linux: a thread's nice value is its own)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, tid, 19)
+    except (OSError, AttributeError):
+        pass
 
 
 def _path(name: str, pts: np.ndarray, color: Color) -> SceneEntity:
