@@ -561,10 +561,68 @@ def estimates_of(names: list[str], x, half, lo, hi, x0) -> dict[str, Estimate]:
     return out
 
 
+def _windows(records: list[Record], model: mujoco.MjModel, window_s: float, what: str,
+             say: Callable[[str], None]) -> list[Windows]:
+    out = []
+    for r in records:
+        w = windows_of(r, model, window_s)
+        if w is None:
+            say(f"calibrate: {r.name}: shorter than one {window_s:g} s window without a gap, left out")
+            continue
+        out.append(w)
+    if not out:
+        raise LogError(f"no {what} log holds a {window_s:g} s window of contiguous states")
+    return out
+
+
+def _residual_over(windows: list[Windows], build: Callable, n_threads: int) -> Callable:
+    """sysid's residual function over ``windows``: per window, its residual, predictions and measurements."""
+    from mujoco import sysid
+
+    def residual_fn(x, params, return_pred_all=False):
+        res, preds, recs = [], [], []
+        for w in windows:
+            r, p, m = sysid.model_residual(x, params, build, w.seq.measured_rollout[0],
+                                           modify_residual=w.residual, custom_rollout=w.rollout,
+                                           n_threads=n_threads, return_pred_all=return_pred_all)
+            res.append(r)
+            preds.append(p)
+            recs.append(m)
+        return res, preds, recs
+    return residual_fn
+
+
+def _jacobian_at(fit_fn: Callable, x: np.ndarray, params, residuals: list[np.ndarray]) -> np.ndarray:
+    """The residual's Jacobian at the optimum itself (the optimizer's last one may be of the point before):
+    MuJoCo's finite differences within the bounds."""
+    from mujoco import minimize as mjmin
+
+    lo, hi = params.get_bounds()
+
+    def flat(xx):
+        r, _, _ = fit_fn(xx, params)
+        return np.concatenate(r)
+
+    r0 = np.concatenate(residuals).reshape(-1, 1)
+    jac = mjmin.jacobian_fd(residual=flat, x=x.reshape(-1, 1), r=r0, eps=np.finfo(float).eps ** 0.5, n_res=0,
+                            bounds=[lo.reshape(-1, 1), hi.reshape(-1, 1)])[0]
+    params.update_from_vector(x)  # the differences moved it
+    return np.asarray(jac, dtype=float)
+
+
+def _rollout_errors(stage: str, x, params, fit_fn, fit_w, val_fn, val_w,
+                    say: Callable[[str], None]) -> tuple[float, float | None]:
+    """The q rollout error on the fitting and the validation windows at ``x``, said in a line."""
+    on_fit = _rms_q(fit_fn, x, params, fit_w)
+    on_val = _rms_q(val_fn, x, params, val_w) if val_w else None
+    say(f"calibrate: {stage}: rollout error {on_fit * 1e3:.3g} mrad rms on the fitting logs"
+        + (f", {on_val * 1e3:.3g} mrad on the validation logs" if val_w else ""))
+    return on_fit, on_val
+
+
 def fit(fit_records: list[Record], val_records: list[Record], robot: Robot, kinds: Sequence[str], *,
         window_s: float = WINDOW_S, say: Callable[[str], None] = lambda s: None, report: bool = True,
         max_iters: int = MAX_ITERS) -> Calibration:
-    from mujoco import minimize as mjmin
     from mujoco import sysid
 
     logging.getLogger("absl").setLevel(logging.ERROR)  # sysid's own warnings: the lines below say what counts
@@ -574,55 +632,25 @@ def fit(fit_records: list[Record], val_records: list[Record], robot: Robot, kind
                        "calibrate them separately")
     prob = problem(robot, kinds, dt, gravcomp=channel == wire.STATE_RAW)
     model0 = prob.spec.compile()
-
-    def cut(records: list[Record], what: str) -> list[Windows]:
-        out = []
-        for r in records:
-            w = windows_of(r, model0, window_s)
-            if w is None:
-                say(f"calibrate: {r.name}: shorter than one {window_s:g} s window without a gap, left out")
-                continue
-            out.append(w)
-        if not out:
-            raise LogError(f"no {what} log holds a {window_s:g} s window of contiguous states")
-        return out
-
-    fit_w = cut(fit_records, "fitting")
-    val_w = cut(val_records, "validation") if val_records else []
-    n_threads = max(1, min(os.cpu_count() or 1, 4))
+    fit_w = _windows(fit_records, model0, window_s, "fitting", say)
+    val_w = _windows(val_records, model0, window_s, "validation", say) if val_records else []
 
     def build(params, spec=None):  # model_residual passes the parameters, the report the spec too
         return sysid.apply_param_modifiers(params, prob.spec if spec is None else spec)
-
-    def residual_over(windows: list[Windows]):
-        def residual_fn(x, params, return_pred_all=False):
-            res, preds, recs = [], [], []
-            for w in windows:
-                r, p, m = sysid.model_residual(x, params, build, w.seq.measured_rollout[0],
-                                               modify_residual=w.residual, custom_rollout=w.rollout,
-                                               n_threads=n_threads, return_pred_all=return_pred_all)
-                res.append(r)
-                preds.append(p)
-                recs.append(m)
-            return res, preds, recs
-        return residual_fn
 
     for w in fit_w + val_w:
         ctrl = sysid.TimeSeries(w.record.k * w.record.period, w.record.tau)
         w.seq = sysid.ModelSequences(w.record.name, prob.spec, w.record.name, w.initial[0], ctrl, w.measured,
                                      allow_missing_sensors=True)
-    fit_fn, val_fn = residual_over(fit_w), residual_over(val_w)
+    n_threads = max(1, min(os.cpu_count() or 1, 4))
+    fit_fn, val_fn = _residual_over(fit_w, build, n_threads), _residual_over(val_w, build, n_threads)
     params = prob.params
     params.move_off_bounds()  # a start on a bound (no armature, no payload) can stall there
     x0 = params.as_vector()
     n_windows = sum(len(w.starts) for w in fit_w)
     say(f"calibrate: {robot.name}: {params.size} parameters ({', '.join(prob.kinds)}) on {len(fit_w)} fitting "
         f"log(s), {n_windows} windows of {window_s:g} s; {len(val_w)} validation log(s)")
-    before = _rms_q(fit_fn, x0, params, fit_w)
-    val_before = _rms_q(val_fn, x0, params, val_w) if val_w else None
-    say(f"calibrate: start: rollout error {before * 1e3:.3g} mrad rms on the fitting logs"
-        + (f", {val_before * 1e3:.3g} mrad on the validation logs" if val_w else ""))
-
+    before = _rollout_errors("start", x0, params, fit_fn, fit_w, val_fn, val_w, say)
     iterations = [0]
 
     def progress(trace) -> None:
@@ -634,27 +662,14 @@ def fit(fit_records: list[Record], val_records: list[Record], robot: Robot, kind
                                             iter_callback=progress, output=quiet)
     x = opt_params.as_vector()
     residuals, _, _ = fit_fn(x, opt_params)
-    # the Jacobian at the optimum itself (the optimizer's last one may be of the point before), MuJoCo's finite
-    # differences within the bounds
-    lo, hi = opt_params.get_bounds()
-
-    def flat(xx):
-        r, _, _ = fit_fn(xx, opt_params)
-        return np.concatenate(r)
-
-    r0 = np.concatenate(residuals).reshape(-1, 1)
-    jac = np.asarray(mjmin.jacobian_fd(residual=flat, x=x.reshape(-1, 1), r=r0, eps=np.finfo(float).eps ** 0.5,
-                                       n_res=0, bounds=[lo.reshape(-1, 1), hi.reshape(-1, 1)])[0], dtype=float)
-    opt_params.update_from_vector(x)
+    jac = _jacobian_at(fit_fn, x, opt_params, residuals)
     half = intervals(residuals, jac)
-    after = _rms_q(fit_fn, x, opt_params, fit_w)
-    val_after = _rms_q(val_fn, x, opt_params, val_w) if val_w else None
-    say(f"calibrate: fitted: rollout error {after * 1e3:.3g} mrad rms on the fitting logs"
-        + (f", {val_after * 1e3:.3g} mrad on the validation logs" if val_w else ""))
+    after = _rollout_errors("fitted", x, opt_params, fit_fn, fit_w, val_fn, val_w, say)
+    lo, hi = opt_params.get_bounds()
     estimates = estimates_of(opt_params.get_non_frozen_parameter_names(), x, half, lo, hi, x0)
     cal = Calibration(robot, prob.kinds, estimates, prob.base, [str(r.path) for r in fit_records],
-                      [str(r.path) for r in val_records], (before, after),
-                      (val_before, val_after) if val_w else None, iterations[0])
+                      [str(r.path) for r in val_records], (before[0], after[0]),
+                      (before[1], after[1]) if val_w else None, iterations[0])
     if report:
         initial = params.copy()
         initial.update_from_vector(x0)

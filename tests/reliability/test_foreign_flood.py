@@ -97,7 +97,10 @@ def test_a_flood_of_foreign_messages_of_any_size_is_counted_and_the_run_still_sc
     @given(MESSAGES)
     def one_run(messages):
         with tempfile.TemporaryDirectory(prefix="hil-flood-") as tmp:
-            data = {**yaml.safe_load(CT.read_text()), "clock": clock, "duration_s": 3.0, "watchdog_ms": 200}
+            # lockstep runs ~15x real time: 30 s of it lasts about as long as 3 s of realtime, long enough for
+            # the stranger to link up and flood (3 s could end before its first put on a loaded machine)
+            duration = 3.0 if clock == "realtime" else 30.0
+            data = {**yaml.safe_load(CT.read_text()), "clock": clock, "duration_s": duration, "watchdog_ms": 200}
             sc = Path(tmp) / "s.yaml"
             sc.write_text(yaml.safe_dump(data))
             stop, sent, errors = threading.Event(), [0], []
