@@ -107,7 +107,7 @@ def step_with_the_stream() -> None:
     took 1000 steps, so 21 % of consecutive states were two physics steps apart and 1 % none, and a state's
     time (its message id, which libfranka reads as the robot's time) ran 14 % slower than the arm it
     describes. A real FR3's state time is the clock its joints move on; a calibration fitted on the stock
-    emulator measures the stream's pacing as if it were the arm (rotor inertia came out 15-40 % low).
+    emulator measures the stream's pacing as if it were the arm (rotor inertia came out 13-47 % low).
 
     So: while a client's state stream runs, each state it takes from the physics first steps the physics
     once under the latest command (and publishes the result), in the stream's thread; franka-sim's own

@@ -49,7 +49,7 @@ from harness.contract.robot_file import Payload, builtin_base, payload_of
 from harness.model.dynamics import pin_robot
 from harness.model.monitor import CriterionMonitor
 from harness.model.reference import load_reference
-from harness.model.robots import PAYLOAD_RADIUS_M, load_robot
+from harness.model.robots import load_robot, payload_inertia
 from harness.transport.endpoint import PlantEndpoint
 from harness.transport.node import EVENT_GAP_NS, Node, parse_node_command
 
@@ -99,7 +99,7 @@ def configure_load(robot, payload: Payload | None) -> None:
     effector configured in Desk is another, separate load."""
     mass = payload.mass if payload is not None else 0.0
     com = list(payload.com) if payload is not None else [0.0, 0.0, 0.0]
-    inertia = 0.4 * mass * PAYLOAD_RADIUS_M ** 2  # the small solid sphere harness.model.robots welds on
+    inertia = payload_inertia(mass)  # the small solid sphere harness.model.robots welds on
     robot.set_load(mass, com, [inertia, 0.0, 0.0, 0.0, inertia, 0.0, 0.0, 0.0, inertia])
 
 

@@ -54,7 +54,7 @@ from harness.contract import wire
 from harness.contract.errors import HilError, LogError, ModelError
 from harness.contract.robot_file import Dynamics, RobotSpec, is_robot_path, robot_file, robot_label
 from harness.log.reader import read_log
-from harness.model.robots import PAYLOAD_BODY, PAYLOAD_RADIUS_M, Robot, load_robot
+from harness.model.robots import PAYLOAD_BODY, Robot, load_robot, payload_inertia
 
 if TYPE_CHECKING:
     from mujoco.sysid import ModelSequences, ParameterDict, TimeSeries
@@ -234,7 +234,7 @@ def _set_payload(spec: mujoco.MjSpec, robot: Robot, mass: float, com: np.ndarray
     body.pos = np.asarray(site.pos, float) + rot.reshape(3, 3) @ com
     body.mass = max(mass, 1e-9)  # MuJoCo wants a positive mass on a body with an inertial
     body.ipos = [0.0, 0.0, 0.0]
-    body.inertia = [0.4 * max(mass, 1e-9) * PAYLOAD_RADIUS_M ** 2] * 3
+    body.inertia = [payload_inertia(max(mass, 1e-9))] * 3
 
 
 @dataclass
@@ -283,8 +283,7 @@ def problem(robot: Robot, kinds: Sequence[str], dt: float, gravcomp: bool = Fals
             params.add(sysid.Parameter(f"{kind}_{name}", base[kind][i], 0.0, upper[kind][i], modifier=modify))
     if "payload" in kinds:
         # one parameter, [mass, its first moment m c (x, y, z)]: the payload's weight is linear in these (in
-        # mass and centre it is a product, and a fit from a light guess at the site walked the centre to its
-        # bounds and the mass to 0); its modifier places the whole body, at c = m c / m (estimates_of)
+        # mass and centre it is a product); its modifier places the whole body, at c = m c / m (estimates_of)
         def payload(s, p):
             mass = float(p.value[0])
             com = np.clip(np.asarray(p.value[1:], float) / max(mass, 1e-6), -COM_MAX, COM_MAX)

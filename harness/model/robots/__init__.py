@@ -117,6 +117,11 @@ PAYLOAD_BODY = "hil_payload"
 PAYLOAD_RADIUS_M = 0.01
 
 
+def payload_inertia(mass: float) -> float:
+    """The payload's principal moment of inertia (each axis), kg m^2: a solid sphere of PAYLOAD_RADIUS_M."""
+    return 0.4 * mass * PAYLOAD_RADIUS_M ** 2
+
+
 @functools.lru_cache(maxsize=64)
 def _with_dynamics(robot: Robot, dynamics_json: str, label: str) -> Robot:
     """``robot`` with a ``dynamics`` block applied to its MJCF (harness.contract.robot_file.Dynamics): joint
@@ -142,7 +147,7 @@ def _with_dynamics(robot: Robot, dynamics_json: str, label: str) -> Robot:
         rot = np.zeros(9)
         mujoco.mju_quat2Mat(rot, np.asarray(site.quat, float))
         pos = np.asarray(site.pos, float) + rot.reshape(3, 3) @ np.asarray(dyn.payload.com, float)
-        inertia = 0.4 * dyn.payload.mass * PAYLOAD_RADIUS_M ** 2
+        inertia = payload_inertia(dyn.payload.mass)
         site.parent.add_body(name=PAYLOAD_BODY, pos=pos, mass=dyn.payload.mass, ipos=[0.0, 0.0, 0.0],
                              inertia=[inertia] * 3, explicitinertial=True)
     text = spec.to_xml()
