@@ -1,18 +1,22 @@
 """A new arm through the learning pipeline with nothing but defaults: collect, train, track.
 
-    .venv/bin/python bench/new_arm.py [--arms panda ur5 kinova] [--trajectories 60] [--out bench/out/new_arm]
+    .venv/bin/python bench/new_arm.py [--arms panda ur5 ...] [--trajectories 60] [--out bench/out/new_arm]
 
-Each arm is a URDF of the public example-robot-data package (the panda with its two fingers locked, the
-UR5 with its gripper welded on, the Kinova Jaco 2 with its fixed fingers), used exactly as the README's
-"Using your own arm" says: the same commands a user types, no option besides the arm and the folders.
+Each arm is a URDF of the public example-robot-data package, every fixed-base manipulator it has: the panda
+(its two fingers locked), the UR3, UR5 (its gripper welded on) and UR10, the Kinova Jaco 2, the Unitree Z1 and
+the SO-101 (their grippers locked), used exactly as the README's "Using your own arm" says: the same commands a
+user types, no option besides the arm and the folders; the path and the disturbance are sized by the arm's
+own reach and torque limits in the scenario file ("3%", "20%"), not per arm.
 
     hil collect --robot ARM.urdf --trajectories K --jobs 2 --out DATA
-    hil train --data DATA --model momentum --out MODEL        (prints the fitness report)
-    hil run SCENARIO    controller {kind: koopman_mpc, model: MODEL}, a 10 s hypotrochoid (c 0.03 m) around
-                        the home pose, without disturbance (d0) and with 10 Nm on every joint from 2 s (d2)
+    hil train --data DATA --model momentum --out MODEL        (prints the fitness report, chooses the gain)
+    hil run SCENARIO    controller {kind: koopman_mpc, model: MODEL}, a 10 s hypotrochoid (c: 3% of the reach)
+                        around the home pose, without disturbance (d0) and with 20% of the arm's smallest
+                        torque limit on every joint from 2 s (d2)
 
-Prints one table (collect and train wall time, the fitness verdict, EE RMSE d0/d2) and writes it to
-bench/new_arm.md with each run's plot under OUT.
+Prints one table (collect and train wall time, the fitness verdict and the gain it chose, EE RMSE d0/d2
+against the bar: 10 mm, and 2 % of the reach for an arm under 0.5 m) and writes it to bench/new_arm.md with
+each run's plot under OUT.
 """
 
 from __future__ import annotations
@@ -35,10 +39,17 @@ ERD = Path(str(importlib.metadata.distribution("example-robot-data").locate_file
     "cmeel.prefix/share/example-robot-data/robots")))
 ARMS = {
     "panda": ERD / "panda_description/urdf/panda.urdf",
+    "ur3": ERD / "ur_description/urdf/ur3_robot.urdf",
     "ur5": ERD / "ur_description/urdf/ur5_gripper.urdf",
+    "ur10": ERD / "ur_description/urdf/ur10_robot.urdf",
     "kinova": ERD / "kinova_description/robots/kinova.urdf",
+    "z1": ERD / "z1_description/urdf/z1.urdf",
+    "so101": ERD / "so_arm_description/urdf/so101.urdf",
 }
-TARGET_M = 0.010  # the bar: 10 mm under a 10 Nm joint torque
+PATH_C = "3%"  # of the arm's reach
+TORQUE = "20%"  # of the arm's smallest joint torque limit, on every joint
+TARGET_M = 0.010  # the bar: 10 mm free and under the disturbance ...
+SMALL_ARM_M, SMALL_SHARE = 0.5, 0.02  # ... and 2 % of the reach for an arm under 0.5 m
 
 
 def hil(*args: str, cwd: Path) -> tuple[float, subprocess.CompletedProcess]:
@@ -51,13 +62,27 @@ def scenario(folder: Path, arm: str, urdf: str, model: str, disturbed: bool) -> 
     data = {
         "name": f"{arm}_{'d2' if disturbed else 'd0'}", "robot": urdf, "duration_s": 10.0,
         "controller": {"kind": "koopman_mpc", "model": model},
-        "path": {"kind": "hypotrochoid", "c": 0.03, "period_s": 10.0, "plane": "xy"},
+        "path": {"kind": "hypotrochoid", "c": PATH_C, "period_s": 10.0, "plane": "xy"},
     }
     if disturbed:
-        data["disturbances"] = [{"kind": "joint_torque", "torque": 10.0, "onset_s": 2.0}]
+        data["disturbances"] = [{"kind": "joint_torque", "torque": TORQUE, "onset_s": 2.0}]
     path = folder / f"{data['name']}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
+
+
+def arm_facts(urdf: Path) -> dict:
+    """The arm's joints, reach, disturbance (Nm) and bar, as the scenario's shares resolve them."""
+    from harness.contract.percent import share_of
+    from harness.model.dynamics import pin_robot
+    from harness.model.ik import arm_reach
+    from harness.model.robots import load_robot
+
+    robot = load_robot(str(urdf))
+    reach = arm_reach(pin_robot(robot))[1]
+    bar = min(TARGET_M, SMALL_SHARE * reach) if reach < SMALL_ARM_M else TARGET_M
+    return {"joints": robot.nq, "reach_m": reach, "torque_nm": share_of(TORQUE, float(min(robot.tau_max))),
+            "c_m": share_of(PATH_C, reach), "bar_m": bar}
 
 
 def one_arm(arm: str, trajectories: int, out: Path) -> dict:
@@ -66,7 +91,7 @@ def one_arm(arm: str, trajectories: int, out: Path) -> dict:
     folder.mkdir(parents=True)
     urdf = folder / ARMS[arm].name
     urdf.write_text(ARMS[arm].read_text())
-    row: dict = {"arm": arm, "urdf": str(ARMS[arm].relative_to(ERD))}
+    row: dict = {"arm": arm, "urdf": str(ARMS[arm].relative_to(ERD)), **arm_facts(urdf)}
     t, p = hil("collect", "--robot", urdf.name, "--trajectories", str(trajectories), "--jobs", "2", "--out", "data",
                cwd=folder)
     if p.returncode != 0:
@@ -78,6 +103,8 @@ def one_arm(arm: str, trajectories: int, out: Path) -> dict:
     row["train_s"] = t
     fitness = json.loads((folder / "model.fitness.json").read_text())
     row["fit"] = fitness["fit"]
+    row["gain"] = fitness.get("gain", "constant")
+    row["constant_reasons"] = (fitness.get("fallback_from") or {}).get("reasons", [])
     row["reasons"] = fitness["reasons"]
     row["gain_ratio"] = [round(g, 2) for g in fitness["gain_ratio"]]
     row["fitness_rmse_m"] = (fitness.get("closed_loop") or {}).get("ee_rmse_m")
@@ -96,27 +123,36 @@ def one_arm(arm: str, trajectories: int, out: Path) -> dict:
 def table(rows: list[dict], trajectories: int) -> str:
     lines = [f"# A new arm with default settings ({trajectories} trajectories)", "",
              "`bench/new_arm.py`: `hil collect`, `hil train`, `hil run` with nothing but the arm and the folders "
-             "(see its docstring). EE RMSE of a 10 s hypotrochoid (c 0.03 m) around the home pose; d2: 10 Nm on "
-             f"every joint from 2 s. The bar: {TARGET_M * 1e3:g} mm under d2.", "",
-             "| arm | URDF | collect (s) | train + fitness (s) | fitness | gain ratio per joint | EE RMSE d0 (mm) | "
-             "EE RMSE d2 (mm) | d2 <= 10 mm |",
-             "|---|---|---|---|---|---|---|---|---|"]
+             f"(see its docstring). EE RMSE of a 10 s hypotrochoid (c: {PATH_C} of the reach) around the home pose; "
+             f"d2: {TORQUE} of the arm's smallest torque limit on every joint from 2 s. The bar: "
+             f"{TARGET_M * 1e3:g} mm free and under d2, {SMALL_SHARE:.0%} of the reach for an arm under "
+             f"{SMALL_ARM_M:g} m (reach: harness.model.ik.arm_reach, the sum of the distances from joint to joint "
+             "to the end effector).", "",
+             "| arm | URDF | joints | reach (m) | c (mm) | d2 (Nm) | collect (s) | train + fitness (s) | fitness | "
+             "gain | gain ratio per joint | EE RMSE d0 (mm) | EE RMSE d2 (mm) | bar (mm) | met |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def mm(v):
         return "-" if v is None else f"{v * 1e3:.2f}"
 
     for r in rows:
+        head = (f"| {r['arm']} | {r['urdf']} | {r['joints']} | {r['reach_m']:.3g} | {r['c_m'] * 1e3:.1f} | "
+                f"{r['torque_nm']:.3g} |")
         if "error" in r:
-            lines.append(f"| {r['arm']} | {r['urdf']} | error: {r['error']} |")
+            lines.append(f"{head} error: {r['error']} |")
             continue
-        ok = r["d2_rmse_m"] is not None and r["d2_rmse_m"] <= TARGET_M
-        lines.append(f"| {r['arm']} | {r['urdf']} | {r['collect_s']:.0f} | {r['train_s']:.0f} | "
-                     f"{'FIT' if r['fit'] else 'UNFIT'} | {r['gain_ratio']} | {mm(r['d0_rmse_m'])} | "
-                     f"{mm(r['d2_rmse_m'])} | {'yes' if ok else 'no'} |")
+        ok = all(r[k] is not None and r[k] <= r["bar_m"] for k in ("d0_rmse_m", "d2_rmse_m")) and r["fit"]
+        lines.append(f"{head} {r['collect_s']:.0f} | {r['train_s']:.0f} | {'FIT' if r['fit'] else 'UNFIT'} | "
+                     f"{r['gain']} | {r['gain_ratio']} | {mm(r['d0_rmse_m'])} | {mm(r['d2_rmse_m'])} | "
+                     f"{r['bar_m'] * 1e3:.1f} | {'yes' if ok else 'no'} |")
     unfit = [r for r in rows if not r.get("fit", True)]
     if unfit:
         lines += ["", "What the fitness report said of the arms it called unfit:", ""]
         lines += [f"- {r['arm']}: {reason}" for r in unfit for reason in r["reasons"]]
+    fell = [r for r in rows if r.get("constant_reasons")]
+    if fell:
+        lines += ["", "Why `hil train` fell back from the paper's constant gain to the pose-scheduled one:", ""]
+        lines += [f"- {r['arm']}: {reason}" for r in fell for reason in r["constant_reasons"]]
     return "\n".join(lines) + "\n"
 
 

@@ -17,11 +17,12 @@ from pydantic import Field, model_validator
 
 from controller.geso import Geso
 from controller.koopman.model import KoopmanModel, ModelFileError, load_model
+from controller.koopman.schedule import choose, operating_points
 from controller.mpc import LinearMpc
 from harness.contract import vocabulary as vocab
 from harness.contract.controllers import ControllerConfig, register_controller
 from harness.contract.reference import JointReference
-from harness.model.dynamics import PinRobot, inverse_dynamics, mass_matrix, momentum, pin_robot
+from harness.model.dynamics import PinRobot, inverse_dynamics, inverse_mass_matrix, mass_matrix, momentum, pin_robot
 
 
 class KoopmanMpcSettings(ControllerConfig):
@@ -80,7 +81,8 @@ BANDWIDTH_PERIODS = 4  # auto weights: no joint's bandwidth above 2 pi / (this m
 DU_OVER_R = 10.0  # auto weights: the rate weight over the torque weight (the default 3R scenario's ratio)
 
 
-def auto_weights(model: KoopmanModel, q_weight: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def auto_weights(model: KoopmanModel, q_weight: float, dt: float, A: np.ndarray | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Torque and torque-rate weights per joint from the model's input gain.
 
     For joint j seen as a double integrator q'' = g_j u (g_j: the model's two-step q response to u over
@@ -91,10 +93,11 @@ def auto_weights(model: KoopmanModel, q_weight: float, dt: float) -> tuple[np.nd
     (BANDWIDTH_PERIODS dt): a quarter of the control rate (157 rad/s at 100 Hz) caps every joint, and the
     heavy joints keep R_FLOOR. Measured (bench/new_arm.py's arms, 10 s hypotrochoid): one bandwidth of 1/20
     of the rate for every joint (no floor) made the panda sluggish (36 mm); no cap (R_FLOOR everywhere) let
-    the UR5 and the panda under 10 Nm diverge (about 1 m).
+    the UR5 and the panda under 10 Nm diverge (about 1 m). ``A``: the model's at the pose planned at (a
+    scheduled model's; default: the file's).
     """
     nq = model.m
-    g = np.abs(np.diag((model.C @ model.A @ model.B)[:nq])) / (dt * dt)
+    g = np.abs(np.diag((model.C @ (model.A if A is None else A) @ model.B)[:nq])) / (dt * dt)
     g = np.where(g > 0, g, np.max(g) if np.any(g > 0) else 1.0)
     w = 2 * np.pi / (BANDWIDTH_PERIODS * dt)
     r = np.maximum(R_FLOOR, q_weight * g * g / w ** 4)
@@ -137,21 +140,18 @@ class KoopmanMpcController:
         n = 2 * nq
         S = spec.horizon
         self.S = S
-        r_w, du_w = auto_weights(self.model, spec.q_weight, dt)
-        if spec.r_weight != "auto":
-            r_w = np.full(nq, float(spec.r_weight))
-        if spec.du_weight != "auto":
-            du_w = np.full(nq, float(spec.du_weight))
-        self.weights = {"r_weight": r_w, "du_weight": du_w}
-        self.mpc = LinearMpc(
-            self.model.A, self.model.B, self.model.C, horizon=S,
-            q_weight=np.r_[np.full(nq, spec.q_weight), np.full(nq, spec.p_weight)],
-            r_weight=r_w, u_min=-robot.tau_max, u_max=robot.tau_max,
-            q_min=robot.q_min if spec.joint_limits else None, q_max=robot.q_max if spec.joint_limits else None,
-            blocks=spec.blocks, eps=spec.eps, max_iter=spec.max_iter, limit_stride=spec.limit_stride,
-            du_weight=du_w, offsets=self.OFFSETS)
-        self.geso = Geso(n, spec.k1, spec.k2, dt) if spec.observer else None
         self.dt = dt
+        if self.model.scheduled:  # the MPC at each operating point along the reference, built now (schedule.py)
+            diagonals = np.array([np.diag(m) for m in (inverse_mass_matrix(pr, q) for q in ref.q)])
+            kept, self._tolerance = operating_points(diagonals)
+            self._points = diagonals[kept]
+            plans = [self._plan_at(self.model.at_pose(inverse_mass_matrix(pr, ref.q[i]))) for i in kept]
+        else:
+            plans = [self._plan_at(self.model.A)]
+        self._plans = plans
+        self._point = 0
+        self._A, self.mpc, self.weights = plans[0]
+        self.geso = Geso(n, spec.k1, spec.k2, dt) if spec.observer else None
         # the reference in the model's state coordinates, once: x_ref = [q_ref, M(q_ref) dq_ref] or [q_ref, dq_ref]
         second = [momentum(pr, q, v) for q, v in zip(ref.q, ref.dq)] if self.momentum else ref.dq
         self.x_ref = np.hstack([ref.q, np.asarray(second)])
@@ -166,7 +166,7 @@ class KoopmanMpcController:
             self._tau_ahead = np.zeros((S, nq))
             self._u_ref = np.zeros((S, nq))  # the step's torque reference, reused: the step allocates no array
         self._e = np.zeros(self.model.N)
-        self._A_x = np.ascontiguousarray(self.model.C @ self.model.A)
+        self._A_x = np.ascontiguousarray(self.model.C @ self._A)
         self._B_x = np.ascontiguousarray(self.model.C @ self.model.B)
         self._x = np.zeros(n)
         self.info: StepInfo | None = None
@@ -175,6 +175,34 @@ class KoopmanMpcController:
         self.latency_aware = spec.delay_ms == "auto"
         self.plan_delay_s = 0.0 if self.latency_aware else spec.delay_ms / 1e3
         self.events: list[tuple[str, str, str]] = []
+
+    def _plan_at(self, A: np.ndarray) -> tuple[np.ndarray, LinearMpc, dict]:
+        """The MPC on the model with this A (its own at a pose, for a scheduled model), with its weights."""
+        spec, robot, nq = self.spec, self.pr.robot, self.pr.robot.nq
+        r_w, du_w = auto_weights(self.model, spec.q_weight, self.dt, A)
+        if spec.r_weight != "auto":
+            r_w = np.full(nq, float(spec.r_weight))
+        if spec.du_weight != "auto":
+            du_w = np.full(nq, float(spec.du_weight))
+        mpc = LinearMpc(
+            A, self.model.B, self.model.C, horizon=self.S,
+            q_weight=np.r_[np.full(nq, spec.q_weight), np.full(nq, spec.p_weight)],
+            r_weight=r_w, u_min=-robot.tau_max, u_max=robot.tau_max,
+            q_min=robot.q_min if spec.joint_limits else None, q_max=robot.q_max if spec.joint_limits else None,
+            blocks=spec.blocks, eps=spec.eps, max_iter=spec.max_iter, limit_stride=spec.limit_stride,
+            du_weight=du_w, offsets=self.OFFSETS)
+        return A, mpc, {"r_weight": r_w, "du_weight": du_w}
+
+    def _schedule(self, q: np.ndarray) -> None:
+        """Plan with the operating point nearest the measured pose (a scheduled model; schedule.choose)."""
+        i = choose(np.diag(inverse_mass_matrix(self.pr, q)), self._points, self._point, self._tolerance)
+        if i == self._point:
+            return
+        previous = self.mpc
+        self._point = i
+        self._A, self.mpc, self.weights = self._plans[i]
+        self.mpc._prev = previous._prev  # the plan in force carries over: a fallback shifts it, not zeros
+        np.dot(self.model.C, self._A, out=self._A_x)
 
     def _plan_offsets(self, x: np.ndarray, k: int) -> np.ndarray | None:
         """Per-step terms (S, n) added to the predicted x along the horizon; none here."""
@@ -212,6 +240,8 @@ class KoopmanMpcController:
             self.info = StepInfo(self.geso.d_hat.copy() if self.geso is not None else np.zeros(0),
                                  np.full(n, np.nan), 0.0, "non-finite data")
             return u
+        if self.model.scheduled:
+            self._schedule(q)
         z = self.model.lift(x)
         if self.geso is not None:
             d_hat = self.geso.correct(x)
@@ -226,9 +256,9 @@ class KoopmanMpcController:
             Bu = self.model.B @ self._u_prev + self._e
             whole, frac = divmod(delay, 1.0)
             for _ in range(int(whole)):
-                z_plan = self.model.A @ z_plan + Bu
+                z_plan = self._A @ z_plan + Bu
             if frac > 0:
-                z_plan = z_plan + frac * (self.model.A @ z_plan + Bu - z_plan)
+                z_plan = z_plan + frac * (self._A @ z_plan + Bu - z_plan)
         # the plan starts that much later too: its steps are measured against the reference as much later
         x_ref = self._later(self._pad, k + 1, delay, self._x_ref_ahead)
         u_ref = None

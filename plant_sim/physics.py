@@ -63,7 +63,7 @@ class ArmPhysics:
         self.fired: list[float | None] = [None] * len(self.disturbances)
         self._watched = tuple(i for i, d in enumerate(self.disturbances) if d.onset_when is not None)
         # the vector each disturbance needs, made once
-        self._vectors = [_vector(d, robot.nq) for d in self.disturbances]
+        self._vectors = [_vector(d, robot) for d in self.disturbances]
         self._limit = np.zeros(robot.nq)
         self._gain = np.ones(robot.nq)
         self._live = np.ones(robot.nq)
@@ -343,15 +343,18 @@ class ArmPhysics:
             self.applied[j] = 0.0
 
 
-def _vector(d: DisturbanceSpec, nq: int) -> np.ndarray | tuple[np.ndarray, ...] | None:
+def _vector(d: DisturbanceSpec, robot: Robot) -> np.ndarray | tuple[np.ndarray, ...] | None:
     """The array a disturbance needs in the loop, made once (the loop allocates nothing)."""
+    nq = robot.nq
     if isinstance(d, ActuatorFault):
         return np.broadcast_to(np.asarray(d.gain, float), (nq,)).copy()
     if isinstance(d, TorqueLimit):
         return np.broadcast_to(np.asarray(d.tau_max, float), (nq,)).copy()
     if isinstance(d, DeadJoint):
         return np.asarray(d.joints, dtype=int)
-    if isinstance(d, (JointTorque, CoulombFriction)):
+    if isinstance(d, JointTorque):
+        return d.torques(np.asarray(robot.tau_max, float))
+    if isinstance(d, CoulombFriction):
         return np.broadcast_to(np.asarray(d.torque, float), (nq,)).copy()
     if isinstance(d, Backlash):
         return tuple(np.broadcast_to(np.asarray(v, float), (nq,)).copy() for v in (d.width_rad, d.motor_inertia))

@@ -286,3 +286,14 @@ def test_a_ramped_joint_sine_starts_at_rest_and_its_closed_forms_are_its_derivat
     assert np.abs(np.gradient(dq, t, axis=0) - ddq)[2:-2].max() < 1e-2  # no jump in ddq where the ramp ends
     full, *_ = _joint_sine(robot, JointSine(amp=[0.3, 0.2, 0.1], freq_hz=[0.7, 0.9, 1.1]), t, np.asarray(robot.q_home))
     assert np.allclose(q[t >= 1.0], full[t >= 1.0])  # past the ramp: the sine at full amplitude
+
+
+def test_a_figure_sized_as_a_share_of_the_reach_is_that_share_of_arm_reach(robot):
+    t = np.linspace(0.0, 10.0, 201)
+    reach = arm_reach(pin_robot(robot))[1]
+    shared = ee_path(Hypotrochoid(c="4%", period_s=10.0), t, robot)
+    metres = ee_path(Hypotrochoid(c=0.04 * reach, period_s=10.0), t, robot)
+    for a, b in zip(shared, metres):
+        np.testing.assert_allclose(a, b, atol=1e-12)
+    with pytest.raises(ValueError, match="pass the robot"):
+        ee_path(Hypotrochoid(c="4%", centre=(0.5, 0.0, 0.2)), t)

@@ -46,6 +46,8 @@ def acceleration_after_one_step(disturbances, u=U):
         ([JointTorque(torque=[10, 10, 10])], lambda pr: U + 10),
         ([EndEffectorForce(force=(20, 20, 20))], lambda pr: U + ee_jacobian(pr, Q).T @ np.array([20.0, 20, 20])),
         ([ActuatorFault(gain=-0.6), JointTorque(torque=10.0)], lambda pr: 0.4 * U + 10),
+        # a share of the smallest torque limit, on every joint
+        ([JointTorque(torque="20%")], lambda pr: U + 0.2 * np.min(pr.robot.tau_max)),
     ],
 )
 def test_disturbances_enter_as_defined(dist, tau_total):

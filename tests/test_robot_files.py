@@ -29,6 +29,8 @@ ERD = Path(str(importlib.metadata.distribution("example-robot-data").locate_file
     "cmeel.prefix/share/example-robot-data/robots")))
 PANDA = ERD / "panda_description/urdf/panda.urdf"
 KINOVA = ERD / "kinova_description/robots/kinova.urdf"
+SO101 = ERD / "so_arm_description/urdf/so101.urdf"
+Z1 = ERD / "z1_description/urdf/z1.urdf"
 
 
 def urdf_limits(path: Path, joint: str) -> dict[str, float]:
@@ -39,6 +41,9 @@ def urdf_limits(path: Path, joint: str) -> dict[str, float]:
 @pytest.mark.parametrize("path, ee, n, locked", [
     (PANDA, "panda_hand_tcp", 7, ["panda_finger_joint1", "panda_finger_joint2"]),
     (KINOVA, "j2s6s200_end_effector", 6, []),
+    # a gripper's hinge at the end of the longest chain is the tool's, not the arm's: locked, the arm ends before it
+    (SO101, "gripper_frame_link", 5, ["gripper"]),
+    (Z1, "gripperStator", 6, ["jointGripper"]),
 ])
 def test_a_public_urdf_loads_with_its_gripper_locked_and_its_limits(path, ee, n, locked):
     assert "package://" in path.read_text()  # meshes the harness never opens

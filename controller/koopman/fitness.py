@@ -7,6 +7,9 @@ numpy and pinocchio only (no torch), so it also judges a model file long after t
   (C A B)[q rows], a constant. Per joint, the ratio of its diagonal to the arm's dt^2 M(q)^-1 over the
   held-out poses (median). An MPC plans with this gain: at 0.1x it pushes ten times too hard and the
   joint chatters or runs to its stop. Fit: every ratio within [0.5, 2].
+  A scheduled model (``gain: scheduled``, controller.koopman.model) takes dt M(q)^-1 at each pose, so its
+  ratio is the same figure at the pose itself; ``gain_span`` says, per joint, how far the arm's own gain
+  ranges over the poses (max / min): past the band's width (4x) no constant gain is fit at every pose.
 - **Prediction.** q error after one step and after 1 s of open-loop rollout with the recorded torques,
   per joint, against how far q actually moved in that time (a model that says "q stays" scores 1).
   Reported, not judged: under the gain prior (the default) the lifted part of A was fit around the learned
@@ -39,8 +42,13 @@ class Fitness:
     one_step_error: list[float]  # per joint: RMS q error after one step / RMS one-step change of q
     open_loop_error: list[float]  # per joint: RMS q error after OPEN_LOOP_S / RMS change of q over it
     open_loop_s: float
+    gain: str = "constant"  # the model's q <- p block: constant (the paper's) or scheduled (dt M(q)^-1)
+    gain_span: list[float] = field(default_factory=list)  # per joint: max / min of the arm's gain over the poses
     closed_loop: dict | None = None  # {"ee_rmse_m", "passed", "failed_checks", "run_dir"} or {"error"}
     reasons: list[str] = field(default_factory=list)  # why unfit; empty: fit
+    # hil train's fallback: the constant-gain model's report this one replaced ({"tried": ...}: the scheduled
+    # one's, that was not fit either)
+    fallback_from: dict | None = None
 
     @property
     def fit(self) -> bool:
@@ -52,30 +60,31 @@ class Fitness:
 
 def assess(model: KoopmanModel, held_out: Dataset, pr) -> Fitness:
     """Gain and prediction figures of ``model`` on ``held_out`` (``pr``: harness.model.dynamics.PinRobot)."""
-    from harness.model.dynamics import mass_matrix
-
     nq, dt = model.m, model.dt
     joints = list(pr.robot.joint_names)
     if model.bilinear:
         nan = [float("nan")] * nq
         return Fitness(joints, nan, nan, nan, OPEN_LOOP_S,
                        reasons=["an NBK (bilinear) model cannot drive koopman_mpc's linear MPC"])
-    gain = (model.C @ model.A @ model.B)[:nq]
     qs = np.concatenate([t.q for t in held_out.trajectories])
     pick = np.random.default_rng(0).choice(len(qs), min(POSES, len(qs)), replace=False)
-    arm = np.array([np.diag(np.linalg.inv(mass_matrix(pr, qs[i]))) for i in pick]) * dt * dt
-    ratio = np.median(np.diag(gain)[None, :] / arm, axis=0)
+    m_invs = _inverse_inertias(pr, qs[pick])
+    arm = np.array([np.diag(m) for m in m_invs]) * dt * dt
+    # the model's q response to u two steps on, (C A B)[q rows], at each pose (the same everywhere if constant)
+    gain = np.array([np.diag((model.C @ model.at_pose(m) @ model.B)[:nq]) for m in m_invs])
+    ratio = np.median(gain / arm, axis=0)
+    span = arm.max(axis=0) / arm.min(axis=0)
 
     horizon = max(1, int(round(OPEN_LOOP_S / dt)))
     step_err, step_move, long_err, long_move = [], [], [], []
     for t in held_out.trajectories:
         x = to_state(model.state, t.q, t.dq, pr)
-        pred1 = _rollouts(model, x[:-1], t.u, 1)
+        pred1 = _rollouts(model, x[:-1], t.u, 1, pr=pr)
         step_err.append(pred1[:, :nq] - x[1:, :nq])
         step_move.append(x[1:, :nq] - x[:-1, :nq])
         starts = np.arange(0, len(t.u) - horizon + 1, horizon)
         if len(starts):
-            pred = _rollouts(model, x[starts], t.u, horizon, starts)
+            pred = _rollouts(model, x[starts], t.u, horizon, starts, pr=pr)
             long_err.append(pred[:, :nq] - x[starts + horizon, :nq])
             long_move.append(x[starts + horizon, :nq] - x[starts, :nq])
     one = _rms(np.concatenate(step_err)) / _rms(np.concatenate(step_move))
@@ -87,11 +96,20 @@ def assess(model: KoopmanModel, held_out: Dataset, pr) -> Fitness:
     reasons = []
     lo, hi = GAIN_BAND
     for j in np.flatnonzero((ratio < lo) | (ratio > hi)):
+        why = (f"; the arm's own ranges {span[j]:.3g}x over the poses, more than a constant gain can follow"
+               if span[j] > hi / lo else "")
         reasons.append(f"input gain of {joints[j]} is {ratio[j]:.3g}x the arm's dt^2 M(q)^-1 (fit: {lo:g}..{hi:g}x): "
-                       f"an MPC would {'over' if ratio[j] < 1 else 'under'}-drive it")
+                       f"an MPC would {'over' if ratio[j] < 1 else 'under'}-drive it{why}")
     if not np.all(np.isfinite(far)) and long_err:
         reasons.append(f"the {OPEN_LOOP_S:g} s open-loop prediction is not finite: the model diverges")
-    return Fitness(joints, _floats(ratio), _floats(one), _floats(far), OPEN_LOOP_S, reasons=reasons)
+    return Fitness(joints, _floats(ratio), _floats(one), _floats(far), OPEN_LOOP_S, model.gain, _floats(span),
+                   reasons=reasons)
+
+
+def gain_unfit(fitness: Fitness) -> bool:
+    """Whether some joint's input gain is outside the band (what a scheduled gain answers)."""
+    lo, hi = GAIN_BAND
+    return any(not lo <= g <= hi for g in fitness.gain_ratio)
 
 
 def judge_closed_loop(fitness: Fitness, ee_rmse_m: float, failed_checks: list[str], run_dir: str) -> None:
@@ -105,10 +123,14 @@ def judge_closed_loop(fitness: Fitness, ee_rmse_m: float, failed_checks: list[st
 
 
 def format_fitness(f: Fitness) -> str:
-    lines = [f"fitness for control: {'FIT' if f.fit else 'UNFIT'}",
+    lines = [f"fitness for control: {'FIT' if f.fit else 'UNFIT'} ({f.gain} input gain"
+             f"{': dt M(q)^-1 at the pose' if f.gain == 'scheduled' else ''})",
              f"  {'joint':<24} {'gain ratio':>10} {'1-step err':>10} {f'{f.open_loop_s:g} s err':>10}"]
     for j, name in enumerate(f.joints):
         lines.append(f"  {name:<24} {f.gain_ratio[j]:10.3g} {f.one_step_error[j]:10.3g} {f.open_loop_error[j]:10.3g}")
+    if f.gain_span:
+        lines.append(f"  the arm's own gain ranges {min(f.gain_span):.3g}x..{max(f.gain_span):.3g}x over the poses "
+                     "(max / min, per joint)")
     lines.append(f"  (gain ratio: the model's input gain over the arm's, fit {GAIN_BAND[0]:g}..{GAIN_BAND[1]:g}; "
                  "errors: q error over q's own motion in that time, for information)")
     cl = f.closed_loop
@@ -122,13 +144,21 @@ def format_fitness(f: Fitness) -> str:
     return "\n".join(lines)
 
 
-def _rollouts(model: KoopmanModel, x0: np.ndarray, u: np.ndarray, h: int, starts: np.ndarray | None = None
-              ) -> np.ndarray:
-    """x after h steps from each x0 (batch), the recorded u from each start (default: 0, 1, 2, ...)."""
+def _inverse_inertias(pr, qs: np.ndarray) -> np.ndarray:
+    """M(q)^-1 at each pose (T, m, m)."""
+    from harness.model.dynamics import inverse_mass_matrix
+
+    return np.array([inverse_mass_matrix(pr, q) for q in qs])
+
+
+def _rollouts(model: KoopmanModel, x0: np.ndarray, u: np.ndarray, h: int, starts: np.ndarray | None = None,
+              pr=None) -> np.ndarray:
+    """x after h steps from each x0 (batch), the recorded u from each start (default: 0, 1, 2, ...); a
+    scheduled model at each predicted pose (``pr``: the arm)."""
     starts = np.arange(len(x0)) if starts is None else starts
     z = model.lift(x0)
     for k in range(h):
-        z = model.step(z, u[starts + k])
+        z = model.step(z, u[starts + k], _inverse_inertias(pr, z[:, :model.m]) if model.scheduled else None)
     return z @ model.C.T
 
 

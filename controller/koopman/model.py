@@ -13,7 +13,13 @@ A model file (``.npz``) holds, in physical units:
   while A, B and C act on physical x (rad, Nm s or rad/s) and u (Nm).
 - ``meta``: JSON with format/version, model (momentum|nlk|nbk), state
   (momentum: x = [q, M(q) dq]; explicit: x = [q, dq]), robot, nq, dt, lifted
-  size, data hash, training record, parameter count, train/val/test split.
+  size, data hash, training record, parameter count, train/val/test split,
+  and ``gain`` (momentum only; absent means constant): "constant", the
+  paper's A as it is, or "scheduled", whose q rows are the state's own
+  kinematics at the pose, q+ = q + dt M(q)^-1 p (``KoopmanModel.at_pose``):
+  on an arm whose inertia changes severalfold with the pose no constant
+  q <- p block is near dt M(q)^-1 everywhere, and an MPC planning with it
+  over- or under-drives a joint; the passive rows (p, phi) stay learned.
 
 Why physical units in the file: the MPC and the GESO use A, B, C as the
 paper writes them and need not know how training normalised anything.
@@ -33,6 +39,7 @@ from harness.contract.errors import ModelError
 FORMAT = "hil-koopman"
 VERSION = 1
 MODELS = {"momentum": "momentum", "nlk": "explicit", "nbk": "explicit"}  # model -> state kind
+GAINS = ("constant", "scheduled")  # the momentum model's q <- p block: as learned, or dt M(q)^-1 at the pose
 
 
 class ModelFileError(ModelError):
@@ -61,6 +68,14 @@ class KoopmanModel:
     @property
     def bilinear(self) -> bool:
         return self.kind == "nbk"
+
+    @property
+    def gain(self) -> str:
+        return self.meta.get("gain", "constant")
+
+    @property
+    def scheduled(self) -> bool:
+        return self.gain == "scheduled"
 
     @property
     def robot(self) -> str:
@@ -94,22 +109,52 @@ class KoopmanModel:
                 h = np.tanh(h)
         return np.concatenate([x, h], axis=-1)
 
-    def step(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """One step z+ for z (N,) or (batch, N) and u (m,) or (batch, m)."""
+    def at_pose(self, m_inv: np.ndarray) -> np.ndarray:
+        """A at a pose whose M(q)^-1 is ``m_inv``: a scheduled model's q rows are q+ = q + dt M(q)^-1 p
+        (its learned q rows left out); a constant model's A is the same at every pose."""
+        if not self.scheduled:
+            return self.A
+        A = self.A.copy()
+        m = self.m
+        A[:m] = 0.0
+        A[:m, :m] = np.eye(m)
+        A[:m, m:2 * m] = self.dt * m_inv
+        return A
+
+    def step(self, z: np.ndarray, u: np.ndarray, m_inv: np.ndarray | None = None) -> np.ndarray:
+        """One step z+ for z (N,) or (batch, N) and u (m,) or (batch, m); a scheduled model needs M(q)^-1
+        at each z's pose, ``m_inv`` (m, m) or (batch, m, m)."""
         z = np.asarray(z, dtype=np.float64)
         u = np.asarray(u, dtype=np.float64)
         if self.bilinear:
             z1 = np.concatenate([z, np.ones(z.shape[:-1] + (1,))], axis=-1)
             zu = (z1[..., :, None] * u[..., None, :]).reshape(*z.shape[:-1], -1)  # kron([z; 1], u) row by row
             return z @ self.A.T + zu @ self.B.T
-        return z @ self.A.T + u @ self.B.T
+        out = z @ self.A.T + u @ self.B.T
+        if self.scheduled:
+            if m_inv is None:
+                raise ValueError("a scheduled model steps with M(q)^-1 at the pose (m_inv)")
+            m = self.m
+            out[..., :m] = z[..., :m] + self.dt * np.einsum("...ij,...j->...i", m_inv, z[..., m:2 * m])
+        return out
 
-    def rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Open-loop prediction in the lifted space: x_0..x_H (H+1, n) or (H+1, batch, n) for u (H, [batch,] m)."""
+    def with_gain(self, gain: str, **meta) -> "KoopmanModel":
+        """The same learned model with its q <- p block ``gain`` ("constant" or "scheduled"); ``meta`` is
+        added to its record (why the variant was chosen)."""
+        if gain not in GAINS:
+            raise ValueError(f"gain {gain!r}: expected one of {', '.join(GAINS)}")
+        if gain == "scheduled" and self.state != "momentum":
+            raise ValueError(f"a scheduled gain is the momentum state's kinematics; a {self.kind} model has none")
+        return KoopmanModel(self.A, self.B, self.C, self.x_scale, self.weights, self.biases,
+                            {**self.meta, "gain": gain, **meta})
+
+    def rollout(self, x0: np.ndarray, u: np.ndarray, m_inv=None) -> np.ndarray:
+        """Open-loop prediction in the lifted space: x_0..x_H (H+1, n) or (H+1, batch, n) for u (H, [batch,] m);
+        a scheduled model needs ``m_inv(q)``, M(q)^-1 of a pose (m,) or of poses (batch, m)."""
         z = self.lift(x0)
         out = [z @ self.C.T]
         for k in range(u.shape[0]):
-            z = self.step(z, u[k])
+            z = self.step(z, u[k], m_inv(z[..., :self.m]) if self.scheduled else None)
             out.append(z @ self.C.T)
         return np.stack(out)
 
@@ -152,6 +197,9 @@ def load_model(path: str | Path, robot: str | None = None, dt: float | None = No
             raise ModelFileError(f"{path}: meta has no {key!r}")
     if meta["model"] not in MODELS or MODELS[meta["model"]] != meta["state"]:
         raise ModelFileError(f"{path}: model {meta['model']!r} with state {meta['state']!r} is not a known pairing")
+    if meta.get("gain", "constant") not in GAINS or (meta.get("gain") == "scheduled" and meta["state"] != "momentum"):
+        raise ModelFileError(f"{path}: gain {meta.get('gain')!r} with state {meta['state']!r}: expected "
+                             f"{' or '.join(GAINS)}, scheduled for the momentum state only")
     layers = int(meta["layers"])
     need = ["A", "B", "C", "x_scale", *(f"enc_{p}{i}" for i in range(layers) for p in "Wb")]
     missing = [k for k in need if k not in data]

@@ -12,7 +12,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
-from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, CollectError, HilError, ModelError
+from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, CollectError, ConfigError, HilError, ModelError
 
 
 def _say(s: str) -> None:
@@ -95,11 +95,64 @@ def _cmd_train(args: argparse.Namespace) -> int:
                                 val_fraction=args.val_fraction, test_fraction=args.test_fraction, say=_say)
     print(f"{args.model}: best validation loss {res.best_val:.4g} at epoch {res.best_epoch}, "
           f"{res.params} parameters, {res.seconds:.1f} s -> {args.out}")
+    model = res.model
+    if args.gain == "scheduled":
+        from controller.koopman.model import save_model
+
+        model = _with_gain(model, "scheduled", args)
+        save_model(model, args.out)
     if args.no_fitness or args.passive:  # a passive model has no input gain to judge
         return PASSED
-    fitness = model_fitness(res.model, res.test, args.out, say=_say)
+    fitness = choose_gain(model, res.test, args.out, fallback=args.gain == "auto")
     print(format_fitness(fitness))
     return PASSED if fitness.fit else CHECK_FAILED
+
+
+def _with_gain(model, gain: str, args: argparse.Namespace):
+    try:
+        return model.with_gain(gain, gain_asked=args.gain)
+    except ValueError as exc:
+        raise ConfigError(f"--gain {gain}: {exc}") from None
+
+
+def choose_gain(model, held_out, model_path: Path, fallback: bool):
+    """The fitness of the trained model and, when ``fallback`` and the paper's constant gain is unfit, of the
+    same model with the pose-scheduled gain (controller.koopman.model), which is kept in ``model_path`` if it is
+    fit (the constant one's report inside its own, as ``fallback_from``)."""
+    from controller.koopman.fitness import format_fitness, gain_unfit
+    from controller.koopman.model import save_model
+
+    from controller.koopman.fitness import assess
+    from harness.model.dynamics import pin_robot
+    from harness.model.robots import load_robot
+
+    can_fall_back = fallback and model.state == "momentum" and not model.scheduled
+    first = assess(model, held_out, pin_robot(load_robot(held_out.robot)))
+    # a gain out of its band is unfit whatever the loop does: its closed-loop run is left to the fallback
+    first = model_fitness(model, held_out, model_path, say=_say, closed_loop=not (can_fall_back and gain_unfit(first)),
+                          fitness=first)
+    if first.fit or not can_fall_back:
+        return first
+    _say("the paper's constant input gain is unfit:\n" + format_fitness(first)
+         + "\ntrying the same model with the pose-scheduled gain (q rows dt M(q)^-1 at the pose)")
+    alt = model.with_gain("scheduled", gain_asked="auto", gain_fallback_from=first.reasons)
+    save_model(alt, model_path)
+    second = model_fitness(alt, held_out, model_path, say=_say)
+    second.fallback_from = first.as_dict()
+    if not second.fit:  # neither is fit: the paper's model stays, with both reports
+        _say("the scheduled gain is unfit too:\n" + format_fitness(second) + "\nkeeping the constant-gain model")
+        save_model(model, model_path)
+        first.fallback_from = {"tried": second.as_dict()}
+        _write_report(first, model_path)
+        return first
+    _write_report(second, model_path)
+    return second
+
+
+def _write_report(fitness, model_path: Path) -> None:
+    import json
+
+    Path(model_path).with_suffix(".fitness.json").write_text(json.dumps(fitness.as_dict(), indent=2) + "\n")
 
 
 TRAIN_OPTIONS = ("epochs", "lifted", "hidden", "horizon", "lr", "patience", "threads", "batch", "loss_weight",
@@ -139,9 +192,13 @@ def add_train_options(t: argparse.ArgumentParser) -> None:
                    "mean-inertia for momentum and NLK, none for NBK)")
 
 
-def model_fitness(model, held_out, model_path: Path, say=lambda s: None):
-    """The fitness report of a trained model (controller.koopman.fitness) on its held-out runs (a Dataset),
-    with a short closed-loop run; written beside the model as MODEL.fitness.json, the run under MODEL.fitness/."""
+FITNESS_PATH_C = "3%"  # of the arm's reach: 3.3 cm on the panda, 1.4 cm on the SO-101
+
+
+def model_fitness(model, held_out, model_path: Path, say=lambda s: None, closed_loop: bool = True, fitness=None):
+    """The fitness report of a trained model (controller.koopman.fitness) on its held-out runs (a Dataset;
+    ``fitness``: their figures when already assessed), with a short closed-loop run (unless not
+    ``closed_loop``); written beside the model as MODEL.fitness.json, the run under MODEL.fitness/."""
     import json
 
     import yaml
@@ -152,9 +209,10 @@ def model_fitness(model, held_out, model_path: Path, say=lambda s: None):
     from harness.run.runner import run_scenario
 
     say(f"fitness: {len(held_out.trajectories)} held-out trajectories, then a short closed-loop run")
-    fitness = assess(model, held_out, pin_robot(load_robot(held_out.robot)))
+    if fitness is None:
+        fitness = assess(model, held_out, pin_robot(load_robot(held_out.robot)))
     report = Path(model_path).with_suffix(".fitness.json")
-    if model.bilinear:  # no closed loop to run
+    if model.bilinear or not closed_loop:  # no closed loop to run
         report.write_text(json.dumps(fitness.as_dict(), indent=2) + "\n")
         return fitness
     folder = Path(model_path).with_suffix(".fitness")
@@ -163,7 +221,7 @@ def model_fitness(model, held_out, model_path: Path, say=lambda s: None):
         "name": "fitness", "description": f"closed-loop fitness of {Path(model_path).name}, default settings",
         "robot": held_out.robot, "duration_s": 5.0, "control_rate_hz": round(1.0 / model.dt, 9),
         "controller": {"kind": "koopman_mpc", "model": str(Path(model_path).resolve())},
-        "path": {"kind": "hypotrochoid", "c": 0.03, "period_s": 10.0, "plane": "xy"},
+        "path": {"kind": "hypotrochoid", "c": FITNESS_PATH_C, "period_s": 10.0, "plane": "xy"},
         "checks": {"ee_rmse_max_m": CLOSED_LOOP_RMSE_M},
     }
     path = folder / "fitness.yaml"
@@ -218,6 +276,10 @@ def add_koopman_commands(sub) -> None:
     t.add_argument("--passive", action="store_true", help="momentum only: learn A from passive data, z+ = A z")
     t.add_argument("--out", type=Path, required=True, metavar="MODEL")
     add_train_options(t)
+    t.add_argument("--gain", choices=["auto", "constant", "scheduled"], default="auto",
+                   help="momentum: the input-to-motion gain the MPC plans with: the paper's constant A (constant), "
+                   "dt M(q)^-1 at the pose (scheduled), or the constant one unless its fitness report says unfit, "
+                   "then the scheduled one if that is fit (auto, default)")
     t.add_argument("--no-fitness", action="store_true", help="skip the fitness report (and its closed-loop run)")
     t.add_argument("--val-fraction", type=float, default=0.15)
     t.add_argument("--test-fraction", type=float, default=0.15)

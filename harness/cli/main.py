@@ -96,7 +96,12 @@ def _run_repeated(args: argparse.Namespace, options: dict, stop) -> int:
 
 def _cmd_info(args: argparse.Namespace) -> int:
     if (args.log is None) == (args.robot is None):
-        raise ConfigError("hil info takes a run log or --robot ROBOT (one of the two)")
+        raise ConfigError("hil info takes a run log, a model file or --robot ROBOT (one of them)")
+    if args.log is not None and args.log.suffix == ".npz":
+        from controller.koopman.describe import describe_model
+
+        print(describe_model(args.log))
+        return PASSED
     if args.robot is not None:
         from harness.model.robots import load_robot
         from harness.model.robots.describe import describe_robot
@@ -150,11 +155,13 @@ def build_parser() -> argparse.ArgumentParser:
                    "pass rate with its 95 %% interval, each metric's median and range; PASS at min_pass_rate")
     r.set_defaults(fn=_cmd_run)
 
-    i = sub.add_parser("info", help="summarise a run log, or what the harness reads of an arm",
-                       description="A run log: channels, counts, duration, metadata, metrics. --robot: the joints, "
+    i = sub.add_parser("info", help="summarise a run log or a model file, or what the harness reads of an arm",
+                       description="A run log: channels, counts, duration, metadata, metrics. A model file (.npz, "
+                       "from hil train): its kind, input gain (constant or scheduled, and why), rate, sizes and "
+                       "fitness. --robot: the joints, "
                        "limits, home pose and end effector the harness reads from a built-in arm or a URDF/MJCF file, "
                        "and what it left out.")
-    i.add_argument("log", type=Path, nargs="?")
+    i.add_argument("log", type=Path, nargs="?", help="a run log (.mcap) or a model file (.npz)")
     i.add_argument("--robot", help="a built-in name (serial_3r .. serial_7r, fr3) or a .urdf, .xml (MJCF) or .yaml "
                    "(robot mapping) file")
     i.set_defaults(fn=_cmd_info)

@@ -13,16 +13,36 @@ from typing import Annotated, Literal, Union
 import numpy as np
 from pydantic import Field, TypeAdapter, field_validator
 
+from harness.contract.percent import Percent, check_share, share_of
 from harness.contract.strict import Strict
 
 
 class _Figure(Strict):
-    c: float = Field(0.05, gt=0, description="figure size, m (the figure spans about 2c..3c around the centre)")
+    c: float | Percent = Field(0.05, description="figure size, m (the figure spans about 2c..3c around the centre), "
+                               "or a share of the arm's reach: 4%")
     period_s: float = Field(10.0, gt=0, description="time for one loop, s")
     centre: tuple[float, float, float] | None = Field(
         None, description="figure centre in the world frame, m; default: the end effector at the robot's home pose"
     )
     plane: Literal["xy", "xz", "yz"] = Field("xy", description="plane of the figure; the helix rises along its normal")
+
+    @field_validator("c", mode="before")
+    @classmethod
+    def _c_share(cls, v):
+        return check_share(v, "the arm's reach")
+
+    @field_validator("c")
+    @classmethod
+    def _c(cls, v):
+        if not isinstance(v, str) and not v > 0:
+            raise ValueError(f"figure size {v} m must be positive")
+        if isinstance(v, str) and not share_of(v, 1.0) > 0:
+            raise ValueError(f"figure size {v} of the reach must be positive")
+        return v
+
+    def size(self, reach_m: float) -> float:
+        """c in metres for an arm of this reach."""
+        return share_of(self.c, reach_m)
 
 
 class Hypotrochoid(_Figure):

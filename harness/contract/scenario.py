@@ -32,6 +32,7 @@ from harness.contract.criteria import Criterion, earliest_judged
 from harness.contract.errors import ScenarioError
 from harness.contract.files import parse_yaml, read_user_text
 from harness.contract.paths import PathSpec
+from harness.contract.percent import Percent, check_share, share_of
 from harness.contract.robot_file import RobotFile, RobotSpec, anchor_robot, robot_label
 from harness.contract.strict import MAX_WAIT_MS, MAX_WAIT_S, Strict
 
@@ -254,7 +255,19 @@ class JointTorque(_Disturbance):
     SCALABLE: ClassVar[bool] = True
 
     kind: Literal["joint_torque"] = "joint_torque"
-    torque: float | list[float] = 10.0
+    torque: float | list[float] | Percent = Field(10.0, description="Nm: one for every joint, one per joint, or a "
+                                                 "share of the arm's smallest torque limit on every joint: 20%")
+
+    @field_validator("torque", mode="before")
+    @classmethod
+    def _share(cls, v):
+        return check_share(v, "the arm's smallest joint torque limit")
+
+    def torques(self, tau_max: np.ndarray) -> np.ndarray:
+        """The torque on each joint of an arm with these limits, Nm."""
+        if isinstance(self.torque, str):
+            return np.full(len(tau_max), share_of(self.torque, float(np.min(tau_max))))
+        return np.broadcast_to(np.asarray(self.torque, float), (len(tau_max),)).copy()
 
 
 class EndEffectorForce(_Disturbance):

@@ -62,6 +62,12 @@ def mass_matrix(pr: PinRobot, q: np.ndarray) -> np.ndarray:
     return np.triu(m) + np.triu(m, 1).T
 
 
+def inverse_mass_matrix(pr: PinRobot, q: np.ndarray) -> np.ndarray:
+    """Full symmetric M(q)^-1 (pinocchio's computeMinverse fills the upper triangle only)."""
+    m = pin.computeMinverse(pr.model, pr.data, q)
+    return np.triu(m) + np.triu(m, 1).T
+
+
 def momentum(pr: PinRobot, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
     """Generalised momentum p = M(q) dq, as RNEA(q, 0, dq) - g(q): no matrix is formed (5x faster than M @ dq)."""
     return pin.rnea(pr.model, pr.data, q, np.zeros(pr.model.nv), dq) - pin.computeGeneralizedGravity(pr.model, pr.data, q)

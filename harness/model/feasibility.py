@@ -134,7 +134,7 @@ def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Ne
         elif isinstance(d, DeadJoint):
             live[np.ix_(on, d.joints)] = 0.0
         elif isinstance(d, JointTorque):
-            ext += scale * np.asarray(d.torque, float)
+            ext += scale * d.torques(np.asarray(robot.tau_max, float))
         elif isinstance(d, EndEffectorForce):
             force = np.asarray(d.force, float)
             for k in np.flatnonzero(on):

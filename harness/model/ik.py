@@ -86,14 +86,12 @@ def default_centre(robot: Robot) -> np.ndarray:
 def ee_path(spec: EEPathSpec, t: np.ndarray, robot: Robot | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Position, velocity, acceleration (T, 3) of an end-effector figure, world frame.
 
-    `robot` is only needed when the spec leaves `centre` to the default."""
+    `robot` is only needed when the spec leaves `centre` to the default or sizes the figure by the reach."""
     t = np.asarray(t, dtype=float)
-    if spec.centre is None:
-        if robot is None:
-            raise ValueError("the path has no centre: pass the robot to use default_centre(robot)")
-        centre = default_centre(robot)
-    else:
-        centre = np.asarray(spec.centre, dtype=float)
+    if robot is None and (spec.centre is None or isinstance(spec.c, str)):
+        raise ValueError("the path has no centre or a size relative to the reach: pass the robot")
+    centre = default_centre(robot) if spec.centre is None else np.asarray(spec.centre, dtype=float)
+    c = spec.size(arm_reach(pin_robot(robot))[1]) if isinstance(spec.c, str) else float(spec.c)
     w = 2.0 * np.pi / spec.period_s
     u_terms, v_terms = _TERMS[spec.kind]
     iu, iv, inorm = _PLANES[spec.plane]
@@ -101,7 +99,7 @@ def ee_path(spec: EEPathSpec, t: np.ndarray, robot: Robot | None = None) -> tupl
     vel = np.zeros((t.size, 3))
     acc = np.zeros((t.size, 3))
     for axis, terms in ((iu, u_terms), (iv, v_terms)):
-        p, v, a = _harmonics(terms, spec.c, w, t)
+        p, v, a = _harmonics(terms, c, w, t)
         pos[:, axis] += p
         vel[:, axis] = v
         acc[:, axis] = a

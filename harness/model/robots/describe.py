@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from harness.model.dynamics import ee_position, gravity, mass_matrix, pin_robot
+from harness.model.ik import arm_reach
 from harness.model.robots import Robot
 from harness.model.robots.agree import SAMPLES
 
@@ -28,7 +29,8 @@ def describe_robot(robot: Robot) -> str:
     rate = "none" if robot.tau_rate_max is None else f"{robot.tau_rate_max:g} Nm/s"
     lines.append(f"  torque-rate limit: {rate}")
     ee = ee_position(pr, home)
-    lines.append(f"  end effector at home: [{ee[0]:.4f}, {ee[1]:.4f}, {ee[2]:.4f}] m")
+    lines.append(f"  end effector at home: [{ee[0]:.4f}, {ee[1]:.4f}, {ee[2]:.4f}] m; reach {arm_reach(pr)[1]:.3g} m "
+                 "(what a scenario's c: 4% is a share of)")
     ev = np.linalg.eigvalsh(m)
     lines.append(f"  M(q_home): eigenvalues {ev[0]:.3g} .. {ev[-1]:.3g} kg m^2 (condition {ev[-1] / ev[0]:.3g})")
     lines.append(f"  gravity at home uses {np.max(np.abs(g) / robot.tau_max):.0%} of the torque limit at most")

@@ -25,6 +25,8 @@ from harness.contract.errors import RobotError
 from harness.model.robots import mjcf
 
 HINGES = ("revolute", "continuous")
+# a hinge named like one of these opens a gripper: the arm ends before it (a jaw is a tool, not a joint of the arm)
+TOOL_JOINT_WORDS = ("gripper", "finger", "jaw")
 MOVABLE = (*HINGES, "prismatic")
 # a continuous joint has no position limit; the harness needs one for its checks and its excitation
 CONTINUOUS_RANGE = (-2 * math.pi, 2 * math.pi)
@@ -122,7 +124,8 @@ def default_ee(tree: Tree) -> str:
 
     The first link reached through the most hinges, and no other movable joint, ends the arm; from there,
     down a fixed joint while there is one only, or one only that carries no mass (a frame such as a TCP,
-    beside gripper links that weigh something).
+    beside gripper links that weigh something). A hinge named as a gripper's (``TOOL_JOINT_WORDS``) and
+    whatever hangs from it are not the arm: the SO-101's jaw and the Z1's gripper are locked, not driven.
     """
     if tree.ee_site is not None:
         return tree.ee_site
@@ -132,7 +135,7 @@ def default_ee(tree: Tree) -> str:
     hinges: dict[str, int | None] = {}
     for lk in tree.links.values():
         above = 0 if lk.parent is None else hinges[lk.parent]
-        n = None if above is None or lk.kind == "prismatic" else above + (lk.kind in HINGES)
+        n = None if above is None or lk.kind == "prismatic" or is_tool_joint(lk) else above + (lk.kind in HINGES)
         hinges[lk.name] = n
         if n is not None and n > best_n:
             best, best_n = lk, n
@@ -145,6 +148,11 @@ def default_ee(tree: Tree) -> str:
         if nxt is None:
             return best.name
         best = nxt
+
+
+def is_tool_joint(lk: Link) -> bool:
+    """Whether the hinge into ``lk`` opens a gripper (by its joint's name)."""
+    return lk.kind in HINGES and lk.joint is not None and any(w in lk.joint.lower() for w in TOOL_JOINT_WORDS)
 
 
 def arm_joints(tree: Tree, ee: str) -> list[str]:
