@@ -48,8 +48,6 @@ ARMS = {
 }
 PATH_C = "3%"  # of the arm's reach
 TORQUE = "20%"  # of the arm's smallest joint torque limit, on every joint
-TARGET_M = 0.010  # the bar: 10 mm free and under the disturbance ...
-SMALL_ARM_M, SMALL_SHARE = 0.5, 0.02  # ... and 2 % of the reach for an arm under 0.5 m
 
 
 def hil(*args: str, cwd: Path) -> tuple[float, subprocess.CompletedProcess]:
@@ -73,6 +71,7 @@ def scenario(folder: Path, arm: str, urdf: str, model: str, disturbed: bool) -> 
 
 def arm_facts(urdf: Path) -> dict:
     """The arm's joints, reach, disturbance (Nm) and bar, as the scenario's shares resolve them."""
+    from controller.koopman.fitness import closed_loop_bar
     from harness.contract.percent import share_of
     from harness.model.dynamics import pin_robot
     from harness.model.ik import arm_reach
@@ -80,7 +79,7 @@ def arm_facts(urdf: Path) -> dict:
 
     robot = load_robot(str(urdf))
     reach = arm_reach(pin_robot(robot))[1]
-    bar = min(TARGET_M, SMALL_SHARE * reach) if reach < SMALL_ARM_M else TARGET_M
+    bar = closed_loop_bar(reach)
     return {"joints": robot.nq, "reach_m": reach, "torque_nm": share_of(TORQUE, float(min(robot.tau_max))),
             "c_m": share_of(PATH_C, reach), "bar_m": bar}
 
@@ -112,6 +111,7 @@ def one_arm(arm: str, trajectories: int, out: Path) -> dict:
         key = "d2" if disturbed else "d0"
         sc = scenario(folder, arm, urdf.name, "model.npz", disturbed)
         _t, p = hil("run", sc.name, "--out", "runs", cwd=folder)
+        row[f"{key}_failed"] = sorted(set(re.findall(r"check FAIL\s+(\w+)", p.stdout)) - {"ee_rmse"})
         m = re.search(r"ee RMSE\s+([0-9.]+) mm", p.stdout)
         row[f"{key}_rmse_m"] = float(m.group(1)) / 1e3 if m else None
         plot = next((folder / "runs").glob(f"{sc.stem}-*/run.svg"), None)
@@ -121,16 +121,19 @@ def one_arm(arm: str, trajectories: int, out: Path) -> dict:
 
 
 def table(rows: list[dict], trajectories: int) -> str:
+    from controller.koopman.fitness import CLOSED_LOOP_RMSE_M, SMALL_ARM_M, SMALL_ARM_SHARE
+
     lines = [f"# A new arm with default settings ({trajectories} trajectories)", "",
              "`bench/new_arm.py`: `hil collect`, `hil train`, `hil run` with nothing but the arm and the folders "
              f"(see its docstring). EE RMSE of a 10 s hypotrochoid (c: {PATH_C} of the reach) around the home pose; "
-             f"d2: {TORQUE} of the arm's smallest torque limit on every joint from 2 s. The bar: "
-             f"{TARGET_M * 1e3:g} mm free and under d2, {SMALL_SHARE:.0%} of the reach for an arm under "
-             f"{SMALL_ARM_M:g} m (reach: harness.model.ik.arm_reach, the sum of the distances from joint to joint "
+             f"d2: {TORQUE} of the arm's smallest torque limit on every joint from 2 s. The bar "
+             f"(controller.koopman.fitness.closed_loop_bar): {CLOSED_LOOP_RMSE_M * 1e3:g} mm free and under d2, "
+             f"{SMALL_ARM_SHARE:.0%} of the reach for an arm under {SMALL_ARM_M:g} m (reach: harness.model.ik.arm_reach, the sum of the distances from joint to joint "
              "to the end effector).", "",
              "| arm | URDF | joints | reach (m) | c (mm) | d2 (Nm) | collect (s) | train + fitness (s) | fitness | "
-             "gain | gain ratio per joint | EE RMSE d0 (mm) | EE RMSE d2 (mm) | bar (mm) | met |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "gain | gain ratio per joint | EE RMSE d0 (mm) | EE RMSE d2 (mm) | bar (mm) | met | other checks "
+             "failed (d0; d2) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def mm(v):
         return "-" if v is None else f"{v * 1e3:.2f}"
@@ -144,7 +147,8 @@ def table(rows: list[dict], trajectories: int) -> str:
         ok = all(r[k] is not None and r[k] <= r["bar_m"] for k in ("d0_rmse_m", "d2_rmse_m")) and r["fit"]
         lines.append(f"{head} {r['collect_s']:.0f} | {r['train_s']:.0f} | {'FIT' if r['fit'] else 'UNFIT'} | "
                      f"{r['gain']} | {r['gain_ratio']} | {mm(r['d0_rmse_m'])} | {mm(r['d2_rmse_m'])} | "
-                     f"{r['bar_m'] * 1e3:.1f} | {'yes' if ok else 'no'} |")
+                     f"{r['bar_m'] * 1e3:.1f} | {'yes' if ok else 'no'} | "
+                     f"{', '.join(r.get('d0_failed', [])) or '-'}; {', '.join(r.get('d2_failed', [])) or '-'} |")
     unfit = [r for r in rows if not r.get("fit", True)]
     if unfit:
         lines += ["", "What the fitness report said of the arms it called unfit:", ""]

@@ -5,6 +5,11 @@ Each step: x from the measured state (momentum [q, M(q) dq] or explicit
 x; the MPC plans over the horizon with pinv(C) d_hat dt inside the prediction;
 the first input is applied and the GESO predicts the next state with it. The
 controller only ever uses numpy, pinocchio (for M(q)) and PIQP: no torch.
+
+A scheduled model (controller.koopman.model: q rows dt M(q)^-1 at the pose) has
+one MPC per operating point of the reference, built here before the run
+(controller.koopman.schedule); each step plans with the point nearest the
+measured pose.
 """
 
 from __future__ import annotations
@@ -68,17 +73,52 @@ class KoopmanMpcSettings(ControllerConfig):
 
 class KoopmanMpcConfig(KoopmanMpcSettings):
     """Linear MPC (PIQP) on a learned Koopman model, the linear GESO's estimate inside its prediction.
-    Gains k1/k2: the paper uses 40/800 in simulation, 100/2000 on the FR3."""
+    Gains k1/k2: the paper uses 40/800 in simulation, 100/2000 on the FR3; auto (the default) is the paper's
+    40/800 for a constant-gain model and, for a scheduled one, the observer error's poles at 0.6 +- 0.4i
+    whatever the rate (80/3200 at 100 Hz; see observer_gains)."""
 
     kind: Literal["koopman_mpc"] = "koopman_mpc"
     observer: bool = Field(True, description="use the GESO's disturbance estimate in the prediction")
-    k1: float = Field(40.0, gt=0)
-    k2: float = Field(800.0, gt=0)
+    k1: float | Literal["auto"] = Field("auto", description="GESO gain on the state error, 1/s, or auto")
+    k2: float | Literal["auto"] = Field("auto", description="GESO gain of the disturbance estimate, 1/s^2, or auto")
+
+    @model_validator(mode="after")
+    def _gains(self):
+        for name in ("k1", "k2"):
+            v = getattr(self, name)
+            if v != "auto" and not v > 0:
+                raise ValueError(f"{name} {v} must be positive")
+        return self
+
+
+PAPER_GAINS = (40.0, 800.0)  # the GESO's k1/k2 in the paper's simulations
+SCHEDULED_OBSERVER_DT_K1, SCHEDULED_OBSERVER_DT2_K2 = 0.8, 0.32  # dt k1 and dt^2 k2: error poles 0.6 +- 0.4i
+
+
+def observer_gains(k1: float | str, k2: float | str, model: KoopmanModel, dt: float) -> tuple[float, float]:
+    """The GESO's gains: the given ones, or auto's.
+
+    Auto for a scheduled model: dt k1 = 0.8, dt^2 k2 = 0.32 (the error dynamics [[1 - dt k1, -1], [dt^2 k2, 1]]
+    have poles 0.6 +- 0.4i, against 0.8 +- 0.2i for the paper's 40/800 at 100 Hz). Measured (bench/new_arm.py's
+    arms at 100 Hz under 20 % of the smallest torque limit, EE RMSE): the SO-101 11.5 -> 8.5 mm, the UR10 6.0
+    -> 4.5, the UR3 3.3 -> 2.1, the Kinova 2.2 -> 1.9, the Z1 0.8 -> 0.5; 100/5000 is worse again (SO-101
+    9.5 mm) and 120/7200 diverges. A constant gain keeps the paper's: its prediction error is larger, and a
+    faster observer passes more of it on.
+    """
+    if model.scheduled:
+        auto = (SCHEDULED_OBSERVER_DT_K1 / dt, SCHEDULED_OBSERVER_DT2_K2 / (dt * dt))
+    else:
+        auto = PAPER_GAINS
+    return (auto[0] if k1 == "auto" else float(k1)), (auto[1] if k2 == "auto" else float(k2))
 
 
 R_FLOOR = 0.01  # auto weights: the torque weight of a joint below the bandwidth cap (the default 3R scenario's)
 BANDWIDTH_PERIODS = 4  # auto weights: no joint's bandwidth above 2 pi / (this many control periods)
 DU_OVER_R = 10.0  # auto weights: the rate weight over the torque weight (the default 3R scenario's ratio)
+# a scheduled gain is the arm's own (within the schedule's 15 %), not a learned constant off by up to 2x, so its
+# loop may be faster: no joint's bandwidth above 2 pi / (2.5 periods), and a rate weight equal to the torque's
+SCHEDULED_BANDWIDTH_PERIODS = 2.5
+SCHEDULED_DU_OVER_R = 1.0
 
 
 def auto_weights(model: KoopmanModel, q_weight: float, dt: float, A: np.ndarray | None = None
@@ -95,13 +135,22 @@ def auto_weights(model: KoopmanModel, q_weight: float, dt: float, A: np.ndarray 
     of the rate for every joint (no floor) made the panda sluggish (36 mm); no cap (R_FLOOR everywhere) let
     the UR5 and the panda under 10 Nm diverge (about 1 m). ``A``: the model's at the pose planned at (a
     scheduled model's; default: the file's).
+
+    A scheduled model's cap is SCHEDULED_BANDWIDTH_PERIODS and its rate weight SCHEDULED_DU_OVER_R r.
+    Measured (bench/new_arm.py's arms, scheduled gains, 10 s hypotrochoid under 20 % of the smallest torque
+    limit): the constant gain's 4 periods and 10 r left the UR10 at 24 mm, the UR3 at 14 and the SO-101 at 41;
+    2.5 periods and 1 r give 6.0, 3.3 and 11.5, and every other arm improves too (Kinova 5.7 -> 2.2 mm, Z1
+    1.9 -> 0.8); 2 periods or 0.3 r are worse again on the SO-101 (15.5 mm). A constant gain at 3 periods and
+    1 r runs away on the Z1 (64 mm): its error needs the margin.
     """
     nq = model.m
     g = np.abs(np.diag((model.C @ (model.A if A is None else A) @ model.B)[:nq])) / (dt * dt)
     g = np.where(g > 0, g, np.max(g) if np.any(g > 0) else 1.0)
-    w = 2 * np.pi / (BANDWIDTH_PERIODS * dt)
+    periods, du_over_r = ((SCHEDULED_BANDWIDTH_PERIODS, SCHEDULED_DU_OVER_R) if model.scheduled
+                          else (BANDWIDTH_PERIODS, DU_OVER_R))
+    w = 2 * np.pi / (periods * dt)
     r = np.maximum(R_FLOOR, q_weight * g * g / w ** 4)
-    return r, DU_OVER_R * r
+    return r, du_over_r * r
 
 
 MAX_DELAY_STEPS = 2.0  # beyond two control periods the loop is broken (the watchdog's business), not one to plan through
@@ -151,7 +200,7 @@ class KoopmanMpcController:
         self._plans = plans
         self._point = 0
         self._A, self.mpc, self.weights = plans[0]
-        self.geso = Geso(n, spec.k1, spec.k2, dt) if spec.observer else None
+        self.geso = Geso(n, *observer_gains(spec.k1, spec.k2, self.model, dt), dt) if spec.observer else None
         # the reference in the model's state coordinates, once: x_ref = [q_ref, M(q_ref) dq_ref] or [q_ref, dq_ref]
         second = [momentum(pr, q, v) for q, v in zip(ref.q, ref.dq)] if self.momentum else ref.dq
         self.x_ref = np.hstack([ref.q, np.asarray(second)])

@@ -17,7 +17,8 @@ numpy and pinocchio only (no torch), so it also judges a model file long after t
   is the gain and the closed loop (measured on the panda: 1 s errors of 10-100x with 6 mm tracking; the
   same data without the prior predicts at ~1-3x and tracks at 1 m).
 - **Closed loop.** A short tracking run through the real loop with default settings (run by ``hil
-  train``, harness.cli.koopman): its checks and its EE RMSE against ``CLOSED_LOOP_RMSE_M``.
+  train``, harness.cli.koopman): its checks and its EE RMSE against ``closed_loop_bar``: 10 mm, and 2 % of
+  the reach on an arm under 0.5 m (10 mm is 2 % of a metre-long arm's reach, 3 % of the SO-101's).
 """
 
 from __future__ import annotations
@@ -33,6 +34,12 @@ GAIN_BAND = (0.5, 2.0)
 OPEN_LOOP_S = 1.0
 CLOSED_LOOP_RMSE_M = 0.01
 POSES = 500  # held-out poses for the gain ratio
+SMALL_ARM_M, SMALL_ARM_SHARE = 0.5, 0.02  # under this reach the bar is this share of it
+
+
+def closed_loop_bar(reach_m: float) -> float:
+    """The EE RMSE a fit model's closed loop keeps within on an arm of this reach (harness.model.ik.arm_reach)."""
+    return min(CLOSED_LOOP_RMSE_M, SMALL_ARM_SHARE * reach_m) if reach_m < SMALL_ARM_M else CLOSED_LOOP_RMSE_M
 
 
 @dataclass
@@ -112,14 +119,14 @@ def gain_unfit(fitness: Fitness) -> bool:
     return any(not lo <= g <= hi for g in fitness.gain_ratio)
 
 
-def judge_closed_loop(fitness: Fitness, ee_rmse_m: float, failed_checks: list[str], run_dir: str) -> None:
-    fitness.closed_loop = {"ee_rmse_m": ee_rmse_m, "passed": not failed_checks and ee_rmse_m <= CLOSED_LOOP_RMSE_M,
-                           "failed_checks": failed_checks, "run_dir": run_dir}
+def judge_closed_loop(fitness: Fitness, ee_rmse_m: float, failed_checks: list[str], run_dir: str,
+                      bar_m: float = CLOSED_LOOP_RMSE_M) -> None:
+    fitness.closed_loop = {"ee_rmse_m": ee_rmse_m, "passed": not failed_checks and ee_rmse_m <= bar_m,
+                           "failed_checks": failed_checks, "run_dir": run_dir, "bar_m": bar_m}
     if failed_checks:
         fitness.reasons.append(f"closed-loop run failed its checks: {', '.join(failed_checks)} ({run_dir})")
-    elif not ee_rmse_m <= CLOSED_LOOP_RMSE_M:
-        fitness.reasons.append(f"closed-loop EE RMSE {ee_rmse_m * 1e3:.1f} mm > {CLOSED_LOOP_RMSE_M * 1e3:g} mm "
-                               f"({run_dir})")
+    elif not ee_rmse_m <= bar_m:
+        fitness.reasons.append(f"closed-loop EE RMSE {ee_rmse_m * 1e3:.1f} mm > {bar_m * 1e3:.3g} mm ({run_dir})")
 
 
 def format_fitness(f: Fitness) -> str:
@@ -139,7 +146,8 @@ def format_fitness(f: Fitness) -> str:
             lines.append(f"  closed loop: not run: {cl['error']}")
         else:
             lines.append(f"  closed loop: EE RMSE {cl['ee_rmse_m'] * 1e3:.2f} mm "
-                         f"({'pass' if cl['passed'] else 'FAIL'}; limit {CLOSED_LOOP_RMSE_M * 1e3:g} mm) in {cl['run_dir']}")
+                         f"({'pass' if cl['passed'] else 'FAIL'}; limit {cl.get('bar_m', CLOSED_LOOP_RMSE_M) * 1e3:.3g} mm) "
+                         f"in {cl['run_dir']}")
     lines.extend(f"  unfit: {r}" for r in f.reasons)
     return "\n".join(lines)
 

@@ -117,8 +117,9 @@ def _with_gain(model, gain: str, args: argparse.Namespace):
 
 def choose_gain(model, held_out, model_path: Path, fallback: bool):
     """The fitness of the trained model and, when ``fallback`` and the paper's constant gain is unfit, of the
-    same model with the pose-scheduled gain (controller.koopman.model), which is kept in ``model_path`` if it is
-    fit (the constant one's report inside its own, as ``fallback_from``)."""
+    same model with the pose-scheduled gain (controller.koopman.model), which is kept in ``model_path`` (the
+    constant one's report inside its own, as ``fallback_from``) if it is fit, or if neither is but the constant
+    one's gain was out of its band (nothing to track with) or it tracked worse."""
     from controller.koopman.fitness import format_fitness, gain_unfit
     from controller.koopman.model import save_model
 
@@ -139,14 +140,24 @@ def choose_gain(model, held_out, model_path: Path, fallback: bool):
     save_model(alt, model_path)
     second = model_fitness(alt, held_out, model_path, say=_say)
     second.fallback_from = first.as_dict()
-    if not second.fit:  # neither is fit: the paper's model stays, with both reports
-        _say("the scheduled gain is unfit too:\n" + format_fitness(second) + "\nkeeping the constant-gain model")
+    if not second.fit and not _tracks_better(second, first):  # the paper's model stays, with both reports
+        _say("the scheduled gain is unfit too, and tracks no better:\n" + format_fitness(second)
+             + "\nkeeping the constant-gain model")
         save_model(model, model_path)
         first.fallback_from = {"tried": second.as_dict()}
         _write_report(first, model_path)
         return first
     _write_report(second, model_path)
     return second
+
+
+def _tracks_better(f, than) -> bool:
+    """Whether report ``f``'s closed loop beat ``than``'s (which may have none: a gain out of its band)."""
+    from controller.koopman.fitness import gain_unfit
+
+    mine = (f.closed_loop or {}).get("ee_rmse_m", float("inf"))
+    theirs = (than.closed_loop or {}).get("ee_rmse_m", float("inf"))
+    return mine < theirs or (gain_unfit(than) and mine < float("inf"))
 
 
 def _write_report(fitness, model_path: Path) -> None:
@@ -193,6 +204,7 @@ def add_train_options(t: argparse.ArgumentParser) -> None:
 
 
 FITNESS_PATH_C = "3%"  # of the arm's reach: 3.3 cm on the panda, 1.4 cm on the SO-101
+FITNESS_RUN_S = 10.0  # one whole loop of the figure: half of it missed the UR10's worst stretch (8.9 mm vs 11.6)
 
 
 def model_fitness(model, held_out, model_path: Path, say=lambda s: None, closed_loop: bool = True, fitness=None):
@@ -203,14 +215,17 @@ def model_fitness(model, held_out, model_path: Path, say=lambda s: None, closed_
 
     import yaml
 
-    from controller.koopman.fitness import CLOSED_LOOP_RMSE_M, assess, judge_closed_loop
+    from controller.koopman.fitness import assess, closed_loop_bar, judge_closed_loop
+    from harness.model.ik import arm_reach
     from harness.model.dynamics import pin_robot
     from harness.model.robots import load_robot
     from harness.run.runner import run_scenario
 
     say(f"fitness: {len(held_out.trajectories)} held-out trajectories, then a short closed-loop run")
+    pr = pin_robot(load_robot(held_out.robot))
     if fitness is None:
-        fitness = assess(model, held_out, pin_robot(load_robot(held_out.robot)))
+        fitness = assess(model, held_out, pr)
+    bar = closed_loop_bar(arm_reach(pr)[1])
     report = Path(model_path).with_suffix(".fitness.json")
     if model.bilinear or not closed_loop:  # no closed loop to run
         report.write_text(json.dumps(fitness.as_dict(), indent=2) + "\n")
@@ -219,10 +234,10 @@ def model_fitness(model, held_out, model_path: Path, say=lambda s: None, closed_
     folder.mkdir(parents=True, exist_ok=True)
     scenario = {
         "name": "fitness", "description": f"closed-loop fitness of {Path(model_path).name}, default settings",
-        "robot": held_out.robot, "duration_s": 5.0, "control_rate_hz": round(1.0 / model.dt, 9),
+        "robot": held_out.robot, "duration_s": FITNESS_RUN_S, "control_rate_hz": round(1.0 / model.dt, 9),
         "controller": {"kind": "koopman_mpc", "model": str(Path(model_path).resolve())},
         "path": {"kind": "hypotrochoid", "c": FITNESS_PATH_C, "period_s": 10.0, "plane": "xy"},
-        "checks": {"ee_rmse_max_m": CLOSED_LOOP_RMSE_M},
+        "checks": {"ee_rmse_max_m": bar},
     }
     path = folder / "fitness.yaml"
     path.write_text(yaml.safe_dump(scenario, sort_keys=False))
@@ -232,7 +247,7 @@ def model_fitness(model, held_out, model_path: Path, say=lambda s: None, closed_
         fitness.closed_loop = {"error": str(exc)}
     else:
         failed = [c.name for c in run.checks if not c.passed and c.name != "ee_rmse"] + run.problems
-        judge_closed_loop(fitness, float(run.metrics.get("ee_rmse_m", float("nan"))), failed, str(run.run_dir))
+        judge_closed_loop(fitness, float(run.metrics.get("ee_rmse_m", float("nan"))), failed, str(run.run_dir), bar)
     report.write_text(json.dumps(fitness.as_dict(), indent=2) + "\n")
     return fitness
 
