@@ -149,6 +149,11 @@ def table(rows: list[dict], trajectories: int) -> str:
                      f"{r['gain']} | {r['gain_ratio']} | {mm(r['d0_rmse_m'])} | {mm(r['d2_rmse_m'])} | "
                      f"{r['bar_m'] * 1e3:.1f} | {'yes' if ok else 'no'} | "
                      f"{', '.join(r.get('d0_failed', [])) or '-'}; {', '.join(r.get('d2_failed', [])) or '-'} |")
+    lines += ["", "Other checks: `observer_settling` asks the GESO's estimate to settle within 1 s of the onset; here it "
+              "carries the learned model's pose-dependent error besides the torque and keeps moving along the path "
+              "(the UR10's settles after 7 s). `joint_limits` on the SO-101 under d2: 2 Nm on its wrist roll "
+              "(4e-5 kg m^2 about its axis at home) throws it past its range before the first answer to the onset "
+              "acts, a transient of the arm at 100 Hz that the EE RMSE includes."]
     unfit = [r for r in rows if not r.get("fit", True)]
     if unfit:
         lines += ["", "What the fitness report said of the arms it called unfit:", ""]

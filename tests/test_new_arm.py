@@ -31,7 +31,7 @@ ERD = Path(str(importlib.metadata.distribution("example-robot-data").locate_file
     "cmeel.prefix/share/example-robot-data/robots")))
 
 
-# the disturbed run on the large arm only: on the SO-101 a 2 Nm step throws the wrist roll (0.3 g cm^2) past its
+# the disturbed run on the large arm only: on the SO-101 a 2 Nm step throws the wrist roll (4e-5 kg m^2) past its
 # limit within two periods, which this short training's model does not recover from (225 mm; the benchmark's
 # full model does: 8.5 mm)
 @pytest.mark.parametrize("arm, urdf, joints, disturbed", [

@@ -120,10 +120,8 @@ def choose_gain(model, held_out, model_path: Path, fallback: bool):
     same model with the pose-scheduled gain (controller.koopman.model), which is kept in ``model_path`` (the
     constant one's report inside its own, as ``fallback_from``) if it is fit, or if neither is but the constant
     one's gain was out of its band (nothing to track with) or it tracked worse."""
-    from controller.koopman.fitness import format_fitness, gain_unfit
+    from controller.koopman.fitness import assess, format_fitness, gain_unfit
     from controller.koopman.model import save_model
-
-    from controller.koopman.fitness import assess
     from harness.model.dynamics import pin_robot
     from harness.model.robots import load_robot
 
@@ -209,8 +207,9 @@ FITNESS_RUN_S = 10.0  # one whole loop of the figure: half of it missed the UR10
 
 def model_fitness(model, held_out, model_path: Path, say=lambda s: None, closed_loop: bool = True, fitness=None):
     """The fitness report of a trained model (controller.koopman.fitness) on its held-out runs (a Dataset;
-    ``fitness``: their figures when already assessed), with a short closed-loop run (unless not
-    ``closed_loop``); written beside the model as MODEL.fitness.json, the run under MODEL.fitness/."""
+    ``fitness``: their figures when already assessed), with a closed-loop run of one whole loop of the
+    figure (unless not ``closed_loop``) against the arm's bar (controller.koopman.fitness.closed_loop_bar);
+    written beside the model as MODEL.fitness.json, the run under MODEL.fitness/."""
     import json
 
     import yaml
@@ -221,7 +220,8 @@ def model_fitness(model, held_out, model_path: Path, say=lambda s: None, closed_
     from harness.model.robots import load_robot
     from harness.run.runner import run_scenario
 
-    say(f"fitness: {len(held_out.trajectories)} held-out trajectories, then a short closed-loop run")
+    say(f"fitness: {len(held_out.trajectories)} held-out trajectories"
+        f"{f', then a {FITNESS_RUN_S:g} s closed-loop run' if closed_loop and not model.bilinear else ''}")
     pr = pin_robot(load_robot(held_out.robot))
     if fitness is None:
         fitness = assess(model, held_out, pr)
