@@ -252,3 +252,24 @@ def test_a_controller_that_crashes_is_a_failure_of_the_system_under_test_not_a_h
     assert "verdict          FAILURE" in p.stdout and "controller_timeout" in p.stdout, p.stdout
     logs = list((tmp_path / "runs").glob("crashy-*/controller.log"))
     assert logs and "the controller under test broke" in logs[0].read_text()
+
+
+def test_the_live_monitor_samples_every_online_metric_and_refuses_one_it_has_no_sample_for():
+    from harness.contract.criteria import METRICS
+    from harness.model.ik import joint_reference
+    from harness.model.monitor import CriterionMonitor
+
+    sc = _scenario(criteria=[{"metric": "ee_error", "reduce": "max", "success": "<= 5 mm",
+                              "terminate_on_failure": True}])
+    robot = load_robot("serial_3r")
+    ref = joint_reference(robot, sc.path, np.arange(11) * 0.01)
+    monitor = CriterionMonitor(sc, robot, ref)
+    q, dq, tau = ref.q[0] + 0.1, np.array([0.5, -2.0, 1.0]), np.array([3.0, -7.0, 1.0])
+    expected = {"joint_error": 0.1, "joint_speed": 2.0, "torque": 7.0}
+    for name, info in METRICS.items():
+        if info.online:
+            v = monitor._sample(name, 0, q, dq, tau)
+            assert np.isfinite(v) and (name not in expected or np.isclose(v, expected[name])), (name, v)
+        else:
+            with pytest.raises(ValueError, match=f"metric '{name}' has no live sample"):
+                monitor._sample(name, 0, q, dq, tau)

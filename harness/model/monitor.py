@@ -54,4 +54,7 @@ class CriterionMonitor:
             return float(np.max(np.abs(q - self._ref.q[j])))
         if metric == "joint_speed":
             return float(np.max(np.abs(dq)))
-        return float(np.max(np.abs(tau)))  # torque: METRICS says which metrics are online
+        if metric == "torque":
+            return float(np.max(np.abs(tau)))
+        # METRICS says which metrics are online; one marked so without a sample here must not judge as another
+        raise ValueError(f"metric {metric!r} has no live sample in the criterion monitor")
