@@ -190,6 +190,14 @@ def _cmd_conform(args: argparse.Namespace) -> int:
 
 
 def add_commands(sub) -> None:
+    """The suite, search and log tools' subcommands, in the order ``hil --help`` lists them."""
+    _add_conform(sub)
+    _add_suite_and_worker(sub)
+    _add_search(sub)
+    _add_log_tools(sub)
+
+
+def _add_conform(sub) -> None:
     from harness.run.conform import EXIT_CONTRACT
 
     f = sub.add_parser("conform", help="check that an external controller speaks the wire (docs/wire.md)",
@@ -208,6 +216,8 @@ def add_commands(sub) -> None:
     f.add_argument("--out", type=Path, default=Path("runs"))
     f.set_defaults(fn=_cmd_conform)
 
+
+def _add_suite_and_worker(sub) -> None:
     s = sub.add_parser("suite", help="run a suite of scenarios in parallel, with reports and regression checks",
                        description="Run every scenario of a suite file in parallel worker processes; write index.html, "
                        "junit.xml and summary.json. Exits 1 when a check fails, a run cannot be made or a metric regressed.")
@@ -240,6 +250,8 @@ def add_commands(sub) -> None:
     w.add_argument("--name", help="the worker's name in reports (default: its address)")
     w.set_defaults(fn=_cmd_worker)
 
+
+def _add_search(sub) -> None:
     h = sub.add_parser(
         "search", help="look for a failing scenario within bounds on its fields (hypothesis), shrunk to the smallest",
         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -271,6 +283,8 @@ def add_commands(sub) -> None:
                    "(hil worker), as many at a time as they have threads")
     h.set_defaults(fn=_cmd_search)
 
+
+def _add_log_tools(sub) -> None:
     c = sub.add_parser("check", help="check a log's properties (limits, sequence, latency, settling, RMSE)",
                        description="Properties checked from the log alone; each prints PASS/FAIL/SKIP with where it first "
                        "failed. Exits 1 when one fails, 2 when the log cannot be read.")

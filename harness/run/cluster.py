@@ -230,8 +230,7 @@ class ClusterRun:
 
     def results(self, todo: list[Job], out: Path,
                 interrupt: threading.Event | None) -> Iterator[tuple[Job, JobResult]]:
-        from distributed import Event, as_completed
-        from distributed.client import FutureCancelledError
+        from distributed import Event
 
         self.check_arms(todo)
         stop = Event(f"hil-stop-{self.suite_id}", client=self.client)
@@ -240,76 +239,88 @@ class ClusterRun:
             if j.error:  # did not validate: nothing to run anywhere
                 yield j, run_job(j, out)
                 continue
-            kind = arm_of(j)
-            # anchored: the files a scenario names are absolute paths, valid wherever the checkout is alike
-            text = yaml.safe_dump(read_scenario_data(j.scenario_path, j.id), sort_keys=False)
-            fut = self.client.submit(run_task, j, text, self.suite_id, key=f"hil-{j.id}-{self.suite_id}",
-                                     resources={arm_resource(kind): 1} if kind else None, pure=False, retries=0)
-            futures[fut] = j
+            futures[self._submit(j)] = j
         stopping = threading.Event()
         lost: list[str] = []  # why the watch gave the suite up (no workers left), for the loop below
-
-        def watch() -> None:
-            """Relays a stop request to the tasks; gives up when the scheduler has had no worker for
-            ``no_workers_s`` (its tasks would wait for one forever)."""
-            alone_since: float | None = None
-            checked = 0.0
-            while not stopping.wait(0.2):
-                if interrupt is not None and interrupt.is_set():
-                    stop.set()
-                    running = {k for keys in self.client.processing().values() for k in keys}
-                    self.client.cancel([f for f in futures if f.key not in running and not f.done()])
-                    return
-                now = time.monotonic()
-                if now - checked < 1.0:
-                    continue
-                checked = now
-                try:
-                    n = len(self.client.scheduler_info(n_workers=-1)["workers"])
-                except Exception:
-                    continue  # the scheduler itself is gone: the loop below hears of it
-                alone_since = None if n else (alone_since or now)
-                if alone_since is not None and now - alone_since >= self.no_workers_s:
-                    lost.append(f"no worker has been connected to the Dask scheduler at {self.address} for "
-                                f"{self.no_workers_s:.0f} s")
-                    self.client.cancel([f for f in futures if not f.done()])
-                    return
-
-        watcher = threading.Thread(target=watch, daemon=True)
+        watcher = threading.Thread(target=self._watch, args=(futures, stop, stopping, lost, interrupt), daemon=True)
         watcher.start()
         try:
-            for fut in as_completed(list(futures), loop=self.client.loop):
-                j = futures[fut]
-                try:
-                    answer = fut.result()
-                except FutureCancelledError:
-                    if lost:
-                        raise ClusterError(lost[0]) from None
-                    if interrupt is not None and interrupt.is_set():
-                        continue  # not run: the suite was stopped first
-                    raise ClusterError(f"lost the Dask scheduler at {self.address}") from None
-                except Exception as exc:
-                    if self.client.status != "running":
-                        raise ClusterError(f"lost the Dask scheduler at {self.address}") from None
-                    starts = self._starts(j)
-                    yield j, JobResult(j.id, ERROR, 0.0, str(j.scenario_path), dict(j.overrides), run_verdict=ERROR,
-                                       error=f"{type(exc).__name__}: {exc} (started {len(starts)} time(s), on "
-                                       f"{', '.join(starts) or 'no worker'})", attempts=max(1, len(starts)),
-                                       worker=starts[-1] if starts else "", axes=dict(j.axes))
-                    continue
-                r = unpack(answer, out)
-                r.scenario_path = str(j.scenario_path)  # the client's copy, not the worker's temporary one
-                starts = self._starts(j)
-                r.attempts = max(1, len(starts))
-                if r.attempts > 1:
-                    r.problems = [*r.problems, f"ran {r.attempts} times: the worker(s) {', '.join(starts[:-1])} "
-                                  f"died while running it; {starts[-1]} ran it to the end"]
-                fut.release()
-                yield j, r
+            yield from self._collected(futures, out, lost, interrupt)
         except OSError as exc:
             raise ClusterError(f"lost the Dask scheduler at {self.address}: {exc}") from None
         finally:
             stopping.set()
+
+    def _submit(self, j: Job):
+        """The future of one job on the cluster (an arm's scenario asks for that arm's resource)."""
+        kind = arm_of(j)
+        # anchored: the files a scenario names are absolute paths, valid wherever the checkout is alike
+        text = yaml.safe_dump(read_scenario_data(j.scenario_path, j.id), sort_keys=False)
+        return self.client.submit(run_task, j, text, self.suite_id, key=f"hil-{j.id}-{self.suite_id}",
+                                  resources={arm_resource(kind): 1} if kind else None, pure=False, retries=0)
+
+    def _watch(self, futures: dict, stop, stopping: threading.Event, lost: list[str],
+               interrupt: threading.Event | None) -> None:
+        """Relays a stop request to the tasks; gives up when the scheduler has had no worker for
+        ``no_workers_s`` (its tasks would wait for one forever), saying why in ``lost``."""
+        alone_since: float | None = None
+        checked = 0.0
+        while not stopping.wait(0.2):
+            if interrupt is not None and interrupt.is_set():
+                stop.set()
+                running = {k for keys in self.client.processing().values() for k in keys}
+                self.client.cancel([f for f in futures if f.key not in running and not f.done()])
+                return
+            now = time.monotonic()
+            if now - checked < 1.0:
+                continue
+            checked = now
+            try:
+                n = len(self.client.scheduler_info(n_workers=-1)["workers"])
+            except Exception:
+                continue  # the scheduler itself is gone: the loop below hears of it
+            alone_since = None if n else (alone_since or now)
+            if alone_since is not None and now - alone_since >= self.no_workers_s:
+                lost.append(f"no worker has been connected to the Dask scheduler at {self.address} for "
+                            f"{self.no_workers_s:.0f} s")
+                self.client.cancel([f for f in futures if not f.done()])
+                return
+
+    def _collected(self, futures: dict, out: Path, lost: list[str],
+                   interrupt: threading.Event | None) -> Iterator[tuple[Job, JobResult]]:
+        """Each job's result as its future completes: a task that raised is the job's error result; a cancelled
+        one is the suite stopped (skipped) or the cluster lost (ClusterError)."""
+        from distributed import as_completed
+        from distributed.client import FutureCancelledError
+
+        for fut in as_completed(list(futures), loop=self.client.loop):
+            j = futures[fut]
+            try:
+                answer = fut.result()
+            except FutureCancelledError:
+                if lost:
+                    raise ClusterError(lost[0]) from None
+                if interrupt is not None and interrupt.is_set():
+                    continue  # not run: the suite was stopped first
+                raise ClusterError(f"lost the Dask scheduler at {self.address}") from None
+            except Exception as exc:
+                if self.client.status != "running":
+                    raise ClusterError(f"lost the Dask scheduler at {self.address}") from None
+                starts = self._starts(j)
+                yield j, JobResult(j.id, ERROR, 0.0, str(j.scenario_path), dict(j.overrides), run_verdict=ERROR,
+                                   error=f"{type(exc).__name__}: {exc} (started {len(starts)} time(s), on "
+                                   f"{', '.join(starts) or 'no worker'})", attempts=max(1, len(starts)),
+                                   worker=starts[-1] if starts else "", axes=dict(j.axes))
+                continue
+            r = unpack(answer, out)
+            r.scenario_path = str(j.scenario_path)  # the client's copy, not the worker's temporary one
+            starts = self._starts(j)
+            r.attempts = max(1, len(starts))
+            if r.attempts > 1:
+                r.problems = [*r.problems, f"ran {r.attempts} times: the worker(s) {', '.join(starts[:-1])} "
+                              f"died while running it; {starts[-1]} ran it to the end"]
+            fut.release()
+            yield j, r
 
     def _starts(self, j: Job) -> list[str]:
         try:

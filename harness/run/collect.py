@@ -90,6 +90,55 @@ def _run_one(scenario_path: str, runs_dir: str) -> tuple[str | None, str, list[s
     return None, "failed", notes
 
 
+def _manifest(out: Path, fresh: "Manifest") -> "Manifest":
+    """The folder's manifest, which must be for the same collection as ``fresh`` (else ``fresh``)."""
+    if not (out / MANIFEST).exists():
+        return fresh
+    man = Manifest.load(out)
+    want = (fresh.robot, fresh.kind, float(fresh.control_rate_hz), fresh.steps, fresh.seed, fresh.excitation)
+    have = (man.robot, man.kind, float(man.control_rate_hz), man.steps, man.seed, man.excitation)
+    if want != have:
+        raise CollectError(f"{out} holds data for (robot, kind, rate, steps, seed, excitation) = {have}, "
+                           f"not {want}; use another --out folder")
+    return man
+
+
+def _scenarios_to_run(out: Path, scenario_of: Callable[[int], dict], wanted: list[int],
+                      done: dict) -> list[tuple[int, Path, str]]:
+    """(index, scenario file, its digest) of each wanted trajectory the folder does not hold as it would be
+    made now; their scenario files written."""
+    todo: list[tuple[int, Path, str]] = []
+    for i in wanted:
+        text = yaml.safe_dump(scenario_of(i), sort_keys=False)
+        digest = hashlib.sha256(text.encode()).hexdigest()
+        path = out / "scenarios" / f"traj_{i:04d}.yaml"
+        if i in done and done[i].scenario_sha256 == digest:
+            continue
+        path.write_text(text)
+        todo.append((i, path, digest))
+    return todo
+
+
+def _run_all(todo: list[tuple[int, Path, str]], runs: Path, jobs: int, finish: Callable) -> None:
+    """Each scenario run (``jobs`` at a time), ``finish(i, path, digest, result)`` called as each ends."""
+    if jobs == 1:
+        for i, path, digest in todo:
+            finish(i, path, digest, _run_one(str(path), str(runs)))
+        return
+    if not todo:
+        return
+    # spawn, not fork: each worker opens its own Zenoh sessions, which must not inherit ours
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        futs = {pool.submit(_run_one, str(p), str(runs)): (i, p, d) for i, p, d in todo}
+        for fut in as_completed(futs):
+            i, p, d = futs[fut]
+            try:
+                res = fut.result()
+            except Exception as exc:  # a crashed worker is one failed trajectory, not a lost collection
+                res = (None, "failed", [f"{type(exc).__name__}: {exc}"])
+            finish(i, p, d, res)
+
+
 def collect(
     robot: str,
     trajectories: int,
@@ -119,26 +168,10 @@ def collect(
     out = Path(out)
     (out / "scenarios").mkdir(parents=True, exist_ok=True)
     (out / "runs").mkdir(exist_ok=True)
-    if (out / MANIFEST).exists():
-        man = Manifest.load(out)
-        want = (robot, kind, float(rate_hz), steps, seed, excitation)
-        have = (man.robot, man.kind, float(man.control_rate_hz), man.steps, man.seed, man.excitation)
-        if want != have:
-            raise CollectError(f"{out} holds data for (robot, kind, rate, steps, seed, excitation) = {have}, "
-                               f"not {want}; use another --out folder")
-    else:
-        man = Manifest(robot, kind, float(rate_hz), steps, seed, excitation)
+    man = _manifest(out, Manifest(robot, kind, float(rate_hz), steps, seed, excitation))
     done = {t.index: t for t in man.trajectories if t.outcome == "finished" and t.log and (out / t.log).exists()}
-
-    todo: list[tuple[int, Path, str]] = []
-    for i in wanted:
-        text = yaml.safe_dump(trajectory_scenario(robot, kind, i, seed, steps, rate_hz, excitation), sort_keys=False)
-        digest = hashlib.sha256(text.encode()).hexdigest()
-        path = out / "scenarios" / f"traj_{i:04d}.yaml"
-        if i in done and done[i].scenario_sha256 == digest:
-            continue
-        path.write_text(text)
-        todo.append((i, path, digest))
+    todo = _scenarios_to_run(out, lambda i: trajectory_scenario(robot, kind, i, seed, steps, rate_hz, excitation),
+                             wanted, done)
     # 0..K-1 keeps what it asks for (as before); chosen indices keep everything the folder holds
     records = {i: t for i, t in done.items() if indices is not None or i < trajectories}
     say(f"collect: {robot}, {kind}, {trajectories} trajectories x {steps} steps at {rate_hz:g} Hz "
@@ -163,20 +196,7 @@ def collect(
         rate = (time.monotonic() - t0) / max(k, 1)
         say(f"collect: {k}/{len(todo)} run ({failed} failed), {rate:.1f} s each, ~{rate * (len(todo) - k) / 60:.1f} min left")
 
-    if jobs == 1:
-        for i, path, digest in todo:
-            finish(i, path, digest, _run_one(str(path), str(out / "runs")))
-    elif todo:
-        # spawn, not fork: each worker opens its own Zenoh sessions, which must not inherit ours
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
-            futs = {pool.submit(_run_one, str(p), str(out / "runs")): (i, p, d) for i, p, d in todo}
-            for fut in as_completed(futs):
-                i, p, d = futs[fut]
-                try:
-                    res = fut.result()
-                except Exception as exc:  # a crashed worker is one failed trajectory, not a lost collection
-                    res = (None, "failed", [f"{type(exc).__name__}: {exc}"])
-                finish(i, p, d, res)
+    _run_all(todo, out / "runs", jobs, finish)
     man.trajectories = [records[k] for k in sorted(records)]
     man.save(out)
     if failed:
