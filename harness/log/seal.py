@@ -143,42 +143,9 @@ def with_metadata_in_front(src: str | Path, dst: str | Path, extra_metadata: dic
     raw = Path(src).read_bytes()
     data = memoryview(raw)
     summary = SeekingReader(io.BytesIO(raw)).get_summary()  # the bytes read once, for both
-    if summary is None or bytes(data[:8]) != MAGIC or bytes(data[-8:]) != MAGIC:
-        raise ValueError(f"{src}: not a complete MCAP (no summary section); seal needs one (try hil recover first)")
-    footer_at = len(data) - 8 - RECORD_FRAME.size - 20
-    opcode, _ = RECORD_FRAME.unpack_from(data, footer_at)
-    summary_start = struct.unpack_from("<Q", data, footer_at + RECORD_FRAME.size)[0]
-    data_end_at = summary_start - RECORD_FRAME.size - 4
-    if (opcode != Opcode.FOOTER or summary_start == 0
-            or RECORD_FRAME.unpack_from(data, data_end_at)[0] != Opcode.DATA_END):
-        raise ValueError(f"{src}: its footer does not point at a summary after the data section")
-    header_end = 8 + RECORD_FRAME.size + RECORD_FRAME.unpack_from(data, 8)[1]
-    b = RecordBuilder()
-    added: list[MetadataIndex] = []
-    for name, rec in extra_metadata.items():
-        at = b.count
-        Metadata(name=name, metadata=rec).write(b)
-        added.append(MetadataIndex(offset=header_end + at, length=b.count - at, name=name))
-    front = b.end()
-    # the data section's records after the header, as spans kept (start, end) and where each lands
-    kept: list[tuple[int, int]] = []
-    at = header_end
-    while at < data_end_at:
-        op, length = RECORD_FRAME.unpack_from(data, at)
-        end = at + RECORD_FRAME.size + length
-        if end > data_end_at:
-            raise ValueError(f"{src}: a record runs past the data section's end")
-        superseded = False
-        if op == Opcode.METADATA:
-            name_at = at + RECORD_FRAME.size + 4  # the record's name: a u32 length, then the bytes
-            n = struct.unpack_from("<I", data, name_at - 4)[0]
-            superseded = bytes(data[name_at:name_at + n]).decode() in extra_metadata
-        if not superseded:
-            if kept and kept[-1][1] == at:
-                kept[-1] = (kept[-1][0], end)
-            else:
-                kept.append((at, end))
-        at = end
+    header_end, data_end_at = _data_section(src, data, summary)
+    front, added = _front(extra_metadata, header_end)
+    kept = _kept_spans(src, data, header_end, data_end_at, extra_metadata)
     starts, lands, place = [], [], header_end + len(front)
     for a, e in kept:
         starts.append(a)
@@ -191,10 +158,76 @@ def with_metadata_in_front(src: str | Path, dst: str | Path, extra_metadata: dic
         i = bisect.bisect_right(starts, offset) - 1
         return lands[i] + offset - starts[i]
 
-    dropped = {m.name for m in summary.metadata_indexes if m.name in extra_metadata}
-    n_dropped = sum(m.name in dropped for m in summary.metadata_indexes)
-    shift = place - data_end_at
+    summary_at = place + RECORD_FRAME.size + 4  # after the data end record
+    summary_bytes, offset_start = _summary(_moved_groups(summary, moved, added, extra_metadata), summary_at)
+    crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_at, offset_start), zlib.crc32(summary_bytes))
+    tail = RecordBuilder()
+    Footer(summary_start=summary_at, summary_offset_start=offset_start, summary_crc=crc).write(tail)
+    end = RecordBuilder()
+    DataEnd(data_section_crc=0).write(end)  # as mcap's writer by default: the chunks carry their own CRCs
+    with open(dst, "wb") as out:
+        out.write(data[:header_end])
+        out.write(front)
+        for a, e in kept:
+            out.write(data[a:e])
+        for part in (end.end(), summary_bytes, tail.end(), MAGIC):
+            out.write(part)
 
+
+def _data_section(src, data: memoryview, summary) -> tuple[int, int]:
+    """(where the header ends, where the data end record starts) of a complete MCAP, else ValueError."""
+    if summary is None or bytes(data[:8]) != MAGIC or bytes(data[-8:]) != MAGIC:
+        raise ValueError(f"{src}: not a complete MCAP (no summary section); seal needs one (try hil recover first)")
+    footer_at = len(data) - 8 - RECORD_FRAME.size - 20
+    opcode, _ = RECORD_FRAME.unpack_from(data, footer_at)
+    summary_start = struct.unpack_from("<Q", data, footer_at + RECORD_FRAME.size)[0]
+    data_end_at = summary_start - RECORD_FRAME.size - 4
+    if (opcode != Opcode.FOOTER or summary_start == 0
+            or RECORD_FRAME.unpack_from(data, data_end_at)[0] != Opcode.DATA_END):
+        raise ValueError(f"{src}: its footer does not point at a summary after the data section")
+    return 8 + RECORD_FRAME.size + RECORD_FRAME.unpack_from(data, 8)[1], data_end_at
+
+
+def _front(extra_metadata: dict[str, dict[str, str]], header_end: int) -> tuple[bytes, list[MetadataIndex]]:
+    """The new metadata records' bytes, and their indexes where they land (right after the header)."""
+    b = RecordBuilder()
+    added: list[MetadataIndex] = []
+    for name, rec in extra_metadata.items():
+        at = b.count
+        Metadata(name=name, metadata=rec).write(b)
+        added.append(MetadataIndex(offset=header_end + at, length=b.count - at, name=name))
+    return b.end(), added
+
+
+def _kept_spans(src, data: memoryview, header_end: int, data_end_at: int, names) -> list[tuple[int, int]]:
+    """The data section's records after the header as (start, end) spans, neighbours merged, without the
+    metadata records of ``names`` (superseded)."""
+    kept: list[tuple[int, int]] = []
+    at = header_end
+    while at < data_end_at:
+        op, length = RECORD_FRAME.unpack_from(data, at)
+        end = at + RECORD_FRAME.size + length
+        if end > data_end_at:
+            raise ValueError(f"{src}: a record runs past the data section's end")
+        superseded = False
+        if op == Opcode.METADATA:
+            name_at = at + RECORD_FRAME.size + 4  # the record's name: a u32 length, then the bytes
+            n = struct.unpack_from("<I", data, name_at - 4)[0]
+            superseded = bytes(data[name_at:name_at + n]).decode() in names
+        if not superseded:
+            if kept and kept[-1][1] == at:
+                kept[-1] = (kept[-1][0], end)
+            else:
+                kept.append((at, end))
+        at = end
+    return kept
+
+
+def _moved_groups(summary, moved, added: list[MetadataIndex], names) -> list[tuple[int, list]]:
+    """The summary's records, one group per kind as mcap's writer lays them out, their offsets ``moved``; the
+    metadata indexes ``added`` first, those of ``names`` dropped, the statistics' count to match."""
+    dropped = {m.name for m in summary.metadata_indexes if m.name in names}
+    n_dropped = sum(m.name in dropped for m in summary.metadata_indexes)
     chunks = [ChunkIndex(message_start_time=c.message_start_time, message_end_time=c.message_end_time,
                          chunk_start_offset=moved(c.chunk_start_offset), chunk_length=c.chunk_length,
                          message_index_offsets={k: moved(v) for k, v in c.message_index_offsets.items()},
@@ -212,11 +245,13 @@ def with_metadata_in_front(src: str | Path, dst: str | Path, extra_metadata: dic
         attachment_count=st.attachment_count, metadata_count=st.metadata_count + len(added) - n_dropped,
         chunk_count=st.chunk_count, message_start_time=st.message_start_time, message_end_time=st.message_end_time,
         channel_message_counts=dict(st.channel_message_counts))
-    # the summary as mcap's writer lays it out: one group per record kind, each with its SummaryOffset
-    summary_at = data_end_at + shift + RECORD_FRAME.size + 4
-    groups = [(Opcode.SCHEMA, list(summary.schemas.values())), (Opcode.CHANNEL, list(summary.channels.values())),
-              (Opcode.STATISTICS, [] if stats is None else [stats]), (Opcode.CHUNK_INDEX, chunks),
-              (Opcode.ATTACHMENT_INDEX, attachments), (Opcode.METADATA_INDEX, metadata)]
+    return [(Opcode.SCHEMA, list(summary.schemas.values())), (Opcode.CHANNEL, list(summary.channels.values())),
+            (Opcode.STATISTICS, [] if stats is None else [stats]), (Opcode.CHUNK_INDEX, chunks),
+            (Opcode.ATTACHMENT_INDEX, attachments), (Opcode.METADATA_INDEX, metadata)]
+
+
+def _summary(groups: list[tuple[int, list]], summary_at: int) -> tuple[bytes, int]:
+    """The summary section's bytes (the groups, then a SummaryOffset per group) and where its offsets start."""
     sb = RecordBuilder()
     offsets = []
     for op, records in groups:
@@ -227,19 +262,7 @@ def with_metadata_in_front(src: str | Path, dst: str | Path, extra_metadata: dic
     offset_start = summary_at + sb.count
     for o in offsets:
         o.write(sb)
-    summary_bytes = sb.end()
-    crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_at, offset_start), zlib.crc32(summary_bytes))
-    tail = RecordBuilder()
-    Footer(summary_start=summary_at, summary_offset_start=offset_start, summary_crc=crc).write(tail)
-    end = RecordBuilder()
-    DataEnd(data_section_crc=0).write(end)  # as mcap's writer by default: the chunks carry their own CRCs
-    with open(dst, "wb") as out:
-        out.write(data[:header_end])
-        out.write(front)
-        for a, e in kept:
-            out.write(data[a:e])
-        for part in (end.end(), summary_bytes, tail.end(), MAGIC):
-            out.write(part)
+    return sb.end(), offset_start
 
 
 def message_digests(path: str | Path) -> Digests:
