@@ -37,7 +37,7 @@ from harness.evaluate.verdict import ERROR, FAIL, PASS, Verdict
 from harness.present.history import history_folder, load_nights, record_night
 from harness.present.suite_report import write_reports, write_summary
 from harness.run.processes import tail
-from harness.run.suite import Job, load_suite, read_suite_spec
+from harness.run.suite import Job, Suite, load_suite, read_suite_spec
 
 STDERR_TAIL = 40
 
@@ -551,20 +551,7 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
     started = _dt.datetime.now()
     path = Path(path)
     nights_dir = history_folder(Path(history)) if history else None
-    kept: dict[str, JobResult] = {}
-    if resume is not None:
-        out = Path(resume)
-        was, kept = finished_in(out)  # before load_suite writes variants into it
-    if out is None:
-        out = Path("runs") / f"suite-{path.stem}-{started.strftime('%Y%m%d-%H%M%S')}"
-    read_suite_spec(path)  # a suite that is refused leaves no folder behind
-    out = output_folder(Path(out), "--resume" if resume is not None else "--out")
-    if resume is not None:
-        name = _suite_name(path)  # None: unreadable, and load_suite says why before it writes anything
-        if name is not None and was != name:
-            raise SuiteError(f"--resume {out}: that folder holds suite {was!r}, not {name!r}")
-    suite = load_suite(path, out, interrupt)
-    kept = {k: r for k, r in kept.items() if k in {j.id for j in suite.jobs}}
+    out, suite, kept = _open_suite(path, out, resume, started, interrupt)
     todo = [j for j in suite.jobs if j.id not in kept]
     live = sys.stderr.isatty() if live is None else live
     baseline_path = Path(baseline) if baseline else None
@@ -624,21 +611,47 @@ def run_suite(path: str | Path, *, jobs: int = 2, out: str | Path | None = None,
         if cluster is not None:
             cluster.close()
     res = result()
-    stopped = res.interrupted
-    if update_baseline and not stopped:
-        if baseline_path is None:
+    if not res.interrupted:
+        if update_baseline and baseline_path is None:
             raise ValueError("--update-baseline needs --baseline FILE")
-        good = {r.id: r.metrics for r in res.results if r.verdict != ERROR}
-        keep = tolerances_from(suite.spec.tolerances,
-                               load_baseline(baseline_path).tolerances if baseline_path.is_file() else None)
-        write_baseline(baseline_path, suite.spec.name, good, keep)
-        res.baseline_written = str(baseline_path)
-        res.baseline_digest = _digest(baseline_path)
-    if nights_dir is not None and not stopped:
-        record_night(write_summary(res), nights_dir, suite.spec.name, res.started_at)
-        res.history = load_nights(nights_dir, suite.spec.name)
+        _after_the_night(res, suite, baseline_path if update_baseline else None, nights_dir)
     write_reports(res)
     return res
+
+
+def _open_suite(path: Path, out: str | Path | None, resume: str | Path | None, started: _dt.datetime,
+                interrupt: threading.Event | None) -> tuple[Path, Suite, dict[str, JobResult]]:
+    """The output folder, the loaded suite and, resuming, the results kept from the folder's earlier run (of
+    jobs this suite still has); a refused suite leaves no folder behind."""
+    kept: dict[str, JobResult] = {}
+    if resume is not None:
+        out = Path(resume)
+        was, kept = finished_in(out)  # before load_suite writes variants into it
+    if out is None:
+        out = Path("runs") / f"suite-{path.stem}-{started.strftime('%Y%m%d-%H%M%S')}"
+    read_suite_spec(path)  # a suite that is refused leaves no folder behind
+    out = output_folder(Path(out), "--resume" if resume is not None else "--out")
+    if resume is not None:
+        name = _suite_name(path)  # None: unreadable, and load_suite says why before it writes anything
+        if name is not None and was != name:
+            raise SuiteError(f"--resume {out}: that folder holds suite {was!r}, not {name!r}")
+    suite = load_suite(path, out, interrupt)
+    return out, suite, {k: r for k, r in kept.items() if k in {j.id for j in suite.jobs}}
+
+
+def _after_the_night(res: SuiteResult, suite: Suite, new_baseline: Path | None, nights_dir: Path | None) -> None:
+    """A whole night's bookkeeping: the baseline written from it (``new_baseline``), its summary kept in the
+    history and the last nights read back for the report."""
+    if new_baseline is not None:
+        good = {r.id: r.metrics for r in res.results if r.verdict != ERROR}
+        keep = tolerances_from(suite.spec.tolerances,
+                               load_baseline(new_baseline).tolerances if new_baseline.is_file() else None)
+        write_baseline(new_baseline, suite.spec.name, good, keep)
+        res.baseline_written = str(new_baseline)
+        res.baseline_digest = _digest(new_baseline)
+    if nights_dir is not None:
+        record_night(write_summary(res), nights_dir, suite.spec.name, res.started_at)
+        res.history = load_nights(nights_dir, suite.spec.name)
 
 
 def _digest(p: Path | None) -> str:
