@@ -27,7 +27,8 @@ from controller.mpc import LinearMpc
 from harness.contract import vocabulary as vocab
 from harness.contract.controllers import ControllerConfig, register_controller
 from harness.contract.reference import JointReference
-from harness.model.dynamics import PinRobot, inverse_dynamics, inverse_mass_matrix, mass_matrix, momentum, pin_robot
+from harness.model.dynamics import (PinRobot, inverse_dynamics, inverse_mass_diagonal, inverse_mass_matrix, mass_matrix,
+                                    momentum, pin_robot)
 
 
 class KoopmanMpcSettings(ControllerConfig):
@@ -140,8 +141,8 @@ def auto_weights(model: KoopmanModel, q_weight: float, dt: float, A: np.ndarray 
     Measured (bench/new_arm.py's arms, scheduled gains, 10 s hypotrochoid under 20 % of the smallest torque
     limit): the constant gain's 4 periods and 10 r left the UR10 at 24 mm, the UR3 at 14 and the SO-101 at 41;
     2.5 periods and 1 r give 6.0, 3.3 and 11.5, and every other arm improves too (Kinova 5.7 -> 2.2 mm, Z1
-    1.9 -> 0.8); 2 periods or 0.3 r are worse again on the SO-101 (15.5 mm). A constant gain at 3 periods and
-    1 r runs away on the Z1 (64 mm): its error needs the margin.
+    1.9 -> 0.8); on the SO-101 3 periods with 0.3 r give 12.8 mm and 2 periods with 0.3 r 15.5. A constant
+    gain at 3 periods and 1 r runs away on the Z1 (64 mm): its error needs the margin.
     """
     nq = model.m
     g = np.abs(np.diag((model.C @ (model.A if A is None else A) @ model.B)[:nq])) / (dt * dt)
@@ -191,7 +192,7 @@ class KoopmanMpcController:
         self.S = S
         self.dt = dt
         if self.model.scheduled:  # the MPC at each operating point along the reference, built now (schedule.py)
-            diagonals = np.array([np.diag(m) for m in (inverse_mass_matrix(pr, q) for q in ref.q)])
+            diagonals = np.array([inverse_mass_diagonal(pr, q) for q in ref.q])
             kept, self._tolerance = operating_points(diagonals)
             self._points = diagonals[kept]
             plans = [self._plan_at(self.model.at_pose(inverse_mass_matrix(pr, ref.q[i]))) for i in kept]
@@ -244,7 +245,7 @@ class KoopmanMpcController:
 
     def _schedule(self, q: np.ndarray) -> None:
         """Plan with the operating point nearest the measured pose (a scheduled model; schedule.choose)."""
-        i = choose(np.diag(inverse_mass_matrix(self.pr, q)), self._points, self._point, self._tolerance)
+        i = choose(inverse_mass_diagonal(self.pr, q), self._points, self._point, self._tolerance)
         if i == self._point:
             return
         previous = self.mpc

@@ -102,7 +102,7 @@ def assess(model: KoopmanModel, held_out: Dataset, pr) -> Fitness:
 
     reasons = []
     lo, hi = GAIN_BAND
-    for j in np.flatnonzero((ratio < lo) | (ratio > hi)):
+    for j in np.flatnonzero(_outside_band(ratio)):
         why = (f"; the arm's own ranges {span[j]:.3g}x over the poses, more than a constant gain can follow"
                if span[j] > hi / lo else "")
         reasons.append(f"input gain of {joints[j]} is {ratio[j]:.3g}x the arm's dt^2 M(q)^-1 (fit: {lo:g}..{hi:g}x): "
@@ -115,8 +115,12 @@ def assess(model: KoopmanModel, held_out: Dataset, pr) -> Fitness:
 
 def gain_unfit(fitness: Fitness) -> bool:
     """Whether some joint's input gain is outside the band (what a scheduled gain answers)."""
+    return bool(np.any(_outside_band(np.asarray(fitness.gain_ratio))))
+
+
+def _outside_band(ratio: np.ndarray) -> np.ndarray:
     lo, hi = GAIN_BAND
-    return any(not lo <= g <= hi for g in fitness.gain_ratio)
+    return (ratio < lo) | (ratio > hi)
 
 
 def judge_closed_loop(fitness: Fitness, ee_rmse_m: float, failed_checks: list[str], run_dir: str,

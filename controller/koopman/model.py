@@ -154,7 +154,7 @@ class KoopmanModel:
         z = self.lift(x0)
         out = [z @ self.C.T]
         for k in range(u.shape[0]):
-            z = self.step(z, u[k], m_inv(z[..., :self.m]) if self.scheduled else None)
+            z = self.step(z, u[k], m_inv(z[..., :self.m]) if self.scheduled and m_inv is not None else None)
             out.append(z @ self.C.T)
         return np.stack(out)
 

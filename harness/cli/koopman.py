@@ -202,7 +202,9 @@ def add_train_options(t: argparse.ArgumentParser) -> None:
 
 
 FITNESS_PATH_C = "3%"  # of the arm's reach: 3.3 cm on the panda, 1.4 cm on the SO-101
-FITNESS_RUN_S = 10.0  # one whole loop of the figure: half of it missed the UR10's worst stretch (8.9 mm vs 11.6)
+# one whole loop of the figure: the 5 s run at c 0.03 m had called the UR10's constant model fit at 8.9 mm; the
+# whole loop at 3 % of its reach is 11.6 mm
+FITNESS_RUN_S = 10.0
 
 
 def model_fitness(model, held_out, model_path: Path, say=lambda s: None, closed_loop: bool = True, fitness=None):

@@ -68,6 +68,11 @@ def inverse_mass_matrix(pr: PinRobot, q: np.ndarray) -> np.ndarray:
     return np.triu(m) + np.triu(m, 1).T
 
 
+def inverse_mass_diagonal(pr: PinRobot, q: np.ndarray) -> np.ndarray:
+    """The diagonal of M(q)^-1 (the upper triangle pinocchio fills holds it; no full matrix is formed)."""
+    return np.diagonal(pin.computeMinverse(pr.model, pr.data, q)).copy()
+
+
 def momentum(pr: PinRobot, q: np.ndarray, dq: np.ndarray) -> np.ndarray:
     """Generalised momentum p = M(q) dq, as RNEA(q, 0, dq) - g(q): no matrix is formed (5x faster than M @ dq)."""
     return pin.rnea(pr.model, pr.data, q, np.zeros(pr.model.nv), dq) - pin.computeGeneralizedGravity(pr.model, pr.data, q)
