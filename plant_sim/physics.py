@@ -1,43 +1,24 @@
 """The arm in MuJoCo: zero-order hold of the torque in force, limits, disturbances.
 
 Plain functions of the time and the command; no clock and no transport here, so
-lockstep and realtime share every line of the physics. The condition onsets are watched here, on the
-true state (``trigger``); the times they fired (``fired``) are read by the sensors as well.
+lockstep and realtime share every line of the physics. What each fault adds is its effect
+(harness.model.faults: ``drive``, ``joint_terms``, ``body``, ``transmit``); the step puts the active ones' parts
+together in the scenario's order. The condition onsets are watched here, on the true state (``trigger``); the
+times they fired (``fired``) are read by the sensors as well.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from harness.contract.scenario import (
-    ONSET_TOLERANCE_S,
-    ActuatorFault,
-    Backlash,
-    Constant,
-    CoulombFriction,
-    DeadJoint,
-    DisturbanceSpec,
-    EeNear,
-    EndEffectorForce,
-    JointDamping,
-    JointTorque,
-    Payload,
-    TorqueLimit,
-    TorqueRipple,
-)
+from harness.contract.scenario import ONSET_TOLERANCE_S, Constant, DisturbanceSpec, EeNear
+from harness.model.faults import JointTerms, StepInputs, fault_effects
 from harness.model.robots import Robot, mujoco_model
 from harness.model.robots.tree import combine_inertias, matrix_quat, quat_matrix
 
-# faults whose push on the arm does not depend on its state, or whose dependence MuJoCo computes itself (an
-# end-effector force: its actuators' Jacobian): with a constant strength, steps under them get the same inputs
-# from the same command (ArmPhysics.steady). Ripple (q) and backlash (the rotors' own motion) change with
-# every step.
-STATE_FREE = (ActuatorFault, TorqueLimit, DeadJoint, JointTorque, Payload, JointDamping, CoulombFriction,
-              EndEffectorForce)
 EDGE_S = 1e-9  # steady: a fault's start or end this close to the steps' span counts as inside it
 
 
@@ -52,22 +33,18 @@ class ArmPhysics:
 
     def __init__(self, robot: Robot, physics_rate_hz: float, disturbances: list[DisturbanceSpec]) -> None:
         self.robot = robot
-        self.model = mujoco_model(robot, ee_force=any(isinstance(d, EndEffectorForce) for d in disturbances))
+        self.disturbances = list(disturbances)
+        # what each fault does (harness.model.faults), in the scenario's order: the order their parts add up in
+        self.effects = fault_effects(self.disturbances, robot, physics_rate_hz)
+        self.model = mujoco_model(robot, ee_force=any(e.EE_FORCE for e in self.effects))
         self.model.opt.timestep = 1.0 / physics_rate_hz
         self.data = mujoco.MjData(self.model)
         self.nq = robot.nq
         self.dt = self.model.opt.timestep
-        self.disturbances = list(disturbances)
         self._started = [False] * len(self.disturbances)
         # condition onsets: the time each fired (None: not yet), read by the sensors too (plant_sim.sensors)
         self.fired: list[float | None] = [None] * len(self.disturbances)
         self._watched = tuple(i for i, d in enumerate(self.disturbances) if d.onset_when is not None)
-        # the vector each disturbance needs, made once
-        self._vectors = [_vector(d, robot) for d in self.disturbances]
-        self._limit = np.zeros(robot.nq)
-        self._gain = np.ones(robot.nq)
-        self._live = np.ones(robot.nq)
-        self._tmp = np.zeros(robot.nq)
         self._site = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, robot.ee_frame)
         if self._site < 0:
             raise ValueError(f"robot {robot.name}: no site {robot.ee_frame!r} in its MuJoCo model")
@@ -77,9 +54,10 @@ class ArmPhysics:
                         if isinstance(self.disturbances[i].onset_when, EeNear)}
         self._kin = mujoco.MjData(self.model) if self._points else None
         self._x3 = np.zeros(3)
-        # faults that change the arm itself (a payload, joint friction): the model's own numbers, as loaded
-        self._changes = [i for i, d in enumerate(self.disturbances)
-                         if isinstance(d, (Payload, JointDamping, CoulombFriction))]
+        # faults that change the arm itself (joint friction, a payload): the model's own numbers, as loaded
+        self._joint_terms = [i for i, e in enumerate(self.effects) if e.acts_in("joint_terms")]
+        self._bodies = [i for i, e in enumerate(self.effects) if e.body is not None]
+        self._changes = bool(self._joint_terms or self._bodies)
         self._changed: tuple[int, ...] = ()
         self._ee_body = int(self.model.site_bodyid[self._site])
         b = self._ee_body
@@ -87,32 +65,23 @@ class ArmPhysics:
                        self.model.body_iquat[b].copy(), self.model.body_inertia[b].copy())
         self._damping0 = self.model.dof_damping[: self.nq].copy()
         self._frictionloss0 = self.model.dof_frictionloss[: self.nq].copy()
-        if any(isinstance(d, CoulombFriction) for d in self.disturbances):
-            # frictionloss is a soft constraint: at rest it lets a joint creep under a load below the friction.
-            # MuJoCo's stiffest stable setting (time constant 2 dt) and a 0.99 impedance make the creep ~1e-3
-            # rad/s, a stick; while sliding the force is exactly the friction whatever these are
-            self.model.dof_solref[: self.nq, 0] = 2 * self.dt
-            self.model.dof_solimp[: self.nq, :2] = 0.99
+        self._terms = JointTerms(self.model.dof_damping[: self.nq], self.model.dof_frictionloss[: self.nq])
+        for e in self.effects:
+            e.configure(self.model, self.dt)
         # preallocated: the 1 kHz loop allocates nothing
         self._tau = np.zeros(self.nq)
         self._low = np.zeros(self.nq)  # -limit
         # the step's inputs stay at their neutral values (limits, unit gains, live joints, no load, no ripple)
         # until a fault acts; then they are reset at the start of every step after one in which one acted
+        self._in = StepInputs.make(self.data.qpos[: self.nq])
         self._inputs_changed = True  # and before the first
         self._ctrl = self.data.ctrl[: self.nq]  # views of MuJoCo's buffers, which never move
         self._qfrc_applied = self.data.qfrc_applied[: self.nq]
-        self._ext = np.zeros(self.nq)
         # the end-effector force (N, world frame): the ctrl of the EE force actuators (mujoco_model's ee_force)
         self._ee_ctrl = self.data.ctrl[self.nq:]
-        self._force = np.zeros(3)
-        self._f3 = np.zeros(3)
-        self._ripple = np.zeros(self.nq)
         self.applied = np.zeros(self.nq)  # torque the motors put on the joints (after clamp, faults, backlash)
-        # backlash (at most one): per joint the gap's position (motor less link, at the joint), the motor's
-        # speed relative to the link, and the side its teeth touch (+1, -1; 0: in the gap)
-        self._backlash = next((i for i, d in enumerate(self.disturbances) if isinstance(d, Backlash)), None)
-        self._gap, self._slip, self._side = np.zeros(self.nq), np.zeros(self.nq), np.zeros(self.nq)
-        self._playing = False
+        # the transmissions between motor and link (a backlash; at most one per scenario)
+        self._transmits = [i for i, e in enumerate(self.effects) if e.acts_in("transmit")]
         self.hold_damping: np.ndarray | None = None
 
     # -- state accessors in the domain's words
@@ -157,19 +126,13 @@ class ArmPhysics:
         push); the payloads change the model's constants (mj_setConst), so only when the set of them in
         force changes."""
         m = self.model
-        m.dof_damping[: self.nq] = self._damping0
-        m.dof_frictionloss[: self.nq] = self._frictionloss0
-        for i in self._changes:
-            d = self.disturbances[i]
+        self._terms.damping[:] = self._damping0
+        self._terms.frictionloss[:] = self._frictionloss0
+        for i in self._joint_terms:
             fired = self.fired[i]
-            if isinstance(d, JointDamping) and d.active(t, fired):
-                np.multiply(self._vectors[i], d.strength(t, fired), out=self._tmp)
-                m.dof_damping[: self.nq] += self._tmp
-            elif isinstance(d, CoulombFriction) and d.active(t, fired):
-                np.multiply(self._vectors[i], max(d.strength(t, fired), 0.0), out=self._tmp)
-                m.dof_frictionloss[: self.nq] += self._tmp
-        active = tuple(i for i in self._changes if isinstance(self.disturbances[i], Payload)
-                       and self.disturbances[i].active(t, self.fired[i]))
+            if self.disturbances[i].active(t, fired):
+                self.effects[i].joint_terms(self._terms, t, fired)
+        active = tuple(i for i in self._bodies if self.disturbances[i].active(t, self.fired[i]))
         if active == self._changed:
             return
         self._changed = active
@@ -179,9 +142,9 @@ class ArmPhysics:
         inertia = r @ np.diag(moments) @ r.T
         site_r, site_p = quat_matrix(m.site_quat[self._site]), m.site_pos[self._site]
         for i in active:  # its frame: the end-effector site's, on the site's body
-            d = self.disturbances[i]
-            mass, com, inertia = combine_inertias(mass, com, inertia, d.mass, site_p + site_r @ np.asarray(d.com),
-                                                  site_r @ np.diag(d.inertia) @ site_r.T)
+            body = self.effects[i].body
+            mass, com, inertia = combine_inertias(mass, com, inertia, body.mass, site_p + site_r @ body.com,
+                                                  site_r @ np.diag(body.inertia) @ site_r.T)
         moments, axes = np.linalg.eigh((inertia + inertia.T) / 2)
         if np.linalg.det(axes) < 0:
             axes[:, 0] = -axes[:, 0]
@@ -230,7 +193,7 @@ class ArmPhysics:
             start, end = d.window(fired)
             if lo <= start - ONSET_TOLERANCE_S <= hi or (end is not None and lo <= end <= hi):
                 return False
-            if d.active(t0, fired) and (not isinstance(d, STATE_FREE) or not isinstance(d.profile, Constant)):
+            if d.active(t0, fired) and (not self.effects[i].STEADY or not isinstance(d.profile, Constant)):
                 return False
         return True
 
@@ -248,13 +211,9 @@ class ArmPhysics:
         self.trigger()
         if self._changes:
             self.apply_arm_faults(t)
+        x = self._in
         if self._inputs_changed:
-            self._limit[:] = self.robot.tau_max
-            self._gain[:] = 1.0
-            self._live[:] = 1.0
-            self._ext[:] = 0.0
-            self._force[:] = 0.0
-            self._ripple[:] = 0.0
+            x.neutral(self.robot.tau_max)
             self._inputs_changed = False
         for i, d in enumerate(self.disturbances):
             fired = self.fired[i]
@@ -265,43 +224,22 @@ class ArmPhysics:
             if not active:
                 continue
             self._inputs_changed = True
-            if isinstance(d, ActuatorFault):
-                np.multiply(self._vectors[i], d.strength(t, fired), out=self._tmp)
-                self._gain += self._tmp
-            elif isinstance(d, TorqueLimit):
-                np.minimum(self._limit, self._vectors[i], out=self._limit)
-            elif isinstance(d, DeadJoint):
-                self._live[self._vectors[i]] = 0.0
-            elif isinstance(d, TorqueRipple):
-                amplitude, cycles, phase = self._vectors[i]
-                np.multiply(cycles, self.q, out=self._tmp)
-                self._tmp += phase
-                np.sin(self._tmp, out=self._tmp)
-                self._tmp *= amplitude
-                self._tmp *= d.strength(t, fired)
-                self._ripple += self._tmp
-            elif isinstance(d, JointTorque):
-                np.multiply(self._vectors[i], d.strength(t, fired), out=self._tmp)
-                self._ext += self._tmp
-            elif isinstance(d, EndEffectorForce):
-                # at the end-effector point, in the world frame: MuJoCo applies J(q)^T F at every step's own q
-                np.multiply(self._vectors[i], d.strength(t, fired), out=self._f3)
-                self._force += self._f3
+            self.effects[i].drive(x, t, fired)
         if self.hold_damping is not None:
             # damped hold after a watchdog trip: gravity compensation plus joint damping
             self._tau[:] = self.data.qfrc_bias[: self.nq] - self.hold_damping * self.dq
-            clamped = self.clamp(self._tau, self._tau, self._limit)
+            clamped = self.clamp(self._tau, self._tau, x.limit)
         else:
-            clamped = self.clamp(command, self._tau, self._limit)
-        np.multiply(self._tau, self._gain, out=self.applied)
-        self.applied *= self._live
-        self.applied += self._ripple
-        if self._backlash is not None:
-            self._transmit(t)
+            clamped = self.clamp(command, self._tau, x.limit)
+        np.multiply(self._tau, x.gain, out=self.applied)
+        self.applied *= x.live
+        self.applied += x.ripple
+        for i in self._transmits:
+            self.effects[i].transmit(self.applied, self.data.qacc, self.model.opt.timestep, t, self.fired[i])
         self._ctrl[:] = self.applied
-        self._qfrc_applied[:] = self._ext
+        self._qfrc_applied[:] = x.ext
         if self._ee_ctrl.size:
-            self._ee_ctrl[:] = self._force
+            self._ee_ctrl[:] = x.force
         if dt is None:
             mujoco.mj_step(self.model, self.data, n)
         else:
@@ -311,58 +249,3 @@ class ArmPhysics:
             finally:
                 self.model.opt.timestep = self.dt
         return StepReport(clamped, onsets)
-
-
-    def _transmit(self, t: float) -> None:
-        """The motors' torque through the backlash: zero while a motor crosses its gap (docs/faults.md)."""
-        i = self._backlash
-        d = self.disturbances[i]
-        if not d.active(t, self.fired[i]):
-            self._playing = False
-            return
-        width, inertia = self._vectors[i]
-        if not self._playing:  # at the onset the teeth touch on the side the motor pushes
-            self._playing = True
-            for j in range(self.nq):
-                self._side[j] = math.copysign(1.0, self.applied[j]) if self.applied[j] != 0.0 else 0.0
-                self._gap[j] = self._side[j] * width[j] / 2
-                self._slip[j] = 0.0
-        for j in range(self.nq):
-            u, half, side = float(self.applied[j]), width[j] / 2, self._side[j]
-            if half == 0.0 or side * u > 0.0:
-                continue  # no play, or pushed into the teeth it touches: the torque passes
-            # in the gap the motor's torque turns its rotor alone, against the link's motion (its acceleration
-            # of the last step: semi-implicit)
-            h = self.model.opt.timestep  # this step's: a split step is shorter
-            s = self._slip[j] + (u / inertia[j] - self.data.qacc[j]) * h
-            g = self._gap[j] + s * h
-            side = 0.0
-            if abs(g) >= half:  # the teeth meet: an inelastic contact, the motor at the link's speed
-                g, s, side = math.copysign(half, g), 0.0, math.copysign(1.0, g)
-            self._gap[j], self._slip[j], self._side[j] = g, s, side
-            self.applied[j] = 0.0
-
-
-def _vector(d: DisturbanceSpec, robot: Robot) -> np.ndarray | tuple[np.ndarray, ...] | None:
-    """The array a disturbance needs in the loop, made once (the loop allocates nothing)."""
-    nq = robot.nq
-    if isinstance(d, ActuatorFault):
-        return np.broadcast_to(np.asarray(d.gain, float), (nq,)).copy()
-    if isinstance(d, TorqueLimit):
-        return np.broadcast_to(np.asarray(d.tau_max, float), (nq,)).copy()
-    if isinstance(d, DeadJoint):
-        return np.asarray(d.joints, dtype=int)
-    if isinstance(d, JointTorque):
-        return d.torques(np.asarray(robot.tau_max, float))
-    if isinstance(d, CoulombFriction):
-        return np.broadcast_to(np.asarray(d.torque, float), (nq,)).copy()
-    if isinstance(d, Backlash):
-        return tuple(np.broadcast_to(np.asarray(v, float), (nq,)).copy() for v in (d.width_rad, d.motor_inertia))
-    if isinstance(d, TorqueRipple):  # a tuple, not rows of an array: unpacking rows would make views each step
-        return tuple(np.broadcast_to(np.asarray(v, float), (nq,)).copy()
-                     for v in (d.amplitude, d.cycles_per_rev, d.phase_rad))
-    if isinstance(d, EndEffectorForce):
-        return np.asarray(d.force, float)
-    if isinstance(d, JointDamping):
-        return np.broadcast_to(np.asarray(d.damping, float), (nq,)).copy()
-    return None

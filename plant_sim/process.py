@@ -64,7 +64,7 @@ class Plant:
         self.robot = load_robot(scenario.robot)
         self.physics = ArmPhysics(self.robot, scenario.physics_rate_hz, scenario.disturbances)
         self.jitter = JitterModel(scenario.jitter, scenario.seed)
-        self.sensors = SensorModel(scenario.disturbances, self.robot.nq, scenario.seed, scenario.physics_rate_hz,
+        self.sensors = SensorModel(scenario.disturbances, self.robot, scenario.seed, scenario.physics_rate_hz,
                                    self.physics.fired)
         # lockstep: the puts of applied statuses and refusals wait for the next state to be out (``flush``), so
         # they cross the wire while the controller computes, not between its command and the next state

@@ -361,12 +361,28 @@ class SensorDelay(_Disturbance):
     delay_s: float = Field(..., gt=0, le=1.0, description="s, rounded to whole physics steps (at most 1 s)")
 
 
-SENSOR_FAULTS = (SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization, SensorDelay)
+# every kind a scenario's disturbances may hold, one a line: the arm's, then the measurement's. Each has its
+# effect, what it does to the plant and to the feasibility check, in harness.model.faults
+DISTURBANCES = (
+    ActuatorFault,
+    TorqueLimit,
+    DeadJoint,
+    TorqueRipple,
+    Backlash,
+    JointTorque,
+    EndEffectorForce,
+    Payload,
+    JointDamping,
+    CoulombFriction,
+    SensorNoise,
+    SensorBias,
+    SensorDrift,
+    SensorStuck,
+    EncoderQuantization,
+    SensorDelay,
+)
 
-DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, TorqueRipple, Backlash, JointTorque,
-                                  EndEffectorForce, Payload, JointDamping, CoulombFriction, SensorNoise, SensorBias,
-                                  SensorDrift, SensorStuck, EncoderQuantization, SensorDelay],
-                            Field(discriminator="kind")]
+DisturbanceSpec = Annotated[Union[DISTURBANCES], Field(discriminator="kind")]
 
 
 # ---------------------------------------------------------------- jitter
@@ -621,7 +637,7 @@ def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
             v = getattr(d, name, None)
             if isinstance(v, list) and len(v) != r.nq:
                 raise ValueError(f"disturbances.{i}.{name} has {len(v)} values; robot {sc.robot_label} has {r.nq} joints")
-        if isinstance(d, (SensorStuck, DeadJoint)) and any(not 0 <= j < r.nq for j in d.joints):
+        if any(not 0 <= j < r.nq for j in getattr(d, "joints", ())):  # joint indices, whatever the kind
             raise ValueError(f"disturbances.{i}.joints {d.joints}: robot {sc.robot_label} has joints 0..{r.nq - 1}")
         if isinstance(d.onset_when, JointSpeed) and d.onset_when.joint >= r.nq:
             raise ValueError(f"disturbances.{i}.onset_when.joint {d.onset_when.joint}: robot {sc.robot_label} has "

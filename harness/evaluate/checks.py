@@ -66,6 +66,7 @@ from harness.evaluate.criteria import judge_criteria
 from harness.evaluate.metrics import Metrics, applied_commands, compute_metrics, ee_errors, of_length, usable
 from harness.evaluate.verdict import FAIL, PASS, SKIP, Check
 from harness.log.reader import RunLog, read_log
+from harness.model.faults import steady_push
 from harness.model.robots import Robot, load_robot
 
 _U32 = 1 << 32
@@ -408,10 +409,6 @@ def settle_time(t: np.ndarray, d: np.ndarray, tol_rel: float, tol_abs: float,
     return float(t[last + 1] - t[0]), final
 
 
-# disturbance kinds (the onset event's detail) whose lumped effect is constant once it acts
-CONSTANT_DISTURBANCES = ("joint_torque",)
-
-
 def _observer_settling(c: _Ctx) -> Check:
     est = c.log.estimates
     if len(est) == 0 or est.disturbance.size == 0:
@@ -429,7 +426,8 @@ def _observer_settling(c: _Ctx) -> Check:
         if sel.sum() < 10:
             return Check("observer_settling", FAIL, f"only {int(sel.sum())} estimates after the onset", None, T, "s",
                          c.t(onset), f"disturbance onset {k + 1} ({kind})")
-        window = None if kind in CONSTANT_DISTURBANCES else c.rules.settle_window_s
+        # the onset event's detail is the fault's kind: a constant push settles to a value, another onto an average
+        window = None if steady_push(kind) else c.rules.settle_window_s
         s, final = settle_time(ts[sel] / 1e9, d[sel], c.rules.settle_tol_rel, c.rules.settle_tol_abs, window)
         if s is None or s > T:
             what = "never settles" if s is None else f"settles after {s:.3f} s"

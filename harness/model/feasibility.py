@@ -8,12 +8,13 @@ At every control instant the arm must produce tau = RNEA(q_ref, dq_ref, ddq_ref)
 friction: at rest none, since friction then holds the arm rather than loading it). The plant (plant_sim.
 physics, docs/faults.md) applies live (1 + G) clamp(u, limit) + d, with G the active actuator gains, live 0
 on a dead joint, limit tau_max lowered by torque_limit faults, and d the active joint torques, the motors'
-ripple at q_ref, plus J(q)^T F for end-effector forces. So the command the reference needs is u = (tau - d) / (live (1 + G)), and it must
-stay within the limit; where the robot has a
-torque-rate limit, u's change per control period must stay within it too (except across the instants a
-disturbance switches on or off: a step in the load is a step, whatever the controller does). J is taken at
-the reference pose, so the figures are the need of a perfect tracker. Backlash is not counted: crossing its
-gap at a torque reversal costs time, not torque.
+ripple at q_ref, plus J(q)^T F for end-effector forces. So the command the reference needs is
+u = (tau - d) / (live (1 + G)), and it must stay within the limit; where the robot has a torque-rate limit,
+u's change per control period must stay within it too (except across the instants a disturbance switches on
+or off: a step in the load is a step, whatever the controller does). J is taken at the reference pose, so
+the figures are the need of a perfect tracker. Backlash is not counted: crossing its gap at a torque reversal
+costs time, not torque. Each fault's part of tau, d, G, live and limit is its effect's ``need``
+(harness.model.faults), a payload its ``body``.
 
 A disturbance with a condition onset (``onset_when``) starts, here, at the first control instant from its
 onset_s at which the reference meets the condition: where a perfect tracker would set it off. If the
@@ -29,20 +30,9 @@ import numpy as np
 import pinocchio as pin
 
 from harness.contract.reference import JointReference
-from harness.contract.scenario import (
-    ActuatorFault,
-    CoulombFriction,
-    DeadJoint,
-    EeNear,
-    EndEffectorForce,
-    JointDamping,
-    JointTorque,
-    Payload,
-    Scenario,
-    TorqueLimit,
-    TorqueRipple,
-)
-from harness.model.dynamics import PinRobot, ee_jacobian, ee_position, inverse_dynamics, pin_robot
+from harness.contract.scenario import EeNear, Scenario
+from harness.model.dynamics import PinRobot, ee_position, inverse_dynamics, pin_robot
+from harness.model.faults import Body, NeedTerms, fault_effects
 from harness.model.robots import Robot
 
 RTOL = 1e-6  # a need equal to the limit is feasible
@@ -102,61 +92,42 @@ def condition_onsets(scenario: Scenario, robot: Robot, ref: JointReference) -> l
 def needed_commands(scenario: Scenario, robot: Robot, ref: JointReference) -> Needs:
     pr = pin_robot(robot)
     n = len(ref.t)
+    effects = fault_effects(scenario.disturbances, robot, scenario.physics_rate_hz)  # what each fault does
     tau = np.zeros((n, robot.nq))
     fired = condition_onsets(scenario, robot, ref)
-    loads = [(i, d) for i, d in enumerate(scenario.disturbances) if isinstance(d, Payload)]
+    loads = [i for i, e in enumerate(effects) if e.body is not None]
     models: dict[tuple[int, ...], PinRobot] = {}
     for k in range(n):  # with the payloads on the arm at that instant
-        on = tuple(i for i, d in loads if d.active(ref.t[k], fired[i]))
+        on = tuple(i for i in loads if scenario.disturbances[i].active(ref.t[k], fired[i]))
         if on not in models:
-            models[on] = _with_payloads(pr, [scenario.disturbances[i] for i in on])
+            models[on] = _with_payloads(pr, [effects[i].body for i in on])
         tau[k] = inverse_dynamics(models[on], ref.q[k], ref.dq[k], ref.ddq[k])
-    ext = np.zeros_like(tau)
-    gain = np.ones((n, robot.nq))
-    live = np.ones((n, robot.nq))
-    limit = np.tile(np.asarray(robot.tau_max, float), (n, 1))
+    terms = NeedTerms(ref, pr, tau, ext=np.zeros_like(tau), gain=np.ones((n, robot.nq)),
+                      live=np.ones((n, robot.nq)), limit=np.tile(np.asarray(robot.tau_max, float), (n, 1)))
     active_sets = np.zeros((n, len(scenario.disturbances)), dtype=bool)
-    for i, d in enumerate(scenario.disturbances):
+    for i, (d, e) in enumerate(zip(scenario.disturbances, effects)):
         on = np.array([d.active(t, fired[i]) for t in ref.t])
         scale = np.array([d.strength(t, fired[i]) for t in ref.t])[:, None]  # the profile's factor
         active_sets[:, i] = on
-        if isinstance(d, ActuatorFault):
-            gain += scale * np.asarray(d.gain, float)
-        elif isinstance(d, JointDamping):
-            tau += scale * np.asarray(d.damping, float) * ref.dq
-        elif isinstance(d, CoulombFriction):
-            tau += np.maximum(scale, 0.0) * np.asarray(d.torque, float) * np.sign(ref.dq)
-        elif isinstance(d, TorqueRipple):
-            ext += scale * np.asarray(d.amplitude, float) * np.sin(np.asarray(d.cycles_per_rev, float) * ref.q
-                                                                  + np.asarray(d.phase_rad, float))
-        elif isinstance(d, TorqueLimit):
-            limit[on] = np.minimum(limit[on], np.asarray(d.tau_max, float))
-        elif isinstance(d, DeadJoint):
-            live[np.ix_(on, d.joints)] = 0.0
-        elif isinstance(d, JointTorque):
-            ext += scale * d.torques(np.asarray(robot.tau_max, float))
-        elif isinstance(d, EndEffectorForce):
-            force = np.asarray(d.force, float)
-            for k in np.flatnonzero(on):
-                ext[k] += scale[k, 0] * (force @ ee_jacobian(pr, ref.q[k]))
+        e.need(terms, on, scale)
     switching = np.r_[False, np.any(active_sets[1:] != active_sets[:-1], axis=1)]
-    gain = gain * live
-    need = tau - ext
+    gain = terms.gain * terms.live
+    need = terms.tau - terms.ext
     with np.errstate(divide="ignore", invalid="ignore"):
         u = need / gain
     stuck = gain <= 0  # no torque there: feasible only if none is needed
     u[stuck] = np.where(np.abs(need[stuck]) > 1e-9, np.inf, 0.0)
-    return Needs(need, gain, limit, u, switching)
+    return Needs(need, gain, terms.limit, u, switching)
 
 
-def _with_payloads(pr: PinRobot, payloads: list) -> PinRobot:
+def _with_payloads(pr: PinRobot, payloads: list[Body]) -> PinRobot:
     """The arm carrying ``payloads`` at the end-effector frame (a copy of pinocchio's model)."""
     if not payloads:
         return pr
     model = pin.Model(pr.model)
     frame = model.frames[pr.ee_frame_id]
     for p in payloads:
-        body = pin.Inertia(p.mass, np.asarray(p.com, float), np.diag(p.inertia))
+        body = pin.Inertia(p.mass, p.com, np.diag(p.inertia))
         model.inertias[frame.parentJoint] = model.inertias[frame.parentJoint] + frame.placement.act(body)
     return PinRobot(model, model.createData(), pr.ee_frame_id, pr.robot)
 
