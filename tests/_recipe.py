@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "architecture.md"
 PACKAGES = ("harness", "controller", "plant_sim", "fr3_bridge")
-_FENCE = re.compile(r"^```python (\S+)(?: before (.+))?\n(.*?)^```\n", re.M | re.S)
+_FENCE = re.compile(r"^```python (\S+)(?: before ([^\n]+))?\n(.*?)^```\n", re.M | re.S)  # the info string: one line
 
 
 @dataclass(frozen=True)
