@@ -361,9 +361,9 @@ class SensorDelay(_Disturbance):
     delay_s: float = Field(..., gt=0, le=1.0, description="s, rounded to whole physics steps (at most 1 s)")
 
 
-# every kind a scenario's disturbances may hold, one a line: the arm's, then the measurement's. Each has its
-# effect, what it does to the plant and to the feasibility check, in harness.model.faults
 DISTURBANCES = (
+    # every kind a scenario's disturbances may hold, one a line: the arm's, then the measurement's. Each has
+    # its effect, what it does to the plant and to the feasibility check, in harness.model.faults
     ActuatorFault,
     TorqueLimit,
     DeadJoint,
