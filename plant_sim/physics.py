@@ -235,7 +235,7 @@ class ArmPhysics:
         self.applied *= x.live
         self.applied += x.ripple
         for i in self._transmits:
-            self.effects[i].transmit(self.applied, self.data.qacc, self.model.opt.timestep, t, self.fired[i])
+            self.effects[i].transmit(self.applied, self.data.qacc, self.dt, t, self.fired[i])
         self._ctrl[:] = self.applied
         self._qfrc_applied[:] = x.ext
         if self._ee_ctrl.size:

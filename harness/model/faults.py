@@ -166,7 +166,7 @@ class Effect:
 
     def transmit(self, applied: np.ndarray, qacc: np.ndarray, h: float, t: float, fired: float | None) -> None:
         """Change in place what the motors deliver to the links (``applied``), every step, acting or not;
-        ``qacc`` the links' acceleration of the last step, ``h`` this step's length."""
+        ``qacc`` the links' acceleration of the last step, ``h`` the model's physics step."""
 
     # -- the measurement (plant_sim.sensors)
     def sense(self, q: np.ndarray, dq: np.ndarray, t_s: float, fired: float | None, s: float,
