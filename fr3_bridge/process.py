@@ -44,14 +44,14 @@ from fr3_bridge.priority import raise_priority
 from fr3_bridge.safety import TorqueGuard
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
-from harness.contract.errors import NOT_MADE
 from harness.contract.robot_file import Payload, builtin_base, payload_of
+from harness.contract.scenario import Scenario
 from harness.model.dynamics import pin_robot
-from harness.model.monitor import CriterionMonitor
-from harness.model.reference import load_reference
 from harness.model.robots import load_robot, payload_inertia
+from harness.plant.lifecycle import NotMade, PlantProcess, serve
+from harness.plant.watch import ArmWatch
 from harness.transport.endpoint import PlantEndpoint
-from harness.transport.node import EVENT_GAP_NS, Node, parse_node_command
+from harness.transport.node import EVENT_GAP_NS, Node
 
 # the parts of a run cycle's compute (readOnce returned -> writeOnce called), timed every cycle
 SECTIONS = ("state_in", "gravity", "phase", "guard", "report_torques")
@@ -78,13 +78,11 @@ class _Motion:
     q_start: np.ndarray
     sub: int  # robot cycles per control step
     total: int  # robot cycles of the run phase
-    watchdog_ns: int
     phase: str = "move"  # move | hold | run | stop
     mover: motion.StartMove | None = None
     t_phase: float = 0.0  # robot time (s) at the phase's start
     announcer: threading.Thread | None = None
     run_i: int = 0
-    t_run0: int = 0
     stop_reason: str = ""
     outcome: str = vocab.FINISHED
 
@@ -103,6 +101,36 @@ def configure_load(robot, payload: Payload | None) -> None:
     robot.set_load(mass, com, [inertia, 0.0, 0.0, 0.0, inertia, 0.0, 0.0, 0.0, inertia])
 
 
+class _StateWait:
+    """The wait for the robot's next state, GIL released: in ``poll`` on libfranka's state socket when it is known.
+    Where the bridge may use AWAKE_MIN_CPUS, it sleeps until AWAKE_AFTER_S after the last state and then waits
+    awake (a core woken from idle runs the cycle cold)."""
+
+    def __init__(self, state_fd: int | None, pin_model, pin_data) -> None:
+        self.poller = None
+        if state_fd is not None:
+            self.poller = select.poll()
+            self.poller.register(state_fd, select.POLLIN)
+        self.awake = len(os.sched_getaffinity(0)) >= AWAKE_MIN_CPUS if hasattr(os, "sched_getaffinity") else False
+        self.pin_model, self.pin_data = pin_model, pin_data
+
+    def until_state(self, last_pc: float | None, q: np.ndarray) -> None:
+        poller = self.poller
+        if poller is None:
+            return
+        if self.awake and last_pc is not None and not poller.poll(0):
+            rest = last_pc + AWAKE_AFTER_S - time.perf_counter()
+            if rest > 0:
+                time.sleep(rest)
+            # the last state's gravity once more, result unused: pinocchio's code and data are then
+            # in cache for this cycle's (its p50 17 -> 6 us in the loop)
+            pin.computeGeneralizedGravity(self.pin_model, self.pin_data, q)
+            until = time.perf_counter() + AWAKE_MAX_S
+            while not poller.poll(0) and time.perf_counter() < until:
+                pass
+        poller.poll(STATE_WAIT_MS)  # readOnce below still decides: this only waits, GIL released
+
+
 class Bridge:
     def __init__(self, node: Node, scenario, ref, args: argparse.Namespace) -> None:
         self.node, self.sc, self.ref, self.args = node, scenario, ref, args
@@ -111,7 +139,6 @@ class Bridge:
         # file's payload; the robot file's drives do not change it
         self.payload = payload_of(scenario.robot)
         self.pin = pin_robot(load_robot(scenario.robot) if self.payload is not None else self.robot)
-        self.monitor = CriterionMonitor(scenario, self.robot, ref)
         self.names = self.robot.joint_names
         nq = self.robot.nq
         self.guard = TorqueGuard(self.robot.tau_max, self.robot.tau_rate_max or 1000.0,
@@ -131,11 +158,11 @@ class Bridge:
         self._outbox_open = True
         self.target = np.zeros(nq)  # full torque (gravity included) of the command in force
         self.have_command = False
-        self.last_fresh_ns: int | None = None
         self.counters = self.endpoint.counters
         self.counters.commands_pending = 0
         self.x = self.counters.extra
         self.x.update(rate_limited_cycles=0, guard_cycles=0, cycles=0)
+        self.watch = ArmWatch(scenario, self.robot, ref, self.x)
         self._last_event: dict[str, int] = {}
         # the loop's working arrays, made once
         self.g = np.zeros(nq)
@@ -180,7 +207,7 @@ class Bridge:
                 if cmd is not None and self.endpoint.apply(cmd, now):
                     self.target[:] = cmd.effort
                     self.have_command = True
-                    self.last_fresh_ns = now
+                    self.watch.fresh(now)
             elif late:
                 self.counters.commands_pending += 1
 
@@ -222,7 +249,8 @@ class Bridge:
         fci = motion.hold_torque(m.q_start, q, dq, self._fci)
         self.drain(now, take=False)
         if self.node.started.is_set():
-            m.phase, m.run_i, m.t_run0 = "run", 0, now
+            m.phase, m.run_i = "run", 0
+            self.watch.start(now)
         elif self.node.stopped.is_set() or (m.announcer is not None and not m.announcer.is_alive()):
             m.stop("no start from the runner", vocab.ABORTED, t_robot)
         return fci
@@ -238,13 +266,10 @@ class Bridge:
             self.endpoint.sent_state(k)  # before it leaves: the answer may be back before the put returns
             self.outbox.state_seq[slot] = k  # and judged by the criteria once this cycle's torque is written
         # from the start of motion: no command taking effect within the watchdog is a stop, whatever arrived
-        silent_since = self.last_fresh_ns if self.last_fresh_ns is not None else m.t_run0
-        limit = m.watchdog_ns
-        if now - silent_since > limit:
-            silence_ms = (now - silent_since) / 1e6
-            self.x["watchdog_silence_ms"] = silence_ms
-            self.event(vocab.WATCHDOG, vocab.ERROR, f"no fresh command for {silence_ms:.1f} ms (limit {limit / 1e6:.0f} ms): "
-                       "damped stop, motion ends", now)
+        watch = self.watch
+        if watch.overdue(now):
+            stop = watch.watchdog(watch.silence_ns(now), then="damped stop, motion ends")
+            self.event(stop.kind, vocab.ERROR, stop.detail, now)
             m.stop("watchdog", vocab.ABORTED, t_robot)
         elif self.node.stopped.is_set():
             m.stop("runner stop", vocab.ABORTED, t_robot)
@@ -262,9 +287,10 @@ class Bridge:
         """The criteria on state ``k``, after the cycle's write: their forward kinematics stay out of the time
         between readOnce and writeOnce (they were most of its p99), and a failure stops the motion from the
         next cycle on, 1 ms later."""
-        why = self.monitor.observe(k, q, dq, tau)
-        if why is not None and m.phase == "run":  # a terminate_on_failure criterion failed: the motion stops
-            self.event(vocab.CRITERION_FAILED, vocab.ERROR, why, now)
+        self.watch.judge(k, q, dq, tau)
+        failed = self.watch.criterion_stop()
+        if failed is not None and m.phase == "run":  # a terminate_on_failure criterion failed: the motion stops
+            self.event(failed.kind, vocab.ERROR, failed.detail, now)
             m.stop("criterion failed", vocab.ABORTED, t_robot)
 
     def _report_guard(self, m: "_Motion", rep, fci: np.ndarray, t_robot: float, now: int) -> None:
@@ -301,39 +327,19 @@ class Bridge:
         import pylibfranka as pf
 
         sc = self.sc
-        m = _Motion(q_start, sc.substeps, sc.n_steps * sc.substeps, int(sc.watchdog_limit_ms * 1e6))
-        # every run cycle's figures, in arrays made before the first cycle (the run has at most total + 1 of them)
-        self._periods, self._compute, self._success = np.zeros(m.total + 2), np.zeros(m.total + 2), np.zeros(m.total + 2)
-        self._sections = sections = np.zeros((m.total + 2, len(SECTIONS)))  # where each run cycle's compute went
-        self._n_run = 0
+        m = _Motion(q_start, sc.substeps, sc.n_steps * sc.substeps)
+        self._make_run_arrays(m.total)
         self.cmd = cmd = pf.Torques([0.0] * self.robot.nq)
         box, g, guard, pin_model, pin_data = self.outbox, self.g, self.guard, self.pin.model, self.pin.data
-        stamps, robot_t, state_seq, recent, recent_phase = box.stamp, box.robot_t, box.state_seq, self._recent, self._recent_phase
-        x = self.x
-        poller = None
-        if state_fd is not None:
-            poller = select.poll()
-            poller.register(state_fd, select.POLLIN)
+        wait = _StateWait(state_fd, pin_model, pin_data)
         last_pc: float | None = None
-        awake = len(os.sched_getaffinity(0)) >= AWAKE_MIN_CPUS if hasattr(os, "sched_getaffinity") else False
         q = q_start  # the last state's joints, for the gravity warm-up while waiting (each cycle's row replaces it)
         gate, gated = box.gate, False
         while True:
             t_wait = time.perf_counter()
             if gated:
                 gate.release()
-            if poller is not None:
-                if awake and last_pc is not None and not poller.poll(0):
-                    rest = last_pc + AWAKE_AFTER_S - time.perf_counter()
-                    if rest > 0:
-                        time.sleep(rest)
-                    # the last state's gravity once more, result unused: pinocchio's code and data are then
-                    # in cache for this cycle's (its p50 17 -> 6 us in the loop)
-                    pin.computeGeneralizedGravity(pin_model, pin_data, q)
-                    until = time.perf_counter() + AWAKE_MAX_S
-                    while not poller.poll(0) and time.perf_counter() < until:
-                        pass
-                poller.poll(STATE_WAIT_MS)  # readOnce below still decides: this only waits, GIL released
+            wait.until_state(last_pc, q)
             # never wait for the gate: the publisher holds it only for an instant; when it does, go on without
             gated = gate.acquire(False)
             st, _dur = ctl.readOnce()
@@ -341,38 +347,14 @@ class Bridge:
             now = time.time_ns()
             running = m.phase == "run"
             if last_pc is not None and running:
-                i = self._n_run
-                self._periods[i] = pc - last_pc
-                self._success[i] = st.control_command_success_rate
+                self._periods[self._n_run] = pc - last_pc
+                self._success[self._n_run] = st.control_command_success_rate
             last_pc = pc
-            x["cycles"] += 1
-            t_robot = st.time.to_sec()
-            # this cycle's row of the outbox holds the state: the loop computes on the row itself
-            slot = box.slot()
-            q, dq, tau_d = box.q[slot], box.dq[slot], box.tau_J_d[slot]
-            q[:] = st.q
-            dq[:] = st.dq
-            tau_d[:] = st.tau_J_d
-            stamps[slot] = now
-            robot_t[slot] = t_robot
-            state_seq[slot] = -1
+            slot, q, dq, tau_d, t_robot = self._take_state(st, now)
             t1 = time.perf_counter()
             np.copyto(g, pin.computeGeneralizedGravity(pin_model, pin_data, q))
             t2 = time.perf_counter()
-            fci = None
-            # a phase may hand over to the next within the cycle (hold -> run, run -> stop)
-            if m.phase == "move":
-                fci = self._move(m, q, dq, t_robot, now)
-            elif m.phase == "hold":
-                fci = self._hold(m, q, dq, t_robot, now)
-            if m.phase == "run":
-                fci = self._run(m, slot, q, dq, t_robot, now, fci)
-            finish = False
-            if m.phase == "stop":
-                self.drain(now, take=False, late=True)
-                fci = motion.stop_torque(dq, self._fci)
-                elapsed = t_robot - m.t_phase
-                finish = (elapsed >= STOP_MIN_S and np.abs(dq, out=self._tmp).max() < motion.STOPPED_RADS) or elapsed >= STOP_MAX_S
+            fci, finish = self._phase(m, slot, q, dq, t_robot, now)
             t3 = time.perf_counter()
             out, rep = guard(fci, q, dq, tau_d)
             t4 = time.perf_counter()
@@ -382,29 +364,82 @@ class Bridge:
                 cmd.motion_finished = True
             t_write = time.perf_counter()
             if running:
-                i = self._n_run
-                self._compute[i] = t_write - pc
-                row = sections[i]
-                row[0], row[1], row[2], row[3], row[4] = t1 - pc, t2 - t1, t3 - t2, t4 - t3, t_write - t4
-                self._n_run = i + 1
+                self._time_run_cycle(pc, t1, t2, t3, t4, t_write)
             ctl.writeOnce(cmd)
             # after the write: the publisher thread wakes while the loop waits in readOnce, not before the write
-            box.commit(wake=state_seq[slot] >= 0)
-            if running and state_seq[slot] >= 0:
-                self._judge(m, int(state_seq[slot]), q, dq, box.tau[slot], t_robot, now)
-            r = x["cycles"] % 1000
-            recent[r, 0], recent[r, 1], recent[r, 2] = pc - t_wait, t_write - pc, time.perf_counter() - t_write
-            recent_phase[r] = m.phase
-            self._n_recent = min(self._n_recent + 1, 1000)
+            k = box.state_seq[slot]
+            box.commit(wake=k >= 0)
+            if running and k >= 0:
+                self._judge(m, int(k), q, dq, box.tau[slot], t_robot, now)
+            self._remember(pc - t_wait, t_write - pc, time.perf_counter() - t_write, m.phase)
             if finish:
                 if gated:
                     gate.release()
-                x["stop_reason"] = m.stop_reason
-                x["run_cycles"] = m.run_i
-                self.event(vocab.MOTION_FINISHED, vocab.INFO if m.outcome == vocab.FINISHED else vocab.WARN,
-                           f"{m.stop_reason}: arm stopped (max joint speed {np.max(np.abs(dq)):.3f} rad/s), "
-                           "torque control ended cleanly", now)
-                return m.outcome
+                return self._finished(m, dq, now)
+
+    def _make_run_arrays(self, total: int) -> None:
+        """Every run cycle's figures, in arrays made before the first cycle (the run has at most total + 1)."""
+        self._periods, self._compute, self._success = np.zeros(total + 2), np.zeros(total + 2), np.zeros(total + 2)
+        self._sections = np.zeros((total + 2, len(SECTIONS)))  # where each run cycle's compute went
+        self._n_run = 0
+
+    def _take_state(self, st, now: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, float]:
+        """The robot's state into this cycle's row of the outbox (the loop computes on the row itself):
+        (row, q, dq, tau_J_d, robot time s)."""
+        box = self.outbox
+        self.x["cycles"] += 1
+        t_robot = st.time.to_sec()
+        slot = box.slot()
+        q, dq, tau_d = box.q[slot], box.dq[slot], box.tau_J_d[slot]
+        q[:] = st.q
+        dq[:] = st.dq
+        tau_d[:] = st.tau_J_d
+        box.stamp[slot] = now
+        box.robot_t[slot] = t_robot
+        box.state_seq[slot] = -1
+        return slot, q, dq, tau_d, t_robot
+
+    def _phase(self, m: "_Motion", slot: int, q: np.ndarray, dq: np.ndarray, t_robot: float,
+               now: int) -> tuple[np.ndarray | None, bool]:
+        """The cycle's FCI torque from the phase it is in (a phase may hand over to the next within the cycle:
+        hold -> run, run -> stop), and whether the motion finishes with it."""
+        fci = None
+        if m.phase == "move":
+            fci = self._move(m, q, dq, t_robot, now)
+        elif m.phase == "hold":
+            fci = self._hold(m, q, dq, t_robot, now)
+        if m.phase == "run":
+            fci = self._run(m, slot, q, dq, t_robot, now, fci)
+        if m.phase != "stop":
+            return fci, False
+        self.drain(now, take=False, late=True)
+        fci = motion.stop_torque(dq, self._fci)
+        elapsed = t_robot - m.t_phase
+        stopped = elapsed >= STOP_MIN_S and np.abs(dq, out=self._tmp).max() < motion.STOPPED_RADS
+        return fci, stopped or elapsed >= STOP_MAX_S
+
+    def _time_run_cycle(self, pc: float, t1: float, t2: float, t3: float, t4: float, t_write: float) -> None:
+        i = self._n_run
+        self._compute[i] = t_write - pc
+        row = self._sections[i]
+        row[0], row[1], row[2], row[3], row[4] = t1 - pc, t2 - t1, t3 - t2, t4 - t3, t_write - t4
+        self._n_run = i + 1
+
+    def _remember(self, wait_s: float, compute_s: float, write_s: float, phase: str) -> None:
+        """The last second's cycles, told with a libfranka error (recent_timing)."""
+        r = self.x["cycles"] % 1000
+        recent = self._recent
+        recent[r, 0], recent[r, 1], recent[r, 2] = wait_s, compute_s, write_s
+        self._recent_phase[r] = phase
+        self._n_recent = min(self._n_recent + 1, 1000)
+
+    def _finished(self, m: "_Motion", dq: np.ndarray, now: int) -> str:
+        self.x["stop_reason"] = m.stop_reason
+        self.x["run_cycles"] = m.run_i
+        self.event(vocab.MOTION_FINISHED, vocab.INFO if m.outcome == vocab.FINISHED else vocab.WARN,
+                   f"{m.stop_reason}: arm stopped (max joint speed {np.max(np.abs(dq)):.3f} rad/s), "
+                   "torque control ended cleanly", now)
+        return m.outcome
 
     def recent_timing(self) -> str:
         """Where the last second went: a reflex after a stall says whose stall it was."""
@@ -417,8 +452,8 @@ class Bridge:
         return (f"last {n} cycles: max wait for the robot's state {w.max():.1f} ms, max bridge compute "
                 f"{c.max():.1f} ms, max writeOnce {wr.max():.1f} ms; worst cycle in phase {self._recent_phase[worst]}")
 
-    def finish(self, outcome: str) -> None:
-        """The final status: plant_sim's counters plus the bridge's loop timing and what the robot reported."""
+    def summarise(self) -> None:
+        """The final status's figures beside plant_sim's counters: the loop's timing and what the robot reported."""
         self.close_outbox()
         n = self._n_run
         periods, compute, success = self._periods[:n], self._compute[:n], self._success[:n]
@@ -435,7 +470,6 @@ class Bridge:
                  # what the robot says it was sent (audited by the publisher thread): the proof that the guard held
                  "robot_tau_J_d_max_ratio": round(self.outbox.max_tau_d_ratio, 6),
                  "robot_tau_J_d_max_rate_nm_s": round(self.outbox.max_tau_d_rate, 3)})
-        self.endpoint.finish(outcome, time.time_ns())
 
 
 def _errors(robot) -> str:
@@ -446,68 +480,71 @@ def _errors(robot) -> str:
         return f"robot state unreadable: {exc}"
 
 
-def main(argv: list[str] | None = None) -> int:
-    def bridge_arguments(p: argparse.ArgumentParser) -> None:
-        p.add_argument("--robot-ip", required=True, help="the FR3's (or franka-sim's) address")
-        p.add_argument("--realtime", action="store_true", help="require a real-time kernel (libfranka kEnforce)")
-        p.add_argument("--recover", action="store_true", help="run libfranka's automatic error recovery after an error")
-        p.add_argument("--max-start-move", type=float, default=1.5,
-                       help="refuse to move to the start pose when a joint is further than this, rad")
-        p.add_argument("--connect-timeout", type=float, default=3.0, help="seconds to wait for the robot to answer")
+def bridge_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot-ip", required=True, help="the FR3's (or franka-sim's) address")
+    p.add_argument("--realtime", action="store_true", help="require a real-time kernel (libfranka kEnforce)")
+    p.add_argument("--recover", action="store_true", help="run libfranka's automatic error recovery after an error")
+    p.add_argument("--max-start-move", type=float, default=1.5,
+                   help="refuse to move to the start pose when a joint is further than this, rad")
+    p.add_argument("--connect-timeout", type=float, default=3.0, help="seconds to wait for the robot to answer")
 
-    args, scenario = parse_node_command("python -m fr3_bridge", "FR3 bridge (pylibfranka) speaking the HIL wire.", argv,
-                                        bridge_arguments, robots=load_robot, resolve_controller=False)
-    # the FR3, or the FR3 with its drives measured (a robot file over fr3): the controller's model may know
-    # them; the bridge's gravity is what the FCI compensates, the arm's and the file's payload (configure_load)
-    if builtin_base(scenario.robot) != ROBOT or scenario.clock != "realtime":
-        print(f"fr3_bridge: scenario {scenario.name} needs robot: fr3 (or a robot file over it) and clock: realtime "
-              f"(has {scenario.robot}, {scenario.clock}); a real arm has no lockstep", file=sys.stderr)
-        return NOT_MADE
-    ref = load_reference(args.reference, scenario)
-    node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port),
-                key=args.run_key)
-    robot = None
-    bridge: Bridge | None = None
-    try:
-        bridge = Bridge(node, scenario, ref, args)
-        try:
-            udp_before = udp_fds()
-            robot = connect(args.robot_ip, args.realtime, args.connect_timeout)
-            new_udp = udp_fds() - udp_before
-            state_fd = next(iter(new_udp)) if len(new_udp) == 1 else None  # two or none: not sure which, do not guess
-        except RobotUnreachable as exc:
-            print(f"fr3_bridge: {exc}", file=sys.stderr)
-            node.event(vocab.ROBOT_UNREACHABLE, time.time_ns(), vocab.ERROR, str(exc))
-            node.status(vocab.ABORTED, detail=str(exc))
-            return NOT_MADE
-        if scenario.disturbances or scenario.jitter != type(scenario.jitter)():
-            bridge.event(vocab.SCENARIO_IGNORED, vocab.WARN, "disturbances and injected jitter are plant_sim features: "
-                         "a real arm gets neither from the bridge")
+
+class BridgePlant(PlantProcess):
+    """The bridge's lifecycle: the robot reached and told its load, the arm near the start pose, torque control
+    started (the start move and the ready inside the motion: ``Bridge.run``), the robot stopped whatever
+    happened."""
+
+    name = "fr3_bridge"
+
+    @classmethod
+    def accepts(cls, scenario: Scenario) -> None:
+        # the FR3, or the FR3 with its drives measured (a robot file over fr3): the controller's model may know
+        # them; the bridge's gravity is what the FCI compensates, the arm's and the file's payload (configure_load)
+        if builtin_base(scenario.robot) != ROBOT or scenario.clock != "realtime":
+            raise NotMade(f"scenario {scenario.name} needs robot: fr3 (or a robot file over it) and clock: realtime "
+                          f"(has {scenario.robot}, {scenario.clock}); a real arm has no lockstep")
+
+    def configure(self) -> None:
         import pylibfranka as pf
 
+        args = self.args
+        self.robot = None
+        self.bridge = bridge = Bridge(self.node, self.scenario, self.reference, args)
+        self.endpoint = bridge.endpoint
         try:
-            configure_load(robot, bridge.payload)
+            udp_before = udp_fds()
+            self.robot = connect(args.robot_ip, args.realtime, args.connect_timeout)
+            new_udp = udp_fds() - udp_before
+            # two or none: not sure which, do not guess
+            self.state_fd = next(iter(new_udp)) if len(new_udp) == 1 else None
+        except RobotUnreachable as exc:
+            raise NotMade(str(exc), event=vocab.ROBOT_UNREACHABLE) from None
+        sc = self.scenario
+        if sc.disturbances or sc.jitter != type(sc.jitter)():
+            bridge.event(vocab.SCENARIO_IGNORED, vocab.WARN, "disturbances and injected jitter are plant_sim features: "
+                         "a real arm gets neither from the bridge")
+        try:
+            configure_load(self.robot, bridge.payload)
         except (pf.CommandException, pf.NetworkException, RuntimeError) as exc:
-            msg = f"robot {args.robot_ip}: setLoad refused: {exc}"
-            print(f"fr3_bridge: {msg}", file=sys.stderr)
-            node.status(vocab.ABORTED, detail=msg)
-            return NOT_MADE
-        state = robot.read_once()
-        q0 = np.asarray(state.q)
-        far = np.abs(ref.q[0] - q0)
+            raise NotMade(f"robot {args.robot_ip}: setLoad refused: {exc}") from None
+        q0 = np.asarray(self.robot.read_once().q)
+        far = np.abs(self.reference.q[0] - q0)
         if float(far.max()) > args.max_start_move:
-            msg = (f"robot {args.robot_ip}: arm at {np.round(q0, 3).tolist()} is {far.max():.2f} rad from the "
-                   f"start pose on joint {int(far.argmax())} (limit --max-start-move {args.max_start_move}): "
-                   "move it closer first")
-            print(f"fr3_bridge: {msg}", file=sys.stderr)
-            node.status(vocab.ABORTED, detail=msg)
-            return NOT_MADE
-        if not args.realtime:
+            raise NotMade(f"robot {args.robot_ip}: arm at {np.round(q0, 3).tolist()} is {far.max():.2f} rad from the "
+                          f"start pose on joint {int(far.argmax())} (limit --max-start-move {args.max_start_move}): "
+                          "move it closer first")
+
+    def activate(self) -> None:
+        if not self.args.realtime:
             print(f"fr3_bridge: {raise_priority()}", file=sys.stderr, flush=True)
         # the loop waits for the GIL whenever the publisher or a Zenoh thread holds it; a switch interval
         # (5 ms by default) bounds that wait: keep it well under a cycle
         sys.setswitchinterval(2e-4)
-        outcome = vocab.ABORTED
+
+    def run(self) -> str:
+        import pylibfranka as pf
+
+        bridge, robot = self.bridge, self.robot
         try:
             ctl = robot.start_torque_control()
             # no collector pauses inside the loop (a gen-2 pass takes milliseconds); the loop's garbage is
@@ -515,32 +552,38 @@ def main(argv: list[str] | None = None) -> int:
             gc.collect()
             gc.disable()
             try:
-                outcome = bridge.run(ctl, np.asarray(ref.q[0], float), state_fd)
+                return bridge.run(ctl, np.asarray(self.reference.q[0], float), self.state_fd)
             finally:
                 gc.enable()
         except (pf.ControlException, pf.CommandException, pf.NetworkException, RuntimeError) as exc:
             bridge.event(vocab.LIBFRANKA_ERROR, vocab.ERROR, f"{type(exc).__name__}: {exc}; {_errors(robot)}; "
                          f"{bridge.recent_timing()}")
-            outcome = vocab.ABORTED
-            if args.recover:
+            if self.args.recover:
                 try:
                     robot.automatic_error_recovery()
                     bridge.event(vocab.ERROR_RECOVERY, vocab.INFO, f"automatic error recovery done; {_errors(robot)}")
                 except Exception as rexc:  # recovery can fail (e.g. the stop button is pressed)
                     bridge.event(vocab.ERROR_RECOVERY, vocab.ERROR, f"automatic error recovery failed: {rexc}")
+            return vocab.ABORTED
+
+    def deactivate(self, outcome: str) -> int:
         try:  # what the robot says it held up (a state read right after setLoad may be one queued before it)
-            bridge.x["robot_load_kg"] = round(float(robot.read_once().m_load), 6)
+            self.bridge.x["robot_load_kg"] = round(float(self.robot.read_once().m_load), 6)
         except Exception:  # the connection itself may be gone: the summary goes without it
             pass
-        bridge.finish(outcome)
-        time.sleep(0.05)  # let the last samples leave before the session closes
-        return 0 if outcome == vocab.FINISHED else 1
-    finally:
-        if robot is not None:
+        self.bridge.summarise()
+        return time.time_ns()
+
+    def close(self) -> None:
+        if getattr(self, "robot", None) is not None:
             try:
-                robot.stop()
+                self.robot.stop()
             except Exception:  # nothing running, or the connection is gone: stopping is moot
                 pass
-        if bridge is not None:
-            bridge.close_outbox()  # what it still holds (an early refusal's event) leaves before the session closes
-        node.close()
+        if getattr(self, "bridge", None) is not None:
+            self.bridge.close_outbox()  # what it still holds (an early refusal's event) leaves before the session closes
+
+
+def main(argv: list[str] | None = None) -> int:
+    return serve(BridgePlant, "python -m fr3_bridge", "FR3 bridge (pylibfranka) speaking the HIL wire.", argv,
+                 bridge_arguments)

@@ -22,11 +22,11 @@ from harness.contract import wire
 from harness.contract.errors import NOT_MADE
 from harness.contract.reference import JointReference
 from harness.contract.scenario import Scenario
-from harness.model.monitor import CriterionMonitor
-from harness.model.reference import load_reference
 from harness.model.robots import load_robot
+from harness.plant.lifecycle import NotMade, PlantProcess, serve
+from harness.plant.watch import ArmWatch, Stop
 from harness.transport.endpoint import Command, PlantEndpoint
-from harness.transport.node import Node, commands_in_batches_argument, parse_node_command
+from harness.transport.node import Node, commands_in_batches_argument
 from plant_sim.jitter import JitterModel
 from plant_sim.physics import ArmPhysics
 from plant_sim.sensors import SensorModel
@@ -34,6 +34,7 @@ from plant_sim.sensors import SensorModel
 HOLD_DAMPING = 5.0  # Nm s/rad on every joint while holding after a watchdog trip or a failed criterion
 HOLD_S = 0.2  # how long the damped hold is simulated before the run ends
 HOLD_TORQUE = f"damped hold (torque g(q) - {HOLD_DAMPING:g} N m s/rad * dq on every joint)"  # the events' words
+THEN = f"{HOLD_TORQUE}, run ends"  # what a stop does, in its event
 
 
 @dataclass
@@ -87,11 +88,11 @@ class Plant:
             self.counters.extra["commands_held_back"] = 0
         self.command = np.zeros(self.robot.nq)
         self.pending: list[Pending] = []
-        self.last_applied_ns: int | None = None  # when the newest command took effect (the watchdog's clock)
         self._clamping = False
         self.names = self.robot.joint_names
-        self.monitor = CriterionMonitor(scenario, self.robot, reference)
-        self.stop_why: str | None = None  # a terminate_on_failure criterion failed on a sent state: stop the arm
+        self.watch = ArmWatch(scenario, self.robot, reference, self.counters.extra)
+        # realtime: the watchdog's fresh command is one taking effect; lockstep's is a usable answer (run_lockstep)
+        self._fresh_on_apply = not lockstep
         self.stall: StallWatch | None = None  # realtime: the plant's own stalls
 
     def state_message(self, stamp_ns: int) -> wire.JointState:
@@ -133,7 +134,8 @@ class Plant:
         newest = max(due, key=lambda p: (p.command.state_seq, p.command.seq)).command
         if self.endpoint.apply(newest, now_ns):  # counts itself stale when it is not newer than the one in force
             self.command[:] = newest.effort
-            self.last_applied_ns = now_ns
+            if self._fresh_on_apply:
+                self.watch.fresh(now_ns)
         self.counters.extra["commands_stale"] += len(due) - 1  # the older ones due with it, superseded
 
     @property
@@ -153,13 +155,12 @@ class Plant:
             fn(*args)
 
     def judge(self, msg: wire.JointState, k: int) -> None:
-        """The live criteria on state ``k`` as measured (harness.model.monitor); sets ``stop_why``."""
-        if self.stop_why is None:
-            self.stop_why = self.monitor.observe(k, msg.position, msg.velocity, msg.effort)
+        """The live criteria on state ``k`` as measured (harness.plant.watch)."""
+        self.watch.judge(k, msg.position, msg.velocity, msg.effort)
 
-    def stop_arm(self, now_ns: int, kind: str, detail: str) -> None:
-        """Damped hold from now on: a watchdog trip or a failed criterion (the run then ends, aborted)."""
-        self.node.event(kind, now_ns, vocab.ERROR, detail)
+    def stop_arm(self, now_ns: int, stop: Stop) -> None:
+        """Damped hold from now on: a watchdog trip, a failed criterion or a stall (the run then ends, aborted)."""
+        self.node.event(stop.kind, now_ns, vocab.ERROR, stop.detail)
         # the physics then holds the arm against gravity with damping, whatever the command; no command still
         # on its way takes effect (they stay counted as pending at the end)
         self.physics.hold_damping = np.full(self.robot.nq, HOLD_DAMPING)
@@ -173,7 +174,7 @@ class Plant:
         report = self.physics.step(self.command, dt_s, n)
         for kind in report.onsets:
             self.node.event(vocab.DISTURBANCE_ONSET, now_ns, vocab.INFO, kind)
-            self.monitor.onset(t_run, kind)
+            self.watch.monitor.onset(t_run, kind)
         if report.clamped:
             self.counters.clamped_steps += n
             if not self._clamping:  # the start of a clamping spell; throttled: a run at the limit must not flood the log
@@ -242,8 +243,7 @@ def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
     sc = plant.scenario
     period, sub = sc.control_period_ns, sc.substeps
     dt_ns = period // sub
-    watchdog_ns = int(sc.watchdog_limit_ms * 1e6)
-    answered_ns = 0  # the state time of the last usable answer: from the start of motion on
+    watch = plant.watch  # fresh: the state time of the last usable answer, from the start of motion (0) on
     extra = plant.counters.extra
     for k in range(sc.n_steps):
         t_k = k * period
@@ -260,20 +260,19 @@ def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
             fate = await_answer(plant, commands, k, arrival)
             if fate is None:
                 return vocab.ABORTED
-        if plant.stop_why is not None:
-            plant.stop_arm(t_k, vocab.CRITERION_FAILED, plant.stop_why)
+        failed = watch.criterion_stop()
+        if failed is not None:
+            plant.stop_arm(t_k, failed)
             hold(plant, k)
             return vocab.ABORTED
         if fate != REFUSED:
-            answered_ns = t_k
+            watch.fresh(t_k)
             plant.period(t_k, sub, dt_ns)
             continue
         extra["periods_held"] = extra.get("periods_held", 0) + 1
-        silent = t_k + period - answered_ns
-        if silent > watchdog_ns:
-            plant.stop_arm(t_k, vocab.WATCHDOG, f"no usable command for {(t_k - answered_ns) / 1e6:.1f} ms of plant "
-                           f"time (limit {watchdog_ns / 1e6:.0f} ms; the answers were refused): {HOLD_TORQUE}, run ends")
-            extra["watchdog_silence_ms"] = (t_k - answered_ns) / 1e6
+        if watch.overdue(t_k + period):  # the period ahead would be one of silence too many
+            plant.stop_arm(t_k, watch.watchdog(watch.silence_ns(t_k), what="no usable command", clock=" of plant time",
+                                               why="; the answers were refused", then=THEN))
             hold(plant, k)
             return vocab.ABORTED
         plant.node.event(vocab.ANSWER_REFUSED, t_k, vocab.WARN, f"state {k}'s answer was refused: its control period "
@@ -371,6 +370,19 @@ class StallWatch:
         return self.since is not None
 
 
+@dataclass
+class _Realtime:
+    """Where a realtime run is: what its phases hand each other."""
+
+    t0: int  # wall time of the first tick
+    dt_ns: int
+    sub: int
+    stall: StallWatch
+    outbox: list  # (due, seq, message): states in flight
+    hold_until: int | None = None  # stopped: the damped hold lasts until then
+    outcome: str = vocab.FINISHED
+
+
 def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
     """Wall time: the plant never waits. The watchdog counts on the arm's clock (the ticks) from the start of
     motion: no command in force for ``watchdog_ms`` since the last one took effect (or since the start, or the
@@ -379,125 +391,156 @@ def run_realtime(plant: Plant, commands: queue.SimpleQueue) -> str:
     sc = plant.scenario
     sub = sc.substeps
     dt_ns = sc.control_period_ns // sub
-    watchdog_ns = int(sc.watchdog_limit_ms * 1e6)
-    t0 = time.time_ns()
-    outbox: list[tuple[int, int, wire.JointState]] = []  # (due, seq, message): states in flight
-    hold_until: int | None = None
-    outcome = vocab.FINISHED
+    rt = _Realtime(time.time_ns(), dt_ns, sub, StallWatch(STALL_TICKS * dt_ns, plant.watch.limit_ns,
+                                                         plant.counters.extra), [])
+    plant.stall = rt.stall
+    plant.watch.start(rt.t0)
     total = sc.n_steps * sub
-    stall = plant.stall = StallWatch(STALL_TICKS * dt_ns, watchdog_ns, plant.counters.extra)
     spin_ns = min(SPIN_BEFORE_STATE_NS, sc.control_period_ns // 20)
     i = 0  # the tick whose start it is: ticks before it are integrated, the state at its start is sampled
     while i < total:
         now = time.time_ns()
-        t_sim = t0 + i * dt_ns
-        stalled_ms = stall.update(now, t_sim)
-        if stalled_ms is not None and hold_until is None:
-            plant.node.event(vocab.PLANT_STALL, now, vocab.WARN, f"plant stalled {stalled_ms:.1f} ms (its own loop; "
-                             f"the watchdog and the latency rule excuse it)", throttle=True)
-        if plant.node.stopped.is_set() and hold_until is None:
+        t_sim = rt.t0 + i * dt_ns
+        _note_stall(plant, rt, now, t_sim)
+        if plant.node.stopped.is_set() and rt.hold_until is None:
             return vocab.ABORTED
-        while True:
-            try:
-                arrived, sample = commands.get_nowait()
-            except queue.Empty:
-                break
-            if hold_until is None:
-                plant.accept(sample, arrived)
+        _take_commands(plant, commands, rt.hold_until is None)
         if i > 0:
             integrate(plant, t_sim - dt_ns, t_sim)
-        sampled: wire.JointState | None = None
-        if i % sub == 0:
-            k = i // sub
-            if plant.jitter.drop_state(k / sc.control_rate_hz):
-                plant.counters.states_dropped += 1
-            else:
-                sampled = plant.state_message(t_sim)
-                outbox.append((t_sim + plant.jitter.state_latency.sample_ns(), k, sampled))
-        if outbox:
-            for item in [o for o in outbox if o[0] <= now]:
-                plant.send_state(item[2], item[1])
-                outbox.remove(item)
-        if sampled is not None:  # after the put: the criterion's verdict is not on the state's way out
-            plant.judge(sampled, i // sub)
-        if hold_until is None:
-            last = plant.last_applied_ns
-            silent = t_sim - max(t0 if last is None else last, stall.ended_tick)
-            if stall.exceeded is not None:
-                plant.stop_arm(now, vocab.PLANT_STALL, f"plant stalled {stall.exceeded:.0f} ms (its own loop, longer "
-                               f"than the watchdog's {watchdog_ns / 1e6:.0f} ms: the arm went unwatched): "
-                               f"{HOLD_TORQUE}, run ends")
-                hold_until = now + int(HOLD_S * 1e9)
-                outcome = vocab.ABORTED
-            elif silent > watchdog_ns and not stall.stalled:
-                what = "no command took effect since the start" if last is None else "no fresh command"
-                plant.stop_arm(now, vocab.WATCHDOG, f"{what} for {silent / 1e6:.1f} ms "
-                               f"(limit {watchdog_ns / 1e6:.0f} ms): {HOLD_TORQUE}, run ends")
-                plant.counters.extra["watchdog_silence_ms"] = silent / 1e6
-                hold_until = now + int(HOLD_S * 1e9)
-                outcome = vocab.ABORTED
-            elif plant.stop_why is not None:
-                plant.stop_arm(now, vocab.CRITERION_FAILED, plant.stop_why)
-                hold_until = now + int(HOLD_S * 1e9)
-                outcome = vocab.ABORTED
-        elif now >= hold_until:
+        _sample_and_send(plant, rt, i, now, t_sim)
+        if rt.hold_until is None:
+            _watch(plant, rt, now, t_sim)
+        elif now >= rt.hold_until:
             break
         i += 1
-        due = t0 + i * dt_ns
-        lag = due - time.time_ns()
-        if i % sub == 0 and spin_ns:  # a state's tick: sleep, then wait the last spin_ns awake
-            if lag > spin_ns:
-                time.sleep((lag - spin_ns) / 1e9)
-            while time.time_ns() < due:
-                os.sched_yield()  # lets go of the GIL: a command arriving now is taken up (and stamped) at once
-        elif lag > 0:
-            time.sleep(lag / 1e9)
+        _pace(rt.t0 + i * dt_ns, i % sub == 0, spin_ns)
     if i >= total:  # ran to the end: the last tick too, as many steps as lockstep takes
-        integrate(plant, t0 + (total - 1) * dt_ns, t0 + total * dt_ns)
-    return outcome
+        integrate(plant, rt.t0 + (total - 1) * dt_ns, rt.t0 + total * dt_ns)
+    return rt.outcome
 
 
-def main(argv: list[str] | None = None) -> int:
-    args, scenario = parse_node_command("python -m plant_sim", "MuJoCo plant emulator speaking the HIL wire.", argv,
-                                        commands_in_batches_argument, robots=load_robot, resolve_controller=False)
-    ref = load_reference(args.reference, scenario)
-    node = Node(vocab.PLANT, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port),
-                key=args.run_key)
-    try:
-        plant = Plant(node, scenario, ref, keep_refused=args.commands_in_batches)
-        if scenario.initial is not None:
+def _note_stall(plant: Plant, rt: _Realtime, now: int, t_sim: int) -> None:
+    """The plant's own loop behind the wall clock: a stall that has just ended excuses the silence before it."""
+    stalled_ms = rt.stall.update(now, t_sim)
+    if stalled_ms is None:
+        return
+    plant.watch.excuse(rt.stall.ended_tick)
+    if rt.hold_until is None:
+        plant.node.event(vocab.PLANT_STALL, now, vocab.WARN, f"plant stalled {stalled_ms:.1f} ms (its own loop; "
+                         f"the watchdog and the latency rule excuse it)", throttle=True)
+
+
+def _take_commands(plant: Plant, commands: queue.SimpleQueue, take: bool) -> None:
+    """Every command sample that arrived, vetted and scheduled (``take``) or, once stopped, dropped."""
+    while True:
+        try:
+            arrived, sample = commands.get_nowait()
+        except queue.Empty:
+            return
+        if take:
+            plant.accept(sample, arrived)
+
+
+def _sample_and_send(plant: Plant, rt: _Realtime, i: int, now: int, t_sim: int) -> None:
+    """Tick ``i``: the state sampled at a control step's tick, and the states whose injected latency has passed
+    sent; the live criteria judged after the put, so their verdict is not on the state's way out."""
+    sampled: wire.JointState | None = None
+    if i % rt.sub == 0:
+        k = i // rt.sub
+        if plant.jitter.drop_state(k / plant.scenario.control_rate_hz):
+            plant.counters.states_dropped += 1
+        else:
+            sampled = plant.state_message(t_sim)
+            rt.outbox.append((t_sim + plant.jitter.state_latency.sample_ns(), k, sampled))
+    if rt.outbox:
+        for item in [o for o in rt.outbox if o[0] <= now]:
+            plant.send_state(item[2], item[1])
+            rt.outbox.remove(item)
+    if sampled is not None:
+        plant.judge(sampled, i // rt.sub)
+
+
+def _watch(plant: Plant, rt: _Realtime, now: int, t_sim: int) -> None:
+    """Stop the arm when it went unwatched (a stall longer than the watchdog), uncontrolled (the watchdog) or
+    failed a criterion: the damped hold for HOLD_S, then the run ends, aborted."""
+    watch, stall = plant.watch, rt.stall
+    if stall.exceeded is not None:
+        stop: Stop | None = Stop(vocab.PLANT_STALL, f"plant stalled {stall.exceeded:.0f} ms (its own loop, longer than "
+                                 f"the watchdog's {watch.limit_ns / 1e6:.0f} ms: the arm went unwatched): {THEN}")
+    elif watch.overdue(t_sim) and not stall.stalled:
+        what = "no command took effect since the start" if watch.fresh_ns is None else "no fresh command"
+        stop = watch.watchdog(watch.silence_ns(t_sim), what=what, then=THEN)
+    else:
+        stop = watch.criterion_stop()
+    if stop is not None:
+        plant.stop_arm(now, stop)
+        rt.hold_until = now + int(HOLD_S * 1e9)
+        rt.outcome = vocab.ABORTED
+
+
+def _pace(due: int, state_tick: bool, spin_ns: int) -> None:
+    """Wait for the next tick's due time: before a state's tick, sleep and then wait the last ``spin_ns`` awake."""
+    lag = due - time.time_ns()
+    if state_tick and spin_ns:
+        if lag > spin_ns:
+            time.sleep((lag - spin_ns) / 1e9)
+        while time.time_ns() < due:
+            os.sched_yield()  # lets go of the GIL: a command arriving now is taken up (and stamped) at once
+    elif lag > 0:
+        time.sleep(lag / 1e9)
+
+
+class SimPlant(PlantProcess):
+    """plant_sim's lifecycle: ``Plant`` made and at the start pose, then the runner's start, then either clock."""
+
+    name = "plant"
+
+    def configure(self) -> None:
+        sc, ref = self.scenario, self.reference
+        self.plant = plant = Plant(self.node, sc, ref, keep_refused=self.args.commands_in_batches)
+        self.endpoint = plant.endpoint
+        if sc.initial is not None:
             # a given start state (e.g. passive data from random states) overrides the reference's first sample
-            q0 = scenario.initial.q
-            plant.physics.reset(q0, scenario.initial.dq if scenario.initial.dq is not None else [0.0] * len(q0))
+            q0 = sc.initial.q
+            plant.physics.reset(q0, sc.initial.dq if sc.initial.dq is not None else [0.0] * len(q0))
         else:
             plant.physics.reset(ref.q[0], ref.dq[0])
         # before the first command the arm holds itself, as a real arm's brakes-off idle would
         plant.command[:] = plant.physics.gravity()
-        commands: queue.SimpleQueue = queue.SimpleQueue()
-        if scenario.records_in_batches:
-            node.record_in_batches()  # the recorder takes the states from batches: each crosses the wire once
-        if scenario.clock == "lockstep":
-            node.subscribe(wire.COMMAND, commands.put)
+        self.commands: queue.SimpleQueue = queue.SimpleQueue()
+        if sc.records_in_batches:
+            self.node.record_in_batches()  # the recorder takes the states from batches: each crosses the wire once
+        if sc.clock == "lockstep":
+            self.node.subscribe(wire.COMMAND, self.commands.put)
         else:
             # stamped on arrival, not at the next 1 kHz tick, so the injected latency starts from the real arrival
-            node.subscribe(wire.COMMAND, lambda s: commands.put((time.time_ns(), s)))
-        if not node.announce_and_wait(args.start_timeout):
-            print(f"plant: {node.stop_reason or 'no start from the runner in time'}", file=sys.stderr)
-            node.status(vocab.ABORTED, detail="no start")
-            return NOT_MADE
-        run = run_lockstep if scenario.clock == "lockstep" else run_realtime
-        outcome = run(plant, commands)
-        stamp = int(plant.physics.time * 1e9) if scenario.clock == "lockstep" else time.time_ns()
+            self.node.subscribe(wire.COMMAND, lambda s: self.commands.put((time.time_ns(), s)))
+
+    def activate(self) -> None:
+        if not self.node.announce_and_wait(self.args.start_timeout):
+            raise NotMade(self.node.stop_reason or "no start from the runner in time", detail="no start")
+
+    def run(self) -> str:
+        return (run_lockstep if self.scenario.clock == "lockstep" else run_realtime)(self.plant, self.commands)
+
+    def deactivate(self, outcome: str) -> int:
+        plant = self.plant
+        stamp = int(plant.physics.time * 1e9) if self.scenario.clock == "lockstep" else time.time_ns()
         plant.flush()
-        plant.counters.commands_pending = len(plant.pending) + commands.qsize()
-        plant.endpoint.finish(outcome, stamp)
-        time.sleep(0.05)  # let the last samples leave before the session closes
-        if plant.stall is not None and plant.stall.exceeded is not None:
+        plant.counters.commands_pending = len(plant.pending) + self.commands.qsize()
+        return stamp
+
+    def exit_status(self, outcome: str) -> int:
+        stall = self.plant.stall
+        if stall is not None and stall.exceeded is not None:
             # the harness's failure, not the controller's: the runner reports this line and the run is an error
-            print(f"plant: stalled {plant.stall.exceeded:.0f} ms, longer than the watchdog "
-                  f"({scenario.watchdog_limit_ms:g} ms): the run's timing is not valid; the arm was stopped",
+            print(f"plant: stalled {stall.exceeded:.0f} ms, longer than the watchdog "
+                  f"({self.scenario.watchdog_limit_ms:g} ms): the run's timing is not valid; the arm was stopped",
                   file=sys.stderr)
             return NOT_MADE
-        return 0 if outcome == vocab.FINISHED else 1
-    finally:
-        node.close()
+        return super().exit_status(outcome)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return serve(SimPlant, "python -m plant_sim", "MuJoCo plant emulator speaking the HIL wire.", argv,
+                 commands_in_batches_argument)

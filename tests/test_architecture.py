@@ -23,14 +23,15 @@ ALLOWED: dict[str, set[str]] = {
     "harness.model": {"harness.contract"},
     "harness.transport": {"harness.contract"},
     "harness.log": {"harness.contract", "harness.transport"},
+    "harness.plant": {"harness.contract", "harness.model", "harness.transport"},
     "harness.evaluate": {"harness.contract", "harness.model", "harness.log"},
     "harness.present": {"harness.contract", "harness.model", "harness.log", "harness.evaluate"},
     "harness.run": {"harness.contract", "harness.model", "harness.transport", "harness.log", "harness.evaluate",
                     "harness.present"},
     "harness.cli": {"harness", "controller"},
     "controller": {"harness.contract", "harness.model", "harness.transport", "harness.log"},
-    "plant_sim": {"harness.contract", "harness.model", "harness.transport"},
-    "fr3_bridge": {"harness.contract", "harness.model", "harness.transport"},
+    "plant_sim": {"harness.contract", "harness.model", "harness.transport", "harness.plant"},
+    "fr3_bridge": {"harness.contract", "harness.model", "harness.transport", "harness.plant"},
 }
 
 

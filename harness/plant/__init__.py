@@ -1,0 +1,1 @@
+"""What every plant process shares: its lifecycle (``lifecycle``) and the watch over the arm (``watch``)."""
