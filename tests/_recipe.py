@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 DOC = ROOT / "docs" / "architecture.md"
 PACKAGES = ("harness", "controller", "plant_sim", "fr3_bridge")
-_FENCE = re.compile(r"^```python (\S+)(?: before (.+))?\n(.*?)^```\n", re.M | re.S)
+_FENCE = re.compile(r"^```python (\S+)(?: before ([^\n]+))?\n(.*?)^```\n", re.M | re.S)
 
 
 @dataclass(frozen=True)
@@ -31,11 +31,22 @@ class Block:
 
 def recipe(title: str) -> list[Block]:
     """The code blocks of the section ``### How to add <title>``, in order."""
-    text = DOC.read_text()
-    m = re.search(rf"^### How to add {re.escape(title)}\n(.*?)(?=^#{{1,3}} |\Z)", text, re.M | re.S)
-    if m is None:
+    section: list[str] | None = None
+    fenced = False
+    for line in DOC.read_text().splitlines(keepends=True):
+        if line.startswith("```"):
+            fenced = not fenced
+        elif not fenced and re.match(r"#{1,3} ", line):  # a heading (a line of code may start with # too)
+            if section is not None:
+                break
+            if line.rstrip("\n") == f"### How to add {title}":
+                section = []
+                continue
+        if section is not None:
+            section.append(line)
+    if section is None:
         raise AssertionError(f"docs/architecture.md has no section '### How to add {title}'")
-    blocks = [Block(f, b.strip() if b else None, code) for f, b, code in _FENCE.findall(m.group(1))]
+    blocks = [Block(f, b.strip() if b else None, code) for f, b, code in _FENCE.findall("".join(section))]
     if not blocks:
         raise AssertionError(f"the recipe '{title}' has no ```python <file> blocks")
     return blocks
