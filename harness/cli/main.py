@@ -10,6 +10,7 @@ import traceback
 from pathlib import Path
 
 from harness.contract import vocabulary as vocab
+from harness.contract.plants import PLANTS
 from harness.contract.errors import (
     CHECK_FAILED,
     NOT_MADE,
@@ -137,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run a scenario: start plant and controller processes, record run.mcap, "
                        "score it. Exits 1 when a check of the scenario fails, 2 when the run could not be made.")
     r.add_argument("scenario", type=Path, help="scenario YAML file")
-    r.add_argument("--plant", choices=["sim", "fr3"], help="override the scenario's plant")
+    r.add_argument("--plant", choices=sorted(PLANTS), help="override the scenario's plant")
     r.add_argument("--clock", choices=["lockstep", "realtime"], help="override the scenario's clock")
     r.add_argument("--seed", type=int, help="override the scenario's seed")
     r.add_argument("--out", type=Path, default=Path("runs"), help="folder for run folders (default: runs)")

@@ -33,6 +33,7 @@ from harness.contract.errors import ScenarioError
 from harness.contract.files import parse_yaml, read_user_text
 from harness.contract.paths import PathSpec
 from harness.contract.percent import Percent, check_share, share_of
+from harness.contract.plants import PLANTS
 from harness.contract.robot_file import RobotFile, RobotSpec, anchor_robot, robot_label
 from harness.contract.strict import MAX_WAIT_MS, MAX_WAIT_S, Strict
 
@@ -488,7 +489,7 @@ class Scenario(Strict):
     description: str = ""
     robot: RobotSpec = Field("serial_3r", description="a built-in arm's name, a URDF/MJCF/robot-mapping file, or "
                              "a mapping {file, ee_frame, joints, q_home, tau_rate_max, limits} (harness.contract.robot_file)")
-    plant: Literal["sim", "fr3"] = "sim"
+    plant: Literal[tuple(PLANTS)] = "sim"  # type: ignore[valid-type]  # harness.contract.plants
     clock: Literal["lockstep", "realtime"] = "lockstep"
     duration_s: float = Field(10.0, gt=0, le=3600)
     control_rate_hz: float = Field(100.0, gt=0, le=1000)
@@ -602,9 +603,9 @@ class Scenario(Strict):
     @property
     def records_in_batches(self) -> bool:
         """Whether the run's processes send the records only the log needs in batches (docs/wire.md,
-        "Records in batches"): lockstep on the sim plant. The runner's recorder, the plant and the controller
-        all go by this."""
-        return self.clock == "lockstep" and self.plant == "sim"
+        "Records in batches"): lockstep on a plant that sends them (the sim). The runner's recorder, the plant
+        and the controller all go by this."""
+        return self.clock == "lockstep" and PLANTS[self.plant].batches
 
     @property
     def commands_in_batches(self) -> bool:

@@ -31,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import ClusterError, SuiteError
 from harness.contract.files import load_json, load_yaml
+from harness.contract.plants import PLANTS
 from harness.contract.scenario import declared_expectation
 from harness.evaluate.baseline import Baseline, compare, load_baseline, tolerances_from, write_baseline
 from harness.evaluate.verdict import ERROR, FAIL, PASS, Verdict
@@ -209,7 +210,7 @@ class ServingWorker:
             self._drop()
 
 
-ARM_PLANTS = frozenset({"fr3"})  # plants that drive a real arm: one run at a time per arm
+ARM_PLANTS = frozenset(n for n, k in PLANTS.items() if k.arm)  # one run at a time per arm
 
 
 def arm_of(job: Job) -> str | None:

@@ -33,6 +33,7 @@ from harness.contract.controllers import ExternalController, file_attachment_nam
 from harness.contract.criteria import FAILURE
 from harness.contract.errors import HilError, Interrupted, RunError, ScenarioError
 from harness.contract.files import read_user_text
+from harness.contract.plants import PLANTS
 from harness.contract.reference import JointReference, reference_bytes
 from harness.contract.scenario import Scenario, load_scenario
 from harness.evaluate.checks import check_log
@@ -57,7 +58,6 @@ if TYPE_CHECKING:
 
 READY_TIMEOUT_S = 60.0
 EXIT_TIMEOUT_S = 5.0
-PLANT_MODULES = {"sim": "plant_sim", "fr3": "fr3_bridge"}
 UNLINK_WAIT_S = 0.2  # after the processes exited: how long their links to the runner get to close
 PLANT_EXIT_WAIT_S = 3.0  # before the start: how long a plant that said aborted gets to exit and say why
 CONTROLLER_MODULE = "controller"
@@ -124,11 +124,13 @@ def prepare(path: str | Path, *, plant: str | None = None, clock: str | None = N
             say: Say = lambda s: None) -> RunPlan:
     path = Path(path)
     scenario = load_scenario(path, {"plant": plant, "clock": clock, "seed": seed}, robots=load_robot)
-    module = PLANT_MODULES[scenario.plant]
+    kind = PLANTS[scenario.plant]
+    module = kind.module
     plant_args: list[str] = []
-    if scenario.plant == "fr3":
+    if kind.arm:
         if not robot_ip:
-            raise RunError("plant fr3 needs the robot's address: --robot-ip IP (e.g. 127.0.0.1 for `make fr3-emulator`)")
+            raise RunError(f"plant {scenario.plant} needs the robot's address: --robot-ip IP (e.g. 127.0.0.1 for "
+                           "`make fr3-emulator`)")
         plant_args = ["--robot-ip", robot_ip]  # the bridge drives the arm
     zenoh_configs = node_configs(zenoh_config)
     for file in set(zenoh_configs.values()):
@@ -166,7 +168,7 @@ def expected_log_bytes(scenario: Scenario, attachment_bytes: int) -> int:
     """A generous bound on what a run writes: ~5 messages per control step (state, command, reference,
     estimate, status) of at most 250 B each after compression, the bridge's 1 kHz raw states, the
     attachments; twice, since sealing writes a copy before it replaces the original."""
-    per_s = scenario.control_rate_hz * 5 * 250 + (1000 * 350 if scenario.plant == "fr3" else 0)
+    per_s = scenario.control_rate_hz * 5 * 250 + (1000 * 350 if PLANTS[scenario.plant].arm else 0)
     return int(2 * (scenario.duration_s * per_s + attachment_bytes) + (1 << 20))
 
 
@@ -386,20 +388,41 @@ def launch(plan: RunPlan, *, say: Say = lambda s: None, controller_env: dict | N
 
 def _launch(plan: RunPlan, view: LiveView | None, *, say: Say, controller_env: dict | None, warm: bool,
             interrupt: threading.Event | None) -> Launched:
-    sc = plan.scenario
-    run_dir = _run_dir(plan.out, sc.name)
+    """The run folder, the runner's wire and recorder, the plant and controller; returns once both are ready and
+    told to start."""
+    run_dir = _run_dir(plan.out, plan.scenario.name)
+    scenario_copy, ref_path = _write_run_folder(plan, run_dir)
+    port = free_port()
+    run = _open_wire(plan, view, run_dir, port)
+    try:
+        ready_s = _start_processes(run, port, scenario_copy, ref_path, say=say, controller_env=controller_env,
+                                   warm=warm)
+        _wait_until_ready(run, ready_s, interrupt)
+        run.tell(vocab.START)
+    except BaseException:
+        stop(run)
+        raise
+    return run
+
+
+def _write_run_folder(plan: RunPlan, run_dir: Path) -> tuple[Path, Path]:
+    """The scenario as validated and the reference, in the run folder: what the processes read."""
     scenario_copy = run_dir / "scenario.yaml"
     ref_path = run_dir / "reference.npz"
     try:
-        scenario_copy.write_text(json.dumps(sc.model_dump(mode="json"), indent=2))
+        scenario_copy.write_text(json.dumps(plan.scenario.model_dump(mode="json"), indent=2))
         ref_path.write_bytes(dict((n, d) for n, d, _mt in plan.attachments)["reference.npz"])
     except OSError as exc:
         raise RunError(f"cannot write the run folder {run_dir}: {exc.strerror or exc}") from None
+    return scenario_copy, ref_path
 
-    port = free_port()
+
+def _open_wire(plan: RunPlan, view: LiveView | None, run_dir: Path, port: int) -> Launched:
+    """The runner's session on a fresh namespace, the run key, the recorder started (nothing may move without a
+    log), the status watch and the runner's liveliness token."""
+    sc = plan.scenario
     ns = f"hil/run_{uuid.uuid4().hex[:12]}"
-    configs = plan.zenoh_configs
-    session = open_session(port, hub=True, config_file=configs.get(vocab.RUNNER))
+    session = open_session(port, hub=True, config_file=plan.zenoh_configs.get(vocab.RUNNER))
     key = auth.new_key()
     watch = Watch(key)
     status_sub = session.declare_subscriber(wire.key(ns, wire.STATUS), watch.on_status)
@@ -417,67 +440,71 @@ def _launch(plan: RunPlan, view: LiveView | None, *, say: Say, controller_env: d
         raise
     starter = session.declare_publisher(wire.key(ns, wire.STATUS))
     token = session.liveliness().declare_token(wire.liveliness_key(ns, vocab.RUNNER))
-    run = Launched(plan, run_dir, log_path, ns, session, recorder, watch, status_sub, starter, key, token, view,
-                   logs={vocab.PLANT: run_dir / "plant.log", vocab.CONTROLLER: run_dir / "controller.log"})
+    return Launched(plan, run_dir, log_path, ns, session, recorder, watch, status_sub, starter, key, token, view,
+                    logs={vocab.PLANT: run_dir / "plant.log", vocab.CONTROLLER: run_dir / "controller.log"})
 
+
+def _start_processes(run: Launched, port: int, scenario_copy: Path, ref_path: Path, *, say: Say,
+                     controller_env: dict | None, warm: bool) -> float:
+    """The plant and (unless it is external) the controller, each with its own Zenoh configuration and the run
+    key on its pipe; returns how long they get to be ready."""
+    plan, sc, configs = run.plan, run.plan.scenario, run.plan.zenoh_configs
     plant_port = free_port()
-    common = ["--scenario", str(scenario_copy), "--reference", str(ref_path), "--ns", ns, "--port", str(port)]
+    common = ["--scenario", str(scenario_copy), "--reference", str(ref_path), "--ns", run.ns, "--port", str(port)]
 
     def zenoh_args(node: str) -> list[str]:
         return ["--zenoh-config", configs[node]] if configs else []
 
     env = process_env()  # nothing of the runner's secrets (HIL_SIGN_KEY, ...): the key comes on its pipe
-    try:
-        where = f"tcp/127.0.0.1:{port} (plant: tcp/127.0.0.1:{plant_port})"
-        if configs:
-            where = configs[vocab.RUNNER] if len(set(configs.values())) == 1 else ", ".join(
-                f"{n}={f}" for n, f in configs.items())
-        say(f"starting plant ({plan.plant_module}) and controller ({sc.controller.kind}) on {ns} via {where} ...")
-        # the recorder does not hear commands live (heard_live above): both processes send their records
-        batches = ["--commands-in-batches"] if sc.commands_in_batches else []
-        plant_args = [*common, *zenoh_args(vocab.PLANT), "--listen-port", str(plant_port), *plan.plant_args, *batches]
-        run.procs[vocab.PLANT] = _spawn(plan.plant_module, plant_args, run.logs[vocab.PLANT], env, key, warm)
-        if warm and not configs:
-            # a forked controller is up at once and would dial the plant before it listens; Zenoh's open then
-            # waits half a second for the link. A cold one spends longer than that importing.
-            wait_listening(plant_port, run.procs[vocab.PLANT], 2.0)
-        ready_s = READY_TIMEOUT_S
-        if isinstance(sc.controller, ExternalController):
-            connect = write_connect_file(run, port, plant_port, scenario_copy, ref_path)
-            ready_s = sc.controller.external_timeout_s
-            say(f"waiting up to {ready_s:g} s for an external controller to join: {connect}")
-        else:
-            run.procs[vocab.CONTROLLER] = _spawn(CONTROLLER_MODULE, [*common, *zenoh_args(vocab.CONTROLLER),
-                                                                     "--connect-port", str(plant_port), *batches],
-                                                 run.logs[vocab.CONTROLLER], process_env(controller_env), key,
-                                                 warm)
-        ready_by = time.monotonic() + ready_s
-        # a process that exits says nothing on the wire, so the exit is polled, not waited for
-        while not watch.wait(lambda: watch.meshed(vocab.NODES) or bool(run.exited()), 0.1) and time.monotonic() < ready_by:
-            if interrupt is not None and interrupt.is_set():
-                raise Interrupted("interrupted before the run started")
-            if watch.mismatch:
-                node, version = next(iter(watch.mismatch.items()))
-                raise RunError(f"{node} speaks wire version {version}; this run speaks {wire.WIRE_VERSION} "
-                               "(docs/wire.md)")
-        if run.exited():
-            if vocab.PLANT not in run.exited() and watch.plant_end is not None:
-                # the plant said it aborted, and a peer that heard it ended first: the plant's exit, with the
-                # reason in its log (e.g. the robot unreachable), follows at once
-                quit_by = time.monotonic() + PLANT_EXIT_WAIT_S
-                while vocab.PLANT not in run.exited() and time.monotonic() < quit_by:
-                    time.sleep(0.02)
-            gone = run.exited()
-            name = vocab.PLANT if vocab.PLANT in gone else gone[0]
-            raise RunError(f"{name} exited with code {run.procs[name].returncode} before it was ready:\n{tail(run.logs[name])}")
-        if not watch.meshed(vocab.NODES):
-            raise RunError(f"plant/controller not ready within {ready_s:.0f} s "
-                           f"(who heard whom: { {n: sorted(h) for n, h in watch.heard.items()} })")
-        run.tell(vocab.START)
-    except BaseException:
-        stop(run)
-        raise
-    return run
+    where = f"tcp/127.0.0.1:{port} (plant: tcp/127.0.0.1:{plant_port})"
+    if configs:
+        where = configs[vocab.RUNNER] if len(set(configs.values())) == 1 else ", ".join(
+            f"{n}={f}" for n, f in configs.items())
+    say(f"starting plant ({plan.plant_module}) and controller ({sc.controller.kind}) on {run.ns} via {where} ...")
+    # the recorder does not hear commands live (heard_live above): both processes send their records
+    batches = ["--commands-in-batches"] if sc.commands_in_batches else []
+    plant_args = [*common, *zenoh_args(vocab.PLANT), "--listen-port", str(plant_port), *plan.plant_args, *batches]
+    run.procs[vocab.PLANT] = _spawn(plan.plant_module, plant_args, run.logs[vocab.PLANT], env, run.key, warm)
+    if warm and not configs:
+        # a forked controller is up at once and would dial the plant before it listens; Zenoh's open then
+        # waits half a second for the link. A cold one spends longer than that importing.
+        wait_listening(plant_port, run.procs[vocab.PLANT], 2.0)
+    if isinstance(sc.controller, ExternalController):
+        connect = write_connect_file(run, port, plant_port, scenario_copy, ref_path)
+        say(f"waiting up to {sc.controller.external_timeout_s:g} s for an external controller to join: {connect}")
+        return sc.controller.external_timeout_s
+    run.procs[vocab.CONTROLLER] = _spawn(CONTROLLER_MODULE, [*common, *zenoh_args(vocab.CONTROLLER),
+                                                             "--connect-port", str(plant_port), *batches],
+                                         run.logs[vocab.CONTROLLER], process_env(controller_env), run.key, warm)
+    return READY_TIMEOUT_S
+
+
+def _wait_until_ready(run: Launched, ready_s: float, interrupt: threading.Event | None) -> None:
+    """Until every process has heard every other's ready; a process exiting first, an incompatible wire, the
+    time running out or an interrupt is a RunError (or Interrupted) saying which."""
+    watch = run.watch
+    ready_by = time.monotonic() + ready_s
+    # a process that exits says nothing on the wire, so the exit is polled, not waited for
+    while not watch.wait(lambda: watch.meshed(vocab.NODES) or bool(run.exited()), 0.1) and time.monotonic() < ready_by:
+        if interrupt is not None and interrupt.is_set():
+            raise Interrupted("interrupted before the run started")
+        if watch.mismatch:
+            node, version = next(iter(watch.mismatch.items()))
+            raise RunError(f"{node} speaks wire version {version}; this run speaks {wire.WIRE_VERSION} "
+                           "(docs/wire.md)")
+    if run.exited():
+        if vocab.PLANT not in run.exited() and watch.plant_end is not None:
+            # the plant said it aborted, and a peer that heard it ended first: the plant's exit, with the
+            # reason in its log (e.g. the robot unreachable), follows at once
+            quit_by = time.monotonic() + PLANT_EXIT_WAIT_S
+            while vocab.PLANT not in run.exited() and time.monotonic() < quit_by:
+                time.sleep(0.02)
+        gone = run.exited()
+        name = vocab.PLANT if vocab.PLANT in gone else gone[0]
+        raise RunError(f"{name} exited with code {run.procs[name].returncode} before it was ready:\n{tail(run.logs[name])}")
+    if not watch.meshed(vocab.NODES):
+        raise RunError(f"plant/controller not ready within {ready_s:.0f} s "
+                       f"(who heard whom: { {n: sorted(h) for n, h in watch.heard.items()} })")
 
 
 # ------------------------------------------------------------------ supervise
