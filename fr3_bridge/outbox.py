@@ -1,9 +1,10 @@
 """The 1 kHz loop's way out: rows in a preallocated ring and queued calls, put on the wire by one thread.
 
-A Zenoh put with its encoding and MAC costs tens of microseconds and can block on the session; in the
-loop that was most of its own time (bench/bridge.md). So the loop only copies each cycle's state into
-the next ring row (one ``state_raw`` record per row; a row with a state sequence number is also that
-control step's ``state``) and queues whatever else it has to say (applied statuses, events) as calls.
+A Zenoh put with its encoding and MAC costs tens of microseconds and can block on the session: not for
+the 1 kHz loop to wait on (bench/bridge.md, "What is not in the loop"). So the loop only copies each
+cycle's state into the next ring row (one ``state_raw`` record per row; a row with a state sequence number
+is also that control step's ``state``) and queues whatever else it has to say (applied statuses, events)
+as calls.
 The publisher thread sends rows and calls in the order the loop made them: a call queued while row r
 was being filled goes out after row r-1 and before row r.
 

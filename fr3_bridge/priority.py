@@ -8,8 +8,8 @@ real-time priority where it is allowed to (root or CAP_SYS_NICE), else lowers
 their nice value, and says which. Every thread, the Zenoh runtime's included:
 the loop needs the GIL, and a thread holding it at a lower priority than the
 loop's would be preempted by whatever outranks it, the loop waiting behind
-(measured with nice -10 on every thread: under a CPU hog the period p99 was
-2.3-2.9x the bare loop's; with SCHED_FIFO 1.05x, bench/bridge.md).
+(under a CPU hog, with nice -10 on every thread the period p99 is 2.95x the
+bare loop's, with SCHED_FIFO 1.05-1.06x: bench/bridge.md).
 
 The priority stays below the kernel's interrupt threads (50 on PREEMPT_RT),
 which carry the robot's UDP packets, and the kernel's real-time throttling

@@ -58,7 +58,7 @@ SECTIONS = ("state_in", "gravity", "phase", "guard", "report_torques")
 STATE_WAIT_MS = 5  # no state this long: readOnce waits on (and libfranka raises its own timeout)
 # the loop sleeps until this long after the last state and then waits for the next one awake (poll(0), the
 # GIL let go each turn), up to AWAKE_MAX_S: a core woken from idle runs the cycle cold, and the compute p99 is
-# that cold cycle (bench/bridge.md: quiet 0.156-0.174 -> 0.139-0.143 ms). It costs ~a quarter of a core
+# that cold cycle (bench/bridge.md: quiet 0.139-0.143 ms awake, 0.156-0.174 asleep). It costs ~a quarter of a core
 AWAKE_AFTER_S = 0.00075
 AWAKE_MAX_S = 0.003
 # ... only where the bridge may use this many CPUs: a busy wait at real-time priority takes its quarter core from
