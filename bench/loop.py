@@ -15,7 +15,7 @@ best) and one ping per control period (the loop's own rhythm: both
 processes wake from idle for each round trip, as plant and controller do). The
 bound (ping-pong + step + half a physics tick) is shown against both.
 
-    .venv/bin/python bench/loop.py [--duration 10] [--pings 2000]
+    .venv/bin/python bench/loop.py [--pings 2000]
 """
 
 from __future__ import annotations
@@ -117,9 +117,11 @@ def latency_parts(log, res) -> dict[str, float]:
     - ``to_controller``: the state's stamp (its sampling) to the controller taking it up (the command's
       realtime stamp is taken then, before the step): the plant's publish, one way on Zenoh, the MAC check;
     - ``step``: the controller's step on the logged states, timed here in one process;
-    - ``back``: the rest, to the torque in force: the command's encoding and MAC, one way back, and the wait
-      for the plant's next physics tick (the plant applies commands between ticks, so on average half a tick);
-    - ``tick``: half the physics period, the part of ``back`` the plant's fixed step makes inevitable."""
+    - ``back``: the rest, to the torque in force: the command's encoding and MAC, one way back, and the
+      plant taking it up (it splits its physics step where a command takes effect, plant_sim.process.integrate,
+      so no wait for a tick);
+    - ``tick``: half the physics period, what the bound allows for a plant that applies commands only between
+      fixed steps."""
     from controller.factory import make_controller
     from controller.process import respond
     from harness.contract import wire
