@@ -595,7 +595,7 @@ def test_calibrating_the_sim_from_bridge_runs_on_an_emulated_arm_with_a_known_tr
     assert hil_main(["calibrate", str(run.log_path), "--robot", "fr3", "--out", str(lab)]) == 0
     fitted = robot_file(str(lab)).dynamics
     print("fitted", fitted.armature, fitted.damping, fitted.frictionloss, fitted.payload, fitted.delay_ms)
-    # each within 10 % of the truth (measured on the three truths of bench/sim_to_real.py: within 0.3 %)
+    # each within 10 % of the truth (measured on the three truths of bench/sim_to_real.md: within 0.83 %)
     assert np.allclose(fitted.armature, 0.5, rtol=0.1), fitted.armature
     assert np.allclose(fitted.damping, 3.0, rtol=0.1), fitted.damping
     assert np.allclose(fitted.frictionloss, 0.2, rtol=0.1), fitted.frictionloss

@@ -54,7 +54,7 @@ class TrainConfig:
     # At 200 Hz q moves ~0.5 % of its std per step: under "state" a q prediction that just holds q costs
     # almost nothing, so the encoder never learns the M(q)^-1 p features the q rows need.
     # The defaults are the settings that work on a new arm as they are (the FR3's, found by hand; bench/new_arm.md
-    # measured them on serial_5r, the panda and the kinova): delta weighting, cosine decay, least squares
+    # runs them on every fixed-base arm of example-robot-data): delta weighting, cosine decay, least squares
     # before training and the gain prior. The original paper-style loss is loss_weight "state", lr_min
     # None, lstsq "none", gain_prior "none" (the committed 3R models and bench/prediction.py use it).
     loss_weight: str = "delta"
