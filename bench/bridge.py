@@ -1,6 +1,6 @@
 """FR3 bridge timing against franka-sim: loop period, command success rate, wire round trip.
 
-    .venv/bin/python bench/bridge.py [--seconds 60] [--hog] [--out bench/bridge.json]
+    .venv/bin/python bench/bridge.py [--seconds 60] [--hog] [--out bench/out/bridge.json]
 
 In one emulator session, one after the other:
 1. a bare pylibfranka torque loop that only holds (zero torque: the FCI compensates gravity),

@@ -4,9 +4,9 @@
 
 Runs ``hil conform`` with the controller written from docs/wire.md alone
 (``examples/foreign_controller/pd_controller.py``) ``--runs`` times, one after the other, and prints a table:
-per exit status, how many runs and how many printed the FATAL line, and the rate of aborts. The abort came
-from a Zenoh callback thread (daemon, since conform's runner is a daemon thread) woken while the
-interpreter finalized; ``harness.cli.main.leave`` lets them end first, or leaves without finalizing.
+per exit status, how many runs and how many printed the FATAL line, and the rate of aborts. The abort comes
+from a Zenoh callback thread (a daemon, since conform's runner is a daemon thread) woken while the
+interpreter finalizes; ``harness.cli.main.leave`` lets such threads end first, or leaves without finalizing.
 Exits 1 when any run aborted.
 """
 

@@ -1,7 +1,7 @@
 """Open-loop prediction benchmark: momentum Koopman vs NLK vs NBK.
 
   .venv/bin/python bench/prediction.py --quick      # 3R and 4R, small data, < 10 min on 2 cores
-  .venv/bin/python bench/prediction.py --quick --excitation computed_torque   # data from the computed-torque excitation (earlier default)
+  .venv/bin/python bench/prediction.py --quick --excitation computed_torque   # data from the computed-torque excitation (see Data)
   .venv/bin/python bench/prediction.py --medium     # (a) for 3R and 4R only, 100 trajectories each
   .venv/bin/python bench/prediction.py              # (a) 3R..7R x 100, (b) 4R x 25..250, (c) FR3
 
@@ -16,22 +16,22 @@ interrupted run resumes and a changed metric re-scores without training.
 
 Training budget: ``epochs`` is a cap, not the budget; each model stops at its
 own validation optimum (patience 20) and the table says at which epoch, so a
-model whose best epoch is the cap was still learning. The first version (60
-epochs, batch 256: 5 Adam steps an epoch on 24 trajectories) stopped the
-momentum model while it was still improving, so it compared a half-trained
-momentum model with converged baselines. Batch 64 and the epoch cap were
-chosen on the validation trajectories (3R), not on the test ones.
+model whose best epoch is the cap was still learning. 60 epochs of batch 256
+(5 Adam steps an epoch on 24 trajectories) stop the momentum model while it is
+still improving, which compares a half-trained momentum model with converged
+baselines; batch 64 and the epoch cap were chosen on the validation
+trajectories (3R), not on the test ones.
 
 Training horizon (the number of steps the loss rolls out) and learning rate:
 chosen per model on the validation trajectories of the two (a) cells 3R and 4R,
 then used in every cell: first the horizon from ``train_horizons`` at the first
 of ``train_lrs``, then the learning rate at that horizon. A 10-step loss is what
 the controller models use (the MPC looks 0.38 s ahead), but scored over 1 s it
-left the models no better than not predicting at all (the 'no motion' column); a
+leaves the models no better than not predicting at all (the 'no motion' column); a
 longer loss helps the three models by different amounts, so one fixed value
-would pick the winner. The learning rate joined the search because NBK's
-training diverged within a few epochs at 1e-3 on the 4R (best epoch 1 of 21),
-which would have compared against an untrained NBK.
+would pick the winner. The learning rate is searched too: at 1e-3 NBK's
+training can diverge within a few epochs (on the 4R: best epoch 1 of 21), which
+would compare against an untrained NBK.
 
 Common coordinates (controller/koopman/scoring.py says it in full). Every
 model is scored on the same test points, steps 1..H of the horizon from start
@@ -46,12 +46,12 @@ mean_train |dq|^2_M(q). The two are the same quantity (|M^-1 dp|_M = |dp|_M^-1),
 so neither model is converted to the other's coordinate through its own,
 wrong, predicted q.
 
-How this was chosen, for the record: the first version converted the momentum
-prediction to velocity at the predicted q (dq_hat = M(q_hat)^-1 p_hat) and
-scored that. That counts the q error twice, and only for the momentum model
+Why not convert one model's velocity to the other's: the momentum prediction
+turned into velocity at the predicted q (dq_hat = M(q_hat)^-1 p_hat) and scored
+so counts the q error twice, and only for the momentum model
 (M(q_hat)^-1 reaches 1/0.004 kg m^2 on the 3R's light distal link); the mirror
 form (p_hat = M(q_hat) dq_hat for NLK) does the same against the explicit
-models. Both are still reported ("kinetic, dq at q_hat", "kinetic, p at
+models. Both are reported ("kinetic, dq at q_hat", "kinetic, p at
 q_hat"), with per-coordinate standardisations ("std own coords", the paper's
 wording read literally: each model standardised in its own state; and "std
 (q,dq)/(q,p) at q_hat") and "q only". M(q) comes from pinocchio, which agrees
@@ -170,7 +170,7 @@ def _unit_key(kind: str, setting: Setting, cell: Cell, plan: Plan, threads: int)
     horizon, lr = setting
     key = {"model": kind, "horizon": horizon, "train": cell.train.data_hash, "val": cell.val.data_hash,
            "epochs": plan.epochs, "threads": threads, "code": _training_code_hash()}
-    if lr != plan.train_lrs[0]:  # models trained before the learning rate was a choice keep their names
+    if lr != plan.train_lrs[0]:  # the first rate stays out of the key: its models keep the names they are cached under
         key["lr"] = lr
     return key
 

@@ -1,11 +1,11 @@
-"""Nightly throughput, the old way and the new way in one run, and lockstep speed beside raw MuJoCo.
+"""Nightly throughput, cold and warm in one run, and lockstep speed beside raw MuJoCo.
 
     .venv/bin/python bench/suite.py [--suite scenarios/nightly.yaml] [--jobs 2] [--out bench/out/suite]
 
-- old: ``hil suite --cold``, a fresh worker process per scenario whose plant and controller start cold
-  (``python -m``); new: the default, one long-lived worker per job slot whose runs fork their processes
-  from a warm server (harness.run.warm). Same suite, same jobs, one after the other; the verdicts and, in
-  lockstep, the metrics must be the same (checked: a mismatch fails the bench).
+- "old" in the table: ``hil suite --cold``, a fresh worker process per scenario whose plant and
+  controller start cold (``python -m``); "new": the default, one long-lived worker per job slot whose runs
+  fork their processes from a warm server (harness.run.warm). Same suite, same jobs, one after the other;
+  the verdicts and, in lockstep, the metrics must be the same (checked: a mismatch fails the bench).
 - lockstep speed (simulated s per wall s while the states flow, from the log's receive times) of the 3R
   default scenario (the paper's controller) and of the computed-torque one, beside raw MuJoCo stepping of
   the same arm in one process (mj_step, no Python between steps).
