@@ -170,7 +170,7 @@ def _unit_key(kind: str, setting: Setting, cell: Cell, plan: Plan, threads: int)
     horizon, lr = setting
     key = {"model": kind, "horizon": horizon, "train": cell.train.data_hash, "val": cell.val.data_hash,
            "epochs": plan.epochs, "threads": threads, "code": _training_code_hash()}
-    if lr != plan.train_lrs[0]:  # the first rate stays out of the key: its models keep the names they are cached under
+    if lr != plan.train_lrs[0]:  # the first rate stays out of the key: its models keep their cached names
         key["lr"] = lr
     return key
 
