@@ -3,19 +3,20 @@
 Three spellings, one meaning:
 
 - a built-in name (``serial_3r`` .. ``serial_7r``, ``fr3``);
-- a path to a URDF (``.urdf``) or MJCF (``.xml``, ``.mjcf``) file, or to a robot mapping file
-  (``.yaml``/``.yml``, holding the mapping below); relative to the scenario that names it, or to the
-  working folder on a command line;
+- a path to a robot description (``DESCRIPTION_SUFFIXES``: URDF ``.urdf``, MJCF ``.xml``/``.mjcf``), or to a
+  robot mapping file (``.yaml``/``.yml``, holding the mapping below); relative to the scenario that names it,
+  or to the working folder on a command line;
 - a mapping ``{file, name, ee_frame, joints, q_home, tau_rate_max, limits, dynamics}``: every key but ``file`` is
-  optional; ``file`` is a URDF/MJCF path or a built-in name (``fr3_lab.yaml``: ``{file: fr3, dynamics: ...}``).
+  optional; ``file`` is a description's path or a built-in name (``fr3_lab.yaml``: ``{file: fr3, dynamics: ...}``).
 
 ``dynamics`` is what the description does not carry and a real arm's drives have, as one lab measured it
 (``hil calibrate`` writes it): per joint rotor inertia (MuJoCo ``armature``), viscous damping and Coulomb
 friction (``frictionloss``), a payload at the end effector, and the command-to-torque delay. Every process
 reads it: the sim plant steps it in MuJoCo, pinocchio takes the armature into M(q).
 
-What the file says (joints, limits, inertials) is read by harness.model.robots; this module is the
-schema only, so that scenarios validate without MuJoCo or pinocchio.
+What the file says (joints, limits, inertials) is read by harness.model.robots, each format by its reader
+(harness.model.robots.formats, whose suffixes are these); this module is the schema only, so that scenarios
+validate without MuJoCo or pinocchio.
 """
 
 from __future__ import annotations
@@ -28,7 +29,10 @@ from harness.contract.errors import RobotError
 from harness.contract.files import load_yaml
 from harness.contract.strict import Strict
 
-DESCRIPTION_SUFFIXES = (".urdf", ".xml", ".mjcf")
+DESCRIPTION_SUFFIXES = (
+    ".urdf",  # URDF
+    ".xml", ".mjcf",  # MJCF
+)
 MAPPING_SUFFIXES = (".yaml", ".yml")
 
 
@@ -76,7 +80,7 @@ class Dynamics(Strict):
 
 
 class RobotFile(Strict):
-    file: str = Field(..., description="the URDF or MJCF file (absolute once anchored)")
+    file: str = Field(..., description="the description file (absolute once anchored) or a built-in arm's name")
     name: str | None = Field(None, pattern=r"^[A-Za-z0-9_.-]+$", description="default: the file's stem")
     ee_frame: str | None = Field(None, description="a link (or MJCF site); default: the tip of the longest hinge chain")
     joints: list[str] | None = Field(None, min_length=1, description="the driven joints; the others are locked")
@@ -142,7 +146,7 @@ def robot_file(spec: RobotSpec | dict) -> RobotFile:
         try:
             return RobotFile.model_validate(spec)
         except ValidationError as exc:
-            raise RobotError(_problems("robot mapping", exc)) from None
+            raise RobotError(problems_of("robot mapping", exc)) from None
     path = Path(spec)
     if path.suffix.lower() not in MAPPING_SUFFIXES:
         return RobotFile(file=str(path))
@@ -152,10 +156,11 @@ def robot_file(spec: RobotSpec | dict) -> RobotFile:
     try:
         return RobotFile.model_validate(anchor_robot(data, path.parent))
     except ValidationError as exc:
-        raise RobotError(_problems(str(path), exc)) from None
+        raise RobotError(problems_of(str(path), exc)) from None
 
 
-def _problems(source: str, exc: ValidationError) -> str:
+def problems_of(source: str, exc: ValidationError) -> str:
+    """A pydantic error as one message: the source, then a line per field and its reason."""
     lines = [f"{source}: {len(exc.errors())} problem(s):"]
     lines += [f"  field {'.'.join(str(p) for p in err['loc']) or '(top level)'}: {err['msg']}" for err in exc.errors()]
     return "\n".join(lines)

@@ -17,11 +17,12 @@ from the "home" keyframe (see harness.model.robots.mjcf).
 - `fr3`: harness/robots/fr3.xml, committed, generated from the FR3 URDF by
   harness.model.robots.build_fr3. End effector: the site "flange" at link8's origin
   (0.107 m along link7's z), no hand.
-- any other arm: a URDF or MJCF file, or a robot mapping naming one (harness.contract.robot_file).
-  It is read (harness.model.robots.from_file), written as one MJCF file of the same subset to the
-  cache folder, named by its content's hash, and checked: the source read by pinocchio's URDF parser
-  (or MuJoCo's MJCF compiler), the written file in MuJoCo and in pinocchio must agree on M(q), g(q)
-  and the forward dynamics (harness.model.robots.agree).
+- any other arm: a description file (URDF, MJCF: one reader per format, harness.model.robots.formats),
+  or a robot mapping naming one (harness.contract.robot_file). It is read (harness.model.robots.from_file),
+  written as one MJCF file of the same subset to the cache folder, named by its content's hash, and
+  checked: the source read by a parser not ours where its format has one (pinocchio's URDF parser,
+  MuJoCo's MJCF compiler), the written file in MuJoCo and in pinocchio must agree on M(q), g(q) and the
+  forward dynamics (harness.model.robots.agree).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ import numpy as np
 
 from harness.contract.errors import RobotError
 from harness.contract.files import ROBOT_LIMIT, read_user_bytes
-from harness.contract.robot_file import Dynamics, RobotFile, RobotSpec, is_robot_path, robot_file
+from harness.contract.robot_file import DESCRIPTION_SUFFIXES, Dynamics, RobotFile, RobotSpec, is_robot_path, robot_file
 from harness.model.robots import mjcf, serial
 from harness.model.robots.mjcf_source import custom_numeric, custom_text
 
@@ -64,7 +65,7 @@ class Robot:
     tau_rate_max: float | None
     q_home: np.ndarray
     ee_frame: str
-    source: str | None = None  # the URDF/MJCF file it was read from; None for the built-in arms
+    source: str | None = None  # the description file it was read from; None for the built-in arms
     notes: tuple[str, ...] = ()  # what reading the source left out or chose (hil info prints them)
     command_delay_s: float = 0.0  # the dynamics block's command-to-torque delay: the sim plant adds it
     dynamics: Dynamics | None = None  # the robot file's dynamics block, as applied to model_path
@@ -169,8 +170,8 @@ def _builtin(name: str) -> Robot:
     elif name in _FILES:
         path = _FILES[name]
     else:
-        raise RobotError(f"unknown robot {name!r}; valid robots: {', '.join(robot_names())}, or a path to a "
-                         ".urdf, .xml (MJCF) or .yaml (robot mapping) file")
+        raise RobotError(f"unknown robot {name!r}; valid robots: {', '.join(robot_names())}, or a path to a robot "
+                         f"description ({', '.join(DESCRIPTION_SUFFIXES)}) or a .yaml robot mapping")
     return _from_model(name, path, mujoco.MjModel.from_xml_path(str(path)))
 
 

@@ -2,9 +2,9 @@
 
 Three readings of one arm, at a few sample states (q inside the limits, dq and tau within half theirs):
 
-- the source, read by a parser that is not this project's: pinocchio's URDF parser (the locked joints
-  removed with ``buildReducedModel``) or MuJoCo's MJCF compiler (the locked joints held, the driven rows
-  and columns taken);
+- the source, read by a parser that is not this project's, when its format has one (harness.model.robots.
+  formats): pinocchio's URDF parser (the locked joints removed with ``buildReducedModel``) or MuJoCo's MJCF
+  compiler (the locked joints held, the driven rows and columns taken);
 - the written MJCF in MuJoCo (the plant);
 - the written MJCF in pinocchio (the controller, the IK, the metrics).
 
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -25,28 +26,30 @@ import pinocchio as pin
 from harness.contract.errors import RobotError
 from harness.model.robots.tree import Tree, lock_value
 
+if TYPE_CHECKING:
+    from harness.model.robots.formats import RobotFormat
+
 Dynamics = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 SAMPLES = 4
 RTOL_M, RTOL_ACC = 1e-6, 1e-5
 
 
-def check_agreement(tree: Tree, fmt: str, written: Path, joints: tuple[str, ...], q_min: np.ndarray,
+def check_agreement(tree: Tree, fmt: RobotFormat, written: Path, joints: tuple[str, ...], q_min: np.ndarray,
                     q_max: np.ndarray, dq_max: np.ndarray, tau_max: np.ndarray) -> None:
     """RobotError naming the joint and the two readings that differ, if they do."""
     source = Path(tree.source)
-    readings = {
-        "the source in " + ("pinocchio's URDF parser" if fmt == "urdf" else "MuJoCo"):
-            (_urdf_in_pinocchio if fmt == "urdf" else _mjcf_in_mujoco)(source, tree, joints),
-        "the written MJCF in MuJoCo": _mjcf_in_mujoco(written, None, joints),
-        "the written MJCF in pinocchio": _mjcf_in_pinocchio(written, joints),
-    }
+    readings: dict[str, Dynamics] = {}
+    if fmt.foreign is not None:
+        readings[f"the source in {fmt.foreign.by}"] = fmt.foreign.dynamics(source, tree, joints)
+    readings["the written MJCF in MuJoCo"] = mjcf_in_mujoco(written, None, joints)
+    readings["the written MJCF in pinocchio"] = _mjcf_in_pinocchio(written, joints)
     _compare(source, readings, q_min, q_max, dq_max, tau_max, joints)
 
 
 def check_written(written: Path, joints: tuple[str, ...], q_min: np.ndarray, q_max: np.ndarray, dq_max: np.ndarray,
                   tau_max: np.ndarray) -> None:
     """A file written here (a robot with a dynamics block applied) read by MuJoCo and by pinocchio."""
-    readings = {"the written MJCF in MuJoCo": _mjcf_in_mujoco(written, None, joints),
+    readings = {"the written MJCF in MuJoCo": mjcf_in_mujoco(written, None, joints),
                 "the written MJCF in pinocchio": _mjcf_in_pinocchio(written, joints)}
     _compare(written, readings, q_min, q_max, dq_max, tau_max, joints)
 
@@ -73,7 +76,8 @@ def _compare(source: Path, readings: dict[str, Dynamics], q_min: np.ndarray, q_m
                                      f"{float(err[j]):.3g} apart (tolerance {tol:.3g}) at q = {np.round(q, 3).tolist()}")
 
 
-def _urdf_in_pinocchio(path: Path, tree: Tree, joints: tuple[str, ...]) -> Dynamics:
+def urdf_in_pinocchio(path: Path, tree: Tree, joints: tuple[str, ...]) -> Dynamics:
+    """The source URDF in pinocchio's own parser, the joints not driven locked (``buildReducedModel``)."""
     try:
         full = pin.buildModelFromUrdf(str(path))
     except (RuntimeError, ValueError) as exc:
@@ -123,7 +127,7 @@ def _pinocchio(model: pin.Model, joints: tuple[str, ...]) -> Dynamics:
     return dyn
 
 
-def _mjcf_in_mujoco(path: Path, tree: Tree | None, joints: tuple[str, ...]) -> Dynamics:
+def mjcf_in_mujoco(path: Path, tree: Tree | None, joints: tuple[str, ...]) -> Dynamics:
     """The driven rows of MuJoCo's dynamics, the other joints held where the importer locks them."""
     m = mujoco.MjModel.from_xml_path(str(path))
     d = mujoco.MjData(m)

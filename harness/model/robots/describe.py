@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from harness.model.dynamics import ee_position, gravity, mass_matrix, pin_robot
 from harness.model.ik import arm_reach
 from harness.model.robots import Robot
 from harness.model.robots.agree import SAMPLES
+from harness.model.robots.formats import format_of
 
 
 def describe_robot(robot: Robot) -> str:
@@ -20,8 +23,11 @@ def describe_robot(robot: Robot) -> str:
         lines.append(f"  read from  {robot.source}")
     lines.append(f"  model file {robot.model_path}  (MuJoCo and pinocchio both load it)")
     if robot.source is not None:
-        lines.append(f"  checked    the source, MuJoCo and pinocchio agree on M(q), g(q) and forward dynamics at "
-                     f"{SAMPLES} sample states")
+        fmt = format_of(Path(robot.source))
+        readers = "the source, MuJoCo and pinocchio" if fmt.foreign is not None else "MuJoCo and pinocchio"
+        alone = "" if fmt.foreign is not None else f" (no parser but ours reads {fmt.name})"
+        lines.append(f"  checked    {readers} agree on M(q), g(q) and forward dynamics at {SAMPLES} sample "
+                     f"states{alone}")
     lines.append(f"  {'joint':<24} {'q_min':>8} {'q_max':>8} {'dq_max':>8} {'tau_max':>8} {'q_home':>8} {'g(home)':>8}")
     for j, name in enumerate(robot.joint_names):
         lines.append(f"  {name:<24} {robot.q_min[j]:8.4g} {robot.q_max[j]:8.4g} {robot.dq_max[j]:8.4g} "

@@ -1,4 +1,5 @@
-"""An arm from a URDF or MJCF file: read, the arm chosen in it, limits and home settled, written as MJCF.
+"""An arm from a description file: read by its format's reader (harness.model.robots.formats), the arm chosen
+in it, limits and home settled, written as MJCF.
 
 The choices, each one overridable in the robot mapping (harness.contract.robot_file):
 
@@ -23,12 +24,11 @@ import mujoco
 import numpy as np
 
 from harness.contract.errors import RobotError
-from harness.contract.files import ROBOT_LIMIT, read_user_bytes
 from harness.contract.robot_file import RobotFile
 from harness.model.robots import mjcf
-from harness.model.robots.mjcf_source import custom_text, read_mjcf
+from harness.model.robots.formats import RobotFormat, format_of
+from harness.model.robots.mjcf_source import custom_text
 from harness.model.robots.tree import HINGES, Arm, Tree, arm_joints, default_ee, write_mjcf
-from harness.model.robots.urdf import read_urdf
 
 MAX_JOINTS = 64  # driven joints: an arm has 6 or 7; a chain of thousands is a generated file, not a robot
 HOME_SAMPLES = 2048
@@ -40,17 +40,15 @@ class Imported:
     tree: Tree
     arm: Arm
     text: str  # the MJCF file the plant and the controller load
-    format: str  # "urdf" or "mjcf"
+    format: RobotFormat
     notes: tuple[str, ...]
 
 
-def read_description(path: Path) -> tuple[Tree, str]:
+def read_description(path: Path) -> tuple[Tree, RobotFormat]:
     if not path.exists():
         raise RobotError(f"no robot file at {path}")
-    if path.suffix.lower() == ".urdf":
-        return read_urdf(path), "urdf"
-    read_user_bytes(path, RobotError, limit=ROBOT_LIMIT, what="MJCF file")  # MuJoCo reads it by name: not a FIFO
-    return read_mjcf(path), "mjcf"
+    fmt = format_of(path)
+    return fmt.read(path), fmt
 
 
 def import_robot(spec: RobotFile) -> Imported:
@@ -108,7 +106,7 @@ def import_robot(spec: RobotFile) -> Imported:
     return Imported(tree, arm, write_mjcf(tree, arm), fmt, tuple(notes))
 
 
-def _limits(tree: Tree, joint: str, spec: RobotFile, src: str, fmt: str) -> mjcf.JointLimits:
+def _limits(tree: Tree, joint: str, spec: RobotFile, src: str, fmt: RobotFormat) -> mjcf.JointLimits:
     lk = tree.link_of_joint(joint)
     over = spec.limits.get(joint)
     values = {"q_min": lk.limits.lower, "q_max": lk.limits.upper, "dq_max": lk.limits.velocity,
@@ -117,15 +115,11 @@ def _limits(tree: Tree, joint: str, spec: RobotFile, src: str, fmt: str) -> mjcf
         values.update({k: v for k, v in over.model_dump().items() if v is not None})
     what = {"q_min": "lower position limit", "q_max": "upper position limit", "dq_max": "velocity limit",
             "tau_max": "torque limit"}
-    where = {"urdf": {"q_min": "<limit lower>", "q_max": "<limit upper>", "dq_max": "<limit velocity>",
-                      "tau_max": "<limit effort>"},
-             "mjcf": {"q_min": "the joint's range", "q_max": "the joint's range", "dq_max": "MJCF has no element for it",
-                      "tau_max": "an actuator's force or control range"}}[fmt]
     for key, v in values.items():
         if v is None or (key in ("dq_max", "tau_max") and v <= 0):
             has = "no" if v is None else "a zero"
-            raise RobotError(f"{src}: {lk.element} has {has} {what[key]} ({where[key]}): give it in the robot mapping "
-                             f"as limits: {{{joint}: {{{key}: ...}}}}")
+            raise RobotError(f"{src}: {lk.element} has {has} {what[key]} ({getattr(fmt.limits, key)}): give it in "
+                             f"the robot mapping as limits: {{{joint}: {{{key}: ...}}}}")
     if not values["q_min"] < values["q_max"]:
         raise RobotError(f"{src}: {lk.element}: its range [{values['q_min']}, {values['q_max']}] is empty")
     return mjcf.JointLimits(joint, **{k: float(v) for k, v in values.items()})

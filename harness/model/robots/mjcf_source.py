@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from harness.contract.errors import RobotError
+from harness.contract.files import ROBOT_LIMIT, read_user_bytes
 from harness.model.robots import mjcf
 from harness.model.robots.tree import CONTINUOUS_RANGE, Limits, Link, Tree, quat_matrix, transform
 
@@ -31,6 +32,7 @@ def compile_mjcf(path: Path) -> mujoco.MjModel:
 
 
 def read_mjcf(path: Path) -> Tree:
+    read_user_bytes(path, RobotError, limit=ROBOT_LIMIT, what="MJCF file")  # MuJoCo reads it by name: not a FIFO
     m = compile_mjcf(path)
     src = str(path)
     links: dict[str, Link] = {WORLD: Link(WORLD, None, None, element="the world body")}

@@ -1,6 +1,6 @@
 """An arm read from somebody else's file, as a tree of rigid links; and the one MJCF file made of it.
 
-Both readers (harness.model.robots.urdf, harness.model.robots.mjcf_source) produce a `Tree`; `write_mjcf`
+Every format's reader (harness.model.robots.formats: urdf, mjcf_source) produces a `Tree`; `write_mjcf`
 turns it into the subset of MJCF that MuJoCo and pinocchio read the same way (harness.model.robots.mjcf).
 On the way every link not moved by a chosen joint is welded to the link that carries it: fixed joints, and
 locked joints (gripper fingers, joints the user did not pick) at their lock value. So the written file has
