@@ -30,9 +30,9 @@ def test_the_registrys_suffixes_are_the_contracts_each_of_one_format():
 
 
 def test_a_file_of_no_format_is_refused_by_name(tmp_path):
-    with pytest.raises(RobotError, match=r"arm\.sdf: not a robot description the harness reads; those end in "
-                                         r"\.urdf \(URDF\), \.xml \(MJCF\)"):
+    with pytest.raises(RobotError, match=r"arm\.sdf: not a robot description the harness reads; those end in ") as e:
         format_of(tmp_path / "arm.sdf")
+    assert all(f"{s} ({fmt.name})" in str(e.value) for fmt in FORMATS for s in fmt.suffixes), e.value
     # a robot mapping whose file is another mapping: its suffix is the schema's, but no description's
     inner = tmp_path / "inner.yaml"
     inner.write_text("file: serial_3r\n")
