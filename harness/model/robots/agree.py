@@ -1,6 +1,7 @@
 """Do the plant and the controller see the same arm as its source file? Checked when a file is loaded.
 
-Three readings of one arm, at a few sample states (q inside the limits, dq and tau within half theirs):
+Three readings of one arm (two for a format no other parser reads), at a few sample states (q inside the
+limits, dq and tau within half theirs):
 
 - the source, read by a parser that is not this project's, when its format has one (harness.model.robots.
   formats): pinocchio's URDF parser (the locked joints removed with ``buildReducedModel``) or MuJoCo's MJCF
