@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import os
+import typing
 import subprocess
 import sys
 from pathlib import Path
@@ -254,7 +255,7 @@ def test_a_controller_that_crashes_is_a_failure_of_the_system_under_test_not_a_h
     assert logs and "the controller under test broke" in logs[0].read_text()
 
 
-def test_the_live_monitor_samples_every_online_metric_and_refuses_one_it_has_no_sample_for():
+def test_the_live_monitor_samples_every_live_metric_and_refuses_one_it_has_no_sample_for():
     from harness.contract.criteria import METRICS
     from harness.model.ik import joint_reference
     from harness.model.monitor import CriterionMonitor
@@ -267,9 +268,49 @@ def test_the_live_monitor_samples_every_online_metric_and_refuses_one_it_has_no_
     q, dq, tau = ref.q[0] + 0.1, np.array([0.5, -2.0, 1.0]), np.array([3.0, -7.0, 1.0])
     expected = {"joint_error": 0.1, "joint_speed": 2.0, "torque": 7.0}
     for name, info in METRICS.items():
-        if info.online:
-            v = monitor._sample(name, 0, q, dq, tau)
+        if info.live:
+            v = monitor.sample(name, 0, q, dq, tau)
             assert np.isfinite(v) and (name not in expected or np.isclose(v, expected[name])), (name, v)
         else:
-            with pytest.raises(ValueError, match=f"metric '{name}' has no live sample"):
-                monitor._sample(name, 0, q, dq, tau)
+            with pytest.raises(ValueError, match=f"metric '{name}' has no sample per state"):
+                monitor.sample(name, 0, q, dq, tau)
+    with pytest.raises(ValueError, match="metric 'ee_speed' has no sample per state"):
+        monitor.sample("ee_speed", 0, q, dq, tau)  # a name of no metric is no torque either
+
+
+def test_every_metric_has_one_definition_of_its_samples():
+    """Each name of the contract's list has a sample function per state (live and in the log) or, declared
+    batch-only, a series of the log; no function is keyed by a name the list lacks."""
+    from harness.contract.criteria import METRICS, MetricName
+    from harness.evaluate.criteria import LOG_SERIES
+    from harness.model.metric_samples import STATE_SAMPLES
+
+    live = {n for n, m in METRICS.items() if m.live}
+    assert set(STATE_SAMPLES) == live and set(LOG_SERIES) == set(METRICS) - live
+    assert set(typing.get_args(MetricName)) == set(METRICS)  # the schema's literal is the list
+
+
+def test_the_log_judges_each_per_state_metric_with_the_plants_own_sample(pushed):
+    """A per-state metric's series in the log is, state for state and bit for bit, what the plant's monitor
+    samples of that state against the reference that answered it."""
+    from harness.contract.criteria import METRICS
+    from harness.contract.reference import JointReference
+    from harness.evaluate.criteria import metric_series
+    from harness.evaluate.metrics import pair_states_references
+    from harness.model.metric_samples import STATE_SAMPLES
+    from harness.model.monitor import CriterionMonitor
+
+    log, _t, _e = pushed
+    robot = load_robot("serial_3r")
+    st, refs = log.states, log.references
+    si, ri = pair_states_references(log)
+    assert np.all(np.diff(st.stamp_ns) > 0)  # file order is time order: the series' order
+    answered = JointReference(np.zeros(len(ri)), refs.q[ri], refs.dq[ri], refs.ddq[ri], refs.ee[ri])
+    monitor = CriterionMonitor(_scenario(), robot, answered)
+    t0 = int(st.stamp_ns.min())
+    for name in (n for n, m in METRICS.items() if m.live):
+        _ts, v = metric_series(log, robot, name, t0)
+        assert len(v) and np.all(np.isfinite(v)), name
+        rows = list(enumerate(si)) if STATE_SAMPLES[name].reference else [(0, i) for i in range(len(st))]
+        live = [monitor.sample(name, j, st.q[i], st.dq[i], st.effort[i]) for j, i in rows]
+        assert np.array_equal(v, live), name

@@ -1,7 +1,7 @@
 """Criteria: what a scenario expects of a run, each judged on its own, SUCCESS, ACCEPTABLE or FAILURE.
 
 A criterion names a metric (a series over the run: one value per state, per applied command or per
-event, ``METRICS``), how the series in its window becomes one number (``reduce``), the bound for
+event, ``METRICS``: harness.contract.criterion_metrics), how the series in its window becomes one number (``reduce``), the bound for
 SUCCESS and, optionally, a looser one for ACCEPTABLE::
 
     criteria:
@@ -39,6 +39,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, PrivateAttr, model_validator
 
+from harness.contract.criterion_metrics import METRICS, UNITS
 from harness.contract.strict import MAX_WAIT_S, Strict
 
 Grade = Literal["success", "acceptable", "failure"]
@@ -46,34 +47,8 @@ SUCCESS: Grade = "success"
 ACCEPTABLE: Grade = "acceptable"
 FAILURE: Grade = "failure"
 
-# what a unit measures -> {unit: its value in the metric's own unit}
-UNITS: dict[str, dict[str, float]] = {
-    "m": {"m": 1.0, "cm": 1e-2, "mm": 1e-3, "um": 1e-6},
-    "rad": {"rad": 1.0, "mrad": 1e-3, "deg": math.pi / 180},
-    "rad/s": {"rad/s": 1.0, "deg/s": math.pi / 180},
-    "s": {"s": 1.0, "ms": 1e-3, "us": 1e-6},
-    "Nm": {"Nm": 1.0},
-    "": {"": 1.0, "%": 1e-2},
-}
-
-
-@dataclass(frozen=True)
-class MetricInfo:
-    unit: str
-    reduce: str  # the default reduction
-    per: str  # what one sample is
-    doc: str
-    online: bool  # the plant can compute it as the run goes (terminate_on_failure)
-
-
-METRICS: dict[str, MetricInfo] = {
-    "ee_error": MetricInfo("m", "rms", "state", "|FK(q) - ee_ref|, q as measured, ee_ref the reference for that state", True),
-    "joint_error": MetricInfo("rad", "rms", "state", "max over joints of |q_j - q_ref_j|", True),
-    "joint_speed": MetricInfo("rad/s", "max", "state", "max over joints of |dq_j| as measured", True),
-    "torque": MetricInfo("Nm", "max", "state", "max over joints of |tau_j|, the torque in force (state effort)", True),
-    "latency": MetricInfo("s", "p99", "applied command", "state sampled -> its command's torque in force", False),
-    "error_events": MetricInfo("", "count", "event", "events of severity error (watchdog, timeout, refusal, ...)", False),
-}
+# the schema's names of metrics, from the one list of them (harness.contract.criterion_metrics)
+MetricName = Literal[tuple(METRICS)]  # type: ignore[valid-type]
 
 Reduce = Literal["max", "min", "mean", "rms", "final", "p50", "p95", "p99", "count", "sum"]
 
@@ -191,7 +166,7 @@ class Criterion(Strict):
     """One expectation of the run (module docstring)."""
 
     name: str | None = Field(None, pattern=r"^[A-Za-z0-9_.-]+$", description="default: <metric>_<reduce>")
-    metric: Literal["ee_error", "joint_error", "joint_speed", "torque", "latency", "error_events"]
+    metric: MetricName
     reduce: Reduce | None = Field(None, description="default: the metric's own (METRICS)")
     success: str | float = Field(..., description="the bound for SUCCESS, e.g. '<= 5 mm'")
     acceptable: str | float | None = Field(None, description="a looser bound for ACCEPTABLE")
@@ -209,9 +184,9 @@ class Criterion(Strict):
         self._acceptable = None if self.acceptable is None else parse_bound(self.acceptable, info.unit)
         if self.terminate_on_failure:
             fail = self.failure_bound
-            if not info.online:
+            if not info.live:
                 raise ValueError(f"terminate_on_failure: the plant cannot compute {self.metric} as the run goes; "
-                                 f"it can for {', '.join(k for k, v in METRICS.items() if v.online)}")
+                                 f"it can for {', '.join(k for k, v in METRICS.items() if v.live)}")
             if not ((self.how == "max" and fail.upper) or (self.how == "min" and fail.lower)):
                 raise ValueError("terminate_on_failure needs a failure that is final the moment it happens: "
                                  "reduce max with a '<=' bound, or min with '>='")

@@ -1,47 +1,68 @@
 """The scenario's criteria judged on a log: one ``Check`` each, graded SUCCESS, ACCEPTABLE or FAILURE.
 
-The series are the ones harness.contract.criteria.METRICS defines, built from the log alone (the measured
-states, the references that answer them, the plant's applied-command reports, the events); times are run
-time, seconds from the first state, as every check reports them. A window opens at the start, at the first
-``disturbance_onset`` event, or at disturbance i's (harness.contract.criteria.Onsets tells which event is
-whose). A criterion the plant terminated the run on (a ``criterion_failed`` event naming it) is a
-FAILURE at that event's time, whatever the logged samples say: the plant saw every sample, the log only
-those it sent.
+The series are the ones harness.contract.criterion_metrics defines, built from the log alone: a per-state
+metric by its sample function (harness.model.metric_samples, the one the plant judges live) on the logged
+states and the references answering them, the others from the plant's applied-command reports and the
+events (``LOG_SERIES``). Times are run time, seconds from the first state, as every check reports them. A
+window opens at the start, at the first ``disturbance_onset`` event, or at disturbance i's
+(harness.contract.criteria.Onsets tells which event is whose). A criterion the plant terminated the run on
+(a ``criterion_failed`` event naming it) is a FAILURE at that event's time, whatever the logged samples say:
+the plant saw every sample, the log only those it sent.
 """
 
 from __future__ import annotations
+
+from typing import Callable
 
 import numpy as np
 
 from harness.contract import vocabulary as vocab
 from harness.contract.criteria import ACCEPTABLE, FAILURE, Criterion, Onsets, reduce_series, window_span
 from harness.contract.scenario import Scenario
-from harness.evaluate.metrics import applied_commands, ee_errors, pair_states_references
+from harness.evaluate.metrics import applied_commands, pair_states_references
 from harness.evaluate.verdict import FAIL, PASS, SKIP, Check
 from harness.log.reader import RunLog
+from harness.model.metric_samples import STATE_SAMPLES, Arm, States, StateSample
+
+
+def _latency(log: RunLog) -> tuple[np.ndarray, np.ndarray]:
+    ap = applied_commands(log)
+    return ap.at_ns, ap.latency_ns / 1e9
+
+
+def _error_events(log: RunLog) -> tuple[np.ndarray, np.ndarray]:
+    ev = [e for _t, _s, e in log.events if e.severity == vocab.ERROR]
+    return np.array([e.stamp_ns for e in ev], dtype=np.int64), np.ones(len(ev))
+
+
+# the metrics made from the log alone (not per state): name -> (stamp ns, value) of each sample
+LOG_SERIES: dict[str, Callable[[RunLog], tuple[np.ndarray, np.ndarray]]] = {
+    "latency": _latency,
+    "error_events": _error_events,
+}
+
+
+def _state_series(log: RunLog, robot, sample: StateSample) -> tuple[np.ndarray, np.ndarray]:
+    """A per-state metric's sample of each logged state (each answered one, when it reads the reference)."""
+    st = log.states
+    if sample.reference:
+        si, ri = pair_states_references(log)
+        states = States(st.q[si], st.dq[si], st.effort[si], log.references.q[ri], log.references.ee[ri])
+        t = st.stamp_ns[si]
+    else:
+        states, t = States(st.q, st.dq, st.effort), st.stamp_ns
+    return t, (np.asarray(sample.fn(Arm(robot), states), dtype=float) if len(t) else np.zeros(0))
 
 
 def metric_series(log: RunLog, robot, metric: str, t0_ns: int) -> tuple[np.ndarray, np.ndarray]:
     """(run time s, value) of one metric over the whole run, in time order."""
-    st = log.states
-    if metric == "ee_error":
-        si, _ri, _a, err = ee_errors(log, robot)
-        t, v = st.stamp_ns[si], err
-    elif metric == "joint_error":
-        si, ri = pair_states_references(log)
-        t = st.stamp_ns[si]
-        v = np.abs(st.q[si] - log.references.q[ri]).max(axis=1) if len(si) else np.zeros(0)
-    elif metric in ("joint_speed", "torque"):
-        x = st.dq if metric == "joint_speed" else st.effort
-        t, v = st.stamp_ns, (np.abs(x).max(axis=1) if len(x) else np.zeros(0))
-    elif metric == "latency":
-        ap = applied_commands(log)
-        t, v = ap.at_ns, ap.latency_ns / 1e9
-    elif metric == "error_events":
-        ev = [e for _t, _s, e in log.events if e.severity == vocab.ERROR]
-        t, v = np.array([e.stamp_ns for e in ev], dtype=np.int64), np.ones(len(ev))
+    if metric in LOG_SERIES:
+        t, v = LOG_SERIES[metric](log)
+    elif metric in STATE_SAMPLES:
+        t, v = _state_series(log, robot, STATE_SAMPLES[metric])
     else:
-        raise ValueError(f"unknown metric {metric!r}")
+        raise ValueError(f"metric {metric!r} has no sample per state (harness.model.metric_samples) and no series "
+                         "of the log (LOG_SERIES)")
     t = (np.asarray(t, dtype=np.int64) - t0_ns) / 1e9
     order = np.argsort(t, kind="stable")
     return t[order], np.asarray(v, dtype=float)[order]
