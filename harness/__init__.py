@@ -6,7 +6,7 @@ contract   wire messages and vocabulary, scenario schema, path specs, reference 
 model      robots, dynamics (pinocchio), IK, solving a scenario's reference
 transport  Zenoh sessions, a process's node, the plant endpoint shared by plant_sim and fr3_bridge
 log        MCAP recorder, reader, seal, recover, replay, info, provenance
-evaluate   metrics, checks and their verdicts, baselines, audit
+evaluate   metrics, checks and their verdicts, the results of runs, suite jobs and suites, baselines, audit
 present    run plot, one-screen summary, suite HTML and junit
 run        one run (prepare, launch, supervise, score), suites and their executor, data collection
 cli        the ``hil`` command: the only place where harness and controller meet

@@ -1,8 +1,8 @@
 """The layering of docs/architecture.md, checked on the source: who may import whom, no cycles, a light contract.
 
 Imports are read with ``ast`` from every module of the four packages, function-level ones included
-(a lazy import is still a dependency); imports under ``if TYPE_CHECKING:`` are type names only and
-do not count.
+(a lazy import is still a dependency) and those under ``if TYPE_CHECKING:`` too (a type name is one: the
+layers hold for it as well).
 """
 
 from __future__ import annotations
@@ -41,21 +41,12 @@ def _module_name(path: Path) -> str:
     return ".".join(parts)
 
 
-def _is_type_checking(node: ast.If) -> bool:
-    t = node.test
-    return (isinstance(t, ast.Name) and t.id == "TYPE_CHECKING") or (isinstance(t, ast.Attribute) and t.attr == "TYPE_CHECKING")
-
-
 def _imports(tree: ast.AST, modules: set[str]) -> set[str]:
     """Modules imported; ``from pkg import sub`` names ``pkg.sub`` when that is a module (importing a
     submodule initialises its package anyway: that edge is not a dependency of ours)."""
     out: set[str] = set()
 
     def visit(node: ast.AST) -> None:
-        if isinstance(node, ast.If) and _is_type_checking(node):
-            for child in node.orelse:
-                visit(child)
-            return
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
@@ -162,6 +153,11 @@ def test_the_graph_is_read_at_all():
     assert "harness.contract.wire" in GRAPH["harness.transport.node"]
     assert "controller.factory" in GRAPH["controller.process"]
     assert any(d.startswith("controller") for d in GRAPH["harness.cli.tools"])
+
+
+def test_a_type_name_imported_under_type_checking_is_a_dependency_too():
+    src = "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    from harness.run.executor import JobResult\n"
+    assert "harness.run.executor" in _imports(ast.parse(src), set(GRAPH))
 
 
 def test_the_contract_imports_without_mujoco_pinocchio_or_torch():

@@ -11,9 +11,10 @@ import pytest
 import yaml
 
 from harness.cli.main import run_command
+from harness.evaluate.results import RepeatResult, wilson_interval
 from harness.log.fingerprint import content_digests
 from harness.run.executor import run_suite
-from harness.run.repeat import RepeatResult, repeat_seeds, wilson_interval
+from harness.run.repeat import repeat_seeds
 from harness.run.runner import run_scenario
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -243,3 +243,21 @@ def test_an_fr3_scenario_without_an_arm_is_refused_before_anything_runs(tmp_path
     with pytest.raises(SuiteError, match=r"1 scenario\(s\) need an fr3 arm \(needs-arm\).*--arm NAME=ROBOT_IP"):
         run_suite(suite, jobs=2, out=tmp_path / "out")
     assert not (tmp_path / "out" / "runs").exists()
+
+
+def test_a_workers_record_is_read_back_into_the_jobs_result_and_a_job_that_cannot_run_is_an_error(tmp_path):
+    from harness.evaluate.results import WorkerResult
+    from harness.run.executor import run_job
+    from harness.run.suite import Job
+
+    path = tmp_path / _scenario(tmp_path, "one", checks={"ee_rmse_max_m": 1e-9})
+    r = run_job(Job("one", path, axes={"path": "p"}), tmp_path / "out")
+    written = json.loads((tmp_path / "out/jobs/one.json").read_text())
+    w = WorkerResult.from_dict(written)
+    assert w.to_dict() == written  # the worker writes the record's fields, nothing else
+    assert (r.verdict, r.run_verdict, r.outcome, r.log_path, r.axes) == ("fail", "failure", "finished", w.log_path,
+                                                                         {"path": "p"})
+    assert r.checks == w.checks and [c["name"] for c in r.failed_checks] == ["ee_rmse"] and r.metrics == w.metrics
+    bad = run_job(Job("bad", path, error="the scenario does not validate"), tmp_path / "out")
+    assert (bad.verdict, bad.run_verdict, bad.error, bad.expect) == ("error", "error", "the scenario does not validate",
+                                                                     "success")

@@ -7,8 +7,8 @@ Exit statuses, the same from every entry point (``hil``, the node processes, the
 - 1: the system under test failed: a check or criterion failed, the controller crashed, or the run did
   not come to what the scenario expects (``CHECK_FAILED``; not an exception: a verdict);
 - 2: the harness could not make the run or failed in it: bad input, an unreadable file, an unusable
-  log, a process that would not start, a plant or recorder that failed mid-run (harness.run.runner.
-  harness_problems). Every ``HilError`` maps to 2 and its message is what the user sees: it names the
+  log, a process that would not start, a plant or recorder that failed mid-run (harness.evaluate.
+  results.harness_problems). Every ``HilError`` maps to 2 and its message is what the user sees: it names the
   file, the field and the reason, so no traceback is printed for it;
 - 128 + N: stopped by signal N (SIGINT 130, SIGTERM 143), in order: processes ended, the log closed
   and sealed with outcome ``interrupted``, the summary printed.

@@ -17,15 +17,12 @@ import os
 import xml.etree.ElementTree as ET
 from dataclasses import asdict
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from harness.evaluate.results import JobResult, SuiteResult
 from harness.evaluate.verdict import ERROR, FAIL, SKIP
 from harness.present import svg
 from harness.present.history import flaky, pass_rates
 from harness.present.summary import pass_rate_text
-
-if TYPE_CHECKING:  # type names only: present never imports run (harness/__init__.py)
-    from harness.run.executor import JobResult, SuiteResult
 
 # metric key, column title, scale, format
 COLUMNS = [

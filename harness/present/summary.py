@@ -3,11 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:  # type names only: present never imports run (harness/__init__.py)
-    from harness.run.repeat import RepeatResult
-    from harness.run.runner import RunResult
+from harness.evaluate.results import RepeatResult, RunResult
 
 
 def format_summary(r: RunResult) -> str:

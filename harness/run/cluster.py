@@ -46,8 +46,8 @@ from urllib.parse import urlparse
 import yaml
 
 from harness.contract.errors import ClusterError, SuiteError
-from harness.evaluate.verdict import ERROR
-from harness.run.executor import ArmPool, JobResult, Workers, arm_of, missing_arms, parse_arms, run_job
+from harness.evaluate.results import JobResult
+from harness.run.executor import ArmPool, Workers, arm_of, missing_arms, parse_arms, run_job
 from harness.run.suite import Job, read_scenario_data
 
 ENV_ARMS = "HIL_ARMS"
@@ -307,10 +307,9 @@ class ClusterRun:
                 if self.client.status != "running":
                     raise ClusterError(f"lost the Dask scheduler at {self.address}") from None
                 starts = self._starts(j)
-                yield j, JobResult(j.id, ERROR, 0.0, str(j.scenario_path), dict(j.overrides), run_verdict=ERROR,
-                                   error=f"{type(exc).__name__}: {exc} (started {len(starts)} time(s), on "
-                                   f"{', '.join(starts) or 'no worker'})", attempts=max(1, len(starts)),
-                                   worker=starts[-1] if starts else "", axes=dict(j.axes))
+                yield j, JobResult.could_not_run(j, error=f"{type(exc).__name__}: {exc} (started {len(starts)} time(s), "
+                                                 f"on {', '.join(starts) or 'no worker'})", attempts=max(1, len(starts)),
+                                                 worker=starts[-1] if starts else "")
                 continue
             r = unpack(answer, out)
             r.scenario_path = str(j.scenario_path)  # the client's copy, not the worker's temporary one

@@ -22,18 +22,16 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
 import yaml
 
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import HilError, Interrupted, RunError
+from harness.evaluate.results import RunResult
 from harness.evaluate.verdict import FAIL, PASS, SKIP, Check
 from harness.run.processes import tail
-
-if TYPE_CHECKING:
-    from harness.run.runner import RunResult
 
 RULES = ("command_shape", "commands_finite", "torque_limits", "sequence", "answered_once", "complete", "latency",
          "refused")

@@ -22,7 +22,7 @@ import threading
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass, field, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import Callable, Protocol
 
@@ -33,6 +33,7 @@ from harness.contract.errors import ClusterError, SuiteError
 from harness.contract.files import load_json, load_yaml
 from harness.contract.scenario import declared_expectation
 from harness.evaluate.baseline import Baseline, compare, load_baseline, tolerances_from, write_baseline
+from harness.evaluate.results import JobResult, SuiteResult, WorkerResult
 from harness.evaluate.verdict import ERROR, FAIL, PASS, Verdict
 from harness.present.history import history_folder, load_nights, record_night
 from harness.present.suite_report import write_reports, write_summary
@@ -40,76 +41,6 @@ from harness.run.processes import tail
 from harness.run.suite import Job, Suite, load_suite, read_suite_spec
 
 STDERR_TAIL = 40
-
-
-@dataclass
-class JobResult:
-    id: str
-    verdict: Verdict  # pass | fail | error (could not run)
-    wall_s: float
-    scenario_path: str
-    overrides: dict = field(default_factory=dict)
-    outcome: str = ""
-    run_dir: str | None = None
-    log_path: str | None = None
-    plot_path: str | None = None
-    metrics: dict = field(default_factory=dict)
-    checks: list[dict] = field(default_factory=list)
-    problems: list[str] = field(default_factory=list)
-    error: str = ""  # why the job could not run (stderr tail, exit code)
-    regressions: list[dict] = field(default_factory=list)
-    baseline: str = "none"  # compared | new (no baseline entry) | none (no baseline given)
-    run_verdict: str = ""  # success | acceptable | failure | error (harness.evaluate.verdict.RunVerdict)
-    expect: str = "success"  # what the scenario expects the run to come to
-    attempts: int = 1  # times the job was started: 2 when a worker died running it and another ran it again
-    worker: str = ""  # where it ran: "local", or the name of the Dask worker
-    axes: dict = field(default_factory=dict)  # a matrix variant's labels by axis (Job.axes)
-    repeat: dict = field(default_factory=dict)  # repeated runs: harness.run.repeat.RepeatResult.as_dict; {} for one run
-    scenario_digest: str = ""  # of the scenario file and the entry's overrides: the history tells a flip from a change
-    baseline_entry_digest: str = ""  # of the baseline's entry for this job ("" without one)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "JobResult":
-        """From ``asdict`` (summary.json, a Dask task's answer); keys this version does not know are left out."""
-        known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in known})
-
-    @property
-    def failed_checks(self) -> list[dict]:
-        return [c for c in self.checks if not c["passed"]]
-
-    @property
-    def ok(self) -> bool:
-        return self.verdict == PASS and not self.regressions
-
-
-@dataclass
-class SuiteResult:
-    name: str
-    out: Path
-    results: list[JobResult]
-    wall_s: float
-    jobs: int
-    baseline_path: str | None = None
-    baseline_written: str | None = None
-    started_at: str = ""
-    interrupted: bool = False  # stopped by a signal: the results are what finished
-    not_run: int = 0  # jobs the stop came before
-    cluster: str | None = None  # the Dask scheduler's address; None: local worker processes
-    lost: str = ""  # why the suite ended before every job finished (the scheduler went away)
-    resumed_from: str | None = None  # the output folder whose finished jobs this run kept (--resume)
-    baseline_digest: str = ""  # of the baseline compared with (or written): the history marks where it changed
-    history: list[dict] = field(default_factory=list)  # the last nights' summaries, oldest first, tonight last
-
-    @property
-    def passed(self) -> bool:
-        return not self.interrupted and not self.lost and all(r.ok for r in self.results)
-
-    def counts(self) -> dict[str, int]:
-        return {"total": len(self.results), "passed": sum(r.ok for r in self.results),
-                "failed": sum(r.verdict == FAIL for r in self.results),
-                "errors": sum(r.verdict == ERROR for r in self.results),
-                "regressed": sum(bool(r.regressions) for r in self.results)}
 
 
 def job_budget_s(job: Job) -> float:
@@ -263,9 +194,8 @@ def run_job(job: Job, out: Path, workers: Workers | None = None, robot_ip: str |
     ``serving``: on that long-lived worker instead of a process of its own."""
     workers = workers or Workers()
     t0 = time.monotonic()
-    base = JobResult(job.id, ERROR, 0.0, str(job.scenario_path), dict(job.overrides), run_verdict=ERROR,
-                     expect=declared_expectation(job.scenario_path), worker="local", axes=dict(job.axes),
-                     scenario_digest=scenario_digest(job))
+    base = JobResult.could_not_run(job, expect=declared_expectation(job.scenario_path), worker="local",
+                                   scenario_digest=scenario_digest(job))
     if job.error:
         if base.expect == ERROR:  # refused before it could run, as the scenario asks
             base.verdict, base.outcome, base.problems = PASS, vocab.REFUSED, [f"refused as expected: {job.error}"]
@@ -292,17 +222,12 @@ def run_job(job: Job, out: Path, workers: Workers | None = None, robot_ip: str |
             f"worker died by signal {-rc}" if rc < 0 else f"worker exited with code {rc}")
         base.error = f"{why}\n{tail(log, STDERR_TAIL)}".strip()
         return base
-    doc = json.loads(result_path.read_text())
-    if doc["outcome"] == vocab.INTERRUPTED:
+    w = WorkerResult.from_dict(json.loads(result_path.read_text()))
+    if w.outcome == vocab.INTERRUPTED:
         base.error = "interrupted: the suite was stopped while this scenario ran (its log is sealed as interrupted)"
-        base.run_dir, base.log_path, base.outcome = doc["run_dir"], doc["log_path"], doc["outcome"]
+        base.run_dir, base.log_path, base.outcome = w.run_dir, w.log_path, w.outcome
         return base
-    verdict = PASS if doc["passed"] else ERROR if doc["verdict"] == "error" else FAIL
-    return JobResult(job.id, verdict, base.wall_s, str(job.scenario_path), dict(job.overrides),
-                     doc["outcome"], doc["run_dir"], doc["log_path"], doc["plot_path"], doc["metrics"], doc["checks"],
-                     doc["problems"], doc.get("error", "") if verdict == ERROR else "", run_verdict=doc["verdict"],
-                     expect=doc["expect"], worker="local", axes=dict(job.axes), repeat=doc.get("repeat", {}),
-                     scenario_digest=base.scenario_digest)
+    return JobResult.of_worker(job, w, base.wall_s, worker="local", scenario_digest=base.scenario_digest)
 
 
 def scenario_digest(job: Job) -> str:
@@ -518,8 +443,7 @@ def _local_results(todo: list[Job], jobs: int, out: Path, workers: Workers,
                 try:
                     yield j, fut.result()
                 except Exception as exc:  # a bug in the suite runner itself: still report the job
-                    yield j, JobResult(j.id, ERROR, 0.0, str(j.scenario_path), dict(j.overrides),
-                                       error=f"{type(exc).__name__}: {exc}", axes=dict(j.axes))
+                    yield j, JobResult.could_not_run(j, error=f"{type(exc).__name__}: {exc}")
     finally:
         for w in serving:
             w.close()

@@ -30,14 +30,13 @@ from typing import TYPE_CHECKING, Callable
 from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
 from harness.contract.controllers import ExternalController, file_attachment_name
-from harness.contract.criteria import FAILURE
 from harness.contract.errors import HilError, Interrupted, RunError, ScenarioError
 from harness.contract.files import read_user_text
 from harness.contract.reference import JointReference, reference_bytes
 from harness.contract.scenario import Scenario, load_scenario
 from harness.evaluate.checks import check_log
-from harness.evaluate.metrics import Metrics, compute_metrics, json_safe
-from harness.evaluate.verdict import Check, RunVerdict, meets, run_verdict
+from harness.evaluate.metrics import compute_metrics, json_safe
+from harness.evaluate.results import RunResult
 from harness.log import signing
 from harness.log.provenance import provenance
 from harness.log.reader import read_log
@@ -63,41 +62,6 @@ PLANT_EXIT_WAIT_S = 3.0  # before the start: how long a plant that said aborted 
 CONTROLLER_MODULE = "controller"
 
 Say = Callable[[str], None]
-
-
-@dataclass
-class RunResult:
-    scenario: Scenario
-    run_dir: Path
-    log_path: Path
-    outcome: str  # finished | aborted | failed
-    metrics: Metrics
-    checks: list[Check]
-    problems: list[str] = field(default_factory=list)  # processes that crashed, hung or were killed
-    events: list[wire.Event] = field(default_factory=list)
-    plot_path: Path | None = None
-
-    @property
-    def verdict(self) -> RunVerdict:
-        """error when the harness failed (harness_problems); else the checks' verdict (run_verdict), a
-        FAILURE at best when the run did not finish or the controller misbehaved."""
-        if harness_problems(self.problems):
-            return "error"
-        v = run_verdict(self.checks)
-        if self.outcome != vocab.FINISHED or self.problems:
-            return FAILURE
-        return v
-
-    @property
-    def passed(self) -> bool:
-        """The run came to what its scenario expects (``expect``: success by default)."""
-        return meets(self.scenario.expect, self.verdict)
-
-
-def harness_problems(problems: list[str]) -> list[str]:
-    """The problems that are the harness's, not the controller's under test: everything but the controller
-    process crashing, hanging or misbehaving (those begin with its name)."""
-    return [p for p in problems if not p.startswith(vocab.CONTROLLER + " ")]
 
 
 # ------------------------------------------------------------------ prepare

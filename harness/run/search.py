@@ -53,7 +53,8 @@ from harness.contract.scenario import load_scenario
 from harness.contract.strict import Strict
 from harness.evaluate.metrics import json_safe
 from harness.model.robots import load_robot
-from harness.run.executor import Engine, JobResult, ServingWorker, Workers, run_job
+from harness.evaluate.results import JobResult
+from harness.run.executor import Engine, ServingWorker, Workers, run_job
 from harness.run.runner import prepare, run_scenario
 from harness.run.suite import (
     Job,

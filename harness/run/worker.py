@@ -26,7 +26,7 @@ from pathlib import Path
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import HilError, Interrupted, exit_status
 from harness.contract.scenario import declared_expectation, declared_repeat
-from harness.evaluate.metrics import json_safe
+from harness.evaluate.results import WorkerResult
 from harness.run.repeat import run_repeated
 from harness.run.runner import run_scenario
 from harness.run.signals import stop_on_signals
@@ -93,22 +93,13 @@ def run_job(a: argparse.Namespace, stop, warm: bool = False) -> int:
     except HilError as exc:
         print(f"error: {exc}", file=sys.stderr)
         if declared_expectation(a.scenario) == "error" and not isinstance(exc, Interrupted):
-            a.result.write_text(json.dumps({"outcome": vocab.REFUSED, "passed": True, "verdict": "error", "expect": "error",
-                                            "error": str(exc), "run_dir": None, "log_path": None, "plot_path": None,
-                                            "metrics": {}, "checks": [], "problems": [f"refused as expected: {exc}"]}, indent=2))
+            _write(a.result, WorkerResult.refused(str(exc)))
             return 0
         return exit_status(exc)
     except Exception as exc:
         traceback.print_exc()
         return exit_status(exc)
-    doc = {
-        "outcome": r.outcome, "passed": r.passed, "verdict": r.verdict, "expect": r.scenario.expect, "run_dir": str(r.run_dir), "log_path": str(r.log_path),
-        "plot_path": str(r.plot_path) if r.plot_path else None,
-        "metrics": json_safe(r.metrics),
-        "checks": [c.as_dict() for c in r.checks],
-        "problems": r.problems,
-    }
-    a.result.write_text(json.dumps(doc, indent=2))
+    _write(a.result, WorkerResult.of_run(r))
     return stop.exit_status if r.outcome == vocab.INTERRUPTED else 0
 
 
@@ -116,15 +107,12 @@ def _run_repeated(a: argparse.Namespace, stop, options: dict) -> int:
     """A job of repeats: R.json describes the run a one-run report shows (the first that did not pass), with the
     repeats' verdict, the metrics' medians, and the ``repeat`` block (RepeatResult.as_dict)."""
     res = run_repeated(a.scenario, repeat=a.repeat, **options)
-    r = res.shown
-    doc = {
-        "outcome": res.outcome, "passed": res.passed, "verdict": res.verdict, "expect": res.scenario.expect,
-        "run_dir": str(res.run_dir), "log_path": str(r.log_path), "plot_path": str(r.plot_path) if r.plot_path else None,
-        "metrics": res.medians(), "checks": [c.as_dict() for c in r.checks], "problems": res.problems,
-        "repeat": res.as_dict(),
-    }
-    a.result.write_text(json.dumps(doc, indent=2))
+    _write(a.result, WorkerResult.of_repeats(res))
     return stop.exit_status if res.outcome == vocab.INTERRUPTED else 0
+
+
+def _write(path: Path, w: WorkerResult) -> None:
+    path.write_text(json.dumps(w.to_dict(), indent=2))
 
 
 if __name__ == "__main__":

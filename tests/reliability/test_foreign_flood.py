@@ -21,8 +21,9 @@ from conftest import ROOT
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.evaluate.checks import plant_final_status
+from harness.evaluate.results import harness_problems
 from harness.log.reader import read_log
-from harness.run.runner import harness_problems, run_scenario
+from harness.run.runner import run_scenario
 from harness.run.warm import wait_listening
 from harness.transport.session import open_session
 
