@@ -309,7 +309,7 @@ def test_the_log_judges_each_per_state_metric_with_the_plants_own_sample(pushed)
     monitor = CriterionMonitor(_scenario(), robot, answered)
     t0 = int(st.stamp_ns.min())
     for name in (n for n, m in METRICS.items() if m.live):
-        _ts, v = metric_series(log, robot, name, t0)
+        v = metric_series(log, robot, name, t0).v
         assert len(v) and np.all(np.isfinite(v)), name
         rows = list(enumerate(si)) if STATE_SAMPLES[name].reference else [(0, i) for i in range(len(st))]
         live = [monitor.sample(name, j, st.q[i], st.dq[i], st.effort[i]) for j, i in rows]

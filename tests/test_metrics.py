@@ -11,8 +11,8 @@ import pytest
 from conftest import write_wire_log
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
-from harness.contract.scenario import Checks
-from harness.evaluate.checks import limit_checks
+from harness.contract.scenario import Scenario
+from harness.evaluate.checks import check_log
 from harness.evaluate.metrics import compute_metrics
 from harness.log.reader import read_log
 from harness.model.dynamics import ee_position, pin_robot
@@ -102,25 +102,51 @@ def test_metrics_of_a_crafted_log(robot, log_and_latencies) -> None:
     assert all(isinstance(v, (int, float)) for v in m.values())
 
 
-def test_the_scenario_limits_are_judged_on_the_metrics(robot, log_and_latencies) -> None:
+def _limits(log, robot, metrics=None, criteria=(), **checks) -> dict:
+    """The log judged as a scenario with these ``checks:`` (and criteria) would judge it, by check name."""
+    sc = Scenario.model_validate({
+        "name": "crafted", "robot": "serial_3r", "clock": "lockstep", "duration_s": 1.0, "control_rate_hz": 100,
+        "controller": {"kind": "computed_torque"}, "checks": checks, "criteria": list(criteria),
+        "path": {"kind": "hypotrochoid", "c": 0.02, "period_s": 1.0, "centre": [0.55, 0.0, 0.25]},
+    }, context={"resolve_controller": False})
+    return {r.name: r for r in check_log(log, scenario=sc, robot=robot, metrics=metrics)}
+
+
+def test_the_scenario_limits_are_judged_on_the_log(robot, log_and_latencies) -> None:
     log, _ = log_and_latencies
     m = compute_metrics(log, robot)
-    events = [e for _, _, e in log.events]
-    results = {r.name: r for r in limit_checks(m, Checks(ee_rmse_max_m=0.02, latency_p99_max_ms=4.0, drops_max=1), events)}
-    assert set(results) == {"ee_max_err", "joint_rmse", "latency_p99", "drops", "error_events"}
+    results = _limits(log, robot, ee_rmse_max_m=0.02, latency_p99_max_ms=4.0, drops_max=1)
+    assert {"ee_rmse", "ee_max_err", "joint_rmse", "latency_p99", "drops", "error_events"} <= set(results)
     assert results["ee_max_err"].verdict == results["joint_rmse"].verdict == "skip"  # no limit set
+    ee = results["ee_rmse"]
+    assert ee.verdict == "pass" and ee.value == pytest.approx(0.01, abs=1e-9) and ee.detail.endswith("m <= 0.02 m")
     p99 = results["latency_p99"]
     assert p99.verdict == "fail" and p99.value == pytest.approx(m["latency_p99_ms"]) and p99.limit == 4.0 and p99.unit == "ms"
     assert results["drops"].verdict == "fail" and results["drops"].value == 2 and results["drops"].limit == 1
-    assert results["error_events"].verdict == "fail" and results["error_events"].value == 1
-    assert results["error_events"].where == "plant/watchdog"
-    # the log's own event rows work too, and allowing error events skips that rule
-    allowed = {r.name: r for r in limit_checks(m, Checks(allow_error_events=True, ee_max_err_max_m=0.005), log.events)}
+    errors = results["error_events"]
+    assert errors.verdict == "fail" and errors.value == 1 and isinstance(errors.value, int)
+    assert errors.where == "plant/watchdog" and errors.detail == "1 error event(s); first plant/watchdog (no fresh command)"
+    # allowing error events skips that rule; a max over the limit fails with the metric's value
+    allowed = _limits(log, robot, allow_error_events=True, ee_max_err_max_m=0.005)
     assert allowed["ee_max_err"].verdict == "fail" and allowed["ee_max_err"].value == pytest.approx(0.01, abs=1e-9)
+    assert allowed["ee_max_err"].detail.startswith("ee_max_err_m = 0.01 m > limit 0.005 m")
     assert allowed["error_events"].verdict == "skip"
-    assert [r.verdict for r in limit_checks(m, Checks(), []) if r.verdict != "skip"] == ["pass"]  # no error events given
-    nodata = {r.name: r for r in limit_checks({**m, "latency_p99_ms": math.nan}, Checks(latency_p99_max_ms=10.0), [])}
+    nodata = _limits(log, robot, metrics={**m, "latency_p99_ms": math.nan}, latency_p99_max_ms=10.0)
     assert nodata["latency_p99"].verdict == "fail" and nodata["latency_p99"].value is None
+    tight = _limits(log, robot, ee_rmse_max_m=0.005)["ee_rmse"]  # 1 cm from the first state: over it from there
+    assert tight.verdict == "fail" and tight.at_s == 0.0 and tight.where == "state seq 0"
+
+
+def test_a_limit_of_checks_is_the_criterion_it_reads_as(robot, log_and_latencies) -> None:
+    """checks.ee_rmse_max_m, ee_max_err_max_m and the error-event rule judge as the criteria that say the same."""
+    log, _ = log_and_latencies
+    same = [{"name": "rms", "metric": "ee_error", "reduce": "rms", "success": 0.0099},
+            {"name": "max", "metric": "ee_error", "reduce": "max", "success": 0.02},
+            {"name": "errors", "metric": "error_events", "success": 0}]
+    r = _limits(log, robot, criteria=same, ee_rmse_max_m=0.0099, ee_max_err_max_m=0.02)
+    for check, crit in (("ee_rmse", "rms"), ("ee_max_err", "max"), ("error_events", "errors")):
+        assert (r[check].verdict, r[check].value) == (r[crit].verdict, r[crit].value), (r[check], r[crit])
+    assert [r[n].verdict for n in ("ee_rmse", "ee_max_err", "error_events")] == ["fail", "pass", "fail"]
 
 
 SVG = "{http://www.w3.org/2000/svg}"

@@ -435,8 +435,20 @@ class Jitter(Strict):
 # ---------------------------------------------------------------- checks
 
 
+# a limit of ``checks:`` -> (the check it is reported as, the metric and reduction of the criterion it reads as), judged
+# over the whole run against ``<= limit`` in the metric's own unit
+LIMIT_CRITERIA: dict[str, tuple[str, str, str]] = {
+    "ee_rmse_max_m": ("ee_rmse", "ee_error", "rms"),
+    "ee_max_err_max_m": ("ee_max_err", "ee_error", "max"),
+}
+
+
 class Checks(Strict):
-    """Limits the run must meet; any that is set and missed fails the run."""
+    """Limits the run must meet; any that is set and missed fails the run.
+
+    Sugar for criteria where one says the same (``as_criteria``: the limits of ``LIMIT_CRITERIA``, and no
+    error events unless allowed), judged by the criteria's code and reported under the check's own name; the
+    others bound a metric of the run that no criterion's series gives bit for bit (harness.evaluate.checks)."""
 
     ee_rmse_max_m: float | None = Field(None, gt=0)
     ee_max_err_max_m: float | None = Field(None, gt=0)
@@ -444,6 +456,15 @@ class Checks(Strict):
     latency_p99_max_ms: float | None = Field(None, gt=0)
     drops_max: int | None = Field(None, ge=0)
     allow_error_events: bool = Field(False, description="an error event (watchdog, abort) fails the run unless true")
+
+    def as_criteria(self) -> dict[str, Criterion]:
+        """The criteria these limits read as, by the name of the check each is reported as."""
+        out = {name: Criterion(name=name, metric=metric, reduce=how, success=limit)
+               for field_name, (name, metric, how) in LIMIT_CRITERIA.items()
+               if (limit := getattr(self, field_name)) is not None}
+        if not self.allow_error_events:
+            out["error_events"] = Criterion(name="error_events", metric="error_events", reduce="count", success=0)
+        return out
 
 
 # ---------------------------------------------------------------- initial state

@@ -2,8 +2,9 @@
 
 Every rule gives one ``Check``: a verdict (pass, fail or skip, with the reason), the number it judged
 (``value``) against its ``limit`` in ``unit``, and for a failure the run time and the place it first
-failed. The scenario's own limits (its ``checks:`` section) are rules here too, so a run is judged by
-one list.
+failed. The scenario's own limits (its ``checks:`` section) are checks here too, so a run is judged by
+one list: those a criterion says the same as (``Checks.as_criteria``) are that criterion judged by the
+criteria's code (harness.evaluate.criteria.Judge) and reported under the check's name, as they always were.
 
 Rules and their limits:
 
@@ -35,10 +36,14 @@ Rules and their limits:
 - ``refused``: nothing was refused on the run's namespace: no sample without the run key's MAC reached the
   recorder (its metadata), the plant refused no command (its final status; the first refusal's reason
   from its event) (value: the count);
-- ``ee_rmse``: end-effector RMSE within ``ee_rmse_max_m`` (default: the scenario's checks);
-- ``ee_max_err``, ``joint_rmse``, ``latency_p99``, ``drops``: the metric (harness.evaluate.metrics)
-  within the scenario's limit of that name; skipped when the scenario sets none;
-- ``error_events``: no event of severity error, unless the scenario allows them.
+- ``ee_rmse``: the criterion ee_error rms <= ``ee_rmse_max_m`` (the rules', else the scenario's checks),
+  failing where the running RMSE goes over it for good;
+- ``ee_max_err``: the criterion ee_error max <= the scenario's ``ee_max_err_max_m``;
+- ``joint_rmse``, ``latency_p99``, ``drops``: the metric (harness.evaluate.metrics) within the scenario's
+  limit of that name (no criterion's series gives these bit for bit: ``METRIC_LIMITS``);
+  each skipped when the scenario sets no limit;
+- ``error_events``: the criterion error_events count <= 0 (no event of severity error), unless the
+  scenario allows them.
 
 No rule raises on a log of malformed content (commands of any length, empty channels, NaN anywhere): it
 judges what it can and says fail or skip with the reason (``tests/test_rules_malformed.py``).
@@ -50,20 +55,20 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Callable
 
 import numpy as np
 import yaml
 from pydantic import Field, ValidationError
 
 from harness.contract import vocabulary as vocab
-from harness.contract import wire
+from harness.contract.criteria import FAILURE
 from harness.contract.errors import ConfigError
-from harness.contract.scenario import Checks, Scenario
+from harness.contract.scenario import Scenario
 from harness.contract.strict import Strict
 from harness.contract.vocabulary import FinalStatus
-from harness.evaluate.criteria import judge_criteria
-from harness.evaluate.metrics import Metrics, applied_commands, compute_metrics, ee_errors, of_length, usable
+from harness.evaluate.criteria import Judge, Judged, judge_criteria
+from harness.evaluate.metrics import Metrics, applied_commands, compute_metrics, of_length, usable
 from harness.evaluate.verdict import FAIL, PASS, SKIP, Check
 from harness.log.reader import RunLog, read_log
 from harness.model.robots import Robot, load_robot
@@ -493,70 +498,103 @@ REFUSAL_EVENTS = (vocab.COMMAND_UNAUTHENTICATED, vocab.COMMAND_REJECTED, vocab.S
                   vocab.STATE_REJECTED)
 
 
-def _ee_rmse(c: _Ctx) -> Check:
-    bound = c.rules.ee_rmse_max_m or c.scenario.checks.ee_rmse_max_m
-    if bound is None:
+def _metric_limit(rule: str, field_name: str, key: str, unit: str, limit: float | None, value: float | None,
+                  ok: bool) -> Check:
+    """A ``checks:`` limit on a metric as reported: ``key = value unit <= limit unit``."""
+    u = f" {unit}" if unit else ""
+    if limit is None:
+        return Check(rule, SKIP, f"the scenario sets no checks.{field_name}", None, None, unit)
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return Check(rule, FAIL, f"{key}: no data in the log (limit {limit:g}{u})", None, limit, unit)
+    return Check(rule, PASS if ok else FAIL, f"{key} = {value:.6g}{u} {'<=' if ok else '>'} limit {limit:g}{u}",
+                 value, limit, unit)
+
+
+def _ee_rmse(c: _Ctx, j: Judged | None) -> Check:
+    """``ee_rmse``: the criterion ee_error rms <= the limit (the rules' ``ee_rmse_max_m``, else the scenario's);
+    a failure is placed where the running RMSE goes over the limit for good."""
+    if j is None:
         return Check("ee_rmse", SKIP, "no bound (rules ee_rmse_max_m or the scenario's checks.ee_rmse_max_m)")
+    bound = j.criterion.success_bound.hi
     if len(c.log.states) and (why := _states_problem(c)) is not None:
         return Check("ee_rmse", FAIL, why, None, bound, "m")
-    si, _ri, _a, err = ee_errors(c.log, c.robot)
+    err = j.inside.v
     if not err.size:
         return Check("ee_rmse", FAIL, "no states paired with references", None, bound, "m")
-    rmse = float(np.sqrt(np.mean(err**2)))
+    rmse = j.value
     if not math.isfinite(rmse):
         return Check("ee_rmse", FAIL, "the end-effector error is not a number (a NaN position or reference)",
                      rmse, bound, "m")
-    if rmse <= bound:
+    if j.grade != FAILURE:
         return Check("ee_rmse", PASS, f"{rmse:.6g} m <= {bound:g} m", rmse, bound, "m")
-    # where it first failed: the first state from which the running RMSE exceeds the bound for good
     running = np.sqrt(np.cumsum(err**2) / np.arange(1, len(err) + 1))
     ok_idx = np.flatnonzero(running <= bound)
-    i = int(ok_idx[-1] + 1) if len(ok_idx) else 0
-    i = min(i, len(err) - 1)
-    st = c.log.states
+    i = min(int(ok_idx[-1] + 1) if len(ok_idx) else 0, len(err) - 1)
     return Check("ee_rmse", FAIL, f"{rmse:.6g} m > {bound:g} m (running RMSE over the bound from here on)",
-                 rmse, bound, "m", c.t(st.stamp_ns[si[i]]), f"state seq {st.seq[si[i]]}")
+                 rmse, bound, "m", float(j.inside.t[i]), f"state seq {j.inside.of[i]}")
 
 
-# rule -> (the scenario's checks field, the metric it bounds, unit)
+def _ee_max_err(c: _Ctx, j: Judged | None) -> Check:
+    """``ee_max_err``: the criterion ee_error max <= ``checks.ee_max_err_max_m``."""
+    limit = None if j is None else j.criterion.success_bound.hi
+    return _metric_limit("ee_max_err", "ee_max_err_max_m", "ee_max_err_m", "m", limit,
+                         None if j is None else j.value, j is not None and j.grade != FAILURE)
+
+
+def _error_events(c: _Ctx, j: Judged | None) -> Check:
+    """``error_events``: the criterion error_events count <= 0, unless the scenario allows them."""
+    if j is None:
+        return Check("error_events", SKIP, "the scenario allows error events")
+    n = int(j.value)
+    if j.grade != FAILURE:
+        return Check("error_events", PASS, "no error events", 0, 0)
+    first = c.log.events[int(j.inside.of.min())][-1]  # the first in the log's order
+    why = f" ({first.detail})" if first.detail else ""
+    return Check("error_events", FAIL, f"{n} error event(s); first {first.source}/{first.kind}{why}", n, 0, "", None,
+                 f"{first.source}/{first.kind}")
+
+
+# the scenario's ``checks:`` limits read as criteria (Checks.as_criteria), by check name, in the order reported
+LIMIT_RULES: dict[str, Callable[[_Ctx, Judged | None], Check]] = {
+    "ee_rmse": _ee_rmse,
+    "ee_max_err": _ee_max_err,
+}
+
+# limits on a metric that no criterion's series gives bit for bit: rule -> (checks field, metric key, unit)
 METRIC_LIMITS: dict[str, tuple[str, str, str]] = {
-    "ee_max_err": ("ee_max_err_max_m", "ee_max_err_m", "m"),
-    "joint_rmse": ("joint_rmse_max_rad", "joint_rmse_rad", "rad"),
-    "latency_p99": ("latency_p99_max_ms", "latency_p99_ms", "ms"),
-    "drops": ("drops_max", "drops", ""),
+    "joint_rmse": ("joint_rmse_max_rad", "joint_rmse_rad", "rad"),  # RMS over every joint, not a per-state sample's
+    "latency_p99": ("latency_p99_max_ms", "latency_p99_ms", "ms"),  # of milliseconds: a criterion's is of seconds
+    "drops": ("drops_max", "drops", ""),  # states and commands missing: no series of samples
 }
 
 
-def limit_checks(metrics: Metrics, limits: Checks, events: Iterable = ()) -> list[Check]:
-    """The scenario's metric limits and its error-event rule, judged on computed metrics.
+def scenario_limits(c: _Ctx, judge: Judge) -> list[Check]:
+    """The scenario's ``checks:`` limits, each as the check it has always been reported as: those that read as
+    a criterion judged by the criteria's code (``Judge``), the others on the computed metrics."""
+    limits = c.scenario.checks
+    if c.rules.ee_rmse_max_m is not None:  # the rules' limit replaces the scenario's
+        limits = limits.model_copy(update={"ee_rmse_max_m": c.rules.ee_rmse_max_m})
+    as_criteria = limits.as_criteria()
 
-    ``events``: ``wire.Event`` objects or the ``(stamp_ns, seq, Event)`` rows of ``RunLog.events``."""
-    out = []
+    def judged(name: str) -> Judged | None:
+        crit = as_criteria.get(name)
+        return None if crit is None else judge.judge(crit)
+
+    out = [_guarded(name, lambda name=name, rule=rule: rule(c, judged(name))) for name, rule in LIMIT_RULES.items()]
     for rule, (field_name, key, unit) in METRIC_LIMITS.items():
-        limit = getattr(limits, field_name)
-        u = f" {unit}" if unit else ""
-        if limit is None:
-            out.append(Check(rule, SKIP, f"the scenario sets no checks.{field_name}", None, None, unit))
-            continue
-        value = metrics.get(key, math.nan)
-        if value is None or (isinstance(value, float) and math.isnan(value)):
-            out.append(Check(rule, FAIL, f"{key}: no data in the log (limit {limit:g}{u})", None, limit, unit))
-            continue
-        ok = bool(value <= limit)
-        out.append(Check(rule, PASS if ok else FAIL, f"{key} = {value:.6g}{u} {'<=' if ok else '>'} limit {limit:g}{u}",
-                         value, limit, unit))
-    if limits.allow_error_events:
-        out.append(Check("error_events", SKIP, "the scenario allows error events"))
-        return out
-    errors = [e for e in (x if isinstance(x, wire.Event) else x[-1] for x in events) if e.severity == vocab.ERROR]
-    if errors:
-        first = errors[0]
-        why = f" ({first.detail})" if first.detail else ""
-        out.append(Check("error_events", FAIL, f"{len(errors)} error event(s); first {first.source}/{first.kind}{why}",
-                         len(errors), 0, "", None, f"{first.source}/{first.kind}"))
-    else:
-        out.append(Check("error_events", PASS, "no error events", 0, 0))
+        limit, value = getattr(limits, field_name), c.metrics.get(key, math.nan)
+        out.append(_metric_limit(rule, field_name, key, unit, limit, value,
+                                 limit is not None and value is not None and bool(value <= limit)))
+    out.append(_guarded("error_events", lambda: _error_events(c, judged("error_events"))))
     return out
+
+
+def _guarded(name: str, rule: Callable[[], Check]) -> Check:
+    """A rule that cannot evaluate this log says so, not hide the others."""
+    try:
+        return rule()
+    except Exception as exc:
+        return Check(name, FAIL, f"could not evaluate: {type(exc).__name__}: {exc}")
 
 
 RULES: dict[str, Callable[[_Ctx], Check]] = {
@@ -571,7 +609,6 @@ RULES: dict[str, Callable[[_Ctx], Check]] = {
     "latency": _latency,
     "observer_settling": _observer_settling,
     "refused": _refused,
-    "ee_rmse": _ee_rmse,
 }
 
 
@@ -586,14 +623,10 @@ def check_log(log: RunLog, rules: Rules | None = None, *, scenario: Scenario | N
     ctx = _Ctx(log, robot, scenario, rules, metrics, t0)
     out = []
     for name, fn in RULES.items():
-        if name in rules.skip:
-            out.append(Check(name, SKIP, "skipped by the rules"))
-            continue
-        try:
-            out.append(fn(ctx))
-        except Exception as exc:  # a rule that cannot evaluate this log must say so, not hide the others
-            out.append(Check(name, FAIL, f"could not evaluate: {type(exc).__name__}: {exc}"))
-    for chk in limit_checks(metrics, scenario.checks, log.events) + judge_criteria(log, scenario, robot, t0):
+        skipped = name in rules.skip
+        out.append(Check(name, SKIP, "skipped by the rules") if skipped else _guarded(name, lambda fn=fn: fn(ctx)))
+    judge = Judge(log, scenario, robot, t0)  # one series per metric for the limits and the criteria
+    for chk in scenario_limits(ctx, judge) + judge_criteria(log, scenario, robot, t0, judge):
         out.append(Check(chk.name, SKIP, "skipped by the rules") if chk.name in rules.skip else chk)
     return out
 
