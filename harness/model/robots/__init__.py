@@ -190,8 +190,9 @@ def _from_file(key: str, _content: str) -> Robot:
         raise RobotError(f"{rf.file}: MuJoCo refuses the MJCF written from it ({path}): "
                          f"{str(exc).strip().splitlines()[0]}") from None
     robot = _from_model(rf.label, path, m, source=rf.file, notes=imported.notes)
-    check_agreement(imported.tree, imported.format, path, robot.joint_names, robot.q_min, robot.q_max,
-                    robot.dq_max, robot.tau_max)
+    foreign = imported.format.foreign
+    check_agreement(imported.tree, None if foreign is None else (foreign.by, foreign.dynamics), path,
+                    robot.joint_names, robot.q_min, robot.q_max, robot.dq_max, robot.tau_max)
     return robot
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -27,21 +26,21 @@ import pinocchio as pin
 from harness.contract.errors import RobotError
 from harness.model.robots.tree import Tree, lock_value
 
-if TYPE_CHECKING:
-    from harness.model.robots.formats import RobotFormat
-
 Dynamics = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 SAMPLES = 4
 RTOL_M, RTOL_ACC = 1e-6, 1e-5
+ForeignReading = Callable[[Path, Tree, tuple[str, ...]], Dynamics]  # a source file read by a parser not ours
 
 
-def check_agreement(tree: Tree, fmt: RobotFormat, written: Path, joints: tuple[str, ...], q_min: np.ndarray,
-                    q_max: np.ndarray, dq_max: np.ndarray, tau_max: np.ndarray) -> None:
-    """RobotError naming the joint and the two readings that differ, if they do."""
+def check_agreement(tree: Tree, foreign: tuple[str, ForeignReading] | None, written: Path, joints: tuple[str, ...],
+                    q_min: np.ndarray, q_max: np.ndarray, dq_max: np.ndarray, tau_max: np.ndarray) -> None:
+    """RobotError naming the joint and the two readings that differ, if they do. ``foreign``: the parser not ours
+    that reads the source's format (its name, its reading), when there is one (harness.model.robots.formats)."""
     source = Path(tree.source)
     readings: dict[str, Dynamics] = {}
-    if fmt.foreign is not None:
-        readings[f"the source in {fmt.foreign.by}"] = fmt.foreign.dynamics(source, tree, joints)
+    if foreign is not None:
+        by, reading = foreign
+        readings[f"the source in {by}"] = reading(source, tree, joints)
     readings["the written MJCF in MuJoCo"] = mjcf_in_mujoco(written, None, joints)
     readings["the written MJCF in pinocchio"] = _mjcf_in_pinocchio(written, joints)
     _compare(source, readings, q_min, q_max, dq_max, tau_max, joints)

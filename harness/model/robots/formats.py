@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from harness.contract.errors import RobotError
-from harness.model.robots.agree import Dynamics, mjcf_in_mujoco, urdf_in_pinocchio
+from harness.model.robots.agree import ForeignReading, mjcf_in_mujoco, urdf_in_pinocchio
 from harness.model.robots.mjcf_source import read_mjcf
 from harness.model.robots.tree import Tree
 from harness.model.robots.urdf import read_urdf
@@ -28,7 +28,7 @@ class Foreign:
     the dynamics of the driven joints it gives, the others held where the importer locks them."""
 
     by: str
-    dynamics: Callable[[Path, Tree, tuple[str, ...]], Dynamics]
+    dynamics: ForeignReading
 
 
 @dataclass(frozen=True)
