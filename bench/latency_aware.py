@@ -4,7 +4,7 @@ For the 3R arm (100 Hz) and the FR3 (200 Hz), realtime on the MuJoCo plant, inje
 from 0 to half a control period, 2 % of the states dropped, several seeds; the momentum Koopman MPC with
 GESO as its scenario sets it, with ``delay_ms``:
 
-- ``auto`` (the default): the latency it measures during the run (controller.latency);
+- ``auto`` (the default): the latency it measures during the run (controller.blocks.latency);
 - ``0``: no compensation;
 - ``hand``: the injected latency, what a user who knows their network would write.
 

@@ -20,10 +20,10 @@ from typing import ClassVar, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
-from controller.geso import Geso
+from controller.blocks.geso import Geso
+from controller.blocks.mpc import LinearMpc
 from controller.koopman.model import KoopmanModel, ModelFileError, load_model
 from controller.koopman.schedule import choose, operating_points
-from controller.mpc import LinearMpc
 from harness.contract import vocabulary as vocab
 from harness.contract.controllers import ControllerConfig, register_controller
 from harness.contract.reference import JointReference
@@ -55,7 +55,7 @@ class KoopmanMpcSettings(ControllerConfig):
     joint_limits: bool = Field(True, description="constrain the predicted joint positions to the robot's limits")
     delay_ms: float | Literal["auto"] = Field("auto", description="plan from the state predicted this far ahead "
                                               "with the input in force: the state->torque latency, ms; auto: as "
-                                              "measured during the run (controller.latency), 0 until measured")
+                                              "measured during the run (controller.blocks.latency), 0 until measured")
     limit_stride: int = Field(5, ge=1, description="bound the predicted joint positions every this many steps")
     eps: float = Field(1e-6, gt=0, description="solver tolerance (absolute and relative)")
     max_iter: int = Field(50, ge=1)

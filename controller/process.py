@@ -10,8 +10,8 @@ import sys
 import threading
 import time
 
+from controller.blocks.latency import LatencyMeter
 from controller.factory import make_controller
-from controller.latency import LatencyMeter
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import NOT_MADE

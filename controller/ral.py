@@ -6,9 +6,9 @@ Each step, with x = [q, dq] (the model is an explicit-state one: NLK's kind, tra
 data by ``hil active``):
 
     u_mpc = the koopman_mpc controller's plan[0] with its own observer off (it plans on the nominal model)
-    f_hat = the ESO's lumped acceleration (controller/neso.py), from q_k
+    f_hat = the ESO's lumped acceleration (controller/blocks/neso.py), from q_k
     u_c   = -G(q) f_hat,  G = M(q) ("inertia", default) or (B_dq / dt)^+ ("model")
-    u     = the saturation filter (controller/saturation.py) of u_mpc + u_c: torque limits and a rate limit
+    u     = the saturation filter (controller/blocks/saturation.py) of u_mpc + u_c: torque limits and a rate limit
     then the ESO takes the known velocity increment for the torque actually applied:
         dv = the model's drift (C A z)_dq - dq  +  dt G^-1 u
     (G^-1 = M(q)^-1 or B_dq / dt: the input channel whose inverse the compensation is)
@@ -24,10 +24,10 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from controller.blocks.neso import NonlinearEso
+from controller.blocks.saturation import SaturationFilter
 from controller.koopman.model import ModelFileError, load_model
 from controller.koopman_mpc import KoopmanMpcConfig, KoopmanMpcController, KoopmanMpcSettings, StepInfo
-from controller.neso import NonlinearEso
-from controller.saturation import SaturationFilter
 from harness.contract.controllers import register_controller
 from harness.contract.reference import JointReference
 from harness.model.dynamics import PinRobot, mass_matrix, pin_robot

@@ -184,7 +184,7 @@ def test_a_torque_reference_removes_the_offset_that_r_u_squared_leaves():
     # a unit mass on a line under a constant 5 N pull back (a "gravity" the input must hold), at rest on its
     # reference: with r |u|^2 the cheapest plan gives up position to spend less force; with the force the
     # reference needs as u_ref, holding still is free and the plan holds exactly 5 N
-    from controller.mpc import LinearMpc
+    from controller.blocks.mpc import LinearMpc
 
     dt = 0.01
     A = np.array([[1.0, dt, 0.0], [0.0, 1.0, -5.0 * dt], [0.0, 0.0, 1.0]])  # z = [x, v, 1]: the pull is in A

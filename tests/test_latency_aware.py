@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from controller.latency import WINDOW, LatencyMeter
+from controller.blocks.latency import WINDOW, LatencyMeter
 from harness.contract import vocabulary as vocab
 from harness.contract.scenario import anchor_files
 from harness.evaluate.metrics import applied_commands
@@ -55,7 +55,7 @@ def test_auto_plans_for_the_latency_the_plant_reports_and_keeps_tracking_where_n
     planned = log.estimates.plan_delay_s
     plan = np.median(planned[-100:])
     assert planned[0] == 0.0 and plan > 0.005  # nothing until measured, then the latency
-    # the meter plans for the floor of the recent reports (controller.latency): between the low tail of what
+    # the meter plans for the floor of the recent reports (controller.blocks.latency): between the low tail of what
     # the plant reported and its median; a comparison with the median alone failed on a loaded machine (plan
     # 6.27 ms, reports p1 / p5 / p50 6.15 / 6.34 / 7.05 ms)
     assert low - 0.2e-3 <= plan <= typical, (plan, low, typical)

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import yaml
 
+from controller.blocks.neso import NonlinearEso, fal
+from controller.blocks.saturation import SaturationFilter
 from controller.koopman.active import Candidate, candidate_from_scenario, disagreement, select
 from controller.koopman.linearized import linearized_model
 from controller.koopman.model import KoopmanModel, save_model
-from controller.neso import NonlinearEso, fal
-from controller.saturation import SaturationFilter
 from harness.contract import vocabulary as vocab
 from harness.contract.paths import Hypotrochoid
 from harness.log.reader import read_log

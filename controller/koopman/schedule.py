@@ -1,7 +1,7 @@
 """Operating points of a pose-scheduled model: the few poses along a reference its MPC is built at.
 
 A scheduled momentum model's A changes with the pose (its q rows are q+ = q + dt M(q)^-1 p). The condensed
-MPC (controller.mpc.LinearMpc) takes about 20 ms to build (measured: 19 ms for 6 joints, N = 38, S = 20, with
+MPC (controller.blocks.mpc.LinearMpc) takes about 20 ms to build (measured: 19 ms for 6 joints, N = 38, S = 20, with
 another job on the machine), more than a control period, so it is built before the
 run at operating points: poses of the reference whose inverse inertia differs from every point already kept by
 more than ``TOLERANCE`` on some joint. Each step then plans with the point nearest the measured pose, and stays

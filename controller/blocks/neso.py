@@ -25,7 +25,7 @@ incremental gain near zero (the chattering the paper attributes to RAL, "when pa
 base controller"). With two extended states (order 4) a ramp in f is tracked without lag; order 3 (one
 extended state) leaves a lag proportional to its slope.
 
-Discretised by forward Euler over the control period (as controller/geso.py is), with the model's own
+Discretised by forward Euler over the control period (as controller/blocks/geso.py is), with the model's own
 velocity increment over the step standing in for dt a_known. The linear part's discrete poles are
 then 1 - omega dt (0.7 at 100 Hz with omega = 30).
 """
