@@ -13,6 +13,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from controller.base import Controller
 from harness.contract.controllers import ControllerConfig, register_controller
 from harness.model.dynamics import PinRobot, mass_matrix, nonlinear_effects, pin_robot
 
@@ -26,7 +27,7 @@ class ComputedTorqueConfig(ControllerConfig):
 
 
 @register_controller(ComputedTorqueConfig)
-class ComputedTorqueController:
+class ComputedTorqueController(Controller):
     @classmethod
     def from_config(cls, config: ComputedTorqueConfig, robot, *, dt: float, seed: int, ref=None) -> "ComputedTorqueController":
         return cls(config, pin_robot(robot))

@@ -26,6 +26,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, model_validator
 
+from controller.base import Controller
 from harness.contract.controllers import ControllerConfig, register_controller
 from harness.model.dynamics import PinRobot, gravity, mass_matrix, nonlinear_effects, pin_robot
 
@@ -86,7 +87,7 @@ def constant_inertia(pr: PinRobot, lo: np.ndarray, hi: np.ndarray, samples: int 
 
 
 @register_controller(ExcitationConfig)
-class ExcitationController:
+class ExcitationController(Controller):
     @classmethod
     def from_config(cls, config: ExcitationConfig, robot, *, dt: float, seed: int, ref=None) -> "ExcitationController":
         return cls(config, pin_robot(robot), dt, seed)
@@ -159,7 +160,7 @@ class ExcitationController:
 
 
 @register_controller(ZeroTorqueConfig)
-class ZeroTorqueController:
+class ZeroTorqueController(Controller):
     """Passive motion: the command is zero on every joint, every step."""
 
     @classmethod

@@ -16,6 +16,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from controller.base import Controller
 from harness.contract.controllers import ControllerConfig, register_controller
 from harness.contract.errors import ConfigError
 from harness.model.dynamics import PinRobot, gravity, mass_matrix, pin_robot
@@ -45,7 +46,7 @@ class JointImpedanceConfig(ControllerConfig):
 
 
 @register_controller(JointImpedanceConfig)
-class JointImpedanceController:
+class JointImpedanceController(Controller):
     @classmethod
     def from_config(cls, config: JointImpedanceConfig, robot, *, dt: float, seed: int,
                     ref=None) -> "JointImpedanceController":

@@ -14,12 +14,12 @@ measured pose.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
 
+from controller.base import Controller, StepInfo
 from controller.blocks.geso import Geso
 from controller.blocks.mpc import LinearMpc
 from controller.koopman.model import KoopmanModel, ModelFileError, load_model
@@ -157,16 +157,8 @@ def auto_weights(model: KoopmanModel, q_weight: float, dt: float, A: np.ndarray 
 MAX_DELAY_STEPS = 2.0  # beyond two control periods the loop is broken (the watchdog's business), not one to plan through
 
 
-@dataclass
-class StepInfo:
-    disturbance: np.ndarray  # d_hat, in x coordinates per second (for the momentum model's p rows: Nm)
-    predicted_state: np.ndarray  # x_{k+1} as the MPC's model predicts it
-    solve_time_s: float
-    solver_status: str
-
-
 @register_controller(KoopmanMpcConfig)
-class KoopmanMpcController:
+class KoopmanMpcController(Controller):
     # a subclass whose prediction has a known per-step term (KGP's GP mean) sets this and _plan_offsets
     OFFSETS: ClassVar[bool] = False
 
@@ -224,7 +216,6 @@ class KoopmanMpcController:
         # auto: the controller process sets plan_delay_s before each step from the measured latency
         self.latency_aware = spec.delay_ms == "auto"
         self.plan_delay_s = 0.0 if self.latency_aware else spec.delay_ms / 1e3
-        self.events: list[tuple[str, str, str]] = []
 
     def _plan_at(self, A: np.ndarray) -> tuple[np.ndarray, LinearMpc, dict]:
         """The MPC on the model with this A (its own at a pose, for a scheduled model), with its weights."""

@@ -10,17 +10,19 @@ import sys
 import threading
 import time
 
+from controller.base import Controller
 from controller.blocks.latency import LatencyMeter
 from controller.factory import make_controller
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import NOT_MADE
+from harness.contract.reference import JointReference
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
 from harness.transport.node import Node, commands_in_batches_argument, parse_node_command
 
 
-def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None, plan_delay_s: float | None = None
+def respond(ctrl: Controller, ref: JointReference, seq: int, st: wire.JointState, stamp_ns: int | None, plan_delay_s: float | None = None
             ) -> tuple[wire.TorqueCommand, wire.Reference, wire.Estimate | None]:
     """The answer to state number ``seq``: the command, the reference it tracked, the controller's internals.
 
@@ -30,14 +32,14 @@ def respond(ctrl, ref, seq: int, st: wire.JointState, stamp_ns: int | None, plan
     true: its ``plan_delay_s`` is set before the step); None leaves the controller's own.
     """
     k = min(seq, len(ref.t) - 1)  # state k is sampled at the k-th control instant in both clocks
-    if plan_delay_s is not None and getattr(ctrl, "latency_aware", False):
+    if plan_delay_s is not None and ctrl.latency_aware:
         ctrl.plan_delay_s = plan_delay_s
     tau = ctrl.step(st.position, st.velocity, ref.q[k], ref.dq[k], ref.ddq[k], k=k)
     stamp = st.stamp_ns if stamp_ns is None else stamp_ns
-    info = getattr(ctrl, "info", None)
+    info = ctrl.info
     estimate = None if info is None else wire.Estimate(stamp, seq, info.disturbance, info.predicted_state,
                                                        info.solve_time_s, info.solver_status,
-                                                       plan_delay_s=getattr(ctrl, "plan_delay_s", 0.0))
+                                                       plan_delay_s=ctrl.plan_delay_s)
     return (wire.TorqueCommand(stamp, seq, tau),
             wire.Reference(st.stamp_ns, seq, ref.q[k], ref.dq[k], ref.ddq[k], ref.ee[k]), estimate)
 
@@ -84,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         node.publish(wire.REFERENCE, reference, record_only=True)
         if estimate is not None:
             node.publish(wire.ESTIMATE, estimate, record_only=True)
-        events = getattr(ctrl, "events", None)
+        events = ctrl.events
         while events:
             kind, severity, detail = events.pop(0)
             node.event(kind, command.stamp_ns, severity, detail)

@@ -24,10 +24,11 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from controller.base import Controller, StepInfo
 from controller.blocks.neso import NonlinearEso
 from controller.blocks.saturation import SaturationFilter
 from controller.koopman.model import ModelFileError, load_model
-from controller.koopman_mpc import KoopmanMpcConfig, KoopmanMpcController, KoopmanMpcSettings, StepInfo
+from controller.koopman_mpc import KoopmanMpcConfig, KoopmanMpcController, KoopmanMpcSettings
 from harness.contract.controllers import register_controller
 from harness.contract.reference import JointReference
 from harness.model.dynamics import PinRobot, mass_matrix, pin_robot
@@ -66,7 +67,7 @@ def _mpc_config(spec: RalConfig) -> KoopmanMpcConfig:
 
 
 @register_controller(RalConfig)
-class RalController:
+class RalController(Controller):
     @classmethod
     def from_config(cls, config: RalConfig, robot, *, dt: float, seed: int,
                     ref: JointReference | None = None) -> "RalController":
