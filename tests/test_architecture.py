@@ -1,8 +1,8 @@
 """The layering of docs/architecture.md, checked on the source: who may import whom, no cycles, a light contract.
 
-Imports are read with ``ast`` from every module of the four packages, function-level ones included
-(a lazy import is still a dependency); imports under ``if TYPE_CHECKING:`` are type names only and
-do not count.
+Imports are read with ``ast`` from every module of the four packages, the bench scripts and the examples,
+function-level ones included (a lazy import is still a dependency); imports under ``if TYPE_CHECKING:`` are
+type names only and do not count.
 """
 
 from __future__ import annotations
@@ -10,12 +10,20 @@ from __future__ import annotations
 import ast
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("harness", "controller", "plant_sim", "fr3_bridge")
+
+# Code outside the packages, named in the graph by its folder: a bench script runs as `python bench/x.py`
+# (its folder on its path: `import loop` is bench.loop), the plug-in example is a package installed beside the
+# harness (`import hil_example_pd` from anywhere), the foreign controller a script of its own.
+SCRIPT_ROOTS = {"bench": ROOT / "bench", "examples.plugin_controller": ROOT / "examples" / "plugin_controller",
+                "examples.foreign_controller": ROOT / "examples" / "foreign_controller"}
+INSTALLED = ("examples.plugin_controller",)  # importable by every module, not only its own folder's
 
 # what each part may import from the project (besides itself); the table in docs/architecture.md
 ALLOWED: dict[str, set[str]] = {
@@ -28,14 +36,33 @@ ALLOWED: dict[str, set[str]] = {
     "harness.run": {"harness.contract", "harness.model", "harness.transport", "harness.log", "harness.evaluate",
                     "harness.present"},
     "harness.cli": {"harness", "controller"},
-    "controller": {"harness.contract", "harness.model", "harness.transport", "harness.log"},
+    "controller": {"harness.contract", "harness.model", "harness.transport", "harness.log", "controller.blocks"},
+    "controller.blocks": {"harness.contract", "harness.model"},
     "plant_sim": {"harness.contract", "harness.model", "harness.transport"},
     "fr3_bridge": {"harness.contract", "harness.model", "harness.transport"},
+    # a bench script measures anything of the project; nothing but a bench script imports one
+    "bench": set(PACKAGES),
+    # the examples are what a user writes: the plug-in only what docs/architecture.md offers a controller
+    # package, the foreign controller nothing of the project (it speaks docs/wire.md)
+    "examples.plugin_controller": {"harness.contract", "harness.model", "controller.base"},
+    "examples.foreign_controller": set(),
 }
 
 
-def _module_name(path: Path) -> str:
-    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+def _sources() -> dict[str, tuple[Path, str]]:
+    """Every module as its name in the graph -> (file, the script root it runs from, "" for the packages)."""
+    out = {}
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            out[_dotted(path.relative_to(ROOT))] = (path, "")
+    for prefix, folder in SCRIPT_ROOTS.items():
+        for path in sorted(folder.rglob("*.py")):
+            out[f"{prefix}.{_dotted(path.relative_to(folder))}"] = (path, prefix)
+    return out
+
+
+def _dotted(rel: Path) -> str:
+    parts = list(rel.with_suffix("").parts)
     if parts[-1] == "__init__":
         parts.pop()
     return ".".join(parts)
@@ -46,10 +73,12 @@ def _is_type_checking(node: ast.If) -> bool:
     return (isinstance(t, ast.Name) and t.id == "TYPE_CHECKING") or (isinstance(t, ast.Attribute) and t.attr == "TYPE_CHECKING")
 
 
-def _imports(tree: ast.AST, modules: set[str]) -> set[str]:
-    """Modules imported; ``from pkg import sub`` names ``pkg.sub`` when that is a module (importing a
-    submodule initialises its package anyway: that edge is not a dependency of ours)."""
+def _imports(tree: ast.AST, module: str, is_package: bool, resolve: Callable[[str], str | None]) -> set[str]:
+    """Project modules imported (``resolve``: an import name -> the module in the graph, or None);
+    ``from pkg import sub`` names ``pkg.sub`` when that is a module (importing a submodule initialises its
+    package anyway: that edge is not a dependency of ours)."""
     out: set[str] = set()
+    package = module if is_package else module.rpartition(".")[0]
 
     def visit(node: ast.AST) -> None:
         if isinstance(node, ast.If) and _is_type_checking(node):
@@ -57,12 +86,18 @@ def _imports(tree: ast.AST, modules: set[str]) -> set[str]:
                 visit(child)
             return
         if isinstance(node, ast.Import):
-            out.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            subs = {f"{node.module}.{a.name}" for a in node.names} & modules
+            out.update(filter(None, (resolve(a.name) for a in node.names)))
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative: from the module's own package, whose names are the graph's already
+                parts = package.split(".")
+                target = ".".join(parts[: len(parts) - node.level + 1] + ([node.module] if node.module else []))
+                find = _known
+            else:
+                target, find = node.module, resolve
+            subs = {s for s in (find(f"{target}.{a.name}") for a in node.names) if s is not None}
             out.update(subs)
             if len(subs) < len(node.names):  # some names are attributes of the module itself
-                out.add(node.module)
+                out.update(filter(None, [find(target)]))
         for child in ast.iter_child_nodes(node):
             visit(child)
 
@@ -70,17 +105,30 @@ def _imports(tree: ast.AST, modules: set[str]) -> set[str]:
     return out
 
 
+def _known(name: str) -> str | None:
+    return name if name in SOURCES else None
+
+
+def _resolver(root: str) -> Callable[[str], str | None]:
+    """Import names as the graph's modules, for a module that runs from ``root``: the packages and anything by
+    its full name, then its own folder's scripts, then the installed example package."""
+    prefixes = [p for p in (root, *INSTALLED) if p]
+
+    def resolve(name: str) -> str | None:
+        return next(filter(None, (_known(c) for c in (name, *(f"{p}.{name}" for p in prefixes)))), None)
+
+    return resolve
+
+
 def _graph() -> dict[str, set[str]]:
-    files = [p for pkg in PACKAGES for p in sorted((ROOT / pkg).rglob("*.py"))]
-    modules = {_module_name(p): p for p in files}
     graph = {}
-    for name, path in modules.items():
-        deps = _imports(ast.parse(path.read_text(), str(path)), set(modules))
-        # keep imports of project modules; `from pkg import name` counts only when name is a module
-        graph[name] = {d for d in deps if d in modules and d != name}
+    for name, (path, root) in SOURCES.items():
+        deps = _imports(ast.parse(path.read_text(), str(path)), name, path.name == "__init__.py", _resolver(root))
+        graph[name] = deps - {name}
     return graph
 
 
+SOURCES = _sources()
 GRAPH = _graph()
 
 
@@ -102,8 +150,8 @@ def test_each_part_imports_only_what_its_layer_allows(part):
         if _part(m) != part:
             continue
         for d in deps:
-            dp = _part(d)
-            ok = dp == part or any(dp == a or dp.startswith(a + ".") for a in ALLOWED[part])
+            # an allowance may be finer than a part: the plug-in example may import controller.base, not the kinds
+            ok = _part(d) == part or any(d == a or d.startswith(a + ".") for a in ALLOWED[part])
             if not ok:
                 bad.append(f"{m} imports {d}")
     assert not bad, "\n".join(bad)
@@ -161,6 +209,10 @@ def test_the_graph_is_read_at_all():
     # the rules above pass vacuously on an empty graph: make sure known edges are there
     assert "harness.contract.wire" in GRAPH["harness.transport.node"]
     assert "controller.factory" in GRAPH["controller.process"]
+    assert "controller.blocks.mpc" in GRAPH["controller.koopman_mpc"]
+    assert "bench.loop" in GRAPH["bench.suite"]  # `from loop import ...`, run from bench/
+    assert "controller.process" in GRAPH["bench.loop"]
+    assert "controller.base" in GRAPH["examples.plugin_controller.hil_example_pd"]
     assert any(d.startswith("controller") for d in GRAPH["harness.cli.tools"])
 
 
