@@ -77,3 +77,27 @@ def test_a_kind_loads_its_own_module_even_when_another_plug_in_is_broken(tmp_pat
     assert controllers.registration("fake_kind").implementation.__name__ == "Fake"
     with pytest.raises(ModuleNotFoundError):  # listing every kind still imports every plug-in
         controllers.controller_kinds()
+
+
+def test_a_kind_whose_class_builds_something_else_than_a_controller_is_refused_by_name(monkeypatch):
+    from typing import Literal
+
+    from controller.factory import make_controller
+    from harness.contract import controllers
+
+    monkeypatch.setattr(controllers, "_REGISTRY", dict(controllers._REGISTRY))
+
+    class DuckConfig(controllers.ControllerConfig):
+        kind: Literal["duck_kind"] = "duck_kind"
+
+    @controllers.register_controller(DuckConfig)
+    class Duck:  # has a step, but is no controller.base.Controller: the process reads info, events, latency_aware
+        @classmethod
+        def from_config(cls, config, robot, **_kw):
+            return cls()
+
+        def step(self, q, dq, q_ref, dq_ref, ddq_ref, k=0):
+            return q
+
+    with pytest.raises(TypeError, match=r"kind 'duck_kind': .*Duck\.from_config made a Duck, not a controller\.base\.Controller"):
+        make_controller(DuckConfig(), load_robot("serial_3r"))
