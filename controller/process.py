@@ -22,8 +22,8 @@ from harness.model.robots import load_robot
 from harness.transport.node import Node, commands_in_batches_argument, parse_node_command
 
 
-def respond(ctrl: Controller, ref: JointReference, seq: int, st: wire.JointState, stamp_ns: int | None, plan_delay_s: float | None = None
-            ) -> tuple[wire.TorqueCommand, wire.Reference, wire.Estimate | None]:
+def respond(ctrl: Controller, ref: JointReference, seq: int, st: wire.JointState, stamp_ns: int | None,
+            plan_delay_s: float | None = None) -> tuple[wire.TorqueCommand, wire.Reference, wire.Estimate | None]:
     """The answer to state number ``seq``: the command, the reference it tracked, the controller's internals.
 
     ``stamp_ns`` None stamps the command with the state's own stamp (lockstep:

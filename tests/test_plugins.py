@@ -99,5 +99,6 @@ def test_a_kind_whose_class_builds_something_else_than_a_controller_is_refused_b
         def step(self, q, dq, q_ref, dq_ref, ddq_ref, k=0):
             return q
 
-    with pytest.raises(TypeError, match=r"kind 'duck_kind': .*Duck\.from_config made a Duck, not a controller\.base\.Controller"):
+    says = r"kind 'duck_kind': .*Duck\.from_config made a Duck, not a controller\.base\.Controller"
+    with pytest.raises(TypeError, match=says):
         make_controller(DuckConfig(), load_robot("serial_3r"))
