@@ -31,6 +31,7 @@ ALLOWED: dict[str, set[str]] = {
     "harness.model": {"harness.contract"},
     "harness.transport": {"harness.contract"},
     "harness.log": {"harness.contract", "harness.transport"},
+    "harness.plant": {"harness.contract", "harness.model", "harness.transport"},
     "harness.evaluate": {"harness.contract", "harness.model", "harness.log"},
     "harness.present": {"harness.contract", "harness.model", "harness.log", "harness.evaluate"},
     "harness.run": {"harness.contract", "harness.model", "harness.transport", "harness.log", "harness.evaluate",
@@ -38,8 +39,8 @@ ALLOWED: dict[str, set[str]] = {
     "harness.cli": {"harness", "controller"},
     "controller": {"harness.contract", "harness.model", "harness.transport", "harness.log", "controller.blocks"},
     "controller.blocks": {"harness.contract", "harness.model"},
-    "plant_sim": {"harness.contract", "harness.model", "harness.transport"},
-    "fr3_bridge": {"harness.contract", "harness.model", "harness.transport"},
+    "plant_sim": {"harness.contract", "harness.model", "harness.transport", "harness.plant"},
+    "fr3_bridge": {"harness.contract", "harness.model", "harness.transport", "harness.plant"},
     # a bench script measures anything of the project; nothing but a bench script imports one
     "bench": set(PACKAGES),
     # the examples are what a user writes: the plug-in only what docs/architecture.md offers a controller

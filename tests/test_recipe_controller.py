@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from _recipe import DOC, apply, env_for, recipe, source_copy
+from _recipe import apply, env_for, recipe, section, source_copy
 from conftest import ROOT
 from harness.contract.controllers import ENTRY_POINT_GROUP
 from harness.log.reader import read_log
@@ -25,9 +25,7 @@ KP, KD = 40.0, 2.0
 
 def _pyproject_block() -> dict:
     """The recipe's ```toml pyproject.toml block, parsed (the lines it adds to the project's pyproject)."""
-    m = re.search(rf"^### How to add {TITLE}\n(.*?)(?=^#{{1,3}} |\Z)", DOC.read_text(), re.M | re.S)
-    assert m, f"docs/architecture.md has no section '### How to add {TITLE}'"
-    block = re.search(r"^```toml pyproject\.toml\n(.*?)^```\n", m.group(1), re.M | re.S)
+    block = re.search(r"^```toml pyproject\.toml\n(.*?)^```\n", section(TITLE), re.M | re.S)
     assert block, "the recipe shows no pyproject.toml block"
     return tomllib.loads(block.group(1))
 

@@ -33,6 +33,7 @@ from harness.contract.errors import ScenarioError
 from harness.contract.files import parse_yaml, read_user_text
 from harness.contract.paths import PathSpec
 from harness.contract.percent import Percent, check_share, share_of
+from harness.contract.plants import PLANTS
 from harness.contract.robot_file import RobotFile, RobotSpec, anchor_robot, robot_label
 from harness.contract.strict import MAX_WAIT_MS, MAX_WAIT_S, Strict
 
@@ -361,12 +362,28 @@ class SensorDelay(_Disturbance):
     delay_s: float = Field(..., gt=0, le=1.0, description="s, rounded to whole physics steps (at most 1 s)")
 
 
-SENSOR_FAULTS = (SensorNoise, SensorBias, SensorDrift, SensorStuck, EncoderQuantization, SensorDelay)
+DISTURBANCES = (
+    # every kind a scenario's disturbances may hold, one a line: the arm's, then the measurement's. Each has
+    # its effect, what it does to the plant and to the feasibility check, in harness.model.faults
+    ActuatorFault,
+    TorqueLimit,
+    DeadJoint,
+    TorqueRipple,
+    Backlash,
+    JointTorque,
+    EndEffectorForce,
+    Payload,
+    JointDamping,
+    CoulombFriction,
+    SensorNoise,
+    SensorBias,
+    SensorDrift,
+    SensorStuck,
+    EncoderQuantization,
+    SensorDelay,
+)
 
-DisturbanceSpec = Annotated[Union[ActuatorFault, TorqueLimit, DeadJoint, TorqueRipple, Backlash, JointTorque,
-                                  EndEffectorForce, Payload, JointDamping, CoulombFriction, SensorNoise, SensorBias,
-                                  SensorDrift, SensorStuck, EncoderQuantization, SensorDelay],
-                            Field(discriminator="kind")]
+DisturbanceSpec = Annotated[Union[DISTURBANCES], Field(discriminator="kind")]
 
 
 # ---------------------------------------------------------------- jitter
@@ -488,7 +505,7 @@ class Scenario(Strict):
     description: str = ""
     robot: RobotSpec = Field("serial_3r", description="a built-in arm's name, a URDF/MJCF/robot-mapping file, or "
                              "a mapping {file, ee_frame, joints, q_home, tau_rate_max, limits} (harness.contract.robot_file)")
-    plant: Literal["sim", "fr3"] = "sim"
+    plant: Literal[tuple(PLANTS)] = "sim"  # type: ignore[valid-type]  # harness.contract.plants
     clock: Literal["lockstep", "realtime"] = "lockstep"
     duration_s: float = Field(10.0, gt=0, le=3600)
     control_rate_hz: float = Field(100.0, gt=0, le=1000)
@@ -602,9 +619,9 @@ class Scenario(Strict):
     @property
     def records_in_batches(self) -> bool:
         """Whether the run's processes send the records only the log needs in batches (docs/wire.md,
-        "Records in batches"): lockstep on the sim plant. The runner's recorder, the plant and the controller
-        all go by this."""
-        return self.clock == "lockstep" and self.plant == "sim"
+        "Records in batches"): lockstep on a plant that sends them (the sim). The runner's recorder, the plant
+        and the controller all go by this."""
+        return self.clock == "lockstep" and PLANTS[self.plant].batches
 
     @property
     def commands_in_batches(self) -> bool:
@@ -621,7 +638,7 @@ def _check_sized_by_robot(sc: Scenario, r: RobotFacts) -> None:
             v = getattr(d, name, None)
             if isinstance(v, list) and len(v) != r.nq:
                 raise ValueError(f"disturbances.{i}.{name} has {len(v)} values; robot {sc.robot_label} has {r.nq} joints")
-        if isinstance(d, (SensorStuck, DeadJoint)) and any(not 0 <= j < r.nq for j in d.joints):
+        if any(not 0 <= j < r.nq for j in getattr(d, "joints", ())):  # joint indices, whatever the kind
             raise ValueError(f"disturbances.{i}.joints {d.joints}: robot {sc.robot_label} has joints 0..{r.nq - 1}")
         if isinstance(d.onset_when, JointSpeed) and d.onset_when.joint >= r.nq:
             raise ValueError(f"disturbances.{i}.onset_when.joint {d.onset_when.joint}: robot {sc.robot_label} has "
