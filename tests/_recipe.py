@@ -31,25 +31,30 @@ class Block:
 
 def recipe(title: str) -> list[Block]:
     """The code blocks of the section ``### How to add <title>``, in order."""
-    section: list[str] | None = None
+    blocks = [Block(f, b.strip() if b else None, code) for f, b, code in _FENCE.findall(section(title))]
+    if not blocks:
+        raise AssertionError(f"the recipe '{title}' has no ```python <file> blocks")
+    return blocks
+
+
+def section(title: str) -> str:
+    """The text of the section ``### How to add <title>``, up to the next heading outside a code block."""
+    lines: list[str] | None = None
     fenced = False
     for line in DOC.read_text().splitlines(keepends=True):
         if line.startswith("```"):
             fenced = not fenced
         elif not fenced and re.match(r"#{1,3} ", line):  # a heading (a line of code may start with # too)
-            if section is not None:
+            if lines is not None:
                 break
             if line.rstrip("\n") == f"### How to add {title}":
-                section = []
+                lines = []
                 continue
-        if section is not None:
-            section.append(line)
-    if section is None:
+        if lines is not None:
+            lines.append(line)
+    if lines is None:
         raise AssertionError(f"docs/architecture.md has no section '### How to add {title}'")
-    blocks = [Block(f, b.strip() if b else None, code) for f, b, code in _FENCE.findall("".join(section))]
-    if not blocks:
-        raise AssertionError(f"the recipe '{title}' has no ```python <file> blocks")
-    return blocks
+    return "".join(lines)
 
 
 def source_copy(dest: Path) -> Path:
