@@ -17,6 +17,7 @@ from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import NOT_MADE
 from harness.contract.reference import JointReference
+from harness.contract.vocabulary import Clock
 from harness.model.reference import load_reference
 from harness.model.robots import load_robot
 from harness.transport.node import Node, commands_in_batches_argument, parse_node_command
@@ -52,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     ctrl = make_controller(scenario.controller, robot, dt=1.0 / scenario.control_rate_hz, seed=scenario.seed, ref=ref)
     node = Node(vocab.CONTROLLER, args.ns, args.port, args.zenoh_config, args.listen_port, tuple(args.connect_port),
                 key=args.run_key)
-    lockstep = scenario.clock == "lockstep"
+    lockstep = scenario.clock == Clock.LOCKSTEP
     if scenario.records_in_batches:
         node.record_in_batches(wire.lockstep_heard_live(args.commands_in_batches))
     # held while a state is answered: the session must not close between the command and its reference

@@ -46,6 +46,7 @@ from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.robot_file import Payload, builtin_base, payload_of
 from harness.contract.scenario import Scenario
+from harness.contract.vocabulary import Clock
 from harness.model.dynamics import pin_robot
 from harness.model.robots import load_robot, payload_inertia
 from harness.plant.lifecycle import NotMade, PlantProcess, serve
@@ -500,7 +501,7 @@ class BridgePlant(PlantProcess):
     def accepts(cls, scenario: Scenario) -> None:
         # the FR3, or the FR3 with its drives measured (a robot file over fr3): the controller's model may know
         # them; the bridge's gravity is what the FCI compensates, the arm's and the file's payload (configure_load)
-        if builtin_base(scenario.robot) != ROBOT or scenario.clock != "realtime":
+        if builtin_base(scenario.robot) != ROBOT or scenario.clock != Clock.REALTIME:
             raise NotMade(f"scenario {scenario.name} needs robot: fr3 (or a robot file over it) and clock: realtime "
                           f"(has {scenario.robot}, {scenario.clock}); a real arm has no lockstep")
 

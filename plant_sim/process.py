@@ -22,6 +22,7 @@ from harness.contract import wire
 from harness.contract.errors import NOT_MADE
 from harness.contract.reference import JointReference
 from harness.contract.scenario import Scenario
+from harness.contract.vocabulary import Clock
 from harness.model.robots import load_robot
 from harness.plant.lifecycle import NotMade, PlantProcess, serve
 from harness.plant.watch import ArmWatch, Stop
@@ -70,7 +71,7 @@ class Plant:
         # lockstep: the puts of applied statuses and refusals wait for the next state to be out (``flush``), so
         # they cross the wire while the controller computes, not between its command and the next state
         self._later: list[tuple] = []
-        lockstep = scenario.clock == "lockstep"
+        lockstep = scenario.clock == Clock.LOCKSTEP
         # lockstep with no latency injected: every command is in force at its state's instant, so the applied
         # statuses tell a controller nothing (its measured latency is 0 either way): for the log only
         # the arm's own command-to-torque delay (its robot file's dynamics block), on every command
@@ -510,7 +511,7 @@ class SimPlant(PlantProcess):
         self.commands: queue.SimpleQueue = queue.SimpleQueue()
         if sc.records_in_batches:
             self.node.record_in_batches()  # the recorder takes the states from batches: each crosses the wire once
-        if sc.clock == "lockstep":
+        if sc.clock == Clock.LOCKSTEP:
             self.node.subscribe(wire.COMMAND, self.commands.put)
         else:
             # stamped on arrival, not at the next 1 kHz tick, so the injected latency starts from the real arrival
@@ -521,11 +522,11 @@ class SimPlant(PlantProcess):
             raise NotMade(self.node.stop_reason or "no start from the runner in time", detail="no start")
 
     def run(self) -> str:
-        return (run_lockstep if self.scenario.clock == "lockstep" else run_realtime)(self.plant, self.commands)
+        return (run_lockstep if self.scenario.clock == Clock.LOCKSTEP else run_realtime)(self.plant, self.commands)
 
     def deactivate(self, outcome: str) -> int:
         plant = self.plant
-        stamp = int(plant.physics.time * 1e9) if self.scenario.clock == "lockstep" else time.time_ns()
+        stamp = int(plant.physics.time * 1e9) if self.scenario.clock == Clock.LOCKSTEP else time.time_ns()
         plant.flush()
         plant.counters.commands_pending = len(plant.pending) + self.commands.qsize()
         return stamp

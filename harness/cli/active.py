@@ -26,6 +26,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
+from harness.contract import vocabulary as vocab
 from harness.contract.errors import PASSED, CollectError, ModelError
 
 ACTIVE_LOG = "active.json"
@@ -62,7 +63,7 @@ def active_learn(robot: str, out: Path, model_out: Path, cfg, *, seed_trajectori
         collect(robot, len(indices), "actuated", out, jobs=jobs, seed=data_seed, steps=steps, rate_hz=rate_hz,
                 say=say, indices=indices)
         man = Manifest.load(out)
-        return {t.index for t in man.trajectories if t.outcome == "finished"}
+        return {t.index for t in man.trajectories if t.outcome == vocab.FINISHED}
 
     def save() -> None:
         record["seconds"] = round(time.monotonic() - t0, 1)

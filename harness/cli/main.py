@@ -21,6 +21,7 @@ from harness.contract.errors import (
     LogError,
     exit_status,
 )
+from harness.contract.vocabulary import Clock
 
 EPILOG = """examples:
   hil run scenarios/default.yaml                 3R arm, hypotrochoid, lockstep on the MuJoCo plant
@@ -139,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "score it. Exits 1 when a check of the scenario fails, 2 when the run could not be made.")
     r.add_argument("scenario", type=Path, help="scenario YAML file")
     r.add_argument("--plant", choices=sorted(PLANTS), help="override the scenario's plant")
-    r.add_argument("--clock", choices=["lockstep", "realtime"], help="override the scenario's clock")
+    r.add_argument("--clock", choices=[c.value for c in Clock], help="override the scenario's clock")
     r.add_argument("--seed", type=int, help="override the scenario's seed")
     r.add_argument("--out", type=Path, default=Path("runs"), help="folder for run folders (default: runs)")
     r.add_argument("--zenoh-config", action="append", metavar="[NODE=]FILE",

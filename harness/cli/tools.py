@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, Interrupted, LogError, SearchError, SuiteError
+from harness.contract.vocabulary import Clock
 from harness.evaluate.verdict import ERROR
 
 
@@ -210,7 +211,7 @@ def _add_conform(sub) -> None:
                        "these, 2 when the run could not be made.")
     f.add_argument("command", help='the controller\'s command line, e.g. "python my_ctl.py {connect}"')
     f.add_argument("--robot", default="serial_3r")
-    f.add_argument("--clock", choices=["lockstep", "realtime"], default="lockstep")
+    f.add_argument("--clock", choices=[c.value for c in Clock], default=Clock.LOCKSTEP.value)
     f.add_argument("--duration", type=float, default=2.0, help="seconds of run (default 2)")
     f.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the controller to join")
     f.add_argument("--out", type=Path, default=Path("runs"))

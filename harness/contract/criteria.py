@@ -39,13 +39,21 @@ from typing import Literal
 import numpy as np
 from pydantic import Field, PrivateAttr, model_validator
 
+from enum import StrEnum
 from harness.contract.criterion_metrics import METRICS, UNITS
 from harness.contract.strict import MAX_WAIT_S, Strict
 
-Grade = Literal["success", "acceptable", "failure"]
-SUCCESS: Grade = "success"
-ACCEPTABLE: Grade = "acceptable"
-FAILURE: Grade = "failure"
+
+
+class Grade(StrEnum):
+    """A criterion's grade (strings: the logs and reports hold the values)."""
+
+    SUCCESS = "success"
+    ACCEPTABLE = "acceptable"
+    FAILURE = "failure"
+
+
+SUCCESS, ACCEPTABLE, FAILURE = Grade.SUCCESS, Grade.ACCEPTABLE, Grade.FAILURE
 
 # the schema's names of metrics, from the one list of them (harness.contract.criterion_metrics)
 MetricName = Literal[tuple(METRICS)]  # type: ignore[valid-type]

@@ -28,7 +28,7 @@ from harness.contract.controllers import (
     registration,
     validate_controller,
 )
-from harness.contract.criteria import Criterion, earliest_judged
+from harness.contract.criteria import FAILURE, SUCCESS, Criterion, earliest_judged
 from harness.contract.errors import ScenarioError
 from harness.contract.files import parse_yaml, read_user_text
 from harness.contract.paths import PathSpec
@@ -36,6 +36,7 @@ from harness.contract.percent import Percent, check_share, share_of
 from harness.contract.plants import PLANTS
 from harness.contract.robot_file import RobotFile, RobotSpec, anchor_robot, robot_label
 from harness.contract.strict import MAX_WAIT_MS, MAX_WAIT_S, Strict
+from harness.contract.vocabulary import Clock
 
 # ---------------------------------------------------------------- disturbances
 
@@ -527,7 +528,7 @@ class Scenario(Strict):
     robot: RobotSpec = Field("serial_3r", description="a built-in arm's name, a URDF/MJCF/robot-mapping file, or "
                              "a mapping {file, ee_frame, joints, q_home, tau_rate_max, limits} (harness.contract.robot_file)")
     plant: Literal[tuple(PLANTS)] = "sim"  # type: ignore[valid-type]  # harness.contract.plants
-    clock: Literal["lockstep", "realtime"] = "lockstep"
+    clock: Literal[tuple(c.value for c in Clock)] = Clock.LOCKSTEP.value  # type: ignore[valid-type]
     duration_s: float = Field(10.0, gt=0, le=3600)
     control_rate_hz: float = Field(100.0, gt=0, le=1000)
     physics_rate_hz: float = Field(1000.0, gt=0, le=10000)
@@ -642,7 +643,7 @@ class Scenario(Strict):
         """Whether the run's processes send the records only the log needs in batches (docs/wire.md,
         "Records in batches"): lockstep on a plant that sends them (the sim). The runner's recorder, the plant
         and the controller all go by this."""
-        return self.clock == "lockstep" and PLANTS[self.plant].batches
+        return self.clock == Clock.LOCKSTEP and PLANTS[self.plant].batches
 
     @property
     def commands_in_batches(self) -> bool:
@@ -749,9 +750,9 @@ def declared_expectation(path: str | Path) -> str:
     try:
         data = parse_yaml(read_user_text(path, ScenarioError), str(path), ScenarioError)
     except ScenarioError:
-        return "success"
+        return SUCCESS
     v = data.get("expect") if isinstance(data, dict) else None
-    return v if v in ("success", "failure", "error") else "success"
+    return v if v in (SUCCESS, FAILURE, "error") else SUCCESS
 
 
 def declared_repeat(path: str | Path) -> int:

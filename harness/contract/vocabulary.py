@@ -9,7 +9,26 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, field, fields
+from enum import StrEnum
 from typing import Any
+
+
+class Clock(StrEnum):
+    """A run's clock: plant time, each state waiting for its answer, or the wall clock, never waiting."""
+
+    LOCKSTEP = "lockstep"
+    REALTIME = "realtime"
+
+
+class Outcome(StrEnum):
+    """How a run ended: the plant's last word (finished, aborted), a run the harness could not supervise to an
+    end (failed), or one stopped by a signal to the runner (interrupted)."""
+
+    FINISHED = "finished"
+    ABORTED = "aborted"
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
+
 
 # ---------------------------------------------------------------- nodes (Status.node, Event.source)
 
@@ -23,11 +42,11 @@ NODES = (PLANT, CONTROLLER)  # the processes a run starts (the runner is the har
 READY = "ready"  # detail: the peers heard so far, comma-separated
 START = "start"  # runner -> all
 RUNNING = "running"  # plant: a newly applied command (applied_* fields)
-FINISHED = "finished"  # plant: the run's end, detail = FinalStatus JSON
-ABORTED = "aborted"  # plant: ended early, detail = FinalStatus JSON (or the reason, before it could run)
+FINISHED = Outcome.FINISHED  # plant: the run's end, detail = FinalStatus JSON
+ABORTED = Outcome.ABORTED  # plant: ended early, detail = FinalStatus JSON (or the reason, before it could run)
 STOP = "stop"  # runner -> all
 ENDED = (FINISHED, ABORTED)
-INTERRUPTED = "interrupted"  # a run's outcome (never a plant state): stopped by a signal to the runner
+INTERRUPTED = Outcome.INTERRUPTED  # a run's outcome (never a plant state): stopped by a signal to the runner
 REFUSED = "refused"  # a suite job the harness refused to make, as its scenario expects (expect: error)
 
 # ---------------------------------------------------------------- severities (Event.severity)

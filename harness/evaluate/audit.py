@@ -49,6 +49,7 @@ from harness.contract.controllers import file_attachment_name
 from harness.contract.errors import ScenarioError
 from harness.contract.reference import JointReference, read_reference
 from harness.contract.scenario import Scenario, anchor_files, parse_scenario
+from harness.contract.vocabulary import Clock
 from harness.evaluate.checks import check_log
 from harness.evaluate.metrics import compute_metrics
 from harness.evaluate.verdict import FAIL, PASS, SKIP, Check, Verdict
@@ -307,7 +308,7 @@ def _commands(report: AuditReport, log: RunLog, scenario: Scenario, ref: JointRe
     st_of = {s % _U32: i for i, s in enumerate(log.states.seq.tolist())}
     # the latency each step planned for, as logged: a latency-aware controller measured it live
     delay_of = dict(zip((log.estimates.state_seq % _U32).tolist(), log.estimates.plan_delay_s.tolist()))
-    exact = scenario.clock == "lockstep"
+    exact = scenario.clock == Clock.LOCKSTEP
     n, skipped, mismatched, worst, first = 0, 0, 0, 0.0, None
     s = log.states
     for i in np.argsort(cmd.seq, kind="stable"):  # the order the controller answered in

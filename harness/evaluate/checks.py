@@ -66,7 +66,7 @@ from harness.contract.criteria import FAILURE
 from harness.contract.errors import ConfigError
 from harness.contract.scenario import Scenario
 from harness.contract.strict import Strict
-from harness.contract.vocabulary import FinalStatus
+from harness.contract.vocabulary import Clock, FinalStatus
 from harness.evaluate.criteria import Judge, Judged, judge_criteria
 from harness.evaluate.metrics import Metrics, applied_commands, compute_metrics, of_length, usable
 from harness.evaluate.verdict import FAIL, PASS, SKIP, Check
@@ -317,7 +317,7 @@ def _sequence(c: _Ctx) -> Check:
     stop_ns = min(stops) if stops else None
     unanswered = [i for i, s in enumerate(log.states.seq.tolist()) if s % _U32 not in answered
                   and (stop_ns is None or log.states.stamp_ns[i] <= stop_ns)]
-    tail_ok = c.scenario.clock == "realtime"  # the run may end before the newest states are answered
+    tail_ok = c.scenario.clock == Clock.REALTIME  # the run may end before the newest states are answered
     if unanswered and tail_ok:
         n = len(log.states)
         unanswered = [i for i in unanswered if i < n - 5]

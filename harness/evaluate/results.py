@@ -25,7 +25,7 @@ import numpy as np
 
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
-from harness.contract.criteria import FAILURE
+from harness.contract.criteria import FAILURE, SUCCESS
 from harness.contract.scenario import Scenario
 from harness.evaluate.metrics import Metrics, json_safe
 from harness.evaluate.verdict import ERROR, FAIL, PASS, Check, RunVerdict, Verdict, meets, run_verdict
@@ -265,7 +265,7 @@ class JobResult:
     regressions: list[dict] = field(default_factory=list)
     baseline: str = "none"  # compared | new (no baseline entry) | none (no baseline given)
     run_verdict: str = ""  # success | acceptable | failure | error (harness.evaluate.verdict.RunVerdict)
-    expect: str = "success"  # what the scenario expects the run to come to
+    expect: str = SUCCESS  # what the scenario expects the run to come to
     attempts: int = 1  # times the job was started: 2 when a worker died running it and another ran it again
     worker: str = ""  # where it ran: "local", or the name of the Dask worker
     axes: dict = field(default_factory=dict)  # a matrix variant's labels by axis (Job.axes)

@@ -9,17 +9,32 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Iterable, Literal
+from typing import Iterable
 
+from enum import StrEnum
 from harness.contract.criteria import ACCEPTABLE, FAILURE, SUCCESS, Grade
 
-Verdict = Literal["pass", "fail", "skip", "error"]  # error: could not be made (a suite job, an audit step)
-PASS: Verdict = "pass"
-FAIL: Verdict = "fail"
-SKIP: Verdict = "skip"
-ERROR: Verdict = "error"
 
-RunVerdict = Literal["success", "acceptable", "failure", "error"]  # error: the harness failed, not the system under test
+
+class Verdict(StrEnum):
+    """A rule's, a suite job's or an audit step's verdict (strings: the logs and reports hold the values)."""
+
+    PASS = "pass"
+    FAIL = "fail"
+    SKIP = "skip"
+    ERROR = "error"  # could not be made (a suite job, an audit step)
+
+
+PASS, FAIL, SKIP, ERROR = Verdict.PASS, Verdict.FAIL, Verdict.SKIP, Verdict.ERROR
+
+
+class RunVerdict(StrEnum):
+    """A run's verdict: its criteria's grade, or ERROR when the harness failed, not the system under test."""
+
+    SUCCESS = "success"
+    ACCEPTABLE = "acceptable"
+    FAILURE = "failure"
+    ERROR = "error"
 
 
 @dataclass
@@ -53,7 +68,7 @@ class Check:
         return FAILURE
 
     def line(self) -> str:
-        word = (self.grade or "skip").upper() if self.expected else self.verdict.upper()
+        word = (self.grade or SKIP).upper() if self.expected else self.verdict.upper()
         if self.optional and self.verdict == FAIL:
             word += " (optional)"
         head = f"{word:4}  {self.name:18}"
@@ -84,6 +99,6 @@ def run_verdict(checks: Iterable[Check]) -> Grade:
 
 def meets(expect: str, verdict: RunVerdict) -> bool:
     """Whether a run that came to ``verdict`` is what a scenario with ``expect`` asks for."""
-    if expect == "success":
+    if expect == SUCCESS:
         return verdict in (SUCCESS, ACCEPTABLE)
     return verdict == expect

@@ -9,6 +9,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from harness.contract import vocabulary as vocab
 from harness.contract.errors import CollectError
 
 MANIFEST = "collect.json"
@@ -54,4 +55,4 @@ class Manifest:
 
     def finished_logs(self, folder: Path) -> list[tuple[Path, str]]:
         """(log path, trajectory name) of every finished trajectory, in index order."""
-        return [(folder / t.log, f"traj_{t.index:04d}") for t in self.trajectories if t.outcome == "finished" and t.log]
+        return [(folder / t.log, f"traj_{t.index:04d}") for t in self.trajectories if t.outcome == vocab.FINISHED and t.log]

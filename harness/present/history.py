@@ -15,6 +15,7 @@ import shutil
 from pathlib import Path
 
 from harness.contract.errors import SuiteError
+from harness.evaluate.verdict import FAIL, PASS
 
 NIGHTS = 14
 
@@ -64,7 +65,7 @@ def pass_rate(s: dict) -> tuple[int, int]:
     rep = s.get("repeat")
     if isinstance(rep, dict) and isinstance(rep.get("runs"), int) and isinstance(rep.get("passes"), int):
         return rep["passes"], rep["runs"]
-    return int(s.get("verdict") == "pass"), 1
+    return int(s.get("verdict") == PASS), 1
 
 
 def pass_rates(nights: list[dict], sid: str) -> list[tuple[str, int, int] | None]:
@@ -76,7 +77,7 @@ def pass_rates(nights: list[dict], sid: str) -> list[tuple[str, int, int] | None
     return out
 
 
-JUDGED = ("pass", "fail")  # an error is the harness's night, not the scenario's verdict
+JUDGED = (PASS, FAIL)  # an error is the harness's night, not the scenario's verdict
 
 
 def _unchanged(a: dict, b: dict) -> bool:

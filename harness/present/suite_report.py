@@ -18,8 +18,9 @@ import xml.etree.ElementTree as ET
 from dataclasses import asdict
 from pathlib import Path
 
+from harness.contract.criteria import FAILURE, SUCCESS
 from harness.evaluate.results import JobResult, SuiteResult
-from harness.evaluate.verdict import ERROR, FAIL, SKIP
+from harness.evaluate.verdict import ERROR, FAIL, PASS, SKIP
 from harness.present import svg
 from harness.present.history import flaky, pass_rates
 from harness.present.summary import pass_rate_text
@@ -55,7 +56,7 @@ def _verdict(r: JobResult) -> tuple[str, str]:
         return ("FAIL + REGRESSED" if r.regressions else "FAIL"), "fail"
     if r.regressions:
         return "REGRESSED", "fail"
-    if r.expect == "failure":  # failed as it must: not a PASS to the eye (a 190 mm error is no success)
+    if r.expect == FAILURE:  # failed as it must: not a PASS to the eye (a 190 mm error is no success)
         return "XFAIL", "xfail"
     return "PASS", "pass"
 
@@ -89,7 +90,7 @@ def _grade(r: JobResult) -> str:
     """The run's own verdict beside the job's: FAILURE, expected."""
     if not r.run_verdict:
         return ""
-    return html.escape(r.run_verdict.upper() + ("" if r.expect == "success" else f", expected {r.expect}"))
+    return html.escape(r.run_verdict.upper() + ("" if r.expect == SUCCESS else f", expected {r.expect}"))
 
 
 CSS = """
@@ -252,7 +253,7 @@ SPARK_W, SPARK_H, PAD = 240, 54, 6
 
 
 def _night_ok(s: dict) -> bool:
-    return s.get("verdict") == "pass" and not s.get("regressions")
+    return s.get("verdict") == PASS and not s.get("regressions")
 
 
 def _spark(nights: list[dict], sid: str, key: str, scale: float, unit: str) -> str:
@@ -389,7 +390,7 @@ def _job_suite(root: ET.Element, res: SuiteResult, r: JobResult) -> None:
         e.text = "\n".join([r.error, *r.problems]).strip()
         counts["errors"] += 1
     # a scenario that must fail fails its criteria on purpose: its expectation is the test, not each of them
-    must_fail = r.expect == "failure"
+    must_fail = r.expect == FAILURE
     for c in r.checks:
         tc = case(c["name"])
         _properties(tc, {"expected": c.get("expected") or (f"<= {c['limit']:g} {c.get('unit') or ''}".strip()

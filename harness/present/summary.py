@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 from collections import Counter
+from harness.contract.criteria import SUCCESS
 from harness.evaluate.results import RepeatResult, RunResult
+from harness.evaluate.verdict import SKIP
 
 
 def format_summary(r: RunResult) -> str:
     m = r.metrics
     sc = r.scenario
     verdict = "PASS" if r.passed else "FAIL"
-    expect = "" if sc.expect == "success" else f", expected {sc.expect}"
+    expect = "" if sc.expect == SUCCESS else f", expected {sc.expect}"
     lines = [
         f"{verdict}  {sc.name}  ({sc.robot_label}, {sc.plant} plant, {sc.clock}, {sc.duration_s:g} s at {sc.control_rate_hz:g} Hz, "
         f"seed {sc.seed}, controller {sc.controller.kind})",
@@ -28,9 +30,9 @@ def format_summary(r: RunResult) -> str:
     kinds = Counter(f"{e.kind}({e.severity})" for e in r.events)
     lines.append("  events           " + (", ".join(f"{k} x{n}" for k, n in sorted(kinds.items())) or "none"))
     for c in r.checks:
-        if c.verdict != "skip":
+        if c.verdict != SKIP:
             lines.append(f"  check {c.line()}")
-    skipped = [c.name for c in r.checks if c.verdict == "skip"]
+    skipped = [c.name for c in r.checks if c.verdict == SKIP]
     if skipped:
         lines.append(f"  skipped          {', '.join(skipped)} (no limit or no data for them; hil check LOG says why)")
     for p in r.problems:

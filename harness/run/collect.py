@@ -27,6 +27,7 @@ import yaml
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import CollectError
 from harness.contract.robot_file import anchor_robot
+from harness.contract.vocabulary import Clock, Outcome
 from harness.log.manifest import MANIFEST, Manifest, TrajectoryRecord
 from harness.model.robots import load_robot
 
@@ -56,7 +57,7 @@ def trajectory_scenario(robot: str, kind: Kind, index: int, seed: int, steps: in
         "description": f"{kind} excitation data for {robot}, trajectory {index} of data seed {seed}",
         "robot": robot,
         "plant": "sim",
-        "clock": "lockstep",  # plant time: the data do not depend on how busy the machine is
+        "clock": Clock.LOCKSTEP.value,  # plant time: the data do not depend on how busy the machine is
         "duration_s": steps / rate_hz,
         "control_rate_hz": rate_hz,
         "seed": int(seed * 100_003 + index),
@@ -87,7 +88,7 @@ def _run_one(scenario_path: str, runs_dir: str) -> tuple[str | None, str, list[s
             return str(res.log_path), res.outcome, notes  # earlier failed attempts stay on record
         why = "; ".join([*res.problems, *(e.detail for e in res.events if e.severity == vocab.ERROR)])
         notes.append(f"attempt {attempt}: {res.outcome}: {why}")
-    return None, "failed", notes
+    return None, Outcome.FAILED, notes
 
 
 def _manifest(out: Path, fresh: "Manifest") -> "Manifest":
@@ -135,7 +136,7 @@ def _run_all(todo: list[tuple[int, Path, str]], runs: Path, jobs: int, finish: C
             try:
                 res = fut.result()
             except Exception as exc:  # a crashed worker is one failed trajectory, not a lost collection
-                res = (None, "failed", [f"{type(exc).__name__}: {exc}"])
+                res = (None, Outcome.FAILED, [f"{type(exc).__name__}: {exc}"])
             finish(i, p, d, res)
 
 
@@ -169,7 +170,7 @@ def collect(
     (out / "scenarios").mkdir(parents=True, exist_ok=True)
     (out / "runs").mkdir(exist_ok=True)
     man = _manifest(out, Manifest(robot, kind, float(rate_hz), steps, seed, excitation))
-    done = {t.index: t for t in man.trajectories if t.outcome == "finished" and t.log and (out / t.log).exists()}
+    done = {t.index: t for t in man.trajectories if t.outcome == vocab.FINISHED and t.log and (out / t.log).exists()}
     todo = _scenarios_to_run(out, lambda i: trajectory_scenario(robot, kind, i, seed, steps, rate_hz, excitation),
                              wanted, done)
     # 0..K-1 keeps what it asks for (as before); chosen indices keep everything the folder holds
@@ -185,7 +186,7 @@ def collect(
         log, outcome, problems = result
         rel = str(Path(log).resolve().relative_to(out.resolve())) if log else None
         records[i] = TrajectoryRecord(i, str(path.relative_to(out)), digest, rel, outcome, problems)
-        if outcome != "finished":
+        if outcome != vocab.FINISHED:
             failed += 1
             say(f"collect: trajectory {i} {outcome}: {'; '.join(problems)[:300]}")
         elif problems:  # made it on a later attempt: worth seeing, since runs should not fail at all

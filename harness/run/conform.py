@@ -29,6 +29,7 @@ import yaml
 from harness.contract import vocabulary as vocab
 from harness.contract import wire
 from harness.contract.errors import HilError, Interrupted, RunError
+from harness.contract.vocabulary import Clock
 from harness.evaluate.results import RunResult
 from harness.evaluate.verdict import FAIL, PASS, SKIP, Check
 from harness.run.processes import tail
@@ -61,7 +62,7 @@ class Conformance:
         return self.result.log_path if self.result is not None else (self.run_dir / "run.mcap" if self.run_dir else None)
 
 
-def conform(command: str, *, robot: str = "serial_3r", clock: str = "lockstep", duration_s: float = 2.0,
+def conform(command: str, *, robot: str = "serial_3r", clock: str = Clock.LOCKSTEP.value, duration_s: float = 2.0,
             out: str | Path = "runs", timeout_s: float = 60.0, say: Callable[[str], None] = lambda s: None) -> Conformance:
     # imported when a run is made, not when the CLI builds its help from EXIT_CONTRACT
     from harness.contract.robot_file import anchor_robot, robot_label

@@ -29,10 +29,12 @@ from typing import Callable, Protocol
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
 
 from harness.contract import vocabulary as vocab
+from harness.contract.criteria import FAILURE
 from harness.contract.errors import ClusterError, SuiteError
 from harness.contract.files import load_json, load_yaml
 from harness.contract.plants import PLANTS
 from harness.contract.scenario import declared_expectation
+from harness.contract.vocabulary import Clock
 from harness.evaluate.baseline import Baseline, compare, load_baseline, tolerances_from, write_baseline
 from harness.evaluate.results import JobResult, SuiteResult, WorkerResult
 from harness.evaluate.verdict import ERROR, FAIL, PASS, Verdict
@@ -46,7 +48,7 @@ STDERR_TAIL = 40
 
 def job_budget_s(job: Job) -> float:
     """Wall time a job may take before it is killed: the runner's own budget plus start-up slack, per run."""
-    return job.repeat * (job.duration_s * (1.0 if job.clock == "realtime" else 5.0) + 180.0)
+    return job.repeat * (job.duration_s * (1.0 if job.clock == Clock.REALTIME else 5.0) + 180.0)
 
 
 class Workers:
@@ -288,7 +290,7 @@ class Progress:
             self.walls.append(r.wall_s)
             if not r.ok:
                 self.failed += 1
-            what = ("XFAIL" if r.verdict == PASS and r.expect == "failure" else r.verdict.upper()) + (
+            what = ("XFAIL" if r.verdict == PASS and r.expect == FAILURE else r.verdict.upper()) + (
                 f" {r.repeat['passes']}/{r.repeat['runs']}" if r.repeat else "") + (
                 " +REGRESSED" if r.regressions else "") + (f" (attempt {r.attempts}, {r.worker})" if r.attempts > 1 else "")
             first = ""

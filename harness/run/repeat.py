@@ -32,6 +32,7 @@ from pathlib import Path
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import Interrupted
 from harness.contract.scenario import Scenario, load_scenario
+from harness.contract.vocabulary import Clock
 from harness.evaluate.results import RepeatResult
 from harness.log.fingerprint import content_digests
 from harness.model.robots import load_robot
@@ -48,7 +49,7 @@ def repeat_seeds(seed: int, n: int, mode: str) -> list[int]:
 
 def checks_identity(sc: Scenario) -> bool:
     """Whether repeats of ``sc`` must be identical: lockstep on one seed."""
-    return sc.clock == "lockstep" and sc.repeat_seeds == "same"
+    return sc.clock == Clock.LOCKSTEP and sc.repeat_seeds == "same"
 
 
 def run_repeated(path: str | Path, *, repeat: int | None = None, plant: str | None = None, clock: str | None = None,

@@ -35,6 +35,7 @@ from harness.contract.files import read_user_text
 from harness.contract.plants import PLANTS
 from harness.contract.reference import JointReference, reference_bytes
 from harness.contract.scenario import Scenario, load_scenario
+from harness.contract.vocabulary import Clock, Outcome
 from harness.evaluate.checks import check_log
 from harness.evaluate.metrics import compute_metrics, json_safe
 from harness.evaluate.results import RunResult
@@ -477,7 +478,7 @@ def _wait_until_ready(run: Launched, ready_s: float, interrupt: threading.Event 
 def budget_s(scenario: Scenario) -> float:
     """Wall time a run may take once started: its duration in realtime, 5x in lockstep (which runs faster than
     real time; a hung process is caught sooner, by the silence rule in ``supervise``), plus slack."""
-    return scenario.duration_s * (1.0 if scenario.clock == "realtime" else 5.0) + 60.0
+    return scenario.duration_s * (1.0 if scenario.clock == Clock.REALTIME else 5.0) + 60.0
 
 
 def supervise(run: Launched, *, say: Say = lambda s: None, interrupt: threading.Event | None = None) -> str:
@@ -486,13 +487,13 @@ def supervise(run: Launched, *, say: Say = lambda s: None, interrupt: threading.
     written (no motion without a recorder), or in lockstep when the wire falls silent for longer than
     ``lockstep_timeout_s`` (a hung process)."""
     sc, watch = run.plan.scenario, run.watch
-    outcome = "failed"
+    outcome = Outcome.FAILED
     try:
         say(f"running {sc.duration_s:g} s ({sc.clock}) ...")
         budget = budget_s(sc)
         deadline = time.monotonic() + budget
         # a dead process gets this long for the plant to notice on its own (watchdog, lockstep timeout)
-        grace = (sc.watchdog_limit_ms / 1e3 + 1.0) if sc.clock == "realtime" else sc.lockstep_timeout_s + 1.0
+        grace = (sc.watchdog_limit_ms / 1e3 + 1.0) if sc.clock == Clock.REALTIME else sc.lockstep_timeout_s + 1.0
         died_at: float | None = None
         while watch.plant_end is None and time.monotonic() < deadline:
             watch.wait(lambda: watch.plant_end is not None, 0.05)
@@ -503,7 +504,7 @@ def supervise(run: Launched, *, say: Say = lambda s: None, interrupt: threading.
                 run.problems.append(f"the log cannot be written ({run.recorder.error}): the run was stopped")
                 return vocab.ABORTED
             silent_s = (time.time_ns() - run.recorder.last_receive_ns) / 1e9
-            if sc.clock == "lockstep" and silent_s > sc.lockstep_timeout_s + 1.0:
+            if sc.clock == Clock.LOCKSTEP and silent_s > sc.lockstep_timeout_s + 1.0:
                 run.problems.append(f"nothing on the wire for {silent_s:.1f} s (lockstep_timeout_s "
                                     f"{sc.lockstep_timeout_s:g}): a process hung; the run was stopped")
                 return vocab.ABORTED

@@ -52,6 +52,7 @@ from harness.contract.errors import HilError, Interrupted, RunError, ScenarioErr
 from harness.contract.scenario import load_scenario
 from harness.contract.strict import Strict
 from harness.evaluate.metrics import json_safe
+from harness.evaluate.verdict import ERROR, FAIL, PASS
 from harness.model.robots import load_robot
 from harness.evaluate.results import JobResult
 from harness.run.executor import Engine, ServingWorker, Workers, run_job
@@ -67,7 +68,7 @@ from harness.run.suite import (
     value_text,
 )
 
-FAIL, PASS, ERROR = "fail", "pass", "error"
+
 KEY_METRIC = "ee_rmse_m"
 
 

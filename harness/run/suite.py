@@ -76,6 +76,7 @@ from harness.contract.errors import Interrupted, ScenarioError, SuiteError
 from harness.contract.files import load_yaml
 from harness.contract.scenario import MAX_REPEAT, anchor_files, load_scenario, parse_scenario
 from harness.contract.strict import Strict
+from harness.contract.vocabulary import Clock
 from harness.model.robots import load_robot
 
 
@@ -164,7 +165,7 @@ class Job:
     scenario_path: Path
     overrides: dict[str, Any] = field(default_factory=dict)  # seed/clock/plant for run_scenario
     duration_s: float = 10.0
-    clock: str = "lockstep"
+    clock: str = Clock.LOCKSTEP.value
     error: str | None = None  # the scenario does not validate: the job fails without running
     source: str = ""  # which suite entry made it
     plant: str = "sim"  # the validated scenario's plant: an arm plant (fr3) needs a worker that owns such an arm
