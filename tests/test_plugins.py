@@ -74,9 +74,17 @@ def test_a_kind_loads_its_own_module_even_when_another_plug_in_is_broken(tmp_pat
                         lambda group, name=None: [e for e in eps if e.group == group and name in (None, e.name)])
     monkeypatch.setattr(controllers, "_discovered", False)
     monkeypatch.setattr(controllers, "_REGISTRY", dict(controllers._REGISTRY))
+    monkeypatch.setattr(controllers, "_BROKEN", {})
     assert controllers.registration("fake_kind").implementation.__name__ == "Fake"
-    with pytest.raises(ModuleNotFoundError):  # listing every kind still imports every plug-in
-        controllers.controller_kinds()
+    assert "fake_kind" in controllers.controller_kinds() and "broken" not in controllers.controller_kinds()
+    # the broken kind itself: refused by name with why, the error a scenario's field reports (no traceback)
+    with pytest.raises(ValueError, match=r"controller kind 'broken' is installed but its module does not import "
+                                         r"\(entry point 'hil_no_such_module_anywhere': ModuleNotFoundError"):
+        controllers.registration("broken")
+    p = tmp_path / "broken.yaml"
+    p.write_text("name: broken\nduration_s: 1\ncontroller: {kind: broken}\npath: {kind: hold}\n")
+    with pytest.raises(ScenarioError, match="field controller.*module does not import"):
+        load_scenario(p, robots=load_robot)
 
 
 def test_a_kind_whose_class_builds_something_else_than_a_controller_is_refused_by_name(monkeypatch):

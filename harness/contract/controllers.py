@@ -65,6 +65,7 @@ class Registration:
 
 _REGISTRY: dict[str, Registration] = {}
 _discovered = False
+_BROKEN: dict[str, str] = {}  # kind -> why its entry point's module does not import
 
 
 def register_controller(config: type[ControllerConfig]) -> Callable[[type], type]:
@@ -94,11 +95,20 @@ def _discover(kind: str | None = None) -> None:
         return
     if kind is not None:
         for ep in metadata.entry_points(group=ENTRY_POINT_GROUP, name=kind):
-            ep.load()
+            _load(ep)
         return
     _discovered = True
     for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
+        _load(ep)
+
+
+def _load(ep: metadata.EntryPoint) -> None:
+    """Import an entry point's module; one that does not import is remembered, so that only a scenario of
+    its own kind is refused, by name (``registration``)."""
+    try:
         ep.load()
+    except Exception as exc:  # ImportError, or whatever the plug-in's module raises on import
+        _BROKEN[ep.name] = f"entry point {ep.value!r}: {type(exc).__name__}: {exc}"
 
 
 def registration(kind: str) -> Registration:
@@ -107,6 +117,8 @@ def registration(kind: str) -> Registration:
         _discover(kind)
     if kind not in _REGISTRY:
         _discover()
+    if kind not in _REGISTRY and kind in _BROKEN:
+        raise ValueError(f"controller kind {kind!r} is installed but its module does not import ({_BROKEN[kind]})")
     if kind not in _REGISTRY:
         raise ValueError(f"unknown controller kind {kind!r}; known kinds: {', '.join(controller_kinds())}")
     return _REGISTRY[kind]
