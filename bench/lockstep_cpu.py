@@ -8,7 +8,13 @@ control steps whose states the log received in that window. Beside it, in the sa
 - a Zenoh ping-pong between two processes with the run's session settings (round trip and the CPU both
   processes spend per round trip): one lockstep step needs at least one such round trip, state out, command
   back;
-- the same ping-pong over a Unix socketpair, blocking reads: what a round trip costs without Zenoh.
+- the same ping-pong over a Unix socketpair, blocking reads: what a round trip costs without Zenoh;
+- the work a step cannot do without, measured in this process on the run's own logged states and commands:
+  the controller's step (its ``step`` on each state and reference) and the plant's physics of one control
+  period (the substeps, fused into one MuJoCo call where the plant fuses them).
+
+The floor of a lockstep step is one Zenoh round trip's CPU plus the controller's step plus the physics; the
+last line gives the run's CPU per step as a multiple of it.
 
     .venv/bin/python bench/lockstep_cpu.py [--scenario FILE] [--seconds 200] [--window 3] [--pings 2000]
 
@@ -36,7 +42,11 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from loop import ECHO  # noqa: E402
 
-from harness.contract.scenario import anchor_files  # noqa: E402
+from controller.factory import make_controller  # noqa: E402
+from harness.contract.scenario import anchor_files, load_scenario  # noqa: E402
+from harness.model.reference import compute_reference  # noqa: E402
+from harness.model.robots import load_robot  # noqa: E402
+from plant_sim.physics import ArmPhysics  # noqa: E402
 from harness.log.reader import read_log  # noqa: E402
 from harness.transport.session import free_port, open_session  # noqa: E402
 
@@ -66,8 +76,9 @@ def child_pid(parent: int, module: str, timeout_s: float = 30.0) -> int:
     raise RuntimeError(f"no {module} process under {parent}")
 
 
-def run_cpu(scenario: Path, seconds: float, window_s: float, tmp: Path) -> tuple[dict[str, tuple[float, float]], int, float]:
-    """({process: (user, system) us per step}, steps in the window, wall ms per step)."""
+def run_cpu(scenario: Path, seconds: float, window_s: float, tmp: Path) -> tuple[dict[str, tuple[float, float]], int, float,
+                                                                             Path, Path]:
+    """({process: (user, system) us per step}, steps in the window, wall ms per step, the scenario run, its log)."""
     data = anchor_files(yaml.safe_load(scenario.read_text()), scenario.parent)
     data.update(clock="lockstep", duration_s=seconds, checks={})
     path = tmp / "scenario.yaml"
@@ -88,7 +99,34 @@ def run_cpu(scenario: Path, seconds: float, window_s: float, tmp: Path) -> tuple
     rx = log.states.log_time_ns
     steps = int(np.count_nonzero((rx >= t0) & (rx <= t1)))
     per = {k: ((c1[k][0] - c0[k][0]) * 1e6 / steps, (c1[k][1] - c0[k][1]) * 1e6 / steps) for k in pids}
-    return per, steps, (t1 - t0) / 1e6 / steps
+    return per, steps, (t1 - t0) / 1e6 / steps, path, next(out.glob("*/run.mcap"))
+
+
+def step_floor(scenario_path: Path, log_path: Path, steps: int = 2000) -> tuple[float, float]:
+    """(controller step, physics of one control period), CPU us each, on the run's first ``steps`` logged states
+    and commands."""
+    sc = load_scenario(scenario_path, robots=load_robot)
+    robot, ref = load_robot(sc.robot), compute_reference(sc)
+    log = read_log(log_path)
+    n = min(steps, len(log.states), len(log.commands.effort))
+    q, dq, tau = log.states.q[:n], log.states.dq[:n], log.commands.effort[:n]
+    ctrl = make_controller(sc.controller, robot, dt=1.0 / sc.control_rate_hz, seed=sc.seed, ref=ref)
+    t0 = time.process_time()
+    for k in range(n):
+        j = min(k, len(ref.q) - 1)
+        ctrl.step(q[k], dq[k], ref.q[j], ref.dq[j], ref.ddq[j], k=k)
+    ctrl_us = (time.process_time() - t0) * 1e6 / n
+    physics = ArmPhysics(robot, sc.physics_rate_hz, sc.disturbances)
+    physics.reset(q[0], dq[0])
+    sub = sc.substeps
+    t0 = time.process_time()
+    for k in range(n):
+        if physics.steady(sub):
+            physics.step(tau[k], n=sub)
+        else:
+            for _ in range(sub):
+                physics.step(tau[k])
+    return ctrl_us, (time.process_time() - t0) * 1e6 / n
 
 
 def zenoh_round_trip(pings: int) -> tuple[float, float]:
@@ -172,7 +210,8 @@ def main() -> int:
     ap.add_argument("--pings", type=int, default=2000)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        per, steps, wall_ms = run_cpu(args.scenario, args.seconds, args.window, Path(tmp))
+        per, steps, wall_ms, run_scenario, log_path = run_cpu(args.scenario, args.seconds, args.window, Path(tmp))
+        ctrl_us, physics_us = step_floor(run_scenario, log_path)
     zrtt, zcpu = zenoh_round_trip(args.pings)
     srtt, scpu = socketpair_round_trip(args.pings)
     rate = yaml.safe_load(args.scenario.read_text())["control_rate_hz"]
@@ -185,6 +224,12 @@ def main() -> int:
     print(f"| all three | {sum(u + s for u, s in per.values()):.0f} | | | |")
     print(f"| raw: Zenoh ping-pong, two processes | {zcpu:.0f} | | | {zrtt:.0f} |")
     print(f"| raw: socketpair ping-pong, two processes | {scpu:.0f} | | | {srtt:.0f} |")
+    print(f"| controller step (in process, the run's states) | {ctrl_us:.0f} | | | |")
+    print(f"| physics of one control period (in process) | {physics_us:.0f} | | | |")
+    floor = zcpu + ctrl_us + physics_us
+    total = sum(u + s for u, s in per.values())
+    print(f"\nfloor (Zenoh round trip + controller step + physics): {floor:.0f} us of CPU per step; the run: {total:.0f} us, "
+          f"{total / floor:.2f}x the floor (target <= 1.3x)")
     return 0
 
 
