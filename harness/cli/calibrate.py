@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from harness.contract.errors import PASSED
+from harness.contract.robot_file import ROBOT_ARGUMENT
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -34,8 +35,7 @@ def add_calibrate_command(sub) -> None:
                        "logged torques (mujoco.sysid), and write a robot file with a dynamics: block (95 % intervals; "
                        "what the data do not excite is reported, not written) and its HTML report beside it.")
     c.add_argument("logs", nargs="+", metavar="LOG_OR_FOLDER", help="run logs (.mcap) or folders holding them")
-    c.add_argument("--robot", required=True, help="the arm the logs are of: a built-in name (serial_3r .. serial_7r, "
-                   "fr3) or a .urdf, .xml (MJCF) or .yaml (robot mapping) file; the fit starts from it")
+    c.add_argument("--robot", required=True, help=f"the arm the logs are of: {ROBOT_ARGUMENT}; the fit starts from it")
     c.add_argument("--out", type=Path, required=True, metavar="ROBOT_lab.yaml", help="the robot file to write")
     c.add_argument("--params", metavar="LIST", help="what to fit, comma separated, of armature, damping, "
                    "frictionloss, payload, delay (default: all)")

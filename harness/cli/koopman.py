@@ -13,6 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from harness.contract.errors import CHECK_FAILED, NOT_MADE, PASSED, CollectError, ConfigError, HilError, ModelError
+from harness.contract.robot_file import ROBOT_ARGUMENT
 
 
 def _say(s: str) -> None:
@@ -259,8 +260,7 @@ def add_koopman_commands(sub) -> None:
                        description="Run K excitation scenarios (actuated: random smooth torques around a PD pull; "
                        "passive: zero torque from random states) through plant and controller processes and keep "
                        "their MCAP logs under OUT.")
-    c.add_argument("--robot", required=True, help="a built-in arm (serial_3r .. serial_7r, fr3) or a .urdf, .xml "
-                   "(MJCF) or .yaml (robot mapping) file")
+    c.add_argument("--robot", required=True, help=ROBOT_ARGUMENT)
     c.add_argument("--trajectories", type=int, metavar="K", help="trajectories 0..K-1")
     c.add_argument("--indices", type=_indices, metavar="I,J,...",
                    help="instead of --trajectories: exactly these trajectories (each still depends on (seed, i) only); "

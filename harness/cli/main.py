@@ -21,6 +21,7 @@ from harness.contract.errors import (
     LogError,
     exit_status,
 )
+from harness.contract.robot_file import ROBOT_ARGUMENT
 from harness.contract.vocabulary import Clock
 
 EPILOG = """examples:
@@ -164,8 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "limits, home pose and end effector the harness reads from a built-in arm or a URDF/MJCF file, "
                        "and what it left out.")
     i.add_argument("log", type=Path, nargs="?", help="a run log (.mcap) or a model file (.npz)")
-    i.add_argument("--robot", help="a built-in name (serial_3r .. serial_7r, fr3) or a .urdf, .xml (MJCF) or .yaml "
-                   "(robot mapping) file")
+    i.add_argument("--robot", help=ROBOT_ARGUMENT)
     i.set_defaults(fn=_cmd_info)
 
     v = sub.add_parser("recover", help="rewrite a truncated log as a valid one",

@@ -34,6 +34,9 @@ DESCRIPTION_SUFFIXES = (
     ".xml", ".mjcf",  # MJCF
 )
 MAPPING_SUFFIXES = (".yaml", ".yml")
+# what --robot takes, in the help of every command that has one: the suffixes from the lists above
+ROBOT_ARGUMENT = (f"a built-in name (serial_3r .. serial_7r, fr3), a robot description file "
+                  f"({', '.join(DESCRIPTION_SUFFIXES)}) or a robot mapping ({', '.join(MAPPING_SUFFIXES)})")
 
 
 class JointLimitsOverride(Strict):
