@@ -212,16 +212,17 @@ class WorkerResult:
 
     @classmethod
     def of_run(cls, r: RunResult) -> WorkerResult:
-        return cls(r.outcome, r.passed, r.verdict, r.scenario.expect, str(r.run_dir), str(r.log_path),
-                   str(r.plot_path) if r.plot_path else None, json_safe(r.metrics), [c.as_dict() for c in r.checks],
-                   list(r.problems))
+        return cls(r.outcome, r.passed, r.verdict, r.scenario.expect, run_dir=str(r.run_dir), log_path=str(r.log_path),
+                   plot_path=str(r.plot_path) if r.plot_path else None, metrics=json_safe(r.metrics),
+                   checks=[c.as_dict() for c in r.checks], problems=list(r.problems))
 
     @classmethod
     def of_repeats(cls, res: RepeatResult) -> WorkerResult:
         r = res.shown
-        return cls(res.outcome, res.passed, res.verdict, res.scenario.expect, str(res.run_dir), str(r.log_path),
-                   str(r.plot_path) if r.plot_path else None, res.medians(), [c.as_dict() for c in r.checks],
-                   res.problems, repeat=res.as_dict())
+        return cls(res.outcome, res.passed, res.verdict, res.scenario.expect, run_dir=str(res.run_dir),
+                   log_path=str(r.log_path), plot_path=str(r.plot_path) if r.plot_path else None,
+                   metrics=res.medians(), checks=[c.as_dict() for c in r.checks], problems=res.problems,
+                   repeat=res.as_dict())
 
     @classmethod
     def refused(cls, why: str) -> WorkerResult:
@@ -284,9 +285,10 @@ class JobResult:
     def of_worker(cls, job: JobLike, w: WorkerResult, wall_s: float, **fields) -> JobResult:
         """The result of a job its worker ran to the end (passed or not)."""
         verdict = PASS if w.passed else ERROR if w.verdict == ERROR else FAIL
-        return cls(job.id, verdict, wall_s, str(job.scenario_path), dict(job.overrides), w.outcome, w.run_dir,
-                   w.log_path, w.plot_path, w.metrics, w.checks, w.problems, w.error if verdict == ERROR else "",
-                   run_verdict=w.verdict, expect=w.expect, axes=dict(job.axes), repeat=w.repeat, **fields)
+        return cls(job.id, verdict, wall_s, str(job.scenario_path), dict(job.overrides), outcome=w.outcome,
+                   run_dir=w.run_dir, log_path=w.log_path, plot_path=w.plot_path, metrics=w.metrics, checks=w.checks,
+                   problems=w.problems, error=w.error if verdict == ERROR else "", run_verdict=w.verdict,
+                   expect=w.expect, axes=dict(job.axes), repeat=w.repeat, **fields)
 
     @classmethod
     def from_dict(cls, d: dict) -> JobResult:
