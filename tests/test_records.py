@@ -21,8 +21,8 @@ ROOT = Path(__file__).resolve().parent.parent
 NS = "hil/run_records"
 
 
-def _signed(key: bytes, channel: str, seq: int, payload: bytes) -> tuple[str, bytes, bytes]:
-    return channel, payload, auth.signed_attachment(key, wire.key(NS, channel), seq, payload)
+def _record(channel: str, seq: int, payload: bytes) -> tuple[str, bytes, bytes]:
+    return channel, payload, wire.seq_attachment(seq)
 
 
 def _state(k: int) -> bytes:
@@ -41,7 +41,7 @@ def test_a_batch_unpacks_to_the_records_packed_and_refuses_what_is_not_one():
             wire.unpack_records(bad)
 
 
-def test_the_recorder_judges_each_record_of_a_batch_as_if_it_came_alone(tmp_path):
+def test_the_recorder_takes_a_batch_on_its_one_mac_and_counts_its_refused_records(tmp_path):
     key, stranger = auth.new_key(), auth.new_key()
     port = free_port()
     hub = open_session(port, hub=True)
@@ -56,9 +56,9 @@ def test_the_recorder_judges_each_record_of_a_batch_as_if_it_came_alone(tmp_path
             payload = wire.pack_records(records)
             batches.put(payload, attachment=auth.signed_attachment(signer, wire.key(NS, wire.RECORDS), seq, payload))
 
-        put_batch([_signed(key, "state", 0, _state(0)), _signed(stranger, "state", 1, _state(1)),
-                   _signed(key, "state", 2, _state(2))], 0)
-        put_batch([_signed(key, "state", 3, _state(3))], 1, signer=stranger)  # a forged batch: dropped whole
+        # state 1 is a sample the sender refused as not authentic: an empty record, counted, not data
+        put_batch([_record("state", 0, _state(0)), ("state", b"", b""), _record("state", 2, _state(2))], 0)
+        put_batch([_record("state", 3, _state(3))], 1, signer=stranger)  # a forged batch: dropped whole
         batches.put(b"\x05\x00", attachment=auth.signed_attachment(key, wire.key(NS, wire.RECORDS), 2, b"\x05\x00"))
         live_state.put(_state(4), attachment=auth.signed_attachment(key, wire.key(NS, wire.STATE), 4, _state(4)))
         time.sleep(0.5)
@@ -67,10 +67,11 @@ def test_the_recorder_judges_each_record_of_a_batch_as_if_it_came_alone(tmp_path
         rec.close()
         hub.close()
     log = read_log(tmp_path / "run.mcap")
-    assert log.states.seq.tolist() == [0, 2]  # the forged record and the forged batch are not data
+    assert log.states.seq.tolist() == [0, 2]  # the refused record and the forged batch are not data
     assert log.states.q[:, 0].tolist() == [0.0, 2.0]  # the records' own bytes
     meta = log.metadata["recorder"]
-    assert int(meta["samples_unauthenticated"]) == 2  # one forged record, one forged batch
+    assert int(meta["samples_unauthenticated"]) == 2  # one refused record, one forged batch
+    assert meta["unauthenticated_keys"] == f"{NS}/records=1,{NS}/state=1"
     assert int(meta["samples_skipped"]) == 1  # the malformed batch
     assert int(meta["record_batches"]) == 1
     # a state put live is not heard: in lockstep the plant's states reach the log through its batches only

@@ -83,8 +83,9 @@ ESTIMATE = "estimate"
 EVENT = "event"
 STATUS = "status"
 CHANNELS = (STATE, STATE_RAW, COMMAND, REFERENCE, ESTIMATE, EVENT, STATUS)
-# Not a channel of the log: a batch of records, each exactly as it would have been put on its own channel
-# (payload and signed attachment), for the recorder only (pack_records; docs/wire.md, "Records in batches")
+# Not a channel of the log: a batch of records, each a payload exactly as it would have been put on its own
+# channel with its sequence number, the batch's one MAC covering them all, for the recorder only (pack_records;
+# docs/wire.md, "Records in batches")
 RECORDS = "records"
 KEYS = (*CHANNELS, RECORDS)
 # In lockstep the recorder hears these channels live and takes every other record from the batches, so

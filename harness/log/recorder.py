@@ -408,18 +408,27 @@ class _WriterThread(threading.Thread):
         if key_expr == self.records_key:
             self._records(log_time, payload, att)
             return
+        if self.rec.key is not None and auth.verify(self.rec.key, key_expr, payload, att) is None:
+            # a forged or replayed sample is evidence, not data: counted here, and the check fails on it
+            if self._channel(key_expr) is not None:
+                self.unauthenticated[key_expr] = self.unauthenticated.get(key_expr, 0) + 1
+            return
+        self._write(log_time, key_expr, payload, wire.seq_from_attachment(att))
+
+    def _channel(self, key_expr: str) -> tuple[int, str] | None:
+        """The MCAP channel of a wire key (registered on first use); None, counted as skipped, for any other."""
         ch = self.channels.get(key_expr, False)
         if ch is False:
             ch = self._register(key_expr)
         if ch is None:
             self.skipped[key_expr] = self.skipped.get(key_expr, 0) + 1
+        return ch
+
+    def _write(self, log_time: int, key_expr: str, payload: bytes, seq: int | None) -> None:
+        ch = self._channel(key_expr)
+        if ch is None:
             return
         channel_id, suffix = ch
-        if self.rec.key is not None and auth.verify(self.rec.key, key_expr, payload, att) is None:
-            # a forged or replayed sample is evidence, not data: counted here, and the check fails on it
-            self.unauthenticated[key_expr] = self.unauthenticated.get(key_expr, 0) + 1
-            return
-        seq = wire.seq_from_attachment(att)
         if seq is None:
             self.no_seq += 1
             seq = 0
@@ -438,8 +447,9 @@ class _WriterThread(threading.Thread):
         self.dirty = True
 
     def _records(self, log_time: int, payload: bytes, att: bytes | None) -> None:
-        """A batch: each record is judged as if it had arrived alone on its channel (its own MAC), at the
-        batch's arrival time. A batch that is forged or malformed is counted and dropped whole."""
+        """A batch: its MAC covers its records, each written to its channel at the batch's arrival time with the
+        sequence number it carries; an empty record is a sample its sender refused as not authentic, counted as
+        if heard here. A batch that is forged or malformed is counted and dropped whole."""
         key_expr = self.records_key
         if self.rec.key is not None and auth.verify(self.rec.key, key_expr, payload, att) is None:
             self.unauthenticated[key_expr] = self.unauthenticated.get(key_expr, 0) + 1
@@ -451,8 +461,12 @@ class _WriterThread(threading.Thread):
             self.skipped[key_expr] = self.skipped.get(key_expr, 0) + 1
             return
         self.batches += 1
+        ns = self.rec.ns + "/"
         for channel, data, rec_att in records:
-            self._sample(log_time, wire.key(self.rec.ns, channel), data, rec_att)
+            if rec_att:
+                self._write(log_time, ns + channel, data, wire.seq_from_attachment(rec_att))
+            else:
+                self.unauthenticated[ns + channel] = self.unauthenticated.get(ns + channel, 0) + 1
 
     def _register(self, key_expr: str) -> tuple[int, str] | None:
         suffix = wire.channel_of(self.rec.ns, key_expr)

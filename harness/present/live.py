@@ -341,8 +341,10 @@ class LiveView:
                 records = wire.unpack_records(payload)
             except wire.WireError:
                 return
-            for channel, data, rec_att in records:
-                self._heard(wire.key(self.ns, channel), data, rec_att)
+            for channel, data, rec_att in records:  # the batch's MAC covers them; an empty one was refused
+                rec_seq = wire.seq_from_attachment(rec_att)
+                if rec_seq is not None:
+                    self._show(channel, data, rec_seq, now)
             return
         channel = wire.channel_of(self.ns, key_expr)
         if channel is not None:

@@ -177,7 +177,8 @@ class Node:
     def record_in_batches(self, heard_live: tuple[str, ...] = wire.LOCKSTEP_HEARD_LIVE) -> None:
         """From now on the recorder hears only ``heard_live`` channels live: a message on any other channel is
         still put live for its peers, and its record also joins a batch (``wire.RECORDS``) that goes out every
-        RECORDS_PER_BATCH records, after RECORDS_MAX_AGE_S, before any status but ``running``, and at close."""
+        RECORDS_PER_BATCH records, after RECORDS_MAX_AGE_S, before any status but ``running``, and at close.
+        The batch is signed once; its records carry their sequence numbers, not MACs of their own."""
         self._heard_live = frozenset(heard_live)
         self._records_since = time.monotonic()
 
@@ -194,13 +195,13 @@ class Node:
                 seq = self._seq[channel]
             self._seq[channel] = seq + 1
         payload = msg.encode()
-        att = (auth.signed_attachment(self.key, self._keys[channel], seq, payload) if self.key is not None
-               else wire.seq_attachment(seq))
         heard_live = self._heard_live
         if heard_live is None or not record_only:
-            pub.put(payload, attachment=att)
+            pub.put(payload, attachment=auth.signed_attachment(self.key, self._keys[channel], seq, payload)
+                    if self.key is not None else wire.seq_attachment(seq))
         if heard_live is not None and channel != wire.RECORDS and (record_only or channel not in heard_live):
-            self._batch(channel, payload, att)
+            # the batch's MAC covers its records: each carries its sequence number only
+            self._batch(channel, payload, wire.seq_attachment(seq))
         return seq
 
     def keep_refused(self, channel: str) -> None:
