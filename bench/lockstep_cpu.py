@@ -102,31 +102,124 @@ def run_cpu(scenario: Path, seconds: float, window_s: float, tmp: Path) -> tuple
     return per, steps, (t1 - t0) / 1e6 / steps, path, next(out.glob("*/run.mcap"))
 
 
-def step_floor(scenario_path: Path, log_path: Path, steps: int = 2000) -> tuple[float, float]:
-    """(controller step, physics of one control period), CPU us each, on the run's first ``steps`` logged states
-    and commands."""
+def controller_and_states(scenario_path: Path, log_path: Path, steps: int):
+    """(scenario, the controller as the run built it, its reference, the first ``steps`` logged states q and dq,
+    and the commands answering them)."""
     sc = load_scenario(scenario_path, robots=load_robot)
     robot, ref = load_robot(sc.robot), compute_reference(sc)
     log = read_log(log_path)
     n = min(steps, len(log.states), len(log.commands.effort))
-    q, dq, tau = log.states.q[:n], log.states.dq[:n], log.commands.effort[:n]
     ctrl = make_controller(sc.controller, robot, dt=1.0 / sc.control_rate_hz, seed=sc.seed, ref=ref)
-    t0 = time.process_time()
-    for k in range(n):
-        j = min(k, len(ref.q) - 1)
-        ctrl.step(q[k], dq[k], ref.q[j], ref.dq[j], ref.ddq[j], k=k)
-    ctrl_us = (time.process_time() - t0) * 1e6 / n
-    physics = ArmPhysics(robot, sc.physics_rate_hz, sc.disturbances)
-    physics.reset(q[0], dq[0])
-    sub = sc.substeps
-    t0 = time.process_time()
-    for k in range(n):
-        if physics.steady(sub):
-            physics.step(tau[k], n=sub)
+    return sc, ctrl, ref, log.states.q[:n], log.states.dq[:n], log.commands.effort[:n]
+
+
+def control_step(ctrl, ref, q: np.ndarray, dq: np.ndarray, k: int) -> None:
+    """The controller's step on logged state ``k``, as the controller process takes it."""
+    j = min(k, len(ref.q) - 1)
+    ctrl.step(q[k], dq[k], ref.q[j], ref.dq[j], ref.ddq[j], k=k)
+
+
+class PeriodPhysics:
+    """The plant's physics of one control period on a logged command (the substeps fused into one MuJoCo call
+    where the plant fuses them)."""
+
+    def __init__(self, sc, q0: np.ndarray, dq0: np.ndarray) -> None:
+        self.physics = ArmPhysics(load_robot(sc.robot), sc.physics_rate_hz, sc.disturbances)
+        self.physics.reset(q0, dq0)
+        self.sub = sc.substeps
+
+    def period(self, tau: np.ndarray) -> None:
+        if self.physics.steady(self.sub):
+            self.physics.step(tau, n=self.sub)
         else:
-            for _ in range(sub):
-                physics.step(tau[k])
-    return ctrl_us, (time.process_time() - t0) * 1e6 / n
+            for _ in range(self.sub):
+                self.physics.step(tau)
+
+
+def step_floor(scenario_path: Path, log_path: Path, steps: int = 2000) -> tuple[float, float]:
+    """(controller step, physics of one control period), CPU us each, on the run's first ``steps`` logged states
+    and commands, in a loop in this process."""
+    sc, ctrl, ref, q, dq, tau = controller_and_states(scenario_path, log_path, steps)
+    t0 = time.process_time()
+    for k in range(len(q)):
+        control_step(ctrl, ref, q, dq, k)
+    ctrl_us = (time.process_time() - t0) * 1e6 / len(q)
+    physics = PeriodPhysics(sc, q[0], dq[0])
+    t0 = time.process_time()
+    for k in range(len(q)):
+        physics.period(tau[k])
+    return ctrl_us, (time.process_time() - t0) * 1e6 / len(q)
+
+
+# the controller's side of working_round_trip: answers ping k after the controller's step on logged state k
+STEPPING_ECHO = """
+import sys, time
+sys.path.insert(0, {root!r})
+sys.path.insert(0, {bench!r})
+from pathlib import Path
+from lockstep_cpu import control_step, controller_and_states
+from harness.transport.session import open_session
+_, ctrl, ref, q, dq, _ = controller_and_states(Path({scenario!r}), Path({log!r}), {steps})
+s = open_session({port})
+pub = s.declare_publisher("bench/pong", express=True)
+pong = bytes(200)
+def answer(smp):
+    k = int.from_bytes(smp.payload.to_bytes()[:4], "little")
+    if k < len(q):
+        control_step(ctrl, ref, q, dq, k)
+    pub.put(pong)
+sub = s.declare_subscriber("bench/ping", answer)
+time.sleep({life})
+s.close()
+"""
+
+
+def working_round_trip(scenario_path: Path, log_path: Path, steps: int = 2000) -> tuple[float, float]:
+    """(round trip p50 us, CPU us per round trip of both processes) of the floor as one exchange: this process
+    steps the physics of one control period on logged command k and pings; the other answers after the
+    controller's step on logged state k. The two parts run as in a lockstep run, each on waking from a wait
+    for the other (on a machine whose caches and clocks cool while a process waits, dearer than in a loop),
+    with none of the run's bookkeeping: no MAC, no encoding, no vetting, no records."""
+    import queue
+
+    sc, _, _, q, dq, tau = controller_and_states(scenario_path, log_path, steps)
+    physics = PeriodPhysics(sc, q[0], dq[0])
+    port = free_port()
+    s = open_session(port, hub=True)
+    pongs: queue.SimpleQueue = queue.SimpleQueue()
+    sub = s.declare_subscriber("bench/pong", lambda smp: pongs.put(None))
+    pub = s.declare_publisher("bench/ping", express=True)
+    echo = subprocess.Popen([sys.executable, "-c", STEPPING_ECHO.format(
+        root=str(ROOT), bench=str(ROOT / "bench"), scenario=str(scenario_path), log=str(log_path), steps=steps,
+        port=port, life=20.0 + len(q) * 0.01)])
+    try:
+        idle = (2**32 - 1).to_bytes(4, "little") + bytes(196)
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # until the echo has built its controller and answers
+            pub.put(idle)
+            try:
+                pongs.get(timeout=0.2)
+                break
+            except queue.Empty:
+                continue
+        while not pongs.empty():
+            pongs.get()
+        mine0, echo0 = resource.getrusage(resource.RUSAGE_SELF), cpu_s(echo.pid)
+        rtt = []
+        for k in range(len(q)):
+            t = time.perf_counter_ns()
+            physics.period(tau[k])
+            pub.put(k.to_bytes(4, "little") + bytes(196))
+            pongs.get(timeout=5)
+            rtt.append(time.perf_counter_ns() - t)
+        mine1, echo1 = resource.getrusage(resource.RUSAGE_SELF), cpu_s(echo.pid)
+        cpu = (mine1.ru_utime + mine1.ru_stime - mine0.ru_utime - mine0.ru_stime) + sum(echo1) - sum(echo0)
+        return float(np.median(rtt)) / 1e3, cpu * 1e6 / len(q)
+    finally:
+        echo.kill()
+        echo.wait()
+        del sub
+        s.close()
 
 
 def zenoh_round_trip(pings: int) -> tuple[float, float]:
@@ -212,6 +305,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         per, steps, wall_ms, run_scenario, log_path = run_cpu(args.scenario, args.seconds, args.window, Path(tmp))
         ctrl_us, physics_us = step_floor(run_scenario, log_path)
+        wrtt, wcpu = working_round_trip(run_scenario, log_path)
     zrtt, zcpu = zenoh_round_trip(args.pings)
     srtt, scpu = socketpair_round_trip(args.pings)
     rate = yaml.safe_load(args.scenario.read_text())["control_rate_hz"]
@@ -226,10 +320,14 @@ def main() -> int:
     print(f"| raw: socketpair ping-pong, two processes | {scpu:.0f} | | | {srtt:.0f} |")
     print(f"| controller step (in process, the run's states) | {ctrl_us:.0f} | | | |")
     print(f"| physics of one control period (in process) | {physics_us:.0f} | | | |")
+    print(f"| raw: physics, Zenoh ping, controller step, pong (two processes, the run's inputs) | {wcpu:.0f} | | | "
+          f"{wrtt:.0f} |")
     floor = zcpu + ctrl_us + physics_us
     total = sum(u + s for u, s in per.values())
     print(f"\nfloor (Zenoh round trip + controller step + physics): {floor:.0f} us of CPU per step; the run: {total:.0f} us, "
           f"{total / floor:.2f}x the floor (target <= 1.3x)")
+    print(f"floor as one exchange (physics, ping, controller step, pong): {wcpu:.0f} us of CPU per step; the run "
+          f"{total / wcpu:.2f}x it")
     return 0
 
 
