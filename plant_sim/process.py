@@ -27,6 +27,7 @@ from harness.model.robots import load_robot
 from harness.plant.lifecycle import NotMade, PlantProcess, serve
 from harness.plant.watch import ArmWatch, Stop
 from harness.transport.endpoint import Command, PlantEndpoint
+from harness.transport.inbox import Inbox
 from harness.transport.node import Node, commands_in_batches_argument
 from plant_sim.jitter import JitterModel
 from plant_sim.physics import ArmPhysics
@@ -204,10 +205,7 @@ class Plant:
             j += n
 
 
-WAIT_SLICE_S = 0.05  # lockstep: a plant waiting for an answer looks at the runner's stop this often
-
-
-def await_answer(plant: Plant, commands: queue.SimpleQueue, k: int, arrival_ns: int) -> str | None:
+def await_answer(plant: Plant, commands: Inbox, k: int, arrival_ns: int) -> str | None:
     """Lockstep: what became of state ``k``'s answer (SCHEDULED, LOST or REFUSED); None when none came within
     ``lockstep_timeout_s`` of wall time or the runner said stop (the event says which).
 
@@ -217,17 +215,14 @@ def await_answer(plant: Plant, commands: queue.SimpleQueue, k: int, arrival_ns: 
     sc = plant.scenario
     deadline = time.monotonic() + sc.lockstep_timeout_s
     while True:
-        left = deadline - time.monotonic()
-        if left <= 0:
-            plant.node.event(vocab.CONTROLLER_TIMEOUT, k * sc.control_period_ns, vocab.ERROR,
-                             f"no command for state {k} within {sc.lockstep_timeout_s} s of wall time")
-            return None
         if plant.node.stopped.is_set():
             return None
-        try:
-            sample = commands.get(timeout=min(left, WAIT_SLICE_S))
-        except queue.Empty:
-            continue
+        sample = commands.get(deadline)
+        if sample is None:
+            if not plant.node.stopped.is_set():
+                plant.node.event(vocab.CONTROLLER_TIMEOUT, k * sc.control_period_ns, vocab.ERROR,
+                                 f"no command for state {k} within {sc.lockstep_timeout_s} s of wall time")
+            return None
         # the controller computes in zero plant time: its answer arrives with the state's latency
         answer = plant.accept(sample, arrival_ns)
         if answer.state_seq == k and answer.fate != FOREIGN:
@@ -236,7 +231,7 @@ def await_answer(plant: Plant, commands: queue.SimpleQueue, k: int, arrival_ns: 
             return REFUSED
 
 
-def run_lockstep(plant: Plant, commands: queue.SimpleQueue) -> str:
+def run_lockstep(plant: Plant, commands: Inbox) -> str:
     """Plant time: each state waits for its answer. A refused answer counts as a missing one: its control
     period is stepped in the damped hold, not on the torque in force, and after ``watchdog_ms`` of plant time
     without a usable answer the arm stops (watchdog) and the run ends, the controller's failure. What the
@@ -508,13 +503,14 @@ class SimPlant(PlantProcess):
             plant.physics.reset(ref.q[0], ref.dq[0])
         # before the first command the arm holds itself, as a real arm's brakes-off idle would
         plant.command[:] = plant.physics.gravity()
-        self.commands: queue.SimpleQueue = queue.SimpleQueue()
         if sc.records_in_batches:
             self.node.record_in_batches()  # the recorder takes the states from batches: each crosses the wire once
+        self.commands: Inbox | queue.SimpleQueue
         if sc.clock == Clock.LOCKSTEP:
-            self.node.subscribe(wire.COMMAND, self.commands.put)
+            self.commands = self.node.inbox(wire.COMMAND)  # the loop waits for each answer: it receives it itself
         else:
             # stamped on arrival, not at the next 1 kHz tick, so the injected latency starts from the real arrival
+            self.commands = queue.SimpleQueue()
             self.node.subscribe(wire.COMMAND, lambda s: self.commands.put((time.time_ns(), s)))
 
     def activate(self) -> None:
@@ -528,8 +524,11 @@ class SimPlant(PlantProcess):
         plant = self.plant
         stamp = int(plant.physics.time * 1e9) if self.scenario.clock == Clock.LOCKSTEP else time.time_ns()
         plant.flush()
-        plant.counters.commands_pending = len(plant.pending) + self.commands.qsize()
+        commands = self.commands
+        unread = commands.qsize() if isinstance(commands, queue.SimpleQueue) else commands.unread()
+        plant.counters.commands_pending = len(plant.pending) + unread
         return stamp
+
 
     def exit_status(self, outcome: str) -> int:
         stall = self.plant.stall

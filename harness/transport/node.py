@@ -25,6 +25,7 @@ from harness.contract import auth, wire
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import ConfigError, HilError, exit_status
 from harness.contract.scenario import RobotOf, load_scenario
+from harness.transport.inbox import Inbox
 from harness.transport.session import open_session
 
 EVENT_GAP_NS = 100_000_000  # at most one throttled event of a kind per 0.1 s
@@ -139,6 +140,7 @@ class Node:
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._keys: dict[str, str] = {}  # channel -> its full key, which every signature covers
         self._subs: list[zenoh.Subscriber] = []  # kept alive for the session's life
+        self._inboxes: list[Inbox] = []  # their watchers end before the session does
         self._seq: dict[str, int] = {}
         self._lock = threading.Lock()
         # records in batches (``record_in_batches``): the channels the recorder hears live, the batch, its age
@@ -260,6 +262,13 @@ class Node:
         self._subs.append(sub)
         return sub
 
+    def inbox(self, channel: str) -> Inbox:
+        """A channel's samples, received on the thread that waits for them (harness.transport.inbox); it ends its
+        waits once this node is stopped, and is closed with the node."""
+        inbox = Inbox(self.session, wire.key(self.ns, channel), self.stopped)
+        self._inboxes.append(inbox)
+        return inbox
+
     def _on_sigterm(self, signum, _frame) -> None:
         # runs in the main thread between two of its bytecodes, perhaps while that thread holds the stop
         # event's lock (a second SIGTERM during the first one's Event.set did, and the node hung for good):
@@ -340,6 +349,8 @@ class Node:
         return False
 
     def close(self) -> None:
+        for inbox in self._inboxes:
+            inbox.close()
         try:
             self.flush_records()
         except Exception:  # a session already gone takes the batch with it; closing must still finish
