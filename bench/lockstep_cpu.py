@@ -13,8 +13,13 @@ control steps whose states the log received in that window. Beside it, in the sa
   the controller's step (its ``step`` on each state and reference) and the plant's physics of one control
   period (the substeps, fused into one MuJoCo call where the plant fuses them).
 
-The floor of a lockstep step is one Zenoh round trip's CPU plus the controller's step plus the physics; the
-last line gives the run's CPU per step as a multiple of it.
+- the floor as one exchange: the last two done as a lockstep run does them, in one Zenoh ping-pong between
+  two processes (physics, ping, the controller's step, pong) and none of the run's bookkeeping.
+
+The floor of a lockstep step is one Zenoh round trip's CPU plus the controller's step plus the physics: the
+last lines give the run's CPU per step as a multiple of that sum, and of the same done as one exchange (each
+part run on waking from a wait for the other process, as in a run: on a machine whose caches and clocks cool
+while a process waits, dearer than in a loop).
 
     .venv/bin/python bench/lockstep_cpu.py [--scenario FILE] [--seconds 200] [--window 3] [--pings 2000]
 
@@ -32,6 +37,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import yaml
@@ -180,23 +186,39 @@ def working_round_trip(scenario_path: Path, log_path: Path, steps: int = 2000) -
     controller's step on logged state k. The two parts run as in a lockstep run, each on waking from a wait
     for the other (on a machine whose caches and clocks cool while a process waits, dearer than in a loop),
     with none of the run's bookkeeping: no MAC, no encoding, no vetting, no records."""
-    import queue
-
     sc, _, _, q, dq, tau = controller_and_states(scenario_path, log_path, steps)
     physics = PeriodPhysics(sc, q[0], dq[0])
+    echo = lambda port: STEPPING_ECHO.format(root=str(ROOT), bench=str(ROOT / "bench"), scenario=str(scenario_path),
+                                             log=str(log_path), steps=steps, port=port, life=20.0 + len(q) * 0.01)
+    return ping_pong(echo, len(q), lambda k: k.to_bytes(4, "little") + bytes(196), lambda k: physics.period(tau[k]),
+                     hello=(2**32 - 1).to_bytes(4, "little") + bytes(196), link_s=30.0)
+
+
+def zenoh_round_trip(pings: int) -> tuple[float, float]:
+    """(round trip p50 us, CPU us per round trip of both processes) between two processes over Zenoh."""
+    payload = bytes(200)
+    echo = lambda port: ECHO.format(root=str(ROOT), port=port, life=3.0 + pings * 0.002)
+    return ping_pong(echo, pings, lambda _k: payload, None, hello=payload, link_s=20.0)
+
+
+def ping_pong(echo_source: Callable[[int], str], pings: int, payload: Callable[[int], bytes],
+              before: Callable[[int], None] | None, hello: bytes, link_s: float) -> tuple[float, float]:
+    """(round trip p50 us, CPU us per round trip of both processes) of ``pings`` Zenoh round trips with the
+    echo process whose code ``echo_source(port)`` is (it answers bench/ping on bench/pong), the run's session
+    settings on both sides; ``before(k)`` runs ahead of ping k. ``hello`` is put until the echo answers (it
+    may need ``link_s`` to link and build what it needs)."""
+    import queue
+
     port = free_port()
     s = open_session(port, hub=True)
     pongs: queue.SimpleQueue = queue.SimpleQueue()
     sub = s.declare_subscriber("bench/pong", lambda smp: pongs.put(None))
     pub = s.declare_publisher("bench/ping", express=True)
-    echo = subprocess.Popen([sys.executable, "-c", STEPPING_ECHO.format(
-        root=str(ROOT), bench=str(ROOT / "bench"), scenario=str(scenario_path), log=str(log_path), steps=steps,
-        port=port, life=20.0 + len(q) * 0.01)])
+    echo = subprocess.Popen([sys.executable, "-c", echo_source(port)])
     try:
-        idle = (2**32 - 1).to_bytes(4, "little") + bytes(196)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:  # until the echo has built its controller and answers
-            pub.put(idle)
+        deadline = time.monotonic() + link_s
+        while time.monotonic() < deadline:  # until the echo answers
+            pub.put(hello)
             try:
                 pongs.get(timeout=0.2)
                 break
@@ -206,55 +228,14 @@ def working_round_trip(scenario_path: Path, log_path: Path, steps: int = 2000) -
             pongs.get()
         mine0, echo0 = resource.getrusage(resource.RUSAGE_SELF), cpu_s(echo.pid)
         rtt = []
-        for k in range(len(q)):
+        for k in range(pings):
             t = time.perf_counter_ns()
-            physics.period(tau[k])
-            pub.put(k.to_bytes(4, "little") + bytes(196))
+            if before is not None:
+                before(k)
+            pub.put(payload(k))
             pongs.get(timeout=5)
             rtt.append(time.perf_counter_ns() - t)
         mine1, echo1 = resource.getrusage(resource.RUSAGE_SELF), cpu_s(echo.pid)
-        cpu = (mine1.ru_utime + mine1.ru_stime - mine0.ru_utime - mine0.ru_stime) + sum(echo1) - sum(echo0)
-        return float(np.median(rtt)) / 1e3, cpu * 1e6 / len(q)
-    finally:
-        echo.kill()
-        echo.wait()
-        del sub
-        s.close()
-
-
-def zenoh_round_trip(pings: int) -> tuple[float, float]:
-    """(round trip p50 us, CPU us per round trip of both processes) between two processes over Zenoh."""
-    import queue
-
-    port = free_port()
-    s = open_session(port, hub=True)
-    pongs: queue.SimpleQueue = queue.SimpleQueue()
-    sub = s.declare_subscriber("bench/pong", lambda smp: pongs.put(None))
-    pub = s.declare_publisher("bench/ping", express=True)
-    life = 3.0 + pings * 0.002
-    echo = subprocess.Popen([sys.executable, "-c", ECHO.format(root=str(ROOT), port=port, life=life)])
-    try:
-        payload = bytes(200)
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline:  # until the echo answers
-            pub.put(payload)
-            try:
-                pongs.get(timeout=0.2)
-                break
-            except queue.Empty:
-                continue
-        while not pongs.empty():
-            pongs.get()
-        mine0 = resource.getrusage(resource.RUSAGE_SELF)
-        echo0 = cpu_s(echo.pid)
-        rtt = []
-        for _ in range(pings):
-            t = time.perf_counter_ns()
-            pub.put(payload)
-            pongs.get(timeout=5)
-            rtt.append(time.perf_counter_ns() - t)
-        mine1 = resource.getrusage(resource.RUSAGE_SELF)
-        echo1 = cpu_s(echo.pid)
         cpu = (mine1.ru_utime + mine1.ru_stime - mine0.ru_utime - mine0.ru_stime) + sum(echo1) - sum(echo0)
         return float(np.median(rtt)) / 1e3, cpu * 1e6 / pings
     finally:

@@ -51,13 +51,15 @@ def _run(tmp_path: Path, name: str, delay, latency_ms: float, clock: str = "real
 def test_auto_plans_for_the_latency_the_plant_reports_and_keeps_tracking_where_no_compensation_fails(tmp_path):
     auto = _run(tmp_path, "auto", "auto", 5.0)  # half the 100 Hz period, plus the loop's own
     log = read_log(auto.log_path)
-    low, typical = np.percentile(applied_commands(log).latency_ns / 1e9, [1, 50])
     planned = log.estimates.plan_delay_s
     plan = np.median(planned[-100:])
+    # the reports those plans were made from: the last 100 steps' and the window before them
+    low, typical = np.percentile(applied_commands(log).latency_ns[-(100 + WINDOW):] / 1e9, [1, 50])
     assert planned[0] == 0.0 and plan > 0.005  # nothing until measured, then the latency
     # the meter plans for the floor of the recent reports (controller.blocks.latency): between the low tail of what
     # the plant reported and its median; a comparison with the median alone failed on a loaded machine (plan
-    # 6.27 ms, reports p1 / p5 / p50 6.15 / 6.34 / 7.05 ms)
+    # 6.27 ms, reports p1 / p5 / p50 6.15 / 6.34 / 7.05 ms), and with the whole run's reports when the machine
+    # slowed late in the run (plan 6.55 ms, the whole run's p50 6.35 ms)
     assert low - 0.2e-3 <= plan <= typical, (plan, low, typical)
     none = _run(tmp_path, "none", 0.0, 5.0)
     assert auto.outcome == vocab.FINISHED and not [e for _t, _s, e in log.events if e.kind == vocab.WATCHDOG]
