@@ -11,8 +11,7 @@ control steps whose states the log received in that window. Beside it, in the sa
 - the same ping-pong over a Unix socketpair, blocking reads: what a round trip costs without Zenoh;
 - the work a step cannot do without, measured in this process on the run's own logged states and commands:
   the controller's step (its ``step`` on each state and reference) and the plant's physics of one control
-  period (the substeps, fused into one MuJoCo call where the plant fuses them).
-
+  period (the substeps, fused into one MuJoCo call where the plant fuses them);
 - the floor as one exchange: the last two done as a lockstep run does them, in one Zenoh ping-pong between
   two processes (physics, ping, the controller's step, pong) and none of the run's bookkeeping.
 
@@ -108,15 +107,18 @@ def run_cpu(scenario: Path, seconds: float, window_s: float, tmp: Path) -> tuple
     return per, steps, (t1 - t0) / 1e6 / steps, path, next(out.glob("*/run.mcap"))
 
 
-def controller_and_states(scenario_path: Path, log_path: Path, steps: int):
-    """(scenario, the controller as the run built it, its reference, the first ``steps`` logged states q and dq,
-    and the commands answering them)."""
+def logged_inputs(scenario_path: Path, log_path: Path, steps: int):
+    """(scenario, the first ``steps`` logged states q and dq, and the commands answering them)."""
     sc = load_scenario(scenario_path, robots=load_robot)
-    robot, ref = load_robot(sc.robot), compute_reference(sc)
     log = read_log(log_path)
     n = min(steps, len(log.states), len(log.commands.effort))
-    ctrl = make_controller(sc.controller, robot, dt=1.0 / sc.control_rate_hz, seed=sc.seed, ref=ref)
-    return sc, ctrl, ref, log.states.q[:n], log.states.dq[:n], log.commands.effort[:n]
+    return sc, log.states.q[:n], log.states.dq[:n], log.commands.effort[:n]
+
+
+def run_controller(sc):
+    """(the controller as the run built it, its reference)."""
+    robot, ref = load_robot(sc.robot), compute_reference(sc)
+    return make_controller(sc.controller, robot, dt=1.0 / sc.control_rate_hz, seed=sc.seed, ref=ref), ref
 
 
 def control_step(ctrl, ref, q: np.ndarray, dq: np.ndarray, k: int) -> None:
@@ -145,7 +147,8 @@ class PeriodPhysics:
 def step_floor(scenario_path: Path, log_path: Path, steps: int = 2000) -> tuple[float, float]:
     """(controller step, physics of one control period), CPU us each, on the run's first ``steps`` logged states
     and commands, in a loop in this process."""
-    sc, ctrl, ref, q, dq, tau = controller_and_states(scenario_path, log_path, steps)
+    sc, q, dq, tau = logged_inputs(scenario_path, log_path, steps)
+    ctrl, ref = run_controller(sc)
     t0 = time.process_time()
     for k in range(len(q)):
         control_step(ctrl, ref, q, dq, k)
@@ -163,9 +166,10 @@ import sys, time
 sys.path.insert(0, {root!r})
 sys.path.insert(0, {bench!r})
 from pathlib import Path
-from lockstep_cpu import control_step, controller_and_states
+from lockstep_cpu import control_step, logged_inputs, run_controller
 from harness.transport.session import open_session
-_, ctrl, ref, q, dq, _ = controller_and_states(Path({scenario!r}), Path({log!r}), {steps})
+sc, q, dq, _ = logged_inputs(Path({scenario!r}), Path({log!r}), {steps})
+ctrl, ref = run_controller(sc)
 s = open_session({port})
 pub = s.declare_publisher("bench/pong", express=True)
 pong = bytes(200)
@@ -186,7 +190,7 @@ def working_round_trip(scenario_path: Path, log_path: Path, steps: int = 2000) -
     controller's step on logged state k. The two parts run as in a lockstep run, each on waking from a wait
     for the other (on a machine whose caches and clocks cool while a process waits, dearer than in a loop),
     with none of the run's bookkeeping: no MAC, no encoding, no vetting, no records."""
-    sc, _, _, q, dq, tau = controller_and_states(scenario_path, log_path, steps)
+    sc, q, dq, tau = logged_inputs(scenario_path, log_path, steps)
     physics = PeriodPhysics(sc, q[0], dq[0])
     echo = lambda port: STEPPING_ECHO.format(root=str(ROOT), bench=str(ROOT / "bench"), scenario=str(scenario_path),
                                              log=str(log_path), steps=steps, port=port, life=20.0 + len(q) * 0.01)

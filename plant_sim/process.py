@@ -529,7 +529,6 @@ class SimPlant(PlantProcess):
         plant.counters.commands_pending = len(plant.pending) + unread
         return stamp
 
-
     def exit_status(self, outcome: str) -> int:
         stall = self.plant.stall
         if stall is not None and stall.exceeded is not None:

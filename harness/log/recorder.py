@@ -408,12 +408,14 @@ class _WriterThread(threading.Thread):
         if key_expr == self.records_key:
             self._records(log_time, payload, att)
             return
+        ch = self._channel(key_expr)
+        if ch is None:
+            return
         if self.rec.key is not None and auth.verify(self.rec.key, key_expr, payload, att) is None:
             # a forged or replayed sample is evidence, not data: counted here, and the check fails on it
-            if self._channel(key_expr) is not None:
-                self.unauthenticated[key_expr] = self.unauthenticated.get(key_expr, 0) + 1
+            self.unauthenticated[key_expr] = self.unauthenticated.get(key_expr, 0) + 1
             return
-        self._write(log_time, key_expr, payload, wire.seq_from_attachment(att))
+        self._write(ch, log_time, payload, wire.seq_from_attachment(att))
 
     def _channel(self, key_expr: str) -> tuple[int, str] | None:
         """The MCAP channel of a wire key (registered on first use); None, counted as skipped, for any other."""
@@ -424,10 +426,7 @@ class _WriterThread(threading.Thread):
             self.skipped[key_expr] = self.skipped.get(key_expr, 0) + 1
         return ch
 
-    def _write(self, log_time: int, key_expr: str, payload: bytes, seq: int | None) -> None:
-        ch = self._channel(key_expr)
-        if ch is None:
-            return
+    def _write(self, ch: tuple[int, str], log_time: int, payload: bytes, seq: int | None) -> None:
         channel_id, suffix = ch
         if seq is None:
             self.no_seq += 1
@@ -463,10 +462,14 @@ class _WriterThread(threading.Thread):
         self.batches += 1
         ns = self.rec.ns + "/"
         for channel, data, rec_att in records:
+            key_expr = ns + channel
+            ch = self._channel(key_expr)  # a wire channel: unpack_records refuses any other name
+            if ch is None:
+                continue
             if rec_att:
-                self._write(log_time, ns + channel, data, wire.seq_from_attachment(rec_att))
+                self._write(ch, log_time, data, wire.seq_from_attachment(rec_att))
             else:
-                self.unauthenticated[ns + channel] = self.unauthenticated.get(ns + channel, 0) + 1
+                self.unauthenticated[key_expr] = self.unauthenticated.get(key_expr, 0) + 1
 
     def _register(self, key_expr: str) -> tuple[int, str] | None:
         suffix = wire.channel_of(self.rec.ns, key_expr)

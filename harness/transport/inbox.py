@@ -3,8 +3,8 @@
 A subscriber with a callback runs it on a thread of zenoh-python's own, so a process that waits for a sample
 on another thread (a queue fed by the callback) wakes two threads per sample: the callback's, then its own.
 An ``Inbox`` holds Zenoh's FIFO channel instead and the waiting thread receives from it directly: one wake per
-sample. The lockstep plant waits this way for each answer (bench/lockstep_cpu.py: 15-25 us of CPU per step
-less than with the queue).
+sample. The lockstep plant waits this way for each answer (bench/lockstep_cpu.py, three runs alternated with
+the queue's: about 20 us less of the plant's CPU per step).
 
 Zenoh's blocking receive has no timeout. A waiting thread is freed by closing the inbox (undeclaring its
 subscriber, from the inbox's watcher thread): when the node is stopped, or when a wait outlives its deadline.
