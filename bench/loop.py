@@ -9,13 +9,16 @@ Each figure stands beside the raw limit measured in the same run:
 - the same realtime run watched (``hil run --live``: a Foxglove client of its own
   subscribed to every channel, reading all of it) beside the unwatched one; the
   target is within 10 % (the view is off the run's path: harness.present.live).
+  One realtime run's p99 swings 10-20 % from run to run on a small host, so the
+  two are run ``--rounds`` times each, alternated, and compared over all their
+  commands pooled.
 
 The ping-pong runs twice: one ping every 2 ms (processes kept awake: the wire's
 best) and one ping per control period (the loop's own rhythm: both
 processes wake from idle for each round trip, as plant and controller do). The
 bound (ping-pong + step + half a physics tick) is shown against both.
 
-    .venv/bin/python bench/loop.py [--pings 2000]
+    .venv/bin/python bench/loop.py [--pings 2000] [--rounds 3]
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from harness.contract.scenario import load_scenario  # noqa: E402
+from harness.evaluate.metrics import applied_commands  # noqa: E402
 from harness.log.reader import read_log  # noqa: E402
 from harness.model.robots import load_robot, mujoco_model  # noqa: E402
 from harness.run.runner import run_scenario  # noqa: E402
@@ -62,15 +66,28 @@ def lockstep_speed(scenario: Path, out: Path) -> tuple[float, float]:
     return sim / wall, total
 
 
-def realtime_latency(scenario: Path, out: Path) -> tuple[float, float, dict[str, float]]:
-    """(p50, p99, the p50 of each part, ms) of a realtime run's state->torque latency."""
-    res = run_scenario(scenario, clock="realtime", out=out)
-    return res.metrics["latency_p50_ms"], res.metrics["latency_p99_ms"], latency_parts(read_log(res.log_path), res)
+def realtime_runs(scenario: Path, out: Path, rounds: int) -> tuple[np.ndarray, np.ndarray, dict[str, float], int, int]:
+    """(every applied command's state->torque latency (ms) of ``rounds`` realtime runs unwatched, the same of
+    ``rounds`` watched, the p50 of each part of the first unwatched run, states the viewer got, states in the
+    watched runs' logs); the two kinds alternate, so a machine that drifts moves both."""
+    plain, watched, parts, seen, n = [], [], {}, 0, 0
+    for i in range(rounds):
+        for kind in ("plain", "watched") if i % 2 == 0 else ("watched", "plain"):
+            if kind == "plain":
+                res = run_scenario(scenario, clock="realtime", out=out)
+                log = read_log(res.log_path)
+                parts = parts or latency_parts(log, res)
+                plain.append(applied_commands(log).latency_ns / 1e6)
+            else:
+                log, got = watched_run(scenario, out)
+                watched.append(applied_commands(log).latency_ns / 1e6)
+                seen, n = seen + got, n + len(log.states)
+    return np.concatenate(plain), np.concatenate(watched), parts, seen, n
 
 
-def watched_latency(scenario: Path, out: Path) -> tuple[float, float, int, int]:
-    """(p50, p99 ms, states the viewer got, states in the log) of a realtime run with a live viewer connected
-    for the whole run: a WebSocket client speaking the Foxglove protocol, subscribed to every channel."""
+def watched_run(scenario: Path, out: Path):
+    """(the log, states the viewer got) of a realtime run with a live viewer connected for the whole run: a
+    WebSocket client speaking the Foxglove protocol, subscribed to every channel."""
     import json
     import threading
 
@@ -108,7 +125,7 @@ def watched_latency(scenario: Path, out: Path) -> tuple[float, float, int, int]:
     t.start()
     res = run_scenario(scenario, clock="realtime", out=out, live=("127.0.0.1", port))
     t.join(10)
-    return res.metrics["latency_p50_ms"], res.metrics["latency_p99_ms"], got["states"], len(read_log(res.log_path).states)
+    return read_log(res.log_path), got["states"]
 
 
 def latency_parts(log, res) -> dict[str, float]:
@@ -125,7 +142,6 @@ def latency_parts(log, res) -> dict[str, float]:
     from controller.factory import make_controller
     from controller.process import respond
     from harness.contract import wire
-    from harness.evaluate.metrics import applied_commands
     from harness.model.reference import compute_reference
 
     sc = res.scenario
@@ -200,6 +216,7 @@ def zenoh_ping_pong(pings: int, every_s: float = 0.002) -> np.ndarray:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--pings", type=int, default=2000)
+    ap.add_argument("--rounds", type=int, default=3, help="realtime runs of each scenario unwatched, and watched")
     args = ap.parse_args()
     scen = {"3R": ROOT / "scenarios/bench/3r_lockstep.yaml", "FR3": ROOT / "scenarios/bench/fr3_lockstep.yaml"}
     robots = {"3R": "serial_3r", "FR3": "fr3"}
@@ -218,7 +235,8 @@ def main() -> int:
             paced50 = float(np.percentile(zenoh_ping_pong(max(args.pings // 4, 100), 1.0 / rate), 50))
             rows.append((f"Zenoh ping-pong RTT p50, one per {label}'s period / every 2 ms (ms)", f"{paced50:8.3f}",
                          f"{rtt50:10.3f}", f"{paced50 / rtt50:8.2f}", f"{1e3 / rate:g} ms period"))
-            p50, p99, parts = realtime_latency(path, out)
+            plain, watched, parts, seen, n = realtime_runs(path, out, args.rounds)
+            p50, p99 = (float(np.percentile(plain, q)) for q in (50, 99))
             rows.append((f"realtime {label} state->command p50 (ms)", f"{p50:8.3f}", f"{rtt50:10.3f}",
                          f"{p50 / rtt50:8.2f}", "raw: Zenoh ping-pong RTT"))
             rows.append((f"realtime {label} state->command p99 (ms)", f"{p99:8.3f}", f"{np.percentile(rtt, 99):10.3f}",
@@ -228,11 +246,12 @@ def main() -> int:
                 rows.append((f"realtime {label} p50 vs {what} + step + half a tick (ms)", f"{p50:8.3f}",
                              f"{bound:10.3f}", f"{p50 / bound:8.2f}",
                              f"step {parts['step']:.3f}, half tick {parts['tick']:.3f}"))
-            w50, w99, seen, n = watched_latency(path, out)
-            for what, watched, plain in (("p50", w50, p50), ("p99", w99, p99)):
-                rows.append((f"realtime {label} state->command {what} with a live viewer (ms)", f"{watched:8.3f}",
-                             f"{plain:10.3f}", f"{watched / plain:8.2f}",
-                             f"raw: the same without a viewer; target <= 1.10; viewer got {seen} of {n} states"))
+            for q, plain_q in ((50, p50), (99, p99)):
+                watched_q = float(np.percentile(watched, q))
+                rows.append((f"realtime {label} state->command p{q} with a live viewer (ms)", f"{watched_q:8.3f}",
+                             f"{plain_q:10.3f}", f"{watched_q / plain_q:8.2f}",
+                             f"raw: the same without a viewer; {args.rounds} runs each; target <= 1.10; "
+                             f"viewer got {seen} of {n} states"))
             rows.append((f"realtime {label} state -> controller p50 (ms)", f"{parts['to_controller']:8.3f}",
                          f"{rtt50 / 2:10.3f}", f"{parts['to_controller'] / (rtt50 / 2):8.2f}", "raw: half the RTT"))
             rows.append((f"realtime {label} command -> in force p50 (ms)", f"{parts['back']:8.3f}",

@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import re
 import struct
 import subprocess
 import sys
@@ -130,18 +131,38 @@ def test_the_derived_channels_draw_the_arm_its_paths_its_error_and_the_events(wa
     (urdf, *_) = seen.messages[live.ROBOT_DESCRIPTION]
     text = TYPES.deserialize_cdr(urdf, "std_msgs/msg/String").data
     assert text.startswith("<?xml") and text.count("<joint ") == 3 and 'type="revolute"' in text
-    # the pose, torques and error at most 50 a second (the run's 100 states a second: every second or third)
+    # the pose, torques and error at most 30 a second (the run's 100 states a second: every fourth or so)
     st = read_log(log_path).states
     most = min(len(st), (st.stamp_ns[-1] - st.stamp_ns[0]) / live.DERIVED_PERIOD_NS + 2)
     assert most / 2 <= len(seen.messages[live.TF]) <= most, (len(seen.messages[live.TF]), len(st))
     assert len(seen.messages[live.TORQUE]) == len(seen.messages[live.TF])
-    assert len(seen.messages[live.EE_PATHS]) >= 5  # the reference once a second, the actual path at 10 Hz
+    paths = seen.messages[live.EE_PATHS]
+    assert len(paths) >= 5  # the reference once a second, the actual path at 10 Hz
+    assert any(b"reference" in p for p in paths)
+    # the actual path grows a segment at a time, each named once and in order, resent whole for late viewers
+    first = [int(m) for p in paths for m in re.findall(rb"actual/(\d+)", p)]
+    assert first and sorted(set(first)) == list(range(1, max(first) + 1))
     errors = [json.loads(p)["error_mm"] for p in seen.messages[live.EE_ERROR]]
     assert len(errors) > 0.9 * most / 2 and 0 <= np.median(errors) < 20
     torque = json.loads(seen.messages[live.TORQUE][-1])
     assert torque["limit"] and len(torque["ratio"]) == 3
     logs = seen.messages[live.LOG]
     assert any(b"disturbance_onset" in p for p in logs) and any(b"finished" in p for p in logs)
+
+
+def test_the_actual_path_keeps_its_newest_points_and_deletes_the_oldest_segments():
+    from harness.model.robots import load_robot
+
+    view = live.LiveView(load_robot("serial_3r"), None, port=0)
+    view.close()  # the view's own thread stopped: the path is grown here alone
+    per = 10
+    for k in range(2 * live.PATH_POINTS // per):
+        view._fresh = [np.array([k, i, 0.0]) for i in range(per)]
+        view._grow_path()
+    ids = [seg_id for seg_id, _e, _n in view._segments]
+    assert ids[-1] == f"actual/{2 * live.PATH_POINTS // per}"  # the newest kept
+    assert live.PATH_POINTS - per - 1 <= view._path_points <= live.PATH_POINTS  # the oldest deleted
+    assert view._path_points == sum(n for *_s, n in view._segments)
 
 
 def test_the_layout_names_its_panels_and_only_topics_a_run_has(watched_run):

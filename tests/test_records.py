@@ -42,10 +42,13 @@ def test_a_batch_unpacks_to_the_records_packed_and_refuses_what_is_not_one():
 
 
 def test_the_recorder_takes_a_batch_on_its_one_mac_and_counts_its_refused_records(tmp_path):
+    """... and its tap (what a live view is fed) is handed each record it writes, and nothing else."""
     key, stranger = auth.new_key(), auth.new_key()
     port = free_port()
     hub = open_session(port, hub=True)
-    rec = Recorder(tmp_path / "run.mcap", hub, NS, key=key, heard_live=wire.LOCKSTEP_HEARD_LIVE).start()
+    tapped = []
+    rec = Recorder(tmp_path / "run.mcap", hub, NS, key=key, heard_live=wire.LOCKSTEP_HEARD_LIVE,
+                   tap=lambda *m: tapped.append(m)).start()
     peer = open_session(port)
     try:
         time.sleep(0.5)  # the recorder's subscriptions reach the peer
@@ -74,6 +77,8 @@ def test_the_recorder_takes_a_batch_on_its_one_mac_and_counts_its_refused_record
     assert meta["unauthenticated_keys"] == f"{NS}/records=1,{NS}/state=1"
     assert int(meta["samples_skipped"]) == 1  # the malformed batch
     assert int(meta["record_batches"]) == 1
+    assert [(c, p, s) for c, p, s, _t in tapped] == [("state", _state(0), 0), ("state", _state(2), 2)]
+    assert [t for *_m, t in tapped] == log.states.log_time_ns.tolist()
     # a state put live is not heard: in lockstep the plant's states reach the log through its batches only
 
 

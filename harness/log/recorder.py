@@ -44,6 +44,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import zenoh
 from mcap.writer import CompressionType, Writer
@@ -143,15 +144,19 @@ class Recorder:
         chunk_size: int = CHUNK_BYTES,
         key: bytes | None = None,
         heard_live: tuple[str, ...] | None = None,
+        tap: Callable[[str, bytes, int, int], None] | None = None,
     ) -> None:
         """``heard_live``: subscribe to these channels and to the batches of records (``wire.RECORDS``) only,
-        not to the whole namespace (lockstep: the run's processes send every other record in batches)."""
+        not to the whole namespace (lockstep: the run's processes send every other record in batches).
+        ``tap(channel, payload, seq, log_time_ns)``: called on the writer's thread with each message once it is
+        written (authentic, a batch's records one by one), e.g. ``LiveView.feed``; it must not block."""
         if chunk_interval_s <= 0:
             raise ValueError(f"chunk_interval_s must be > 0, got {chunk_interval_s}")
         self.path = Path(path)
         self.ns = ns.strip("/")
         self.key = key  # the run key: samples that do not verify are counted, not recorded
         self.heard_live = heard_live
+        self.tap = tap
         self._session = session
         self._initial_meta = [_Meta(n, _check_meta(n, d)) for n, d in (metadata or {}).items()]
         self._initial_att = [_Attach(n, bytes(d), mt, 0) for n, d, mt in (attachments or [])]
@@ -440,6 +445,8 @@ class _WriterThread(threading.Thread):
             sequence=seq & _U32,  # MCAP's sequence is u32; 2^32 states at 1 kHz is 49 days
         )
         self.counts[suffix] += 1
+        if self.rec.tap is not None:
+            self.rec.tap(suffix, payload, seq, log_time)
         if not self.first_t:
             self.first_t = log_time
         self.last_t = max(self.last_t, log_time)

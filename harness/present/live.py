@@ -6,7 +6,7 @@ What a viewer gets (topics fixed, the run's namespace left out, so one layout se
 
 - ``/hil/<channel>`` for every wire channel (``state``, ``command``, ``reference``, ...): the CDR bytes as
   they crossed Zenoh, with the ``ros2msg`` schemas of ``wire.SCHEMAS``; in lockstep the records that reach
-  the recorder in signed batches are unpacked (``wire.unpack_records``) and each is relayed on its channel;
+  the recorder in signed batches each on its own channel, as the recorder wrote them;
 - ``/robot_description`` (``std_msgs/msg/String``): a URDF made from the arm's model (a cylinder per
   link), and ``/tf`` (``foxglove.FrameTransforms``): each link's pose from the state's q, so the 3D panel
   draws the arm moving;
@@ -15,14 +15,14 @@ What a viewer gets (topics fixed, the run's namespace left out, so one layout se
 - ``/hil/torque`` (JSON): each joint's torque in force, its limit and their ratio;
 - ``/hil/log`` (``foxglove.Log``): the events and the plant's end.
 
-Off the run's path: the runner's session already hears every channel the recorder records; the view
-declares its own subscribers on exactly those keys (so nothing new crosses the wire) with Zenoh ring
-buffers (no Python runs on Zenoh's threads for it, and a full buffer drops the view's oldest samples,
-never the recorder's), drained by a thread of its own; that thread and the SDK's run at the lowest
-priority, and the derived channels (``/tf``, ``/hil/torque``, ``/hil/ee_error``) come at most 50 times a
-second, whatever the control rate. Each viewer has a bounded backlog in the SDK
-(``BACKLOG``): a slow one loses its own oldest messages, a vanished one nothing but its connection.
-Only samples that carry the run key's MAC are shown, as only those are recorded.
+Off the run's path: the recorder hands the view each message it has written (``Recorder``'s ``tap``:
+authentic, a batch already unpacked), so the view neither hears the wire nor checks a MAC again; the
+hand-over is an append to a bounded deque (a view that falls behind loses its oldest messages, never the
+recorder's), drained by a thread of its own. That thread and the SDK's run at the lowest priority, only
+what a derived channel needs is decoded, and the derived channels (``/tf``, ``/hil/torque``,
+``/hil/ee_error``) come at most 30 times a second, whatever the control rate: on a small host every
+microsecond of the view's is one the run's processes may wait for. Each viewer has a bounded backlog in the
+SDK (``BACKLOG``): a slow one loses its own oldest messages, a vanished one nothing but its connection.
 """
 
 from __future__ import annotations
@@ -30,11 +30,9 @@ from __future__ import annotations
 import collections
 import math
 import os
-import queue
 import struct
 import threading
 import time
-from typing import Iterable
 
 import foxglove
 import numpy as np
@@ -52,13 +50,15 @@ from foxglove.messages import (
     Pose,
     Quaternion,
     SceneEntity,
+    SceneEntityDeletion,
+    SceneEntityDeletionType,
     SceneUpdate,
     SpherePrimitive,
     Timestamp,
     Vector3,
 )
 
-from harness.contract import auth, wire
+from harness.contract import wire
 from harness.contract import vocabulary as vocab
 from harness.contract.errors import ConfigError, LogError, RunError
 from harness.model.dynamics import pin_robot
@@ -74,18 +74,21 @@ TORQUE = PREFIX + "torque"
 LOG = PREFIX + "log"
 WORLD = "world"  # the root frame of the URDF and of the paths
 
-RING_SAMPLES = 4096  # per subscriber: what the view may fall behind before its oldest samples go
-QUEUE_SAMPLES = 4096  # fed samples (replay) likewise
+QUEUE_SAMPLES = 4096  # what the view may fall behind before its oldest messages go
 BACKLOG = 1024  # per viewer, in the SDK: the oldest data message goes when it is full
-PATH_POINTS = 2000  # of the actual path shown (20 s at 100 Hz); the reference is drawn whole
-SCENE_PERIOD_S = 0.1  # the actual path is redrawn this often
-# the arm's pose, torques and tracking error at most this often (a screen draws 60 frames a second): at the
-# control rate, their FK and JSON were most of the view's CPU, taken from the run's processes on a small host
-DERIVED_PERIOD_NS = 20_000_000
+PATH_POINTS = 2000  # of the actual path shown (about a minute at the pose's 30 Hz); the reference is drawn whole
+SCENE_PERIOD_S = 0.1  # the actual path grows by a segment this often (a segment: the points since the last)
+# the arm's pose, torques and tracking error at most this often (an arm followed by eye at 30 frames a second):
+# at the control rate, their FK and JSON were most of the view's CPU, taken from the run's processes on a
+# small host
+DERIVED_PERIOD_NS = 33_000_000
 RESEND_PERIOD_S = 1.0  # the description and the reference path again, for viewers that joined late
-POLL_S = 0.005
+POLL_S = 0.01  # a viewer sees a message at most this late; each wake-up is CPU the run may need
 LINK_RADIUS_M = 0.02
 
+_FINISHED, _ABORTED = (state.encode() for state in vocab.ENDED)
+_BLUE = Color(r=0.2, g=0.5, b=1.0, a=1.0)  # the reference path
+_ORANGE = Color(r=1.0, g=0.4, b=0.1, a=1.0)  # the actual path and the end effector
 _LEVELS = {"info": LogLevel.Info, "warn": LogLevel.Warning, "error": LogLevel.Error}
 _STRING_SCHEMA = foxglove.Schema(name="std_msgs/msg/String", encoding="ros2msg", data=b"string data")
 
@@ -167,12 +170,11 @@ class Arm:
         ts = _stamp(stamp_ns)
         out = []
         for i in range(1, m.njoints):
-            place = d.liMi[i]
-            x, y, z, w = pin.Quaternion(place.rotation).coeffs()
-            t = place.translation
+            # one call per link: its rotation and translation as arrays, and a Quaternion of them, cost 3x
+            x, y, z, qx, qy, qz, qw = pin.SE3ToXYZQUAT(d.liMi[i]).tolist()
             out.append(FrameTransform(timestamp=ts, parent_frame_id=self.links[self.parents[i]],
-                                      child_frame_id=self.links[i], translation=Vector3(x=t[0], y=t[1], z=t[2]),
-                                      rotation=Quaternion(x=x, y=y, z=z, w=w)))
+                                      child_frame_id=self.links[i], translation=Vector3(x=x, y=y, z=z),
+                                      rotation=Quaternion(x=qx, y=qy, z=qz, w=qw)))
         ee = pin.updateFramePlacement(m, d, self.pr.ee_frame_id).translation.copy()
         return FrameTransforms(transforms=out), ee
 
@@ -202,17 +204,18 @@ def _visual(start: np.ndarray, end: np.ndarray | None) -> str:
 
 class LiveView:
     """A Foxglove WebSocket server on ``host:port`` showing one run of ``robot``; ``reference_ee`` (T, 3)
-    is the end effector's reference path, drawn whole from the start. Samples come from ``attach`` (the
-    runner's session) or ``feed`` (a replay). ``close`` stops the server; idempotent."""
+    is the end effector's reference path, drawn whole from the start. Messages come from ``feed`` (the
+    recorder's tap in a run, the replay loop's in a replay). ``close`` stops the server; idempotent."""
 
     def __init__(self, robot: Robot, reference_ee: np.ndarray | None, *, host: str = "127.0.0.1", port: int = 8765,
                  name: str = "hil") -> None:
-        self.key: bytes | None = None
         self.arm = Arm(robot)
         self.tau_max = [float(t) for t in robot.tau_max]
         self.urdf = self.arm.urdf()
         step = max(1, len(reference_ee) // PATH_POINTS) if reference_ee is not None else 1
         self.reference_ee = None if reference_ee is None else np.asarray(reference_ee)[::step]
+        # built once: a path's Python objects cost ~1.5 us a point, the SDK's sending of them next to nothing
+        self._reference_path = None if self.reference_ee is None else _path("reference", self.reference_ee, _BLUE)
         self.context = foxglove.Context()
         self._viewer = threading.Event()  # a viewer subscribed to the states
         before = _threads()
@@ -236,14 +239,17 @@ class LiveView:
         self.torque = foxglove.Channel(TORQUE, context=ctx, schema=_json_schema(
             {"effort": {"type": "array"}, "limit": {"type": "array"}, "ratio": {"type": "array"}}))
         self.log = LogChannel(LOG, context=ctx)
-        self.ns = ""
-        self.dropped = 0  # fed samples the view had no room for
         self.shown: collections.Counter[str] = collections.Counter()  # channel -> messages relayed
-        self._subs: list = []
-        self._queue: queue.Queue = queue.Queue(maxsize=QUEUE_SAMPLES)
-        self._actual: collections.deque = collections.deque(maxlen=PATH_POINTS)
-        self._ee_by_seq: collections.OrderedDict[int, np.ndarray] = collections.OrderedDict()
-        self._drawn = 0
+        self._fed = self._taken = 0
+        # appends and pops of a deque are atomic: the feeding thread never waits for the view's
+        self._queue: collections.deque = collections.deque(maxlen=QUEUE_SAMPLES)
+        self._fresh: list[np.ndarray] = []  # the end effector where the arm was drawn since the last segment
+        self._segments: collections.deque[tuple[str, SceneEntity, int]] = collections.deque()  # (id, it, points)
+        self._path_points = 0
+        self._segment_no = 0
+        self._tail: Point3 | None = None  # where the last segment ends: the next begins there
+        # state seq -> the end effector drawn there, until the reference answering that state (or a later one) comes
+        self._posed: collections.OrderedDict[int, np.ndarray] = collections.OrderedDict()
         self._last_scene = self._last_resend = 0.0
         self._last_derived = -DERIVED_PERIOD_NS
         self._stop = threading.Event()
@@ -256,22 +262,15 @@ class LiveView:
 
     # ------------------------------------------------------------------ sources
 
-    def attach(self, session, ns: str, channels: Iterable[str] | None, key: bytes | None = None) -> None:
-        """Hear ``ns`` on ``session``: the keys of ``channels`` and the batches of records, or the whole
-        namespace when ``channels`` is None, as the recorder does (so the session's interest, and with it
-        what the plant and controller put, stays the same); only what carries ``key``'s MAC is shown."""
-        import zenoh
-
-        self.ns, self.key = ns, key
-        keys = [f"{ns}/**"] if channels is None else [wire.key(ns, c) for c in (*channels, wire.RECORDS)]
-        self._subs = [session.declare_subscriber(k, zenoh.handlers.RingChannel(RING_SAMPLES)) for k in keys]
-
     def feed(self, channel: str, payload: bytes, seq: int, log_time_ns: int) -> None:
-        """One message to show (a replay's): never blocks; when the view is behind it is dropped."""
-        try:
-            self._queue.put_nowait((channel, payload, seq, log_time_ns))
-        except queue.Full:
-            self.dropped += 1
+        """One message to show: never blocks; when the view is ``QUEUE_SAMPLES`` behind, its oldest goes."""
+        self._fed += 1
+        self._queue.append((channel, payload, seq, log_time_ns))
+
+    @property
+    def dropped(self) -> int:
+        """Messages fed that the view had no room for."""
+        return self._fed - self._taken - len(self._queue)
 
     def wait_viewer(self, timeout_s: float) -> bool:
         """Wait until a viewer has subscribed to the states (True), or ``timeout_s`` passed."""
@@ -280,7 +279,7 @@ class LiveView:
     def flush(self, timeout_s: float = 5.0) -> None:
         """Wait until every fed message has been shown (the end of a replay)."""
         deadline = time.monotonic() + timeout_s
-        while not self._queue.empty() and time.monotonic() < deadline:
+        while self._queue and time.monotonic() < deadline:
             time.sleep(POLL_S)
         time.sleep(0.1)  # the last one is being shown; the SDK sends it on its own threads
 
@@ -289,12 +288,6 @@ class LiveView:
             return
         self._stop.set()
         self._thread.join(2.0)
-        for sub in self._subs:
-            try:
-                sub.undeclare()
-            except Exception:  # the session may be closed first; nothing more arrives then
-                pass
-        self._subs = []
         self.server.stop()
 
     def __enter__(self) -> "LiveView":
@@ -318,37 +311,14 @@ class LiveView:
 
     def _drain(self) -> bool:
         busy = False
-        for sub in self._subs:
-            while (sample := sub.try_recv()) is not None:
-                busy = True
-                att = sample.attachment
-                self._heard(str(sample.key_expr), sample.payload.to_bytes(), att.to_bytes() if att else None)
         while True:
             try:
-                channel, payload, seq, t = self._queue.get_nowait()
-            except queue.Empty:
+                channel, payload, seq, t = self._queue.popleft()
+            except IndexError:
                 return busy
+            self._taken += 1
             busy = True
             self._show(channel, payload, seq, t)
-
-    def _heard(self, key_expr: str, payload: bytes, att: bytes | None) -> None:
-        now = time.time_ns()
-        seq = wire.seq_from_attachment(att) if self.key is None else auth.verify(self.key, key_expr, payload, att)
-        if seq is None:
-            return
-        if key_expr == wire.key(self.ns, wire.RECORDS):
-            try:
-                records = wire.unpack_records(payload)
-            except wire.WireError:
-                return
-            for channel, data, rec_att in records:  # the batch's MAC covers them; an empty one was refused
-                rec_seq = wire.seq_from_attachment(rec_att)
-                if rec_seq is not None:
-                    self._show(channel, data, rec_seq, now)
-            return
-        channel = wire.channel_of(self.ns, key_expr)
-        if channel is not None:
-            self._show(channel, payload, seq, now)
 
     def _show(self, channel: str, payload: bytes, seq: int, t: int) -> None:
         ch = self.wire_channels.get(channel)
@@ -356,17 +326,18 @@ class LiveView:
             return
         ch.log(payload, log_time=t)
         self.shown[channel] += 1
-        try:  # derived channels: a message that does not decode is still relayed as it came
-            msg = wire.decode(channel, payload)
-        except wire.WireError:
-            return
+        # decoded only for a derived channel: a state when the arm is next drawn, a reference while a state drawn
+        # awaits its answer, events and statuses (rare); one that does not decode is still relayed as it came
         if channel == wire.STATE:
-            self._state(msg, seq, t)
+            if t - self._last_derived >= DERIVED_PERIOD_NS and (msg := _decoded(channel, payload)) is not None:
+                self._state(msg, seq, t)
         elif channel == wire.REFERENCE:
-            ee = self._ee_by_seq.get(msg.state_seq)
-            if ee is not None:
-                err = math.dist(ee, msg.ee_position) * 1e3  # not numpy's norm: BLAS for three numbers
-                self.error.log({"state_seq": msg.state_seq, "error_mm": err}, log_time=t)
+            if self._posed and (msg := _decoded(channel, payload)) is not None:
+                self._reference(msg, t)
+        elif channel == wire.STATUS and _FINISHED not in payload and _ABORTED not in payload:
+            return  # a status the plant ends with names its end; the rest (one per command applied) are not drawn
+        elif channel not in (wire.EVENT, wire.STATUS) or (msg := _decoded(channel, payload)) is None:
+            return
         elif channel == wire.EVENT:
             self.log.log(Log(timestamp=_stamp(t), level=_LEVELS.get(msg.severity, LogLevel.Unknown),
                              message=f"{msg.kind}: {msg.detail}" if msg.detail else msg.kind, name=msg.source),
@@ -377,42 +348,66 @@ class LiveView:
                          log_time=t)
 
     def _state(self, msg: wire.JointState, seq: int, t: int) -> None:
-        if t - self._last_derived < DERIVED_PERIOD_NS:
-            return
         self._last_derived = t
         q = np.asarray(msg.position)
         if q.shape != (self.arm.pr.model.nq,) or not np.all(np.isfinite(q)):
             return
         frames, ee = self.arm.transforms(q, t)
         self.tf.log(frames, log_time=t)
-        self._actual.append(ee)
-        self._ee_by_seq[seq] = ee  # the reference answering this state names it by its seq
-        while len(self._ee_by_seq) > 256:
-            self._ee_by_seq.popitem(last=False)
+        self._fresh.append(ee)
+        self._posed[seq] = ee  # the reference answering this state names it by its seq
+        if len(self._posed) > 256:
+            self._posed.popitem(last=False)
         effort = [float(e) for e in msg.effort]
         self.torque.log({"effort": effort, "limit": self.tau_max,
                          "ratio": [e / m if m else 0.0 for e, m in zip(effort, self.tau_max)]}, log_time=t)
 
+    def _reference(self, msg: wire.Reference, t: int) -> None:
+        ee = self._posed.get(msg.state_seq)
+        if ee is not None:
+            err = math.dist(ee, msg.ee_position) * 1e3  # not numpy's norm: BLAS for three numbers
+            self.error.log({"state_seq": msg.state_seq, "error_mm": err}, log_time=t)
+        # references come in the order of the states they answer: one drawn before this is answered or never
+        while self._posed and next(iter(self._posed)) <= msg.state_seq:
+            self._posed.popitem(last=False)
+
     def _redraw(self) -> None:
         now = time.monotonic()
-        if now - self._last_resend >= RESEND_PERIOD_S:
+        if now - self._last_resend >= RESEND_PERIOD_S:  # for viewers that joined late: what was drawn, as it was
             self._last_resend = now
             self.description.log(cdr_string(self.urdf))
-            if self.reference_ee is not None:
-                self.paths.log(SceneUpdate(entities=[_path("reference", self.reference_ee, Color(r=0.2, g=0.5, b=1.0, a=1.0))]))
-        if now - self._last_scene >= SCENE_PERIOD_S and len(self._actual) and self._drawn != self._total():
+            drawn = [e for _id, e, _n in self._segments]
+            if self._reference_path is not None:
+                drawn.insert(0, self._reference_path)
+            if drawn:
+                self.paths.log(SceneUpdate(entities=drawn))
+        if now - self._last_scene >= SCENE_PERIOD_S and self._fresh:
             self._last_scene = now
-            self._drawn = self._total()
-            pts = np.asarray(self._actual)
-            tip = pts[-1]
-            entity = _path("actual", pts, Color(r=1.0, g=0.4, b=0.1, a=1.0))
-            here = SceneEntity(frame_id=WORLD, id="ee", spheres=[SpherePrimitive(
-                pose=Pose(position=Vector3(x=tip[0], y=tip[1], z=tip[2]), orientation=Quaternion(w=1.0)),
-                size=Vector3(x=0.02, y=0.02, z=0.02), color=Color(r=1.0, g=0.4, b=0.1, a=1.0))])
-            self.paths.log(SceneUpdate(entities=[entity, here]))
+            self._grow_path()
 
-    def _total(self) -> int:
-        return self.shown[wire.STATE]
+    def _grow_path(self) -> None:
+        """The actual path: one more segment, from the last one's end through the points since; the oldest go
+        once more than PATH_POINTS are shown. Redrawing the whole path each time cost ms of CPU per redraw."""
+        pts = ([] if self._tail is None else [self._tail]) + [
+            Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in self._fresh]
+        self._tail = pts[-1]
+        tip = self._fresh[-1]
+        self._fresh = []
+        self._segment_no += 1
+        seg_id = f"actual/{self._segment_no}"
+        seg = _line(seg_id, pts, _ORANGE)
+        self._segments.append((seg_id, seg, len(pts)))
+        self._path_points += len(pts)
+        gone = []
+        while self._path_points > PATH_POINTS and len(self._segments) > 1:
+            old, _e, n = self._segments.popleft()
+            self._path_points -= n
+            gone.append(SceneEntityDeletion(timestamp=_stamp(time.time_ns()), type=SceneEntityDeletionType.MatchingId,
+                                            id=old))
+        here = SceneEntity(frame_id=WORLD, id="ee", spheres=[SpherePrimitive(
+            pose=Pose(position=Vector3(x=tip[0], y=tip[1], z=tip[2]), orientation=Quaternion(w=1.0)),
+            size=Vector3(x=0.02, y=0.02, z=0.02), color=_ORANGE)])
+        self.paths.log(SceneUpdate(deletions=gone, entities=[seg, here]))
 
 
 class _Listener(ServerListener):
@@ -443,6 +438,13 @@ def view_of_log(path, host: str, port: int) -> LiveView:
                     name=scenario.name)
 
 
+def _decoded(channel: str, payload: bytes) -> wire.Message | None:
+    try:
+        return wire.decode(channel, payload)
+    except wire.WireError:
+        return None
+
+
 def _threads() -> set[int]:
     try:
         return {int(t) for t in os.listdir("/proc/self/task")}
@@ -460,6 +462,10 @@ def _yield_cpu(tid: int) -> None:
 
 
 def _path(name: str, pts: np.ndarray, color: Color) -> SceneEntity:
+    return _line(name, [Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts], color)
+
+
+def _line(name: str, points: list[Point3], color: Color) -> SceneEntity:
     return SceneEntity(frame_id=WORLD, id=name, lines=[LinePrimitive(
         pose=Pose(position=Vector3(), orientation=Quaternion(w=1.0)), thickness=3.0, scale_invariant=True,
-        points=[Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts], color=color)])
+        points=points, color=color)])

@@ -395,11 +395,9 @@ def _open_wire(plan: RunPlan, view: LiveView | None, run_dir: Path, port: int) -
     # records in batches: the recorder hears live only what the plant and controller put live for it
     heard_live = wire.lockstep_heard_live(sc.commands_in_batches) if sc.records_in_batches else None
     recorder = Recorder(log_path, session, ns, metadata=run_metadata(plan, ns), attachments=plan.attachments, key=key,
-                        heard_live=heard_live)
+                        heard_live=heard_live, tap=None if view is None else view.feed)  # the view: what is logged
     try:
         recorder.start()
-        if view is not None:  # the recorder's keys on the recorder's session, off the run's path
-            view.attach(session, ns, heard_live, key)
     except BaseException:  # e.g. the disk is full: nothing may move without a log, and nothing may be left open
         session.close()
         raise
