@@ -83,7 +83,7 @@ SCENE_PERIOD_S = 0.1  # the actual path grows by a segment this often (a segment
 # small host
 DERIVED_PERIOD_NS = 33_000_000
 RESEND_PERIOD_S = 1.0  # the description and the reference path again, for viewers that joined late
-POLL_S = 0.01  # a viewer sees a message at most this late; each wake-up is CPU the run may need
+POLL_S = 0.033  # a viewer sees a message at most this late (a frame at 30 Hz); each wake-up is CPU the run may need
 LINK_RADIUS_M = 0.02
 
 _FINISHED, _ABORTED = (state.encode() for state in vocab.ENDED)
