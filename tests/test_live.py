@@ -165,6 +165,17 @@ def test_the_actual_path_keeps_its_newest_points_and_deletes_the_oldest_segments
     assert view._path_points == sum(n for *_s, n in view._segments)
 
 
+def test_a_view_that_falls_behind_loses_its_oldest_messages_and_counts_them():
+    from harness.model.robots import load_robot
+
+    view = live.LiveView(load_robot("serial_3r"), None, port=0)
+    view.close()  # nothing drains it now
+    for k in range(live.QUEUE_SAMPLES + 10):
+        view.feed(wire.COMMAND, b"m%d" % k, k, k)
+    assert view.dropped == 10
+    assert view._queue[0][2] == 10  # the oldest went, the newest stay
+
+
 def test_the_layout_names_its_panels_and_only_topics_a_run_has(watched_run):
     seen, _ = watched_run
     layout = json.loads(LAYOUT.read_text())

@@ -141,7 +141,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                            wait_s=args.wait, say=say)
         print(stats)
         return PASSED
-    from harness.present.live import parse_address, view_of_log
+    from harness.present.live import QUEUE_SAMPLES, parse_address, view_of_log
 
     host, port = parse_address(args.live)
     with view_of_log(args.log, host, port) as view:
@@ -150,6 +150,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         stats = replay_log(args.log, speed=args.speed, ns=args.ns, port=args.port, zenoh_config=args.zenoh_config,
                            wait_s=0, say=say, tap=view.feed)
         view.flush()
+        if view.dropped:
+            say(f"live view: {view.dropped} messages not shown (the view fell {QUEUE_SAMPLES} behind)")
     print(stats)
     return PASSED
 

@@ -239,7 +239,6 @@ class LiveView:
         self.torque = foxglove.Channel(TORQUE, context=ctx, schema=_json_schema(
             {"effort": {"type": "array"}, "limit": {"type": "array"}, "ratio": {"type": "array"}}))
         self.log = LogChannel(LOG, context=ctx)
-        self.shown: collections.Counter[str] = collections.Counter()  # channel -> messages relayed
         self._fed = self._taken = 0
         # appends and pops of a deque are atomic: the feeding thread never waits for the view's
         self._queue: collections.deque = collections.deque(maxlen=QUEUE_SAMPLES)
@@ -325,7 +324,6 @@ class LiveView:
         if ch is None:
             return
         ch.log(payload, log_time=t)
-        self.shown[channel] += 1
         # decoded only for a derived channel: a state when the arm is next drawn, a reference while a state drawn
         # awaits its answer, events and statuses (rare); one that does not decode is still relayed as it came
         if channel == wire.STATE:
