@@ -82,7 +82,7 @@ SCENE_PERIOD_S = 0.1  # the actual path grows by a segment this often (a segment
 # at the control rate, their FK and JSON were most of the view's CPU, taken from the run's processes on a
 # small host
 DERIVED_PERIOD_NS = 33_000_000
-RESEND_PERIOD_S = 1.0  # the description and the reference path again, for viewers that joined late
+RESEND_PERIOD_S = 1.0  # the description and both paths as drawn again, for viewers that joined late
 POLL_S = 0.033  # a viewer sees a message at most this late (a frame at 30 Hz); each wake-up is CPU the run may need
 LINK_RADIUS_M = 0.02
 
@@ -332,18 +332,18 @@ class LiveView:
         elif channel == wire.REFERENCE:
             if self._posed and (msg := _decoded(channel, payload)) is not None:
                 self._reference(msg, t)
-        elif channel == wire.STATUS and _FINISHED not in payload and _ABORTED not in payload:
-            return  # a status the plant ends with names its end; the rest (one per command applied) are not drawn
-        elif channel not in (wire.EVENT, wire.STATUS) or (msg := _decoded(channel, payload)) is None:
-            return
         elif channel == wire.EVENT:
-            self.log.log(Log(timestamp=_stamp(t), level=_LEVELS.get(msg.severity, LogLevel.Unknown),
-                             message=f"{msg.kind}: {msg.detail}" if msg.detail else msg.kind, name=msg.source),
-                         log_time=t)
-        elif channel == wire.STATUS and msg.node == vocab.PLANT and msg.state in vocab.ENDED:
-            level = LogLevel.Info if msg.state == vocab.FINISHED else LogLevel.Error
-            self.log.log(Log(timestamp=_stamp(t), level=level, message=f"{msg.state}: {msg.detail}", name=msg.node),
-                         log_time=t)
+            if (msg := _decoded(channel, payload)) is not None:
+                self.log.log(Log(timestamp=_stamp(t), level=_LEVELS.get(msg.severity, LogLevel.Unknown),
+                                 message=f"{msg.kind}: {msg.detail}" if msg.detail else msg.kind, name=msg.source),
+                             log_time=t)
+        # a status the plant ends with names its end; the rest (one per command applied) are not drawn
+        elif channel == wire.STATUS and (_FINISHED in payload or _ABORTED in payload):
+            msg = _decoded(channel, payload)
+            if msg is not None and msg.node == vocab.PLANT and msg.state in vocab.ENDED:
+                level = LogLevel.Info if msg.state == vocab.FINISHED else LogLevel.Error
+                self.log.log(Log(timestamp=_stamp(t), level=level, message=f"{msg.state}: {msg.detail}",
+                                 name=msg.node), log_time=t)
 
     def _state(self, msg: wire.JointState, seq: int, t: int) -> None:
         self._last_derived = t
@@ -386,8 +386,7 @@ class LiveView:
     def _grow_path(self) -> None:
         """The actual path: one more segment, from the last one's end through the points since; the oldest go
         once more than PATH_POINTS are shown. Redrawing the whole path each time cost ms of CPU per redraw."""
-        pts = ([] if self._tail is None else [self._tail]) + [
-            Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in self._fresh]
+        pts = ([] if self._tail is None else [self._tail]) + _points(self._fresh)
         self._tail = pts[-1]
         tip = self._fresh[-1]
         self._fresh = []
@@ -396,12 +395,11 @@ class LiveView:
         seg = _line(seg_id, pts, _ORANGE)
         self._segments.append((seg_id, seg, len(pts)))
         self._path_points += len(pts)
-        gone = []
+        gone, now = [], _stamp(time.time_ns())
         while self._path_points > PATH_POINTS and len(self._segments) > 1:
             old, _e, n = self._segments.popleft()
             self._path_points -= n
-            gone.append(SceneEntityDeletion(timestamp=_stamp(time.time_ns()), type=SceneEntityDeletionType.MatchingId,
-                                            id=old))
+            gone.append(SceneEntityDeletion(timestamp=now, type=SceneEntityDeletionType.MatchingId, id=old))
         here = SceneEntity(frame_id=WORLD, id="ee", spheres=[SpherePrimitive(
             pose=Pose(position=Vector3(x=tip[0], y=tip[1], z=tip[2]), orientation=Quaternion(w=1.0)),
             size=Vector3(x=0.02, y=0.02, z=0.02), color=_ORANGE)])
@@ -459,8 +457,12 @@ def _yield_cpu(tid: int) -> None:
         pass
 
 
+def _points(pts) -> list[Point3]:
+    return [Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts]
+
+
 def _path(name: str, pts: np.ndarray, color: Color) -> SceneEntity:
-    return _line(name, [Point3(x=float(p[0]), y=float(p[1]), z=float(p[2])) for p in pts], color)
+    return _line(name, _points(pts), color)
 
 
 def _line(name: str, points: list[Point3], color: Color) -> SceneEntity:
